@@ -1,0 +1,40 @@
+# The two commands a new user needs: `make demo` and `make test`.
+# Both create .venv from the pinned requirements when it is missing.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.wmr-installed
+BUILD := build
+
+# ROS environment for every run: no packets leave the machine, a domain of our own per run,
+# and rclpy's log files inside the build tree instead of ~/.ros/log.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 100 + 1 )))
+export ROS_DOMAIN_ID
+export ROS_LOG_DIR := $(CURDIR)/$(BUILD)/ros_log
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+
+.PHONY: demo test bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt requirements.lock setup.py
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt -c requirements.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m wmr_sim_stub.open_loop_demo
+
+test: $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf $(BUILD) *.egg-info

@@ -1,0 +1,1 @@
+"""Running, recording, analysing and launching the graph."""

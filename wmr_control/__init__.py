@@ -1,0 +1,1 @@
+"""Tracking stack: robot model, trajectories, DSC / AFDSC / AFNNDSC controllers and their nodes."""

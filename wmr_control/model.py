@@ -1,0 +1,290 @@
+"""Robot parameters and the reduced dynamics of the slipping differential-drive robot.
+
+Implements control.md §2 (parameters) and §3 (plant): the generalised-coordinate matrices used to
+derive the model (§3.1-§3.3), the reduced matrices M̄, C̄, B̄, the generalised forces (§3.4), the
+explicit state equation (§3.5) and the actuated-channel form G, G⁻¹, f, f̂₀ (§3.6) that the
+controllers invert. Pure: no rclpy. Scalar hot-path functions use ``math`` (they run thousands of
+times per simulated second); the matrix forms use numpy and exist to state and check the model.
+
+Conventions: body frame at the axle midpoint A (x forward, y left); the right wheel is at body
+y = -L and the left at +L; ν = [v, ω, η̇] (forward speed, yaw rate, lateral slip speed of A).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical constants of the robot (config/robot.yaml, control.md §2)."""
+
+    mass_kg: float
+    yaw_inertia_kgm2: float
+    wheel_radius_m: float
+    track_width_m: float
+    cg_offset_m: float
+    wheel_mass_kg: float
+    castor_offset_m: float
+    viscous_friction: tuple[float, float, float]
+    coulomb_friction: tuple[float, float, float]
+    friction_smoothing: float
+    tyre_friction_coefficient: float
+    cornering_stiffness_n_per_rad: float
+    slip_regularisation_speed_m_s: float
+    torque_limit_nm: float
+    gravity_m_s2: float
+    encoder_ticks_per_rev: int
+    imu_offset_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        for name in ('viscous_friction', 'coulomb_friction', 'imu_offset_m'):
+            value = tuple(float(x) for x in getattr(self, name))
+            if len(value) != 3:
+                raise ValueError(f'robot.{name} needs 3 values, got {len(value)}')
+            object.__setattr__(self, name, value)
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if not all(math.isfinite(float(x)) for x in values):
+                raise ValueError(f'robot.{f.name} must be finite, got {value!r}')
+        positive = ('mass_kg', 'yaw_inertia_kgm2', 'wheel_radius_m', 'track_width_m', 'wheel_mass_kg',
+                    'castor_offset_m', 'friction_smoothing', 'tyre_friction_coefficient',
+                    'cornering_stiffness_n_per_rad', 'slip_regularisation_speed_m_s',
+                    'torque_limit_nm', 'gravity_m_s2', 'encoder_ticks_per_rev')
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f'robot.{name} must be > 0, got {getattr(self, name)!r}')
+        if min(self.viscous_friction + self.coulomb_friction) < 0:
+            raise ValueError('robot friction coefficients must be >= 0')
+        if not 0 <= self.cg_offset_m < self.castor_offset_m:
+            raise ValueError('robot.cg_offset_m must lie in [0, castor_offset_m): the CG has to sit between '
+                             'the axle and the castor for both driven wheels to carry load')
+        if self.wheel_mass_kg >= self.mass_kg / 2:
+            raise ValueError('robot.wheel_mass_kg must be below half of mass_kg (it is part of it)')
+        if int(self.encoder_ticks_per_rev) != self.encoder_ticks_per_rev:
+            raise ValueError('robot.encoder_ticks_per_rev must be a whole number')
+
+    # Derived quantities (control.md §2, "derived").
+    @cached_property
+    def half_track_m(self) -> float:
+        """L, half of the track width."""
+        return self.track_width_m / 2
+
+    @cached_property
+    def wheel_spin_inertia_kgm2(self) -> float:
+        """I_w = ½ m_w r²."""
+        return 0.5 * self.wheel_mass_kg * self.wheel_radius_m ** 2
+
+    @cached_property
+    def effective_mass_kg(self) -> float:
+        """m' = m + 2 I_w / r², the longitudinal effective mass."""
+        return self.mass_kg + 2 * self.wheel_spin_inertia_kgm2 / self.wheel_radius_m ** 2
+
+    @cached_property
+    def yaw_inertia_total_kgm2(self) -> float:
+        """I'' = J + 2 I_w L² / r², yaw inertia about the CG including wheel spin."""
+        return self.yaw_inertia_kgm2 + 2 * self.wheel_spin_inertia_kgm2 * self.half_track_m ** 2 / self.wheel_radius_m ** 2
+
+    @cached_property
+    def yaw_inertia_axle_kgm2(self) -> float:
+        """I' = I'' + m a², yaw inertia about the axle midpoint A."""
+        return self.yaw_inertia_total_kgm2 + self.mass_kg * self.cg_offset_m ** 2
+
+    @cached_property
+    def wheel_normal_load_n(self) -> float:
+        """N_w = m g (1 - a/d_c) / 2, normal load on each driven wheel (the castor takes the rest)."""
+        return self.mass_kg * self.gravity_m_s2 * (1 - self.cg_offset_m / self.castor_offset_m) / 2
+
+    def with_mass_and_inertia_scaled(self, mass_scale: float, inertia_scale: float) -> RobotParams:
+        """The same robot with m and J multiplied (the `mismatch` plant of control.md §10)."""
+        return dataclasses.replace(self, mass_kg=self.mass_kg * mass_scale,
+                                   yaw_inertia_kgm2=self.yaw_inertia_kgm2 * inertia_scale)
+
+
+ROBOT_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(RobotParams))
+
+
+def robot_params_from_mapping(values: Mapping[str, Any]) -> RobotParams:
+    """Build RobotParams from the `robot:` mapping of robot.yaml; unknown or missing keys are errors."""
+    unknown = sorted(set(values) - set(ROBOT_PARAM_NAMES))
+    missing = sorted(set(ROBOT_PARAM_NAMES) - set(values))
+    if unknown or missing:
+        raise ValueError(f'robot parameters: unknown {unknown}, missing {missing}')
+    return RobotParams(**{name: values[name] for name in ROBOT_PARAM_NAMES})
+
+
+def ros_parameters(path: Path) -> dict[str, Any]:
+    """The `/**: ros__parameters:` mapping of a ROS parameter YAML file."""
+    import yaml  # noqa: PLC0415 (only needed when reading files)
+
+    with open(path, encoding='utf-8') as f:
+        document = yaml.safe_load(f) or {}
+    try:
+        return document['/**']['ros__parameters']
+    except (KeyError, TypeError):
+        raise ValueError(f'{path}: expected a "/**: ros__parameters:" block') from None
+
+
+def load_robot_params(path: Path | str | None = None) -> RobotParams:
+    """Read the robot's constants from robot.yaml (default: the package's config/robot.yaml)."""
+    path = Path(path) if path is not None else CONFIG_DIR / 'robot.yaml'
+    params = ros_parameters(path)
+    if 'robot' not in params:
+        raise ValueError(f'{path}: no "robot" parameters')
+    return robot_params_from_mapping(params['robot'])
+
+
+# --- §3.1-§3.3: generalised coordinates q = [x, y, θ, η, φ_r, φ_l] and the reduction --------------
+
+def constraint_matrix(p: RobotParams, theta: float) -> np.ndarray:
+    """A(q) of §3.1: rolling without longitudinal slip of both wheels; η is the free lateral slip."""
+    c, s, L, r = math.cos(theta), math.sin(theta), p.half_track_m, p.wheel_radius_m
+    return np.array([[c, s, L, 0, -r, 0],
+                     [c, s, -L, 0, 0, -r],
+                     [-s, c, 0, -1, 0, 0]])
+
+
+def velocity_basis(p: RobotParams, theta: float) -> np.ndarray:
+    """S(q) of §3.1, q̇ = S ν, spanning the null space of A."""
+    c, s, L, r = math.cos(theta), math.sin(theta), p.half_track_m, p.wheel_radius_m
+    return np.array([[c, 0, -s], [s, 0, c], [0, 1, 0], [0, 0, 1], [1 / r, L / r, 0], [1 / r, -L / r, 0]])
+
+
+def velocity_basis_rate(p: RobotParams, theta: float, omega: float) -> np.ndarray:
+    """Ṡ = ∂S/∂θ · ω."""
+    c, s = math.cos(theta), math.sin(theta)
+    rate = np.zeros((6, 3))
+    rate[0, 0], rate[0, 2], rate[1, 0], rate[1, 2] = -s * omega, -c * omega, c * omega, -s * omega
+    return rate
+
+
+def generalised_mass_matrix(p: RobotParams, theta: float) -> np.ndarray:
+    """M(q) of §3.2 ((x, y) is the axle midpoint A, the CG sits a ahead of it)."""
+    m, a = p.mass_kg, p.cg_offset_m
+    M = np.zeros((6, 6))
+    M[0, 0] = M[1, 1] = m
+    M[0, 2] = M[2, 0] = -m * a * math.sin(theta)
+    M[1, 2] = M[2, 1] = m * a * math.cos(theta)
+    M[2, 2] = p.yaw_inertia_kgm2 + m * a ** 2
+    M[4, 4] = M[5, 5] = p.wheel_spin_inertia_kgm2
+    return M
+
+
+def generalised_coriolis_vector(p: RobotParams, theta: float, theta_dot: float) -> np.ndarray:
+    """C(q, q̇) q̇ of §3.2."""
+    ma = p.mass_kg * p.cg_offset_m
+    return np.array([-ma * theta_dot ** 2 * math.cos(theta), -ma * theta_dot ** 2 * math.sin(theta), 0, 0, 0, 0])
+
+
+def reduced_mass_matrix(p: RobotParams) -> np.ndarray:
+    """M̄ = Sᵀ M S (§3.3); constant."""
+    ma = p.mass_kg * p.cg_offset_m
+    return np.array([[p.effective_mass_kg, 0, 0],
+                     [0, p.yaw_inertia_axle_kgm2, ma],
+                     [0, ma, p.mass_kg]])
+
+
+def reduced_coriolis_matrix(p: RobotParams, omega: float) -> np.ndarray:
+    """C̄(ν) of §3.3, skew-symmetric (energy-conserving)."""
+    m, ma = p.mass_kg, p.mass_kg * p.cg_offset_m
+    return np.array([[0, -ma * omega, -m * omega],
+                     [ma * omega, 0, 0],
+                     [m * omega, 0, 0]])
+
+
+def reduced_input_matrix(p: RobotParams) -> np.ndarray:
+    """B̄ = Sᵀ B (§3.3): columns are (τ_r, τ_l); the lateral row is zero (no input acts sideways)."""
+    r, L = p.wheel_radius_m, p.half_track_m
+    return np.array([[1, 1], [L, -L], [0, 0]]) / r
+
+
+# --- §3.4: generalised forces --------------------------------------------------------------------
+
+def friction_force(p: RobotParams, v: float, omega: float, eta_dot: float,
+                   k_viscous: float = 1.0, k_coulomb: float = 1.0) -> tuple[float, float, float]:
+    """F(ν) of §3.4: viscous plus smoothed Coulomb friction on (v, ω, η̇), with variation multipliers."""
+    (bx, bt, by), (cx, ct, cy), vs = p.viscous_friction, p.coulomb_friction, p.friction_smoothing
+    return (k_viscous * bx * v + k_coulomb * cx * math.tanh(v / vs),
+            k_viscous * bt * omega + k_coulomb * ct * math.tanh(omega / vs),
+            k_viscous * by * eta_dot + k_coulomb * cy * math.tanh(eta_dot / vs))
+
+
+def lateral_tyre_force(p: RobotParams, v: float, omega: float, eta_dot: float, k_grip: float = 1.0) -> float:
+    """F_lat of §3.4: sum of the two driven wheels' saturating lateral forces (≈ -C_α · slip angle each)."""
+    limit = p.tyre_friction_coefficient * k_grip * p.wheel_normal_load_n
+    stiffness = p.cornering_stiffness_n_per_rad * k_grip
+    v0_sq, L = p.slip_regularisation_speed_m_s ** 2, p.half_track_m
+    v_right, v_left = v + L * omega, v - L * omega
+    return -limit * (math.tanh(stiffness * eta_dot / (limit * math.sqrt(v_right * v_right + v0_sq)))
+                     + math.tanh(stiffness * eta_dot / (limit * math.sqrt(v_left * v_left + v0_sq))))
+
+
+def generalised_forces(p: RobotParams, v: float, omega: float, eta_dot: float, torque_right_nm: float,
+                       torque_left_nm: float, k_viscous: float = 1.0, k_coulomb: float = 1.0,
+                       k_grip: float = 1.0) -> tuple[float, float, float]:
+    """Q = B̄τ − F(ν) + [0, 0, F_lat]: the forces of §3.5 (Q_v, Q_ω, Q_η)."""
+    r, L = p.wheel_radius_m, p.half_track_m
+    f_v, f_w, f_y = friction_force(p, v, omega, eta_dot, k_viscous, k_coulomb)
+    return ((torque_right_nm + torque_left_nm) / r - f_v,
+            L * (torque_right_nm - torque_left_nm) / r - f_w,
+            lateral_tyre_force(p, v, omega, eta_dot, k_grip) - f_y)
+
+
+# --- §3.5: explicit state equation --------------------------------------------------------------
+
+def body_acceleration(p: RobotParams, v: float, omega: float, eta_dot: float, torque_right_nm: float,
+                      torque_left_nm: float, k_viscous: float = 1.0, k_coulomb: float = 1.0,
+                      k_grip: float = 1.0) -> tuple[float, float, float]:
+    """ν̇ = (v̇, ω̇, η̈) of §3.5 for applied wheel torques (disturbance already added)."""
+    q_v, q_w, q_y = generalised_forces(p, v, omega, eta_dot, torque_right_nm, torque_left_nm,
+                                       k_viscous, k_coulomb, k_grip)
+    m, a = p.mass_kg, p.cg_offset_m
+    v_dot = (q_v + m * omega * eta_dot + m * a * omega * omega) / p.effective_mass_kg
+    omega_dot = (q_w - a * q_y) / p.yaw_inertia_total_kgm2
+    eta_ddot = q_y / m - omega * v - a * omega_dot
+    return v_dot, omega_dot, eta_ddot
+
+
+# --- §3.6: actuated-channel form ẋ2a = f(ν) + G(τ + τ_d) on x2a = [v, ω] --------------------------
+
+def input_gain(p: RobotParams) -> np.ndarray:
+    """G = P_a M̄⁻¹ B̄ (2×2, columns τ_r, τ_l)."""
+    mr = p.effective_mass_kg * p.wheel_radius_m
+    ir = p.yaw_inertia_total_kgm2 * p.wheel_radius_m
+    L = p.half_track_m
+    return np.array([[1 / mr, 1 / mr], [L / ir, -L / ir]])
+
+
+def input_gain_inverse(p: RobotParams) -> np.ndarray:
+    """G⁻¹ = (r/2) [[m', I''/L], [m', −I''/L]]: desired [v̇, ω̇] → wheel torques [τ_r, τ_l]."""
+    m_eff, i_eff, L = p.effective_mass_kg, p.yaw_inertia_total_kgm2, p.half_track_m
+    return (p.wheel_radius_m / 2) * np.array([[m_eff, i_eff / L], [m_eff, -i_eff / L]])
+
+
+def actuated_drift(p: RobotParams, v: float, omega: float, eta_dot: float, k_viscous: float = 1.0,
+                   k_coulomb: float = 1.0, k_grip: float = 1.0) -> tuple[float, float]:
+    """f(ν) of §3.6: the true unforced [v̇, ω̇] (includes the tyre-force moment)."""
+    return body_acceleration(p, v, omega, eta_dot, 0.0, 0.0, k_viscous, k_coulomb, k_grip)[:2]
+
+
+def nominal_drift(p: RobotParams, v: float, omega: float, eta_dot: float) -> tuple[float, float]:
+    """f̂₀(ν) of §3.6: the controller's model of f (nominal friction, tyre force taken as 0)."""
+    (bx, bt, by), (cx, ct, cy), vs = p.viscous_friction, p.coulomb_friction, p.friction_smoothing
+    m, a = p.mass_kg, p.cg_offset_m
+    return ((m * omega * eta_dot + m * a * omega * omega - bx * v - cx * math.tanh(v / vs)) / p.effective_mass_kg,
+            (-bt * omega - ct * math.tanh(omega / vs) + a * (by * eta_dot + cy * math.tanh(eta_dot / vs)))
+            / p.yaw_inertia_total_kgm2)
+
+
+def steady_turn_slip_speed(p: RobotParams, v: float, omega: float) -> float:
+    """Linear-tyre steady-state lateral slip speed η̇ ≈ −m ω v² / (2 C_α) of §3.7."""
+    return -p.mass_kg * omega * v * v / (2 * p.cornering_stiffness_n_per_rad)

@@ -1,0 +1,1 @@
+"""Lockstep dynamic simulator standing in for the robot (and for Gazebo) in CI."""
