@@ -14,9 +14,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, Tuple
 
 import numpy as np
 
@@ -241,17 +241,52 @@ def generalised_forces(p: RobotParams, v: float, omega: float, eta_dot: float, t
 
 # --- §3.5: explicit state equation --------------------------------------------------------------
 
+BodyAcceleration = Callable[[float, float, float, float, float, float, float, float], Tuple[float, float, float]]
+
+
+def make_body_acceleration(p: RobotParams) -> BodyAcceleration:
+    """ν̇ = (v̇, ω̇, η̈) of §3.5 as a fast closure over p's constants.
+
+    Returns ``f(v, ω, η̇, τ_r, τ_l, k_B, k_C, k_g)`` with τ the applied torques (disturbance already
+    added) and k the friction/grip multipliers of §3.4. The simulator calls it four times per RK4
+    substep, so the §3.4 forces are written out here rather than composed from friction_force()
+    and lateral_tyre_force(); test_model checks the two against each other and the matrix form.
+    """
+    m, a, r, L = p.mass_kg, p.cg_offset_m, p.wheel_radius_m, p.half_track_m
+    (bx, bt, by), (cx, ct, cy) = p.viscous_friction, p.coulomb_friction
+    inv_vs, inv_m, inv_r, l_over_r = 1 / p.friction_smoothing, 1 / m, 1 / r, L / r
+    inv_m_eff, inv_i_eff, ma = 1 / p.effective_mass_kg, 1 / p.yaw_inertia_total_kgm2, m * a
+    grip_limit_n = p.tyre_friction_coefficient * p.wheel_normal_load_n
+    stiffness_over_limit = p.cornering_stiffness_n_per_rad / grip_limit_n
+    v0_sq = p.slip_regularisation_speed_m_s ** 2
+    tanh, sqrt = math.tanh, math.sqrt
+
+    def body_acceleration(v, omega, eta_dot, tau_r, tau_l, k_viscous=1.0, k_coulomb=1.0, k_grip=1.0):
+        v_right, v_left = v + L * omega, v - L * omega
+        slip = stiffness_over_limit * eta_dot  # k_g scales μ and C_α alike, so it cancels inside tanh
+        f_lat = -grip_limit_n * k_grip * (tanh(slip / sqrt(v_right * v_right + v0_sq))
+                                          + tanh(slip / sqrt(v_left * v_left + v0_sq)))
+        q_v = (tau_r + tau_l) * inv_r - k_viscous * bx * v - k_coulomb * cx * tanh(v * inv_vs)
+        q_w = (tau_r - tau_l) * l_over_r - k_viscous * bt * omega - k_coulomb * ct * tanh(omega * inv_vs)
+        q_y = f_lat - k_viscous * by * eta_dot - k_coulomb * cy * tanh(eta_dot * inv_vs)
+        omega_dot = (q_w - a * q_y) * inv_i_eff
+        return ((q_v + m * omega * eta_dot + ma * omega * omega) * inv_m_eff, omega_dot,
+                q_y * inv_m - omega * v - a * omega_dot)
+
+    return body_acceleration
+
+
+@lru_cache(maxsize=16)
+def _body_acceleration_of(p: RobotParams) -> BodyAcceleration:
+    return make_body_acceleration(p)
+
+
 def body_acceleration(p: RobotParams, v: float, omega: float, eta_dot: float, torque_right_nm: float,
                       torque_left_nm: float, k_viscous: float = 1.0, k_coulomb: float = 1.0,
                       k_grip: float = 1.0) -> tuple[float, float, float]:
     """ν̇ = (v̇, ω̇, η̈) of §3.5 for applied wheel torques (disturbance already added)."""
-    q_v, q_w, q_y = generalised_forces(p, v, omega, eta_dot, torque_right_nm, torque_left_nm,
-                                       k_viscous, k_coulomb, k_grip)
-    m, a = p.mass_kg, p.cg_offset_m
-    v_dot = (q_v + m * omega * eta_dot + m * a * omega * omega) / p.effective_mass_kg
-    omega_dot = (q_w - a * q_y) / p.yaw_inertia_total_kgm2
-    eta_ddot = q_y / m - omega * v - a * omega_dot
-    return v_dot, omega_dot, eta_ddot
+    return _body_acceleration_of(p)(v, omega, eta_dot, torque_right_nm, torque_left_nm,
+                                    k_viscous, k_coulomb, k_grip)
 
 
 # --- §3.6: actuated-channel form ẋ2a = f(ν) + G(τ + τ_d) on x2a = [v, ω] --------------------------

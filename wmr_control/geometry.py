@@ -1,0 +1,20 @@
+"""Planar angle helpers shared by every module: wrapping and yaw <-> quaternion (REP-103, z up)."""
+from __future__ import annotations
+
+import math
+
+
+def wrap_angle(angle: float) -> float:
+    """Map an angle to (−π, π] (the `wrap(·)` of control.md §2)."""
+    wrapped = math.remainder(angle, 2 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by `yaw` about z."""
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw (rotation about z) of a quaternion, in (−π, π]; exact for planar rotations."""
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
