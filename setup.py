@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_stub = wmr_sim_stub.sim_node:main',
+            'trajectory_publisher = wmr_control.trajectory_node:main',
         ],
     },
 )

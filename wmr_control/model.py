@@ -20,7 +20,17 @@ from typing import Any, Callable, Mapping, Tuple
 
 import numpy as np
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
+SOURCE_CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
+
+
+def config_file(name: str) -> Path:
+    """A file of the package's config/: the source tree's, else the installed share/wmr/config/."""
+    path = SOURCE_CONFIG_DIR / name
+    if path.exists():
+        return path
+    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415 (installed case)
+
+    return Path(get_package_share_directory('wmr')) / 'config' / name
 
 
 @dataclass(frozen=True)
@@ -136,7 +146,7 @@ def ros_parameters(path: Path) -> dict[str, Any]:
 
 def load_robot_params(path: Path | str | None = None) -> RobotParams:
     """Read the robot's constants from robot.yaml (default: the package's config/robot.yaml)."""
-    path = Path(path) if path is not None else CONFIG_DIR / 'robot.yaml'
+    path = Path(path) if path is not None else config_file('robot.yaml')
     params = ros_parameters(path)
     if 'robot' not in params:
         raise ValueError(f'{path}: no "robot" parameters')

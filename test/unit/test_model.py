@@ -125,7 +125,7 @@ def test_steady_slip_on_the_papers_circle():
 
 
 def test_load_rejects_bad_files(tmp_path):
-    good = yaml.safe_load((model.CONFIG_DIR / 'robot.yaml').read_text())
+    good = yaml.safe_load(model.config_file('robot.yaml').read_text())
 
     def write(robot):
         path = tmp_path / 'robot.yaml'

@@ -1,0 +1,59 @@
+"""How every executable of the package runs a node: init, spin, clean shutdown.
+
+The PyPI rclpy wheel's MultiThreadedExecutor is unusable (toolchain.md §2), so nodes spin on the
+EventsExecutor through a `spin_once(timeout_sec=...)` loop (its `spin()` delivers nothing there),
+or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+
+def make_executor(context=None):
+    """The executor the package spins on (EventsExecutor unless WMR_EXECUTOR=single)."""
+    if os.environ.get('WMR_EXECUTOR', 'events') == 'single':
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+    return EventsExecutor(context=context)
+
+
+def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1) -> None:
+    """Spin in slices until shutdown or `until()` holds."""
+    context = executor.context
+    while context.ok() and not until():
+        executor.spin_once(timeout_sec=slice_s)
+
+
+def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None) -> int:
+    """Init rclpy with `args` (--ros-args ...), build the nodes, spin until SIGINT/SIGTERM.
+
+    A ValueError while building (an invalid parameter) is printed as `error: <reason>` and gives
+    exit code 2 instead of a traceback.
+    """
+    rclpy.init(args=args)
+    try:
+        nodes = list(make_nodes())
+    except ValueError as error:
+        print(f'error: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    return 0
