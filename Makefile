@@ -26,7 +26,7 @@ $(STAMP): requirements.txt requirements.lock setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m wmr_sim_stub.open_loop_demo
+	$(BIN)/python -m wmr_sim_stub.open_loop
 
 test: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)

@@ -150,6 +150,8 @@ class WheelReading(NamedTuple):
 def make_rk4_step(p: RobotParams, schedule, schedule_varies: bool):
     """One classical RK4 step of the full state (§3.1 kinematics + §3.5 dynamics), torque held.
 
+    The state is a plain 9-tuple in PlantState order (a NamedTuple per substep costs 6 %).
+
     ν's dynamics do not depend on the pose, so the stages are those of ν; θ, η, φ_r, φ_l are RK4
     quadratures of the stage values of ω, η̇, v ± Lω, and (x, y) of R(θ)[v, η̇] at the stage angles.
     This is exactly classical RK4 on the 9-state system, written out for speed (§3.8).
@@ -159,7 +161,7 @@ def make_rk4_step(p: RobotParams, schedule, schedule_varies: bool):
     sin, cos = math.sin, math.cos
     constant = schedule(0.0)
 
-    def rk4_step(s: PlantState, t: float, h: float, tau_r: float, tau_l: float) -> PlantState:
+    def rk4_step(s: tuple, t: float, h: float, tau_r: float, tau_l: float) -> tuple:
         x, y, th, eta, phi_r, phi_l, v1, w1, e1 = s
         k_start, k_mid, k_end = ((schedule(t), schedule(t + 0.5 * h), schedule(t + h)) if schedule_varies
                                  else (constant, constant, constant))
@@ -177,7 +179,7 @@ def make_rk4_step(p: RobotParams, schedule, schedule_varies: bool):
         dv = h6 * (v1 + 2.0 * (v2 + v3) + v4)
         dw = h6 * (w1 + 2.0 * (w2 + w3) + w4)
         de = h6 * (e1 + 2.0 * (e2 + e3) + e4)
-        return PlantState(
+        return (
             x + h6 * ((v1 * c1 - e1 * s1) + 2.0 * ((v2 * c2 - e2 * s2) + (v3 * c3 - e3 * s3)) + (v4 * c4 - e4 * s4)),
             y + h6 * ((v1 * s1 + e1 * c1) + 2.0 * ((v2 * s2 + e2 * c2) + (v3 * s3 + e3 * c3)) + (v4 * s4 + e4 * c4)),
             th + dw, eta + de, phi_r + (dv + L * dw) * inv_r, phi_l + (dv - L * dw) * inv_r,
@@ -261,7 +263,7 @@ class Simulator:
             tau_r, tau_l = commands[0] + d_right, commands[1] + d_left
             state = rk4_step(state, t, h, tau_r, tau_l)
         self.applied_torque_nm = (tau_r, tau_l)
-        self.state = state
+        self.state = PlantState(*state)
         self.steps += 1
         self.t = self.steps * self.control_period_s
 

@@ -17,6 +17,7 @@ from support import ros_executor, spin_until
 
 from wmr_bringup.ros_time import ns_from_stamp
 from wmr_control.model import load_robot_params
+from wmr_sim_stub.open_loop import OpenLoopDriver
 from wmr_sim_stub.plant import SCENARIOS, Simulator
 from wmr_sim_stub.sim_node import SimStubNode
 
@@ -24,22 +25,13 @@ pytestmark = pytest.mark.integration
 PERIOD_NS = 5_000_000
 
 
-class AnsweringController(Node):
-    """Answers each odom with a command stamped like it (the lockstep controller's part)."""
+class AnsweringController(OpenLoopDriver):
+    """The open-loop lockstep peer with constant torques, also recording /clock."""
 
     def __init__(self, context, torques=(0.6, 0.6), namespace=None, answer=True):
-        super().__init__('answering_controller', context=context, namespace=namespace)
-        self.torques, self.answer = torques, answer
-        self.odom, self.clock = [], []
-        self.pub = self.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
-        self.create_subscription(Odometry, 'odom', self._on_odom, QoSProfile(depth=10))
+        super().__init__(lambda t: torques, answer=answer, context=context, namespace=namespace)
+        self.clock = []
         self.create_subscription(ClockMsg, '/clock', lambda m: self.clock.append(ns_from_stamp(m.clock)), QoSProfile(depth=100))
-
-    def _on_odom(self, msg):
-        self.odom.append(msg)
-        if self.answer:
-            self.pub.publish(JointState(header=msg.header, name=['left_wheel_joint', 'right_wheel_joint'],
-                                        effort=list(self.torques)))
 
 
 def make_sim(context, **params):
