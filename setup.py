@@ -16,7 +16,7 @@ setup(
         ('share/' + PACKAGE + '/launch', glob('launch/*.py')),
     ],
     install_requires=['setuptools', 'numpy>=1.26', 'pyserial', 'PyYAML'],
-    extras_require={'test': ['pytest', 'hypothesis']},
+    extras_require={'test': ['pytest', 'hypothesis', 'cobs', 'crc']},
     zip_safe=True,
     maintainer='wmr maintainers',
     maintainer_email='maintainers@wmr.invalid',

@@ -1,0 +1,104 @@
+"""Steady-state DC gearmotor model that turns a wheel-torque command into a PWM duty (duty mode).
+
+A board without a current loop (the BTS7960 is a plain PWM H-bridge, control.md §14 risk 3) gets
+duty commands. For armature resistance R, motor torque constant k_t, back-EMF constant k_e and gear
+ratio G (motor turns per wheel turn), a wheel torque τ at wheel rate ω needs the motor current
+I = τ/(k_t·G) and the terminal voltage
+
+    V = R·τ/(k_t·G) + k_e·G·ω,        duty = V / V_bus, clipped to [-1, 1].
+
+Armature inductance (electrical time constant L/R ≪ the control period), gearbox friction and
+efficiency are neglected, and PWM averaging is assumed linear. When the duty clips, the model also
+reports the wheel torque the clipped duty gives, so the caller can publish what is really applied.
+docs/protocol.md §6 gives example parameters for a BTS7960 and a 30:1 gearmotor.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Electrical and gear constants of one drive (both wheels use the same); SI units."""
+
+    resistance_ohm: float            # R, armature (terminal-to-terminal) resistance
+    torque_constant_nm_per_a: float  # k_t, at the motor shaft
+    back_emf_v_s_per_rad: float      # k_e, at the motor shaft (equals k_t in SI for an ideal motor)
+    gear_ratio: float                # G, motor revolutions per wheel revolution
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f'motor.{f.name} must be a number, got {value!r}')
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f'motor.{f.name} must be finite and > 0, got {value!r}')
+            object.__setattr__(self, f.name, float(value))
+
+
+MOTOR_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(MotorParams))
+
+
+def motor_params_from_mapping(values: Mapping[str, Any]) -> MotorParams:
+    """Build MotorParams from a `motor:` parameter mapping; unknown or missing keys are errors."""
+    unknown = sorted(set(values) - set(MOTOR_PARAM_NAMES))
+    missing = sorted(set(MOTOR_PARAM_NAMES) - set(values))
+    if unknown or missing:
+        raise ValueError(f'motor parameters: unknown {unknown}, missing {missing}')
+    return MotorParams(**{name: values[name] for name in MOTOR_PARAM_NAMES})
+
+
+@dataclass(frozen=True)
+class DutyCommand:
+    """The duty for one wheel and whether it had to be clipped to reach [-1, 1]."""
+
+    duty: float             # in [-1, 1], what to send
+    requested_duty: float   # V / V_bus before clipping
+    clipped: bool
+    wheel_torque_nm: float  # the torque this duty gives per the model (= the request if not clipped)
+
+
+def _finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'{name} must be finite, got {value!r}')
+    return value
+
+
+def motor_voltage_v(params: MotorParams, wheel_torque_nm: float, wheel_rate_rad_s: float) -> float:
+    """V = R·τ/(k_t·G) + k_e·G·ω: the terminal voltage giving wheel torque τ at wheel rate ω."""
+    torque = _finite('wheel_torque_nm', wheel_torque_nm)
+    rate = _finite('wheel_rate_rad_s', wheel_rate_rad_s)
+    gear = params.gear_ratio
+    return (params.resistance_ohm * torque / (params.torque_constant_nm_per_a * gear)
+            + params.back_emf_v_s_per_rad * gear * rate)
+
+
+def wheel_torque_nm(params: MotorParams, voltage_v: float, wheel_rate_rad_s: float) -> float:
+    """Inverse of motor_voltage_v: τ = k_t·G·(V - k_e·G·ω)/R."""
+    voltage = _finite('voltage_v', voltage_v)
+    rate = _finite('wheel_rate_rad_s', wheel_rate_rad_s)
+    gear = params.gear_ratio
+    return (params.torque_constant_nm_per_a * gear
+            * (voltage - params.back_emf_v_s_per_rad * gear * rate) / params.resistance_ohm)
+
+
+def wheel_torque_from_current_nm(params: MotorParams, current_a: float) -> float:
+    """τ = k_t·G·I: the wheel torque a measured motor current makes (e.g. TELEMETRY currents)."""
+    return params.torque_constant_nm_per_a * params.gear_ratio * _finite('current_a', current_a)
+
+
+def duty_for_torque(params: MotorParams, wheel_torque_nm_request: float, wheel_rate_rad_s: float,
+                    bus_voltage_v: float) -> DutyCommand:
+    """The PWM duty that makes the requested wheel torque at the present wheel rate and bus voltage."""
+    bus = _finite('bus_voltage_v', bus_voltage_v)
+    if bus <= 0:
+        raise ValueError(f'bus_voltage_v must be > 0 to compute a duty, got {bus!r}')
+    requested = motor_voltage_v(params, wheel_torque_nm_request, wheel_rate_rad_s) / bus
+    duty = min(1.0, max(-1.0, requested))
+    clipped = duty != requested
+    torque = wheel_torque_nm(params, duty * bus, wheel_rate_rad_s) if clipped else float(wheel_torque_nm_request)
+    return DutyCommand(duty, requested, clipped, torque)
