@@ -27,6 +27,7 @@ setup(
         'console_scripts': [
             'sim_stub = wmr_sim_stub.sim_node:main',
             'trajectory_publisher = wmr_control.trajectory_node:main',
+            'controller = wmr_control.controller_node:main',
         ],
     },
 )

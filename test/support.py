@@ -7,15 +7,18 @@ from typing import Callable, Iterator
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+
+from wmr_bringup.node_runtime import make_executor
 
 
 @contextmanager
-def ros_executor() -> Iterator[SingleThreadedExecutor]:
-    """A fresh rclpy context and single-threaded executor; every node added to it is destroyed after."""
+def ros_executor() -> Iterator:
+    """A fresh rclpy context and the package's executor (wmr_bringup.node_runtime.make_executor: the
+    EventsExecutor, or the SingleThreadedExecutor with WMR_EXECUTOR=single); nodes added to it are
+    destroyed after."""
     context = Context()
     rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     try:
         yield executor
     finally:

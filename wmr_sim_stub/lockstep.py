@@ -8,6 +8,7 @@ of a monotonic wall clock).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -33,13 +34,18 @@ class LockstepGate:
         self.resend_period_s = resend_period_s if resend_period_s is not None else timeout_s / 4
         self.counters = LockstepCounters()
         self.awaited_stamp_ns: int | None = None
-        self._published_at = 0.0
         self._resent_at = 0.0
+        self._deadline = math.inf
 
-    def published(self, stamp_ns: int, wall_s: float) -> None:
-        """The sensors of step t_k = stamp_ns went out at wall time wall_s; wait for its command."""
+    def published(self, stamp_ns: int, wall_s: float, patience_until_s: float | None = None) -> None:
+        """The sensors of step t_k = stamp_ns went out at wall time wall_s; wait for its command.
+
+        `patience_until_s` extends the wait beyond the timeout (the simulator's first step waits for
+        the controller to be ready, e.g. to have its reference, so that a run starts identically).
+        """
         self.awaited_stamp_ns = stamp_ns
-        self._published_at = self._resent_at = wall_s
+        self._resent_at = wall_s
+        self._deadline = max(wall_s + self.timeout_s, patience_until_s or -math.inf)
 
     def command(self, stamp_ns: int) -> bool:
         """A command arrived; True if it answers the awaited step (then stop waiting)."""
@@ -52,7 +58,7 @@ class LockstepGate:
 
     def timed_out(self, wall_s: float) -> bool:
         """True once the awaited command is overdue (the step then runs with zero torque)."""
-        if self.awaited_stamp_ns is None or wall_s - self._published_at < self.timeout_s:
+        if self.awaited_stamp_ns is None or wall_s < self._deadline:
             return False
         self.awaited_stamp_ns = None
         self.counters.missed += 1

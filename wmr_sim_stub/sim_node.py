@@ -244,7 +244,10 @@ class SimStubNode(Node):
         self.imu_pub.publish(self.imu_msg)
         self.odom_pub.publish(self.odom_msg)   # last: the controller computes on odom
         if self.lockstep and not resend:
-            self.gate.published(stamp_ns, self._wall())
+            now = self._wall()
+            # step 0 waits up to start_timeout_s for its answer: a controller answers once it is ready
+            patience = self._wall_start + self.get_parameter('start_timeout_s').value if self.sim.steps == 0 else None
+            self.gate.published(stamp_ns, now, patience)
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """Health of the simulator: counters of the handshake and achieved speed."""

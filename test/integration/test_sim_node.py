@@ -92,7 +92,7 @@ def test_commands_with_another_stamp_are_ignored_and_counted():
             stale.header.stamp.sec = 1000   # never the awaited t_k
             pub.publish(stale)
         node.create_subscription(Odometry, 'odom', answer_late, QoSProfile(depth=10))
-        sim = make_sim(executor.context, lockstep_timeout_s=0.02)
+        sim = make_sim(executor.context, lockstep_timeout_s=0.02, start_timeout_s=1.0)
         executor.add_node(node)
         executor.add_node(sim)
         assert spin_until(executor, lambda: sim.gate.counters.missed >= 10, timeout_s=30)

@@ -38,3 +38,13 @@ def test_resends_while_waiting():
 def test_timeout_must_be_positive():
     with pytest.raises(ValueError, match='timeout must be > 0'):
         LockstepGate(timeout_s=0.0)
+
+
+def test_the_first_step_can_wait_longer_than_the_timeout():
+    gate = LockstepGate(timeout_s=0.5)
+    gate.published(0, wall_s=1.0, patience_until_s=11.0)
+    assert not gate.timed_out(5.0)
+    assert gate.should_resend(5.0)
+    assert gate.timed_out(11.0)
+    gate.published(5_000_000, wall_s=11.0)
+    assert gate.timed_out(11.5)

@@ -1,0 +1,206 @@
+"""The controller node through real rclpy: lockstep tracking with sim_stub, safety, parameters."""
+import math
+import subprocess
+import sys
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+from support import ros_executor, spin_until
+
+from wmr_bringup.metrics import compute_metrics
+from wmr_bringup.offline import simulate_closed_loop
+from wmr_bringup.ros_time import ns_from_stamp
+from wmr_bringup.run_monitor import RunMonitor
+from wmr_control.controller_node import ControllerNode
+from wmr_control.model import load_robot_params
+from wmr_control.tracking import SIGNAL_NAMES, ControllerConfig
+from wmr_control.trajectories import discretise, make_trajectory
+from wmr_control.trajectory_node import REFERENCE_QOS, TrajectoryPublisher
+from wmr_sim_stub.plant import SCENARIOS
+from wmr_sim_stub.sim_node import SimStubNode
+
+pytestmark = pytest.mark.integration
+SIM_TIME = [Parameter('use_sim_time', value=True)]
+ROBOT = load_robot_params()
+NAMESPACE = '/robot1'
+
+
+def lockstep_graph(executor, algorithm, scenario='friction', controller_params=(), trajectory_params=()):
+    """sim_stub + trajectory_publisher + controller + run monitor under one namespace, in one process."""
+    context = executor.context
+    nodes = [SimStubNode(context=context, namespace=NAMESPACE, parameter_overrides=[Parameter('scenario', value=scenario)]),
+             TrajectoryPublisher(context=context, namespace=NAMESPACE, parameter_overrides=SIM_TIME + list(trajectory_params)),
+             ControllerNode(context=context, namespace=NAMESPACE, parameter_overrides=SIM_TIME + [
+                 Parameter('algorithm', value=algorithm), *controller_params]),
+             RunMonitor(context=context, namespace=NAMESPACE)]
+    for node in nodes:
+        executor.add_node(node)
+    return nodes
+
+
+@pytest.fixture(scope='module')
+def circle_runs():
+    """Each algorithm on the circle with friction variation, 60 s of sim time, robust gains, 200 Hz."""
+    runs = {}
+    for algorithm in ('dsc', 'afdsc', 'afnndsc'):
+        with ros_executor() as executor:
+            sim, _, controller, monitor = lockstep_graph(executor, algorithm)
+            states = []
+            controller.create_subscription(Float64MultiArray, 'controller/state', states.append, QoSProfile(depth=100))
+            assert spin_until(executor, lambda: sim.sim.t >= 60.0, timeout_s=240)
+            end = 60 * 10**9
+            assert spin_until(executor, lambda: end in monitor.command and end in monitor.measured
+                              and end in monitor.reference, timeout_s=10)
+            runs[algorithm] = (monitor.run(start_ns=0), sim.gate.counters, states[-1])
+    return runs
+
+
+@pytest.mark.parametrize('algorithm', ['dsc', 'afdsc', 'afnndsc'])
+def test_each_algorithm_tracks_the_circle_like_the_pure_loop(circle_runs, algorithm):
+    run, counters, _ = circle_runs[algorithm]
+    assert counters.missed == 0 and counters.ignored == 0
+    assert len(run.t) == 12001                         # every step measured, referenced and commanded
+    live = compute_metrics(run, (30.0, 60.0))
+    assert live.t_1cm_s < 8.0
+    offline = simulate_closed_loop(ROBOT, ControllerConfig(algorithm=algorithm), discretise(make_trajectory('circle'), 100),
+                                   SCENARIOS['friction'], 60.0).run
+    reference = compute_metrics(offline, (30.0, 60.0))
+    # the graph is the pure loop plus message round trips: the same figures to round-off
+    for name in ('max_e_x_m', 'max_e_y_m', 'max_e_theta_rad', 'max_e_chi_rad', 'rms_e_x_m'):
+        assert getattr(live, name) == pytest.approx(getattr(reference, name), rel=1e-3), name
+    assert live.t_1cm_s == pytest.approx(reference.t_1cm_s, abs=0.006)
+
+
+def test_afnndsc_within_1_5x_of_the_prototype_and_the_ranking_holds(circle_runs):
+    """control.md §15: circle, friction, robust gains, 200 Hz, max error after 30 s."""
+    metrics = {a: compute_metrics(circle_runs[a][0], (30.0, 60.0)) for a in circle_runs}
+    worst = {a: max(m.max_e_x_m, m.max_e_y_m) for a, m in metrics.items()}
+    assert worst['dsc'] > worst['afdsc'] > worst['afnndsc']
+    assert metrics['afnndsc'].max_e_x_m < 1.5 * 6.8e-5 and metrics['afnndsc'].max_e_y_m < 1.5 * 1.0e-4
+
+
+def test_controller_state_has_the_documented_layout(circle_runs):
+    state = circle_runs['afnndsc'][2]
+    assert state.layout.dim[0].label.split(',') == list(SIGNAL_NAMES)
+    values = dict(zip(SIGNAL_NAMES, state.data))
+    assert values['fault'] == 0.0 and values['phi_hat_v_m_s2'] != 0.0
+    assert values['c2_v'] == values['c3_v'] and 20 <= values['c2_v'] <= 40   # fuzzy-scheduled
+
+
+class FakeRobot(Node):
+    """Publishes odometry on a wall timer (timer-triggered controller), records commands and diagnostics."""
+
+    def __init__(self, context):
+        super().__init__('fake_robot', context=context)
+        self.publishing = True
+        self.last_odom_ns = None
+        self.commands, self.diagnostics = [], []
+        self.odom_pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
+        self.estop_pub = self.create_publisher(Bool, 'estop', REFERENCE_QOS)
+        self.create_subscription(JointState, 'cmd_wheel_effort', self.commands.append, QoSProfile(depth=100))
+        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, QoSProfile(depth=100))
+        self.create_timer(0.01, self._publish)
+
+    def _on_diagnostics(self, msg):
+        self.diagnostics.extend(s for s in msg.status if s.name == 'controller')
+
+    def _publish(self):
+        if not self.publishing:
+            return
+        msg = Odometry()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.pose.pose.position.x = 5.0                       # on the circle's start, heading along it
+        msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
+        msg.twist.twist.linear.x = math.pi / 3
+        self.odom_pub.publish(msg)
+        self.last_odom_ns = ns_from_stamp(msg.header.stamp)
+
+
+def timer_graph(executor, **params):
+    context = executor.context
+    robot = FakeRobot(context)
+    trajectory = TrajectoryPublisher(context=context)
+    controller = ControllerNode(context=context, parameter_overrides=[
+        Parameter('trigger', value='timer'), Parameter('rate_hz', value=200.0),
+        *(Parameter(k, value=v) for k, v in params.items())])
+    for node in (robot, trajectory, controller):
+        executor.add_node(node)
+    return robot, controller
+
+
+def test_silenced_odometry_gives_zero_torque_after_the_timeout():
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor, odom_timeout_s=0.1)
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        robot.publishing = False
+        silenced_at = robot.last_odom_ns
+        assert spin_until(executor, lambda: robot.commands and ns_from_stamp(robot.commands[-1].header.stamp)
+                          > silenced_at + 0.3e9, timeout_s=30)
+        late = [c for c in robot.commands if ns_from_stamp(c.header.stamp) > silenced_at + 0.1e9]
+        on_time = [c for c in robot.commands if ns_from_stamp(c.header.stamp) <= silenced_at]
+        assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
+        assert all(any(c.effort) for c in on_time[-5:])
+        assert spin_until(executor, lambda: robot.diagnostics and 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
+        assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+
+def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor)
+        assert spin_until(executor, lambda: robot.commands and any(robot.commands[-1].effort), timeout_s=30)
+        robot.estop_pub.publish(Bool(data=True))
+        assert spin_until(executor, lambda: list(robot.commands[-1].effort) == [0.0, 0.0], timeout_s=10)
+        assert spin_until(executor, lambda: robot.diagnostics and robot.diagnostics[-1].message == 'e-stop active', timeout_s=10)
+        robot.estop_pub.publish(Bool(data=False))
+        assert spin_until(executor, lambda: any(robot.commands[-1].effort), timeout_s=10)
+        client = robot.create_client(Trigger, 'controller/reset')
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(executor, future.done, timeout_s=10)
+        assert future.result().success
+
+
+def test_a_bad_gain_is_refused_over_the_parameter_service_with_its_reason():
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor)
+        client = AsyncParameterClient(robot, 'controller')
+        assert client.wait_for_services(timeout_sec=10)
+        cases = [(Parameter('gain_set', value='paper'), 'loop gain'),
+                 (Parameter('algorithm', value='pid'), 'unknown algorithm'),
+                 (Parameter('gains.c1', value=[11.0, 11.0]), 'c1'),
+                 (Parameter('odom_timeout_s', value=-1.0), 'odom_timeout_s')]
+        for parameter, reason in cases:
+            future = client.set_parameters([parameter])
+            assert spin_until(executor, future.done, timeout_s=10)
+            result = future.result().results[0]
+            assert not result.successful and reason in result.reason, (parameter.name, result.reason)
+        assert controller.get_parameter('gain_set').value == 'robust'
+        assert controller.get_parameter('algorithm').value == 'afnndsc'
+        future = client.set_parameters([Parameter('algorithm', value='dsc')])
+        assert spin_until(executor, future.done, timeout_s=10) and future.result().results[0].successful
+        assert controller.supervisor.controller.config.algorithm == 'dsc'
+
+
+def test_lockstep_trajectory_end_stops_the_robot_with_an_error():
+    with ros_executor() as executor:
+        sim, _, controller, _ = lockstep_graph(executor, 'afnndsc', scenario='nominal',
+                                               trajectory_params=[Parameter('duration_s', value=2.0)])
+        assert spin_until(executor, lambda: sim.sim.t >= 2.5, timeout_s=60)
+        assert controller._last_result.reason == 'trajectory finished'
+        assert controller.command.effort.tolist() == [0.0, 0.0]
+        assert sim.gate.counters.missed == 0       # zero commands still answer every step
+
+
+def test_invalid_start_up_parameters_exit_with_the_reason():
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.controller_node', '--ros-args', '-p', 'gain_set:=paper'],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert 'error:' in result.stderr and 'loop gain' in result.stderr and 'Traceback' not in result.stderr

@@ -1,0 +1,132 @@
+"""The §4 kinematic layer: path errors and their rates, LOS course, virtual control, the §4.4 Lyapunov decrease."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from wmr_control.gains import gain_set
+from wmr_control.geometry import wrap_angle
+from wmr_control.los import KinematicLayer, measured_slip_angle
+
+GAINS = gain_set('robust')
+LAYER = KinematicLayer(GAINS)
+BASE = LAYER.base_lookahead(11.0)       # Δ₀ of the paper's c1y = 11 (Δ_min binds)
+
+
+def test_errors_are_actual_minus_reference_in_the_path_frame():
+    # reference at the origin heading +y; robot 1 m ahead along the path and 0.2 m to its left (−x)
+    e = LAYER.path_errors(-0.2, 1.0, math.pi / 2, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, math.pi / 2, 1.0, 0.0)
+    assert (e.e_s, e.e_n, e.psi) == pytest.approx((1.0, 0.2, 0.0), abs=1e-12)
+    assert e.e_s_dot == pytest.approx(0.0, abs=1e-12) and e.e_n_dot == pytest.approx(0.0, abs=1e-12)
+
+
+def test_slip_angle_measurement():
+    assert measured_slip_angle(0.0, 0.05, 0.1) == 0.0
+    assert measured_slip_angle(2.0, -0.02, 0.1) == pytest.approx(math.atan(-0.02 / 2.0), rel=3e-3)
+
+
+def moving_pair(t, slip):
+    """Robot on a kinematic arc with lateral slip, reference on a circle; both exact, for finite differences."""
+    v, omega, eta_dot = 1.1, 0.35, slip
+    theta = 0.3 + omega * t
+    # ṗ = R(θ)[v, η̇] integrated in closed form for constant body velocities
+    x = 0.4 + (v * (math.sin(theta) - math.sin(0.3)) + eta_dot * (math.cos(theta) - math.cos(0.3))) / omega
+    y = -0.2 + (-v * (math.cos(theta) - math.cos(0.3)) + eta_dot * (math.sin(theta) - math.sin(0.3))) / omega
+    rate = 0.2
+    ref = (3 * math.cos(rate * t), 3 * math.sin(rate * t), rate * t + math.pi / 2, 3 * rate, rate)
+    return (x, y, theta, v, omega, eta_dot), ref
+
+
+@pytest.mark.parametrize('slip', [0.0, -0.03])
+def test_error_rates_are_the_time_derivatives_of_the_errors(slip):
+    beta = math.atan(slip / 1.1)   # β̄ equal to the true, constant slip angle (β̄̇ = 0)
+    h = 1e-5
+    for t in (0.0, 1.3, 4.0):
+        def errors(time):
+            robot, ref = moving_pair(time, slip)
+            return LAYER.path_errors(*robot, beta, 0.0, *ref)
+
+        now, ahead, behind = errors(t), errors(t + h), errors(t - h)
+        assert now.e_s_dot == pytest.approx((ahead.e_s - behind.e_s) / (2 * h), abs=1e-6)
+        assert now.e_n_dot == pytest.approx((ahead.e_n - behind.e_n) / (2 * h), abs=1e-6)
+        assert now.psi_dot == pytest.approx(wrap_angle(ahead.psi - behind.psi) / (2 * h), abs=1e-6)
+        assert now.s_perp == pytest.approx(0.0, abs=1e-12)   # β̄ = β: no speed across the course
+
+
+def test_los_rates_are_the_time_derivatives_of_psi_r_and_z():
+    """With |s_∥| constant (Δ's speed dependence is frozen in ψ̇_r) ψ̇_r and ż are exact, capture term included."""
+    h = 1e-6
+    for t in (0.5, 2.0, 6.0):
+        def course(time):
+            robot, ref = moving_pair(time, 0.0)
+            errors = LAYER.path_errors(*robot, 0.0, 0.0, *ref)
+            return errors, LAYER.los_course(errors, BASE)
+
+        (e, now), (_, ahead), (_, behind) = course(t), course(t + h), course(t - h)
+        assert abs(e.e_n) > 0.01   # inside the capture region, where ∂Δ/∂e_n matters
+        assert now.psi_r_dot == pytest.approx((ahead.psi_r - behind.psi_r) / (2 * h), rel=1e-5, abs=1e-7)
+        assert now.z_dot == pytest.approx(wrap_angle(ahead.z - behind.z) / (2 * h), rel=1e-5, abs=1e-7)
+
+
+def test_lookahead_respects_the_minimum_and_grows_with_the_error():
+    def lookahead(e_n, c1y):
+        errors = LAYER.path_errors(0.0, e_n, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+        return LAYER.los_course(errors, LAYER.base_lookahead(c1y)).lookahead
+
+    assert lookahead(0.0, 11.0) == pytest.approx(GAINS.min_lookahead_m)        # v̄/c1y = 0.09 < Δ_min
+    assert lookahead(0.0, 1.5) == pytest.approx(1.0 / 1.5)                      # fuzzy VS: Δ₀ = v̄/c1y
+    assert lookahead(5.0, 11.0) == pytest.approx(GAINS.min_lookahead_m + 1.0 / GAINS.capture_lateral_accel_m_s2)
+
+
+def virtual_control(e_s=0.0, e_n=0.0, psi=0.0, v=1.0, v_d=1.0, omega_d=0.0, eta_dot=0.0, beta=0.0, beta_dot=0.0):
+    """α for a robot placed at path errors (e_s, e_n, ψ) from a reference at the origin heading +x."""
+    errors = LAYER.path_errors(e_s, e_n, psi - beta, v, 0.2, eta_dot, beta, beta_dot, 0.0, 0.0, 0.0, v_d, omega_d)
+    course = LAYER.los_course(errors, BASE)
+    return LAYER.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, eta_dot, beta, beta_dot), errors, course
+
+
+def test_on_the_path_the_virtual_control_is_the_reference_with_slip_compensated():
+    beta, eta_dot, v = -0.01, -0.0104, 1.04
+    (v_c, omega_c), errors, course = virtual_control(v=v, v_d=1.0, omega_d=0.2, eta_dot=eta_dot, beta=beta,
+                                                     beta_dot=0.05)
+    s_par = v_c * math.cos(beta) + eta_dot * math.sin(beta)
+    assert s_par == pytest.approx(1.0)                       # realises s_∥ = s_c = v_d
+    assert omega_c == pytest.approx(0.2 + course.psi_r_dot - 0.05)  # χ̇_c − β̄̇ with z = 0
+
+
+def test_speed_law_is_bounded_and_never_reverses():
+    for e_s in (-50.0, -1.0, -0.01):
+        v_c = virtual_control(e_s=e_s)[0][0]
+        assert 1.0 < v_c <= 1.0 + GAINS.catch_up_speed_m_s
+    for e_s in (0.01, 1.0, 50.0):
+        v_c = virtual_control(e_s=e_s)[0][0]
+        assert 0.0 <= v_c < 1.0
+    assert virtual_control(e_s=0.0, psi=2.0)[0][0] == 0.0            # pointing away: stop, turn first
+    assert virtual_control(e_s=-50.0, psi=0.2, v_d=2.4)[0][0] <= GAINS.max_speed_m_s
+
+
+def test_speed_fade_out_is_continuous_at_cos_min():
+    psi = math.acos(GAINS.cos_min)
+    below, above = (virtual_control(psi=psi - 1e-9, v_d=0.5)[0][0], virtual_control(psi=psi + 1e-9, v_d=0.5)[0][0])
+    assert below == pytest.approx(0.5 / GAINS.cos_min, rel=1e-6) and above == pytest.approx(below, rel=1e-6)
+
+
+@settings(max_examples=300)
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0.1, 2.0), st.floats(-1.0, 1.0))
+def test_position_lyapunov_function_decreases_on_the_los_manifold(e_s, e_n, v_d, omega_d):
+    """§4.4: with z = 0, s_∥ = s_c and s_⊥ = 0, V̇_p = e_s ė_s + e_n ė_n ≤ 0 where cos ψ ≥ cos_min."""
+    speed, psi = 1.0, 0.0
+    for _ in range(100):   # the fixed point ψ = ψ_r(Δ(s_∥)), s_∥ = s_c(ψ): Δ depends on the speed
+        errors = LAYER.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
+        course = LAYER.los_course(errors, BASE)
+        speed_next = LAYER.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, 0.0, 0.0, 0.0)[0]
+        psi_next = course.psi_r
+        if abs(speed_next - speed) < 1e-13 and abs(psi_next - psi) < 1e-13:
+            break
+        speed, psi = speed_next, psi_next
+    errors = LAYER.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
+    assume(abs(LAYER.los_course(errors, BASE).z) < 1e-12 and math.cos(psi) >= GAINS.cos_min)
+    assert e_s * errors.e_s_dot + e_n * errors.e_n_dot <= 1e-12

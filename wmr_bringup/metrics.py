@@ -1,0 +1,102 @@
+"""Tracking metrics of control.md §11 from time series (pure numpy; the same code for live runs and bags).
+
+Errors are in world axes, actual − reference, as the paper's Table 4: e_x = x − x_d, e_y = y − y_d,
+e_θ = wrap(θ − θ_d); e_χ = wrap(θ + atan2(η̇, v) − θ_d) is the course (velocity-direction) error.
+Max and RMS are over the steady window; t_1cm is the first time after which ‖p − p_d‖ < 1 cm for the
+rest of the run; TV is the total variation of the torque per second in the window (max over wheels);
+`flip` the fraction of consecutive torque increments that change sign (increments above 1e-4 τ_max).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Run(NamedTuple):
+    """Aligned samples of one run (one row per control step)."""
+
+    t: np.ndarray              # [s] since the start of the run
+    x: np.ndarray              # measured (ground truth when available) pose of A [m, m, rad]
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray              # forward speed [m/s]
+    lateral_speed: np.ndarray  # η̇ [m/s]
+    x_d: np.ndarray            # reference [m, m, rad]
+    y_d: np.ndarray
+    yaw_d: np.ndarray
+    torque_left: np.ndarray    # commanded wheel torques [N·m]
+    torque_right: np.ndarray
+
+
+@dataclass(frozen=True)
+class Metrics:
+    t_1cm_s: float             # inf: never settled within 1 cm
+    max_e_x_m: float
+    max_e_y_m: float
+    max_e_theta_rad: float
+    max_e_chi_rad: float
+    rms_e_x_m: float
+    rms_e_y_m: float
+    rms_e_theta_rad: float
+    peak_torque_run_nm: float
+    peak_torque_window_nm: float
+    torque_tv_nm_per_s: float
+    flip_fraction: float
+    window_s: tuple[float, float]
+    samples: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.remainder(a + np.pi, 2 * np.pi) - np.pi
+
+
+def flip_fraction(torque: np.ndarray, threshold: float) -> float:
+    """Fraction of consecutive significant increments that change sign (chatter if > 0.3)."""
+    increments = np.diff(torque)
+    increments = increments[np.abs(increments) > threshold]
+    if len(increments) < 2:
+        return 0.0
+    return float(np.mean(np.sign(increments[1:]) != np.sign(increments[:-1])))
+
+
+def compute_metrics(run: Run, window: tuple[float, float], torque_limit_nm: float = 2.5) -> Metrics:
+    """The §11 metrics of `run` over the steady window [t0, t1] (s)."""
+    t = np.asarray(run.t, dtype=float)
+    if len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise ValueError('a run needs at least 2 samples at increasing times')
+    t0, t1 = window
+    inside = (t >= t0) & (t <= t1)
+    if inside.sum() < 2:
+        raise ValueError(f'the window {t0}–{t1} s holds fewer than 2 of the run\'s samples ({t[0]:.2f}–{t[-1]:.2f} s)')
+    e_x, e_y = run.x - run.x_d, run.y - run.y_d
+    e_theta = _wrap(run.yaw - run.yaw_d)
+    e_chi = _wrap(run.yaw + np.arctan2(run.lateral_speed, run.v) - run.yaw_d)
+    distance = np.hypot(e_x, e_y)
+    outside = np.nonzero(distance >= 0.01)[0]
+    if len(outside) == 0:
+        t_1cm = float(t[0])
+    elif outside[-1] == len(t) - 1:
+        t_1cm = math.inf
+    else:
+        t_1cm = float(t[outside[-1]])
+    torques = np.vstack([run.torque_left, run.torque_right])
+    tw = torques[:, inside]
+    duration = float(t[inside][-1] - t[inside][0])
+    tv = float(np.max(np.sum(np.abs(np.diff(tw, axis=1)), axis=1)) / duration) if duration > 0 else 0.0
+    threshold = 1e-4 * torque_limit_nm
+    flip = max(flip_fraction(tw[0], threshold), flip_fraction(tw[1], threshold))
+
+    def peak(a):
+        return float(np.max(np.abs(a)))
+
+    def rms(a):
+        return float(np.sqrt(np.mean(np.square(a))))
+    return Metrics(t_1cm, peak(e_x[inside]), peak(e_y[inside]), peak(e_theta[inside]), peak(e_chi[inside]),
+                   rms(e_x[inside]), rms(e_y[inside]), rms(e_theta[inside]), peak(torques), peak(tw), tv, flip,
+                   (float(t0), float(t1)), int(inside.sum()))

@@ -1,0 +1,261 @@
+"""`controller` node: DSC / AFDSC / AFNNDSC on the ROS graph (interfaces.md, docs/controller.md).
+
+Consumes `odom`, `imu/data`, `trajectory`, `estop`; publishes `cmd_wheel_effort`,
+`controller/reference`, `controller/tracking_error`, `controller/state`, `diagnostics`; serves
+`controller/reset`. Each step is decided by wmr_control.supervisor (pure); this module only wires
+topics, parameters and timers to it. With `trigger: odom` (the default under sim time, required for
+lockstep) every odometry message is answered with a command stamped like it; a repeated stamp (the
+simulator resending a step) is answered with the same command without stepping again.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry as OdometryMsg
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from wmr_bringup.node_runtime import run_nodes
+from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
+from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_control.gains import GainSet, gain_set
+from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.rbf import RbfConfig
+from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, Health, ImuSample, Odometry, SupervisorConfig
+from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
+from wmr_control.trajectory_msgs_codec import msg_to_points
+
+WHEEL_JOINTS = ['left_wheel_joint', 'right_wheel_joint']
+TRIGGERS = ('odom', 'timer')
+GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
+RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
+LEVELS = {Health.OK: DiagnosticStatus.OK, Health.WARN: DiagnosticStatus.WARN, Health.ERROR: DiagnosticStatus.ERROR}
+STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
+# Which parameter names make up which part of the configuration.
+SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end')
+CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
+    + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
+
+
+def controller_config(values: dict) -> ControllerConfig:
+    """ControllerConfig from parameter values; `gains.<field>` left unset keeps the gain set's value."""
+    overrides = {f: _as_tuple(values[f'gains.{f}']) for f in GAIN_FIELDS if values.get(f'gains.{f}') is not None}
+    rate_hz = values['rate_hz']
+    if not (isinstance(rate_hz, (int, float)) and rate_hz > 0):
+        raise ValueError(f'rate_hz must be > 0, got {rate_hz!r}')
+    rbf = RbfConfig(**{f: values[f'rbf.{f}'] for f in RBF_FIELDS})
+    return ControllerConfig(algorithm=values['algorithm'], gains=gain_set(values['gain_set'], **overrides), rbf=rbf,
+                            slip_compensation=values['slip_compensation'] and values['slip_source'] != 'none',
+                            control_period_s=1.0 / rate_hz)
+
+
+def _as_tuple(value):
+    return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+
+
+class ControllerNode(Node):
+    """Thin adapter from ROS topics and parameters to ControlSupervisor."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('controller', **node_kwargs)
+        self.robot = declare_robot_params(self)
+        sim_time = self.get_parameter('use_sim_time').value
+        declare(self, 'algorithm', 'afnndsc', f'tracking controller: {" | ".join(ALGORITHMS)}')
+        declare(self, 'gain_set', 'robust', 'paper | robust (control.md §9)')
+        declare(self, 'trigger', 'odom' if sim_time else 'timer', 'odom: step on each odometry message; timer: at rate_hz')
+        declare(self, 'rate_hz', 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger) [Hz]')
+        declare(self, 'slip_source', 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none')
+        declare(self, 'slip_compensation', True, 'compensate the slip angle in the kinematic layer')
+        declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
+        declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
+        declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
+        for f in GAIN_FIELDS:
+            self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
+                description=f'override of the gain set\'s {f} (unset: the gain set\'s value)', dynamic_typing=True))
+        defaults = RbfConfig()
+        for f in RBF_FIELDS:
+            declare(self, f'rbf.{f}', getattr(defaults, f), f'AFNNDSC network: {f} (control.md §7)')
+        values = self._values()
+        if values['trigger'] not in TRIGGERS:
+            raise ValueError(f'trigger must be one of {TRIGGERS}, got {values["trigger"]!r}')
+        self.trigger = values['trigger']
+        self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
+                                            SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS}))
+        on_parameter_change(self, self._validate_change)
+        self.add_post_set_parameters_callback(self._apply_change)
+
+        self.command = JointState(name=WHEEL_JOINTS, effort=[0.0, 0.0])
+        self._answered_ns = None     # stamp of the last published command
+        self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
+        self._imu_ns = None          # stamp of the latest IMU sample
+        self._last_result = None
+        self.steps = 0
+        reliable = QoSProfile(depth=10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.cmd_pub = self.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
+        self.reference_pub = self.create_publisher(OdometryMsg, 'controller/reference', reliable)
+        self.error_pub = self.create_publisher(Vector3Stamped, 'controller/tracking_error', reliable)
+        self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
+        self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
+        self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
+        self.create_subscription(Bool, 'estop', self._on_estop, latched)
+        self.create_service(Trigger, 'controller/reset', self._on_reset)
+        if self.trigger == 'timer':
+            self.create_timer(1.0 / values['rate_hz'], self._on_timer)
+        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # --- parameters ---------------------------------------------------------------------------
+
+    def _values(self, changes: dict | None = None) -> dict:
+        names = ('trigger',) + SUPERVISOR_PARAMETERS + CONTROLLER_PARAMETERS
+        values = {name: self.get_parameter(name).value for name in names}
+        values.update(changes or {})
+        return values
+
+    def _validate_change(self, changes: dict) -> None:
+        if 'trigger' in changes:
+            raise ValueError('trigger is fixed at start-up; restart the controller to change it')
+        values = self._values(changes)
+        controller_config(values)
+        SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
+
+    def _apply_change(self, parameters) -> None:
+        names = {p.name for p in parameters}
+        values = self._values()
+        if names & set(SUPERVISOR_PARAMETERS):
+            self.supervisor.config = SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
+        if names & set(CONTROLLER_PARAMETERS):
+            self.supervisor.controller = TrackingController(self.robot, controller_config(values))
+            self.supervisor.reset()
+            self.get_logger().info(f'controller reconfigured: {values["algorithm"]}, gains {values["gain_set"]}')
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def _on_odom(self, msg: OdometryMsg) -> None:
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+        self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
+            p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y))
+        if self.trigger != 'odom':
+            return
+        if stamp_ns == self._answered_ns:
+            self.cmd_pub.publish(self.command)   # the simulator resent step t_k: the same answer
+            return
+        resent = stamp_ns == self._pending_ns
+        self._pending_ns = stamp_ns
+        self._step_when_inputs_are_in(force=resent)
+
+    def _step_when_inputs_are_in(self, force: bool = False) -> None:
+        """Step on odometry t_k once IMU data up to t_k is in (when an IMU is present), so the result does
+        not depend on which of the two arrived first; a resent step is computed with what there is."""
+        pending = self._pending_ns
+        if pending is None:
+            return
+        if not force and self._imu_ns is not None and self._imu_ns < pending:
+            return
+        self._pending_ns = None
+        self._step(pending)
+
+    def _on_imu(self, msg: Imu) -> None:
+        a = msg.linear_acceleration
+        self._imu_ns = ns_from_stamp(msg.header.stamp)
+        self.supervisor.set_imu(self._imu_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y))
+        if self.trigger == 'odom':
+            self._step_when_inputs_are_in()
+
+    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            points = msg_to_points(msg)
+        except ValueError as error:
+            self.get_logger().error(f'trajectory refused: {error}')
+            return
+        start_ns = ns_from_stamp(msg.header.stamp)
+        self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
+        self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
+
+    def _on_estop(self, msg: Bool) -> None:
+        self.supervisor.estop = bool(msg.data)
+
+    def _on_reset(self, request, response):
+        self.supervisor.reset()
+        response.success, response.message = True, 'filters and adaptive weights cleared'
+        return response
+
+    def _on_timer(self) -> None:
+        self._step(self.get_clock().now().nanoseconds)
+
+    # --- outputs ------------------------------------------------------------------------------
+
+    def _step(self, stamp_ns: int) -> None:
+        result = self.supervisor.step(stamp_ns / NS_PER_S)
+        if result.reason == NO_TRAJECTORY and self.trigger == 'odom':
+            # Not ready: in lockstep the simulator holds step 0 until the first answer, so every run
+            # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command).
+            self._report(result)
+            return
+        stamp = stamp_from_ns(stamp_ns)
+        self.command.header.stamp = stamp
+        self.command.effort = [result.torque_left_nm, result.torque_right_nm]
+        self.cmd_pub.publish(self.command)
+        self._answered_ns = stamp_ns
+        self.steps += 1
+        self._report(result)
+        if result.reference is not None:
+            self._publish_reference(stamp, result.reference)
+        if result.output is not None and not result.output.fault_reason:
+            signals = result.output.signals
+            error = Vector3Stamped()
+            error.header.stamp, error.header.frame_id = stamp, 'odom'
+            # the contract's sign: reference minus measured
+            error.vector.x, error.vector.y, error.vector.z = -signals.e_x_m, -signals.e_y_m, -signals.e_theta_rad
+            self.error_pub.publish(error)
+            state = Float64MultiArray(data=[float(v) for v in signals])
+            state.layout.dim = [MultiArrayDimension(label=STATE_LAYOUT_LABEL, size=len(signals), stride=len(signals))]
+            self.state_pub.publish(state)
+
+    def _report(self, result) -> None:
+        previous, self._last_result = self._last_result, result
+        if previous is None or (previous.health, previous.reason) != (result.health, result.reason):
+            self._publish_diagnostics()   # at once when the condition changes, else once a second
+
+    def _publish_reference(self, stamp, reference) -> None:
+        msg = OdometryMsg()
+        msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, 'odom', 'base_link'
+        msg.pose.pose.position.x, msg.pose.pose.position.y = reference.x, reference.y
+        q = msg.pose.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_to_quaternion(reference.yaw)
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = reference.v, reference.omega
+        self.reference_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        result = self._last_result
+        if result is None:
+            level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
+        else:
+            level, message = LEVELS[result.health], result.reason or 'tracking'
+        values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
+                  'trigger': self.trigger, 'steps': self.steps}
+        status = DiagnosticStatus(level=level, name='controller', message=message, hardware_id='wmr_controller',
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+
+def main(args=None) -> None:
+    sys.exit(run_nodes(lambda: [ControllerNode()], args))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,197 @@
+"""What the controller node decides each step, without ROS: safety conditions, timing, state assembly.
+
+The node feeds in what arrives (odometry, IMU, reference, e-stop) with its time; `step(now_s)` then
+either runs the tracking controller or commands zero torque with the reason (interfaces.md, issue
+"Safety": no trajectory yet, trajectory finished with `on_trajectory_end = stop`, odometry or IMU
+older than its timeout, a non-finite value, e-stop). The controller's state is built as control.md §15
+says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
+the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
+compensation off).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import NamedTuple
+
+from wmr_control.slip_observer import SlipObserver
+from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
+from wmr_control.trajectories import DensePoints, interpolate
+
+SLIP_SOURCES = ('odom', 'imu', 'none')
+TRAJECTORY_END_ACTIONS = ('stop', 'hold')
+NO_TRAJECTORY = 'no trajectory received yet'
+
+
+class Odometry(NamedTuple):
+    """Pose of A in `odom` and body twist (lateral_speed NaN when the source cannot measure it)."""
+
+    x: float
+    y: float
+    yaw: float
+    v: float
+    omega: float
+    lateral_speed: float
+
+
+class ImuSample(NamedTuple):
+    """Gyro z [rad/s] and specific force in imu_link [m/s²]."""
+
+    gyro_z: float
+    accel_x: float
+    accel_y: float
+
+
+class Health(Enum):
+    """Diagnostics level of a step: OK while tracking, WARN while waiting to start, ERROR on zero torque."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+class StepResult(NamedTuple):
+    torque_left_nm: float
+    torque_right_nm: float
+    health: Health
+    reason: str                                # '' while tracking
+    reference: ReferenceSample | None          # the sampled reference, when there is one
+    output: ControlOutput | None               # the controller's output, when it ran
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    slip_source: str = 'odom'
+    odom_timeout_s: float = 0.1
+    imu_timeout_s: float = 0.1
+    on_trajectory_end: str = 'stop'
+
+    def __post_init__(self) -> None:
+        if self.slip_source not in SLIP_SOURCES:
+            raise ValueError(f'slip_source must be one of {SLIP_SOURCES}, got {self.slip_source!r}')
+        if self.on_trajectory_end not in TRAJECTORY_END_ACTIONS:
+            raise ValueError(f'on_trajectory_end must be one of {TRAJECTORY_END_ACTIONS}, got {self.on_trajectory_end!r}')
+        for name in ('odom_timeout_s', 'imu_timeout_s'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+
+
+class ControlSupervisor:
+    """Holds the latest inputs and runs one guarded control step at a time."""
+
+    def __init__(self, controller: TrackingController, config: SupervisorConfig | None = None) -> None:
+        self.controller = controller
+        self.config = config if config is not None else SupervisorConfig()
+        self.slip_observer = SlipObserver(controller.robot)
+        self._points: DensePoints | None = None
+        self._requested_start_s: float | None = None
+        self.start_s: float | None = None
+        self._odom: Odometry | None = None
+        self._odom_t = -math.inf
+        self._imu: ImuSample | None = None
+        self._imu_t = -math.inf
+        self._last_step_s: float | None = None   # None: the next step starts the controller afresh
+        self._observer_t = -math.inf
+        self.estop = False
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
+        """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
+        self._points, self._requested_start_s, self.start_s = points, start_s, start_s
+
+    def set_odometry(self, t_s: float, odometry: Odometry) -> None:
+        self._odom, self._odom_t = odometry, t_s
+
+    def set_imu(self, t_s: float, imu: ImuSample) -> None:
+        self._imu, self._imu_t = imu, t_s
+
+    def _update_slip_observer(self) -> None:
+        """Advance the IMU slip observer with the latest IMU sample and odometry speed, once per sample."""
+        t, imu = self._imu_t, self._imu
+        if imu is None or self._odom is None or t <= self._observer_t:
+            return
+        try:
+            self.slip_observer.update(self._odom.v, imu.gyro_z, imu.accel_y, t - self._observer_t)
+        except ValueError:
+            self.slip_observer.reset()   # a non-finite sample: start the estimate again
+        self._observer_t = t
+
+    def reset(self) -> None:
+        """Clear the controller's filters and adaptive weights; a zero-stamp reference restarts now."""
+        self.controller.reset()
+        self.slip_observer.reset()
+        self._observer_t = -math.inf
+        self.start_s = self._requested_start_s
+        self._last_step_s = None
+
+    # --- the step -----------------------------------------------------------------------------
+
+    def _zero(self, reason: str, health: Health = Health.ERROR, reference=None, output=None) -> StepResult:
+        """Zero torque; tracking resumes later from a fresh controller state (no filter or weight
+        update is integrated over the time the wheels were not driven)."""
+        if self._last_step_s is not None:
+            self.controller.reset()
+            self._last_step_s = None
+        return StepResult(0.0, 0.0, health, reason, reference, output)
+
+    def _measured_state(self, now_s: float) -> MeasuredState | str:
+        """The controller's state, or the reason there is none."""
+        cfg, odom = self.config, self._odom
+        if odom is None:
+            return 'no odometry received yet'
+        if now_s - self._odom_t > cfg.odom_timeout_s:
+            return f'odometry is {now_s - self._odom_t:.3f} s old (timeout {cfg.odom_timeout_s} s)'
+        imu_present = self._imu is not None
+        if (imu_present or cfg.slip_source == 'imu') and now_s - self._imu_t > cfg.imu_timeout_s:
+            age = 'never received' if not imu_present else f'{now_s - self._imu_t:.3f} s old'
+            return f'IMU is {age} (timeout {cfg.imu_timeout_s} s)'
+        omega = self._imu.gyro_z if imu_present else odom.omega
+        if cfg.slip_source == 'odom':
+            lateral = odom.lateral_speed
+        elif cfg.slip_source == 'imu':
+            self._update_slip_observer()
+            lateral = self.slip_observer.lateral_speed
+        else:
+            lateral = 0.0
+        state = MeasuredState(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
+        if not all(map(math.isfinite, state)):
+            return f'measured state not finite: {tuple(state)!r}'
+        return state
+
+    def _reference(self, now_s: float) -> ReferenceSample | str:
+        points = self._points
+        if self.start_s is None:
+            self.start_s = now_s
+        t = now_s - self.start_s
+        if t < points.t[0]:
+            return f'trajectory starts in {points.t[0] - t:.3f} s'
+        if t > points.t[-1]:
+            if self.config.on_trajectory_end == 'stop':
+                return 'trajectory finished'
+            last = interpolate(points, float(points.t[-1]))   # hold: the last point, at rest
+            return ReferenceSample(last.x, last.y, last.yaw, 0.0, 0.0)
+        sample = interpolate(points, t)
+        return ReferenceSample(sample.x, sample.y, sample.yaw, sample.speed, sample.yaw_rate)
+
+    def step(self, now_s: float) -> StepResult:
+        """One control step at time now_s (sim time or the node clock)."""
+        if self.estop:
+            return self._zero('e-stop active')
+        if self._points is None:
+            return self._zero(NO_TRAJECTORY)
+        measured = self._measured_state(now_s)
+        if isinstance(measured, str):
+            return self._zero(measured)
+        reference = self._reference(now_s)
+        if isinstance(reference, str):
+            waiting = reference.startswith('trajectory starts')
+            return self._zero(reference, Health.WARN if waiting else Health.ERROR)
+        dt_s = 0.0 if self._last_step_s is None else now_s - self._last_step_s
+        output = self.controller.step(measured, reference, dt_s)
+        if output.fault_reason:
+            return self._zero(output.fault_reason, reference=reference, output=output)
+        self._last_step_s = now_s
+        return StepResult(output.torque_left_nm, output.torque_right_nm, Health.OK, '', reference, output)
