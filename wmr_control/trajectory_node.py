@@ -13,8 +13,10 @@ import inspect
 import sys
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -140,6 +142,10 @@ class TrajectoryPublisher(Node):
             raise ValueError(f'{NODE_NAME}: invalid parameters: {error}') from None
         self._trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
         self._path_pub = self.create_publisher(Path, 'planned_path', REFERENCE_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
+        self._status = DiagnosticStatus(level=DiagnosticStatus.WARN, name=NODE_NAME, message='starting',
+                                        hardware_id='wmr_trajectory_publisher')
+        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         on_parameter_change(self, lambda changes: check_parameters({**self._values(), **changes}))
         self.add_post_set_parameters_callback(self._republish_on_change)
         self.publish_reference()
@@ -159,8 +165,19 @@ class TrajectoryPublisher(Node):
         frame_id, start_time_s = values['frame_id'], float(values['start_time_s'])
         self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_time_s))
         self._path_pub.publish(trajectory_to_path(points, frame_id, start_time_s))
-        self.get_logger().info(f'published {values["trajectory"]}: {len(points.t)} points over '
-                               f'{trajectory.duration_s:.3f} s, start {start_time_s:g} s, frame {frame_id}')
+        summary = (f'published {values["trajectory"]}: {len(points.t)} points over '
+                   f'{trajectory.duration_s:.3f} s, start {start_time_s:g} s, frame {frame_id}')
+        self.get_logger().info(summary)
+        self._status.level, self._status.message = DiagnosticStatus.OK, summary
+        self._status.values = [KeyValue(key='trajectory', value=str(values['trajectory'])),
+                               KeyValue(key='points', value=str(len(points.t))),
+                               KeyValue(key='duration_s', value=f'{trajectory.duration_s:.3f}')]
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        array = DiagnosticArray(status=[self._status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
 
 
 def main(args: list[str] | None = None) -> int:

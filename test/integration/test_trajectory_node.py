@@ -6,10 +6,12 @@ import sys
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
 from support import ros_executor, spin_until
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -170,3 +172,15 @@ def test_invalid_parameter_in_a_process_exits_with_the_reason():
                              '-p', 'trajectory:=spiral'], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "unknown trajectory 'spiral'" in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_reports_what_it_published_on_diagnostics():
+    with ros_executor() as executor:
+        listener = Node('diagnostics_listener', context=executor.context)
+        seen = []
+        listener.create_subscription(DiagnosticArray, 'diagnostics', lambda m: seen.extend(m.status), QoSProfile(depth=10))
+        executor.add_node(listener)
+        executor.add_node(TrajectoryPublisher(context=executor.context))
+        assert spin_until(executor, lambda: any(s.name == 'trajectory_publisher' for s in seen), timeout_s=15)
+        status = next(s for s in seen if s.name == 'trajectory_publisher')
+        assert status.level == DiagnosticStatus.OK and 'published circle: 6001 points' in status.message

@@ -1,0 +1,60 @@
+"""Tracking metrics of control.md §11 and the join of live samples by stamp."""
+import math
+
+import numpy as np
+import pytest
+
+from wmr_bringup.metrics import Run, compute_metrics, flip_fraction
+from wmr_bringup.run_monitor import join_on_stamps
+
+
+def run_with(errors_x, t=None, torque=None, lateral=0.0):
+    n = len(errors_x)
+    t = np.arange(n) * 0.01 if t is None else t
+    zeros = np.zeros(n)
+    torque = np.full(n, 0.5) if torque is None else torque
+    return Run(t, np.asarray(errors_x, float), zeros, zeros + 0.1, zeros + 1.0, zeros + lateral,
+               zeros, zeros, zeros, torque, torque * 0.5)
+
+
+def test_window_maxima_rms_and_settling_time():
+    errors = np.concatenate([np.linspace(2.0, 0.02, 100), np.full(100, 0.005) * np.sign(np.sin(np.arange(100)))])
+    m = compute_metrics(run_with(errors), (1.0, 2.0))
+    assert m.t_1cm_s == pytest.approx(0.99)          # last sample at or above 1 cm
+    assert m.max_e_x_m == pytest.approx(0.005) and m.rms_e_x_m == pytest.approx(0.005, rel=0.01)
+    assert m.max_e_theta_rad == pytest.approx(0.1) and m.max_e_y_m == 0.0
+    assert m.max_e_chi_rad == pytest.approx(0.1)
+    assert m.samples == 100                           # t = 1.00 … 1.99 s
+    assert compute_metrics(run_with(np.full(50, 0.02)), (0.0, 0.4)).t_1cm_s == math.inf
+
+
+def test_course_error_includes_the_slip_angle():
+    m = compute_metrics(run_with(np.zeros(10), lateral=-0.1), (0.0, 0.09))
+    assert m.max_e_chi_rad == pytest.approx(abs(0.1 + math.atan2(-0.1, 1.0)))
+
+
+def test_torque_variation_and_chatter():
+    smooth = np.linspace(0.0, 1.0, 101)
+    m = compute_metrics(run_with(np.zeros(101), torque=smooth), (0.0, 1.0))
+    assert m.torque_tv_nm_per_s == pytest.approx(1.0) and m.flip_fraction == 0.0
+    assert m.peak_torque_run_nm == pytest.approx(1.0)
+    chatter = np.tile([1.0, -1.0], 50)
+    assert flip_fraction(chatter, 1e-4) == 1.0
+    assert compute_metrics(run_with(np.zeros(100), torque=chatter), (0.0, 0.99)).flip_fraction == 1.0
+
+
+def test_bad_runs_are_refused():
+    with pytest.raises(ValueError, match='increasing'):
+        compute_metrics(run_with([0.0, 0.0], t=np.array([0.0, 0.0])), (0, 1))
+    with pytest.raises(ValueError, match='window'):
+        compute_metrics(run_with(np.zeros(10)), (5.0, 6.0))
+
+
+def test_join_keeps_only_complete_steps():
+    measured = {0: (1, 2, 0.1, 1, 0), 5: (1.1, 2, 0.1, 1, 0), 10: (1.2, 2, 0.1, 1, 0)}
+    reference = {0: (1, 2, 0.1), 5: (1, 2, 0.1), 10: (1, 2, 0.1)}
+    command = {0: (0.1, 0.2), 10: (0.3, 0.4)}
+    run = join_on_stamps(measured, reference, command)
+    assert run.t.tolist() == [0.0, 1e-8] and run.x.tolist() == [1, 1.2] and run.torque_right.tolist() == [0.2, 0.4]
+    with pytest.raises(ValueError, match='fewer than 2'):
+        join_on_stamps(measured, reference, {0: (0.0, 0.0)})
