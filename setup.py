@@ -15,7 +15,7 @@ setup(
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.py')),
     ],
-    install_requires=['setuptools', 'numpy>=1.26', 'pyserial', 'PyYAML'],
+    install_requires=['setuptools', 'numpy>=1.26', 'pyserial', 'PyYAML', 'mcap', 'mcap-ros2-support', 'matplotlib'],
     extras_require={'test': ['pytest', 'hypothesis', 'cobs', 'crc']},
     zip_safe=True,
     maintainer='wmr maintainers',
@@ -28,6 +28,8 @@ setup(
             'sim_stub = wmr_sim_stub.sim_node:main',
             'trajectory_publisher = wmr_control.trajectory_node:main',
             'controller = wmr_control.controller_node:main',
+            'recorder = wmr_bringup.recorder_node:main',
+            'wmr = wmr_bringup.cli:main',
         ],
     },
 )

@@ -14,6 +14,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from wmr_control.geometry import quaternion_to_yaw
+
+NS_PER_S = 1_000_000_000
+
 
 class Run(NamedTuple):
     """Aligned samples of one run (one row per control step)."""
@@ -100,3 +104,26 @@ def compute_metrics(run: Run, window: tuple[float, float], torque_limit_nm: floa
     return Metrics(t_1cm, peak(e_x[inside]), peak(e_y[inside]), peak(e_theta[inside]), peak(e_chi[inside]),
                    rms(e_x[inside]), rms(e_y[inside]), rms(e_theta[inside]), peak(torques), peak(tw), tv, flip,
                    (float(t0), float(t1)), int(inside.sum()))
+
+
+def pose_twist_row(msg: Odometry) -> tuple[float, float, float, float, float]:
+    """(x, y, yaw, v, lateral speed) of a nav_msgs/Odometry (an rclpy message or a decoded one)."""
+    p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+    return p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.linear.y
+
+
+def join_on_stamps(measured: dict, reference: dict, command: dict, start_ns: int | None = None) -> Run:
+    """A Run from {stamp_ns: row} maps: measured (x, y, yaw, v, η̇), reference (x_d, y_d, yaw_d), command (τ_l, τ_r).
+
+    Only stamps present in all three are kept; t counts from start_ns (default: the first kept stamp).
+    """
+    stamps = sorted(set(measured) & set(reference) & set(command))
+    if len(stamps) < 2:
+        raise ValueError(f'fewer than 2 control steps with measurement, reference and command '
+                         f'({len(measured)} measured, {len(reference)} reference, {len(command)} commands)')
+    origin = stamps[0] if start_ns is None else start_ns
+    m = np.array([measured[s] for s in stamps], dtype=float)
+    r = np.array([reference[s] for s in stamps], dtype=float)
+    c = np.array([command[s] for s in stamps], dtype=float)
+    t = (np.array(stamps, dtype=np.int64) - origin) / NS_PER_S
+    return Run(t, m[:, 0], m[:, 1], m[:, 2], m[:, 3], m[:, 4], r[:, 0], r[:, 1], r[:, 2], c[:, 0], c[:, 1])

@@ -25,10 +25,20 @@ def make_executor(context=None):
 
 
 def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1) -> None:
-    """Spin in slices until shutdown or `until()` holds."""
+    """Spin in slices until shutdown or `until()` holds.
+
+    A SIGINT/SIGTERM shuts the context down while a callback may be running; what that callback or
+    the executor raises then (a publisher of an invalid context, the EventsExecutor's conversion error)
+    is the shutdown itself, not a failure, and ends the loop quietly.
+    """
     context = executor.context
     while context.ok() and not until():
-        executor.spin_once(timeout_sec=slice_s)
+        try:
+            executor.spin_once(timeout_sec=slice_s)
+        except Exception:
+            if context.ok():
+                raise
+            return
 
 
 def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None) -> int:

@@ -6,38 +6,13 @@ simulator provides it, otherwise `odom`), the reference (`controller/reference`)
 """
 from __future__ import annotations
 
-import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
-from wmr_bringup.metrics import Run
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp
-from wmr_control.geometry import quaternion_to_yaw
-
-
-def pose_twist_row(msg: Odometry) -> tuple[float, float, float, float, float]:
-    """(x, y, yaw, v, lateral speed) of an Odometry message."""
-    p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-    return p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.linear.y
-
-
-def join_on_stamps(measured: dict, reference: dict, command: dict, start_ns: int | None = None) -> Run:
-    """A Run from {stamp_ns: row} maps: measured (x, y, yaw, v, η̇), reference (x_d, y_d, yaw_d), command (τ_l, τ_r).
-
-    Only stamps present in all three are kept; t counts from start_ns (default: the first kept stamp).
-    """
-    stamps = sorted(set(measured) & set(reference) & set(command))
-    if len(stamps) < 2:
-        raise ValueError(f'fewer than 2 control steps with measurement, reference and command '
-                         f'({len(measured)} measured, {len(reference)} reference, {len(command)} commands)')
-    origin = stamps[0] if start_ns is None else start_ns
-    m = np.array([measured[s] for s in stamps], dtype=float)
-    r = np.array([reference[s] for s in stamps], dtype=float)
-    c = np.array([command[s] for s in stamps], dtype=float)
-    t = (np.array(stamps, dtype=np.int64) - origin) / NS_PER_S
-    return Run(t, m[:, 0], m[:, 1], m[:, 2], m[:, 3], m[:, 4], r[:, 0], r[:, 1], r[:, 2], c[:, 0], c[:, 1])
+from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row
+from wmr_bringup.ros_time import ns_from_stamp
 
 
 class RunMonitor(Node):

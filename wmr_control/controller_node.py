@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -97,6 +99,7 @@ class ControllerNode(Node):
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
+        self._reference_key = None   # (start stamp, points bytes) of the reference in use
         self._last_result = None
         self.steps = 0
         reliable = QoSProfile(depth=10)
@@ -181,6 +184,10 @@ class ControllerNode(Node):
             self.get_logger().error(f'trajectory refused: {error}')
             return
         start_ns = ns_from_stamp(msg.header.stamp)
+        key = (start_ns, np.stack(points).tobytes())
+        if key == self._reference_key:
+            return   # the same reference again (a duplicate delivery): do not restart it
+        self._reference_key = key
         self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
 

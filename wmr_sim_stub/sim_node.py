@@ -15,7 +15,9 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
@@ -69,6 +71,9 @@ class SimStubNode(Node):
         self.real_time_factor = declare(self, 'real_time_factor', 1.0, 'free-running speed-up over wall time')
         self.command_timeout_s = declare(self, 'command_timeout_s', 0.1, 'free-running: older commands count as zero [s of sim time]')
         start_timeout_s = declare(self, 'start_timeout_s', 10.0, 'lockstep: longest wait for a controller before stepping [s]')
+        self.wait_for_subscribers = self.declare_parameter('wait_for_subscribers', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description='lockstep: topics that must have a subscriber before step 0 (e.g. a recorder\'s)',
+            read_only=True)).value or []
         diagnostics_period_s = declare(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
         noise = SensorNoise(**{name: float(declare(self, f'noise.{name}', 0.0, f'sensor noise σ, {name}'))
                                for name in NOISE_FIELDS})
@@ -146,9 +151,11 @@ class SimStubNode(Node):
                 self._publish_step(resend=True)
 
     def _start_when_ready(self, now: float) -> None:
-        """Lockstep waits for a controller (a cmd_wheel_effort publisher and an odom subscriber)."""
+        """Lockstep waits for a controller (a cmd_wheel_effort publisher and an odom subscriber) and for
+        a subscriber on each of `wait_for_subscribers`."""
         if self.lockstep:
-            seen = self.count_publishers('cmd_wheel_effort') > 0 and self.count_subscribers('odom') > 0
+            seen = (self.count_publishers('cmd_wheel_effort') > 0 and self.count_subscribers('odom') > 0
+                    and all(self.count_subscribers(topic) > 0 for topic in self.wait_for_subscribers))
             if not seen and now - self._created_at < self.get_parameter('start_timeout_s').value:
                 return
             if self._ready_at is None:

@@ -1,0 +1,105 @@
+"""`wmr analyze`: a recorded bag -> the run's metrics and plot data (pure: mcap + mcap_ros2, no rclpy).
+
+The bag is read file by file up to its last complete chunk (a killed recorder's bag included, with a
+note of what was lost); messages are decoded with mcap_ros2 from the schemas the bag carries. The
+control steps are joined on their stamps exactly as RunMonitor joins them live, so a lockstep run
+analysed from its bag gives the live figures to the bit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap_ros2.decoder import DecoderFactory
+
+from wmr_bringup.bag_writer import BagReport, scan_bag
+from wmr_bringup.metrics import NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row
+
+MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
+REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
+
+
+@dataclass
+class BagAnalysis:
+    label: str                                  # the controller (custom_data) or the bag's name
+    run: Run
+    metrics: Metrics
+    measured_topic: str
+    signals: dict[str, np.ndarray] = field(default_factory=dict)   # controller/state by field name, and 't'
+    notes: list[str] = field(default_factory=list)
+    report: BagReport | None = None
+
+
+def _matches(topic: str, wanted: str) -> bool:
+    """A recorded topic is the wanted relative name under any namespace."""
+    return topic == '/' + wanted or topic.endswith('/' + wanted)
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+
+
+def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> BagAnalysis:
+    """Metrics of the run recorded in a bag folder or a bare .mcap; ValueError says what is missing."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f'no bag at {path}')
+    decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC)}
+    factory = DecoderFactory()
+    layout: list[str] = []
+
+    by_length = sorted(rows, key=len, reverse=True)   # '/ground_truth/odom' is not 'odom'
+
+    def on_channel(channel, schema) -> None:
+        name = next((n for n in by_length if _matches(channel.topic, n)), None)
+        if name is not None:
+            decoders[channel.id] = (name, factory.decoder_for(channel.message_encoding, schema))
+
+    def on_message(channel, message) -> None:
+        entry = decoders.get(channel.id)
+        if entry is None or entry[1] is None:
+            return
+        name, decode = entry
+        msg = decode(message.data)
+        if name == STATE_TOPIC:
+            if not layout and msg.layout.dim:
+                layout.extend(msg.layout.dim[0].label.split(','))
+            rows[name][message.log_time] = tuple(msg.data)
+        elif name == COMMAND_TOPIC:
+            rows[name][_stamp_ns(msg)] = (msg.effort[0], msg.effort[1]) if len(msg.effort) >= 2 else None
+        elif name == REFERENCE_TOPIC:
+            rows[name][_stamp_ns(msg)] = pose_twist_row(msg)[:3]
+        else:
+            rows[name][_stamp_ns(msg)] = pose_twist_row(msg)
+
+    try:
+        report = scan_bag(path, on_channel, on_message)
+    except (OSError, KeyError) as error:
+        raise ValueError(f'{path}: not a readable bag ({error})') from None
+    notes = []
+    if report.truncated:
+        notes.append(f'bag truncated (recorder stopped without closing it): {report.message_count} messages '
+                     f'recovered from the complete chunks, {report.lost_bytes} bytes at the end unreadable')
+    measured_topic = next((t for t in MEASURED_TOPICS if rows[t]), None)
+    missing = [t for t, present in (('ground_truth/odom or odom', measured_topic), (REFERENCE_TOPIC, rows[REFERENCE_TOPIC]),
+                                    (COMMAND_TOPIC, rows[COMMAND_TOPIC])) if not present]
+    if missing:
+        raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
+                         f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
+    commands = {k: v for k, v in rows[COMMAND_TOPIC].items() if v is not None}
+    start_ns = min(rows[REFERENCE_TOPIC])
+    run = join_on_stamps(rows[measured_topic], rows[REFERENCE_TOPIC], commands, start_ns)
+    if window is None:
+        window = (run.t[-1] / 2, run.t[-1])
+    metrics = compute_metrics(run, window)
+    signals = {}
+    if rows[STATE_TOPIC] and layout:
+        times = sorted(rows[STATE_TOPIC])
+        table = np.array([rows[STATE_TOPIC][t] for t in times], dtype=float)
+        signals = {'t': (np.array(times, dtype=np.int64) - start_ns) / NS_PER_S,
+                   **{name: table[:, i] for i, name in enumerate(layout)}}
+    label = report.custom_data.get('algorithm') or path.stem
+    if measured_topic == 'odom':
+        notes.append('no ground truth in the bag: errors are against the robot\'s own odometry')
+    return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report)

@@ -1,0 +1,178 @@
+"""The `wmr` command: run, analyze, compare and demo (README "The wmr command").
+
+Every failure a user can cause (a bad argument, a missing or truncated bag, a bag without the needed
+topics, a run that stalls) ends in `wmr: error: <reason>` and a non-zero exit, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from wmr_control.tracking import ALGORITHMS
+from wmr_control.trajectories import TRAJECTORY_NAMES
+from wmr_sim_stub.plant import SCENARIOS
+
+DEMO_ROOT = Path('runs')
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        t0, t1 = (float(v) for v in text.split(':'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'window must be T0:T1 in seconds, got {text!r}') from None
+    if not t1 > t0 >= 0:
+        raise argparse.ArgumentTypeError(f'window needs 0 <= T0 < T1, got {text!r}')
+    return t0, t1
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f'must be > 0, got {text!r}')
+        return value
+    return parse
+
+
+def _trajectory(text: str) -> str:
+    if text in TRAJECTORY_NAMES or Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f'{text!r} is neither one of {", ".join(TRAJECTORY_NAMES)} nor a waypoint file')
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
+    if single:
+        parser.add_argument('--controller', choices=ALGORITHMS, default='afnndsc')
+    parser.add_argument('--trajectory', type=_trajectory, default='circle',
+                        help=f'{" | ".join(TRAJECTORY_NAMES)} | a waypoint YAML file')
+    parser.add_argument('--scenario', choices=list(SCENARIOS), default='friction')
+    parser.add_argument('--seed', type=int, default=None, help="disturbance seed (default: control.md §10's per trajectory)")
+    parser.add_argument('--duration', type=_positive(float), default=None, help='sim seconds (default: the trajectory)')
+    parser.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
+    parser.add_argument('--gains', choices=['paper', 'robust'], default='robust')
+    parser.add_argument('--processes', action='store_true', help='one process per node instead of one for all')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='wmr', description='Trajectory tracking runs, recordings and their analysis.')
+    commands = parser.add_subparsers(dest='command', required=True)
+    run = commands.add_parser('run', help='one lockstep run through the ROS graph')
+    _add_run_arguments(run, single=True)
+    run.add_argument('--record', type=Path, default=None, help='bag folder to record the run into')
+    analyze = commands.add_parser('analyze', help='metrics (and plots) of a recorded bag')
+    analyze.add_argument('bag', type=Path)
+    analyze.add_argument('--window', type=_window, default=None, help='T0:T1 steady window [s] (default: second half)')
+    analyze.add_argument('--plots', type=Path, default=None, help='folder for PNG plots')
+    compare = commands.add_parser('compare', help='DSC, AFDSC and AFNNDSC on the same scenario, side by side')
+    _add_run_arguments(compare, single=False)
+    compare.add_argument('--output', type=Path, default=None, help='folder for the bags and plots')
+    demo = commands.add_parser('demo', help='the paper experiment: compare on the circle with friction variation')
+    demo.add_argument('--output', type=Path, default=None, help=f'folder (default: {DEMO_ROOT}/demo-<time>)')
+    demo.add_argument('--processes', action='store_true')
+    return parser
+
+
+def _options(args, controller: str, record: Path | None):
+    from wmr_bringup.runner import RunOptions  # noqa: PLC0415 (imports rclpy)
+
+    return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
+                      duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,
+                      processes=args.processes)
+
+
+def command_run(args) -> int:
+    from wmr_bringup.report import metrics_table  # noqa: PLC0415
+    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+
+    options = _options(args, args.controller, args.record)
+    print(f'wmr run: {options.controller} on {options.trajectory}, scenario {options.scenario}, '
+          f'{options.gains} gains at {options.rate_hz:g} Hz, {"one process per node" if options.processes else "one process"}')
+    result = run_tracking(options)
+    print(f'{len(result.run.t)} control steps, {result.duration_s:g} s sim in {result.wall_s:.1f} s wall '
+          f'({result.duration_s / result.wall_s:.1f}x real time)')
+    print(metrics_table({options.controller: result.metrics}))
+    if result.bag:
+        print(f'bag: {result.bag}')
+    return 0
+
+
+def command_analyze(args) -> int:
+    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    from wmr_bringup.report import metrics_table  # noqa: PLC0415
+
+    analysis = analyze_bag(args.bag, args.window)
+    for line in analysis.notes:
+        print(line)
+    print(metrics_table({analysis.label: analysis.metrics}))
+    if args.plots:
+        from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
+
+        for path in plot_analysis(analysis, args.plots):
+            print(f'plot: {path}')
+    return 0
+
+
+def compare(args, output: Path | None) -> int:
+    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    from wmr_bringup.plots import plot_analysis, plot_comparison  # noqa: PLC0415
+    from wmr_bringup.report import metrics_table  # noqa: PLC0415
+    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+
+    results = {}
+    for controller in ALGORITHMS:
+        options = _options(args, controller, output / controller if output else None)
+        print(f'{controller}: {options.trajectory}, scenario {options.scenario}, {options.gains} gains, {options.rate_hz:g} Hz')
+        results[controller] = run_tracking(options)
+        r = results[controller]
+        print(f'  {len(r.run.t)} steps in {r.wall_s:.1f} s wall ({r.duration_s / r.wall_s:.1f}x real time)')
+    paper_case = args.trajectory == 'circle' and args.scenario == 'friction'
+    print()
+    print(metrics_table({c: r.metrics for c, r in results.items()}, with_paper=paper_case))
+    if output:
+        analyses = {c: analyze_bag(r.bag) for c, r in results.items()}
+        agree = all(a.metrics == results[c].metrics for c, a in analyses.items())
+        print(f'metrics from the bags {"equal" if agree else "DIFFER from"} the live metrics above')
+        for controller, analysis in analyses.items():
+            plot_analysis(analysis, output / f'{controller}-plots')
+        for path in plot_comparison(analyses, output):
+            print(f'plot: {path}')
+        print(f'bags: {", ".join(str(r.bag) for r in results.values())}; per-run plots in {output}/<controller>-plots')
+    return 0
+
+
+def command_compare(args) -> int:
+    return compare(args, args.output)
+
+
+def command_demo(args) -> int:
+    output = args.output or DEMO_ROOT / time.strftime('demo-%Y%m%d-%H%M%S')
+    print(f'wmr demo: the paper\'s Table 4 experiment (circle, friction variation) through the ROS graph; '
+          f'bags and plots in {output}')
+    defaults = build_parser().parse_args(['compare'])
+    defaults.processes = args.processes
+    return compare(defaults, output)
+
+
+COMMANDS = {'run': command_run, 'analyze': command_analyze, 'compare': command_compare, 'demo': command_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (ValueError, RuntimeError, OSError) as error:
+        print(f'wmr: error: {error}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('wmr: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

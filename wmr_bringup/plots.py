@@ -1,0 +1,118 @@
+"""PNG plots like the paper's figures: path against reference, errors per axis, wheel torques,
+fuzzy gains c1 and c2 = c3, the network output Φ̂ (matplotlib, headless)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wmr_bringup.bag_analysis import BagAnalysis  # noqa: E402
+from wmr_bringup.report import LABELS  # noqa: E402
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _path_axes(ax, analyses: Mapping[str, BagAnalysis]) -> None:
+    first = next(iter(analyses.values())).run
+    ax.plot(first.x_d, first.y_d, 'k--', lw=1.2, label='reference')
+    for name, a in analyses.items():
+        ax.plot(a.run.x, a.run.y, lw=1.0, label=LABELS.get(name, name))
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_aspect('equal', adjustable='datalim')
+    ax.legend(loc='best', fontsize=8)
+    ax.set_title('path')
+
+
+def _errors(run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """e_x, e_y, e_θ (actual − reference, control.md §11)."""
+    return run.x - run.x_d, run.y - run.y_d, np.remainder(run.yaw - run.yaw_d + np.pi, 2 * np.pi) - np.pi
+
+
+def _error_axes(axes, analyses: Mapping[str, BagAnalysis], window) -> None:
+    """Errors per axis over the steady window, y limits fitted to the window."""
+    in_window = {axis: [] for axis in range(3)}
+    for name, a in analyses.items():
+        inside = (a.run.t >= window[0]) & (a.run.t <= window[1])
+        for axis, (ax, e) in enumerate(zip(axes, _errors(a.run))):
+            ax.plot(a.run.t[inside], e[inside], lw=0.8, label=LABELS.get(name, name))
+            in_window[axis].append(e[inside])
+    for axis, (ax, label) in enumerate(zip(axes, ('e_x [m]', 'e_y [m]', 'e_θ [rad]'))):
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(*window)
+        values = np.concatenate(in_window[axis])
+        values = values[np.isfinite(values)]
+        if len(values):
+            pad = 0.1 * (values.max() - values.min()) or 1e-9
+            ax.set_ylim(values.min() - pad, values.max() + pad)
+    axes[-1].set_xlabel('t [s]')
+    axes[0].legend(loc='best', fontsize=8)
+
+
+def plot_analysis(analysis: BagAnalysis, folder: Path) -> list[Path]:
+    """The figures of one run; gains and Φ̂ only when the bag has controller/state."""
+    folder.mkdir(parents=True, exist_ok=True)
+    runs = {analysis.label: analysis}
+    window = analysis.metrics.window_s
+    paths = []
+    fig, ax = plt.subplots(figsize=(6, 6))
+    _path_axes(ax, runs)
+    paths.append(_save(fig, folder / 'path.png'))
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    _error_axes(axes, runs, window)
+    fig.suptitle(f'tracking errors, steady window {window[0]:g}-{window[1]:g} s')
+    paths.append(_save(fig, folder / 'errors.png'))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(analysis.run.t, analysis.run.torque_left, lw=0.8, label='left')
+    ax.plot(analysis.run.t, analysis.run.torque_right, lw=0.8, label='right')
+    ax.set_xlabel('t [s]')
+    ax.set_ylabel('wheel torque [N·m]')
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    paths.append(_save(fig, folder / 'torques.png'))
+    s = analysis.signals
+    if s:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for key in ('c1_x', 'c1_y', 'c1_theta'):
+            axes[0].plot(s['t'], s[key], lw=0.8, label=key)
+        for key in ('c2_v', 'c2_omega'):
+            axes[1].plot(s['t'], s[key], lw=0.8, label=key.replace('c2', 'c2 = c3'))
+        axes[0].set_ylabel('c1')
+        axes[1].set_ylabel('c2 = c3')
+        axes[1].set_xlabel('t [s]')
+        for ax in axes:
+            ax.legend(fontsize=8)
+            ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, folder / 'gains.png'))
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(s['t'], s['phi_hat_v_m_s2'], lw=0.8, label='Φ̂ v channel [m/s²]')
+        ax.plot(s['t'], s['phi_hat_omega_rad_s2'], lw=0.8, label='Φ̂ ω channel [rad/s²]')
+        ax.set_xlabel('t [s]')
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, folder / 'phi_hat.png'))
+    return paths
+
+
+def plot_comparison(analyses: Mapping[str, BagAnalysis], folder: Path) -> list[Path]:
+    """One figure with the three controllers: path, and errors over the steady window."""
+    folder.mkdir(parents=True, exist_ok=True)
+    window = next(iter(analyses.values())).metrics.window_s
+    fig = plt.figure(figsize=(13, 7))
+    grid = fig.add_gridspec(3, 2, width_ratios=(1, 1.4))
+    _path_axes(fig.add_subplot(grid[:, 0]), analyses)
+    axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+    _error_axes(axes, analyses, window)
+    fig.suptitle('DSC / AFDSC / AFNNDSC: path, and errors in the steady window')
+    return [_save(fig, folder / 'comparison.png')]

@@ -1,0 +1,305 @@
+"""`recorder` node: records topics of the graph to a rosbag2 MCAP bag (wmr_bringup.bag_writer).
+
+Raw (serialized) subscriptions feed the CDR bytes straight into the bag. Topics are found by
+polling the graph every `discovery_period_s`, so publishers that appear later are recorded from
+then on. Each subscription's QoS is chosen to match every publisher seen, as rosbag2 does
+(reliable only if all publishers are, transient_local only if all offer it: a latched
+`trajectory` published before the recorder started is still captured), and the publishers'
+offered QoS is written to the bag as rosbag2 writes it. Schemas come from the installed .msg
+files, else from the publisher's `~/get_type_description` service.
+
+Log time is the node clock at the callback: wall time normally, sim time under `use_sim_time`
+(so a lockstep run's bag replays at the simulated rate). SIGINT/SIGTERM, or destroying the node,
+finish the bag (summary + metadata.yaml); a checkpoint every `flush_period_s` bounds what a SIGKILL
+loses. Spin it on the package's EventsExecutor (node_runtime's default): on the SingleThreadedExecutor
+it keeps up with only about 3,000 msg/s (docs/recording.md, bench/bench_recorder.py).
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from type_description_interfaces.srv import GetTypeDescription
+
+from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile
+from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
+from wmr_bringup.node_runtime import run_nodes
+from wmr_bringup.ros_params import declare, on_parameter_change
+
+# interfaces.md, "Topics": recorded when `topics` is empty (relative: they follow the namespace)
+CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_truth/odom', 'joint_states',
+                   'cmd_wheel_effort', 'cmd_vel', 'controller/reference', 'controller/tracking_error',
+                   'controller/state', 'estop', 'diagnostics', '/clock')
+TYPE_DESCRIPTION_TIMEOUT_S = 5.0   # wall wait for a publisher's ~/get_type_description before asking again
+PARAMETERS = (   # name, default, description
+    ('output', '', 'bag folder to create (must not exist, or be an empty folder)'),
+    ('topics', Parameter.Type.STRING_ARRAY, 'topics to record, relative to the namespace; empty: every contract topic'),
+    ('custom_data', Parameter.Type.STRING_ARRAY, 'run description as "key=value" strings: the bag\'s custom_data'),
+    ('compression', 'zstd', 'MCAP chunk compression: none | zstd | lz4'),
+    ('max_file_size_bytes', 0, 'start a new file at this size; 0: never'),
+    ('max_file_duration_s', 0.0, 'start a new file after this much log time [s]; 0: never'),
+    ('subscription_depth', 1000, 'queue depth of each subscription (absorbs stalls)'),
+    ('discovery_period_s', 0.5, 'wall period of looking for topics with new publishers [s]'),
+    ('flush_period_s', 1.0, 'wall period of checkpoints, bounding what a SIGKILL loses [s]'),
+    ('diagnostics_period_s', 1.0, 'wall period of the diagnostics status [s]'),
+)
+
+
+def _check_number(name: str, value, minimum: float, integer: bool = False, strict: bool = False) -> None:
+    kinds = (int,) if integer else (int, float)
+    ok = isinstance(value, kinds) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < minimum or (strict and value == minimum):
+        bound = f'> {minimum}' if strict else f'>= {minimum}'
+        raise ValueError(f'{name} must be {"an integer" if integer else "a finite number"} {bound}, got {value!r}')
+
+
+def offered_qos(profile: QoSProfile) -> dict:
+    """A publisher's QoS (as get_publishers_info_by_topic reports it) in the rosbag2 v9 layout."""
+    return qos_profile(
+        reliability=profile.reliability.name.lower(), durability=profile.durability.name.lower(),
+        history=profile.history.name.lower(), depth=profile.depth,
+        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=profile.liveliness.name.lower(),
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
+    """The request that matches every offer: reliable iff all are, transient_local iff all are."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def accepts(requested: QoSProfile, offered: QoSProfile) -> bool:
+    """Whether a subscription with `requested` QoS receives from a publisher offering `offered`."""
+    if requested.reliability == ReliabilityPolicy.RELIABLE and offered.reliability != ReliabilityPolicy.RELIABLE:
+        return False
+    return not (requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and offered.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def message_class(type_name: str):
+    """The Python class of `pkg/msg/Type` (its typesupport serves the raw subscription)."""
+    package, _, short_name = type_name.split('/')
+    try:
+        return getattr(importlib.import_module(f'{package}.msg'), short_name)
+    except (ImportError, AttributeError):
+        raise DefinitionNotFoundError(f'message type {type_name} is not installed here') from None
+
+
+def _topic_hash(infos) -> str:
+    """The publishers' common RIHS01 type hash, '' when unknown or when they disagree."""
+    hashes = {str(info.topic_type_hash) for info in infos}
+    hashes.discard('INVALID')
+    return hashes.pop() if len(hashes) == 1 else ''
+
+
+class RecorderNode(Node):
+    """Subscribes to the wanted topics as they appear and writes every message to one bag."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('recorder', **node_kwargs)
+        try:
+            p = self._declare_parameters()
+        except ParameterException as error:   # e.g. `-p topics:=odom`: a string, not a string array
+            raise ValueError(str(error)) from None
+        if not p['output']:
+            raise ValueError('output: give the bag folder to create (-p output:=PATH)')
+        _check_number('subscription_depth', p['subscription_depth'], minimum=1, integer=True)
+        _check_number('max_file_size_bytes', p['max_file_size_bytes'], minimum=0, integer=True)
+        _check_number('max_file_duration_s', p['max_file_duration_s'], minimum=0)
+        for name in ('discovery_period_s', 'flush_period_s', 'diagnostics_period_s'):
+            _check_number(name, p[name], minimum=0, strict=True)
+        self.wanted = self._resolve_topics(p['topics'] or list(CONTRACT_TOPICS))
+        run_description = parse_custom_data(p['custom_data'])
+        self.subscription_depth = p['subscription_depth']
+        on_parameter_change(self, self._refuse_change)
+
+        self.bag = BagWriter(p['output'], compression=p['compression'], max_file_size_bytes=p['max_file_size_bytes'],
+                             max_file_duration_ns=round(p['max_file_duration_s'] * 1e9), custom_data=run_description)
+        self.subscriptions_by_topic: dict[str, object] = {}
+        self.problems: dict[str, str] = {}             # topic -> why it is not (fully) recorded
+        self._pending_descriptions: dict[str, tuple[object, float]] = {}   # topic -> (future, wall start)
+        self._description_clients: dict[str, object] = {}
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(p['discovery_period_s'], self.discover, clock=steady)
+        self.create_timer(p['flush_period_s'], self.bag.flush, clock=steady)
+        self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics, clock=steady)
+        self.discover()
+
+    # --- parameters ---------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> dict:
+        """Every parameter, read-only (docs/recording.md); string arrays default to empty."""
+        values = {}
+        for name, default, description in PARAMETERS:
+            if isinstance(default, Parameter.Type):   # typed without a default: an empty list is untyped
+                descriptor = ParameterDescriptor(description=description, read_only=True)
+                values[name] = self.declare_parameter(name, default, descriptor).value or []
+            else:
+                values[name] = declare(self, name, default, description, read_only=True)
+        return values
+
+    def _resolve_topics(self, names: list[str]) -> list[str]:
+        resolved = []
+        for name in names:
+            try:
+                resolved.append(self.resolve_topic_name(name))
+            except RuntimeError as error:   # rclpy's RCLError, with rcl's reason
+                raise ValueError(f'topics: {name!r} is not a valid topic name ({error})') from None
+        return list(dict.fromkeys(resolved))
+
+    @staticmethod
+    def _refuse_change(changes: dict) -> None:
+        raise ValueError(f'{", ".join(changes)}: the recorder\'s parameters are fixed while it records')
+
+    # --- discovery ----------------------------------------------------------------------------
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has publishers now; warn about publishers left out."""
+        for topic in self.wanted:
+            if topic in self.subscriptions_by_topic:
+                self._check_new_publishers(topic)
+            elif topic not in self._pending_descriptions or self._description_timed_out(topic):
+                infos = self.get_publishers_info_by_topic(topic)
+                if infos:
+                    self._prepare(topic, infos)
+
+    def _prepare(self, topic: str, infos) -> None:
+        types = sorted({info.topic_type for info in infos})
+        if len(types) > 1:
+            self._problem(topic, f'publishers disagree on the type ({", ".join(types)}); not recorded')
+            return
+        type_name = types[0]
+        try:
+            message_class(type_name)
+        except DefinitionNotFoundError as error:
+            self._problem(topic, f'{error}; not recorded')
+            return
+        try:
+            schema = definition_from_share(type_name)
+        except DefinitionNotFoundError as error:
+            self.get_logger().info(f'{topic}: {error}; asking {infos[0].node_name} for the type description')
+            self._request_description(topic, type_name, infos)
+            return
+        self._subscribe(topic, type_name, schema, infos)
+
+    def _request_description(self, topic: str, type_name: str, infos) -> None:
+        """Ask the first publisher's node for the type sources (include_type_sources=True)."""
+        info = infos[0]
+        service = f'{info.node_namespace.rstrip("/")}/{info.node_name}/get_type_description'
+        client = self._description_clients.get(service)
+        if client is None:
+            client = self._description_clients[service] = self.create_client(GetTypeDescription, service)
+        request = GetTypeDescription.Request(type_name=type_name, type_hash=str(info.topic_type_hash),
+                                             include_type_sources=True)
+        future = client.call_async(request)
+        self._pending_descriptions[topic] = (future, time.monotonic())
+        future.add_done_callback(lambda done: self._on_description(topic, type_name, done))
+
+    def _description_timed_out(self, topic: str) -> bool:
+        """A request unanswered (or answered without a usable definition) this long is made again."""
+        future, started = self._pending_descriptions[topic]
+        if time.monotonic() - started < TYPE_DESCRIPTION_TIMEOUT_S:
+            return False
+        if not future.done():
+            future.cancel()
+            self._problem(topic, f'no answer from get_type_description in {TYPE_DESCRIPTION_TIMEOUT_S:g} s')
+        return True
+
+    def _on_description(self, topic: str, type_name: str, future) -> None:
+        if self._pending_descriptions.get(topic, (None,))[0] is not future or future.cancelled():
+            return
+        response = future.result()
+        try:
+            if not response.successful:
+                raise DefinitionNotFoundError(f'get_type_description failed: {response.failure_reason}')
+            schema = definition_from_type_sources(
+                type_name, [(s.type_name, s.encoding, s.raw_file_contents) for s in response.type_sources])
+        except DefinitionNotFoundError as error:
+            self._problem(topic, f'{error}; not recorded yet')
+            return
+        del self._pending_descriptions[topic]
+        infos = self.get_publishers_info_by_topic(topic)
+        if infos:
+            self._subscribe(topic, type_name, schema, infos)
+
+    def _subscribe(self, topic: str, type_name: str, schema: str, infos) -> None:
+        offered = [info.qos_profile for info in infos]
+        self.bag.add_topic(topic, type_name, schema, [offered_qos(p) for p in offered], _topic_hash(infos))
+        qos = subscription_qos(offered, self.subscription_depth)
+        if len({(p.reliability, p.durability) for p in offered}) > 1:
+            self._problem(topic, f'publishers offer mixed QoS; subscribed {qos.reliability.name.lower()}, '
+                                 f'{qos.durability.name.lower()} to reach all of them')
+        # the clock's handle gives the same time (sim time too) as Clock.now(), without building a
+        # Time object: 6 of the ~35 us a message costs here
+        write, now = self.bag.write, self.get_clock().handle.get_now
+
+        def record(data: bytes) -> None:
+            write(topic, now().nanoseconds, data)
+
+        self.subscriptions_by_topic[topic] = self.create_subscription(
+            message_class(type_name), topic, record, qos, raw=True)
+        self.get_logger().info(f'recording {topic} ({type_name}, {qos.reliability.name.lower()}, '
+                               f'{qos.durability.name.lower()})')
+
+    def _check_new_publishers(self, topic: str) -> None:
+        requested = self.subscriptions_by_topic[topic].qos_profile
+        for info in self.get_publishers_info_by_topic(topic):
+            if not accepts(requested, info.qos_profile):
+                self._problem(topic, f'publisher {info.node_name} offers {info.qos_profile.reliability.name.lower()}, '
+                                     f'{info.qos_profile.durability.name.lower()}: incompatible with the '
+                                     'subscription, its messages are not recorded')
+
+    def _problem(self, topic: str, reason: str) -> None:
+        if self.problems.get(topic) != reason:
+            self.problems[topic] = reason
+            self.get_logger().warning(f'{topic}: {reason}')
+
+    # --- status and shutdown ------------------------------------------------------------------
+
+    def diagnostics_status(self) -> DiagnosticStatus:
+        bag = self.bag
+        values = {'output': str(bag.path), 'files': len(bag.relative_file_paths), 'messages': bag.message_count,
+                  'bytes': bag.bytes_written(), 'topics_recorded': len(self.subscriptions_by_topic),
+                  'topics_wanted': len(self.wanted)}
+        values.update({f'messages {topic}': count for topic, count in bag.topic_message_counts().items()})
+        values.update({f'problem {topic}': reason for topic, reason in self.problems.items()})
+        level, message = DiagnosticStatus.OK, 'recording'
+        if self.problems:
+            level, message = DiagnosticStatus.WARN, f'{len(self.problems)} topics with problems'
+        return DiagnosticStatus(level=level, name='recorder', message=message, hardware_id='wmr_bringup',
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _publish_diagnostics(self) -> None:
+        if self.bag.closed:
+            return
+        array = DiagnosticArray(status=[self.diagnostics_status()])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+    def destroy_node(self) -> None:
+        """Finish the bag (summary, metadata.yaml) before the node goes."""
+        self.bag.close()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    sys.exit(run_nodes(lambda: [RecorderNode()], args))
+
+
+if __name__ == '__main__':
+    main()

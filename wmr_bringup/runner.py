@@ -1,0 +1,246 @@
+"""One tracking run through the real ROS graph: sim_stub + trajectory_publisher + controller (+ recorder).
+
+The graph runs in lockstep under sim time, in this process or one process per node; a RunMonitor in
+this process follows it. In one process the monitor sees every step and gives the in-process metrics
+(which `wmr analyze` reproduces from the bag). Across processes an observer that does not pace the
+lockstep can fall behind and lose messages, so there the run is always recorded (into a scratch bag
+when no --record is given) and the metrics come from the bag. Used by `wmr run`, `compare`, `demo`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from rclpy.context import Context
+
+from wmr_bringup.bag_analysis import analyze_bag
+from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
+from wmr_bringup.metrics import Metrics, Run, compute_metrics
+from wmr_bringup.node_runtime import make_executor, spin
+from wmr_bringup.ros_time import NS_PER_S
+from wmr_bringup.run_monitor import RunMonitor
+from wmr_control.gains import gain_set
+from wmr_control.model import load_robot_params
+from wmr_control.tracking import ALGORITHMS, ControllerConfig
+from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory
+from wmr_sim_stub.plant import scenario_by_name
+
+# The paper's starts (control.md §10); other references start on their first point.
+START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
+# Disturbance seeds of control.md §10 per trajectory.
+NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
+STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
+DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    controller: str = 'afnndsc'
+    trajectory: str = 'circle'            # a name of TRAJECTORY_NAMES or a waypoint YAML file
+    scenario: str = 'friction'
+    seed: int | None = None               # None: control.md §10's seed for the trajectory (else 0)
+    duration_s: float | None = None       # None: the trajectory's own duration
+    rate_hz: float = 200.0
+    gains: str = 'robust'
+    record: Path | None = None            # bag folder to create
+    processes: bool = False
+    namespace: str = ''
+
+    def __post_init__(self) -> None:
+        if self.controller not in ALGORITHMS:
+            raise ValueError(f'unknown controller {self.controller!r}; choose from {", ".join(ALGORITHMS)}')
+        scenario_by_name(self.scenario)
+        if self.trajectory not in TRAJECTORY_NAMES and not Path(self.trajectory).is_file():
+            raise ValueError(f'unknown trajectory {self.trajectory!r}: neither one of {", ".join(TRAJECTORY_NAMES)} '
+                             f'nor a waypoint file')
+        if not (isinstance(self.rate_hz, (int, float)) and math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f'rate must be > 0 Hz, got {self.rate_hz!r}')
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f'duration must be > 0 s, got {self.duration_s!r}')
+        if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
+            raise ValueError(f'seed must be an integer >= 0, got {self.seed!r}')
+        # the controller refuses gains the rate cannot carry (control.md §15) before anything starts
+        ControllerConfig(algorithm=self.controller, gains=gain_set(self.gains), control_period_s=1.0 / self.rate_hz)
+        if self.record is not None and Path(self.record).exists() and any(Path(self.record).iterdir()):
+            raise ValueError(f'{self.record} exists and is not empty: give a new folder for the bag')
+
+    @property
+    def trajectory_name(self) -> str:
+        return Path(self.trajectory).stem if self.trajectory not in TRAJECTORY_NAMES else self.trajectory
+
+    def reference(self):
+        params = {} if self.duration_s is None or self.trajectory not in ('circle', 'line', 'lemniscate') \
+            else {'duration_s': self.duration_s}
+        return make_trajectory(self.trajectory, **params)
+
+    @property
+    def effective_seed(self) -> int:
+        return self.seed if self.seed is not None else NOISE_SEEDS.get(self.trajectory, 0)
+
+    def start_pose(self) -> tuple[float, float, float]:
+        if self.trajectory in START_POSES:
+            return START_POSES[self.trajectory]
+        first = self.reference().sample(0.0)
+        return (first.x, first.y, first.yaw)
+
+
+@dataclass
+class RunResult:
+    options: RunOptions
+    run: Run
+    metrics: Metrics
+    duration_s: float
+    wall_s: float
+    steps_per_s: float
+    bag: Path | None
+    description: dict = field(default_factory=dict)
+
+
+def git_revision() -> str:
+    """The checkout's commit, or '' when not in one."""
+    try:
+        return subprocess.run(['git', 'rev-parse', 'HEAD'], capture_output=True, text=True, timeout=5,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ''
+
+
+def run_description(options: RunOptions, duration_s: float) -> dict[str, str]:
+    """What a bag's custom_data records about the run."""
+    gains = gain_set(options.gains)
+    try:
+        version = metadata.version('wmr')
+    except metadata.PackageNotFoundError:
+        version = 'unknown'
+    return {'algorithm': options.controller, 'gain_set': options.gains,
+            'gains': json.dumps({k: v for k, v in vars(gains).items() if k != 'name'}),
+            'trajectory': options.trajectory, 'scenario': options.scenario, 'seed': str(options.effective_seed),
+            'control_period_s': repr(1.0 / options.rate_hz), 'duration_s': repr(duration_s),
+            'initial_pose': json.dumps(list(options.start_pose())),
+            'package_version': version, 'git_revision': git_revision()}
+
+
+def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> list[NodeSpec]:
+    """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
+    sim_time = {'use_sim_time': True}
+    trajectory_params = {'trajectory': options.trajectory, **sim_time}
+    if options.trajectory in ('circle', 'line', 'lemniscate'):
+        trajectory_params['duration_s'] = float(duration_s)
+    specs = [
+        NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),
+        NodeSpec('wmr_control.controller_node', 'ControllerNode', {
+            'algorithm': options.controller, 'gain_set': options.gains, 'rate_hz': float(options.rate_hz), **sim_time}),
+        NodeSpec('wmr_sim_stub.sim_node', 'SimStubNode', {
+            'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
+            'initial_pose': [float(v) for v in options.start_pose()],
+            # the run monitor (this process) subscribes to ground truth: nothing starts before it follows
+            'wait_for_subscribers': ['ground_truth/odom']}),
+    ]
+    if bag is not None:
+        custom = [f'{k}={v}' for k, v in run_description(options, duration_s).items()]
+        specs.insert(0, NodeSpec('wmr_bringup.recorder_node', 'RecorderNode', {
+            'output': str(bag), 'custom_data': custom, 'discovery_period_s': 0.1, **sim_time}))
+        # only the recorder subscribes to joint_states: step 0 waits until it records the simulator
+        specs[-1].parameters['wait_for_subscribers'].append('joint_states')
+    return specs
+
+
+def steady_window(duration_s: float) -> tuple[float, float]:
+    """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
+    return duration_s / 2, duration_s
+
+
+def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, progress_period_s: float = 2.0) -> RunResult:
+    """Run the graph to the end of the reference; raises RuntimeError if the graph stalls or a node dies."""
+    duration_s = options.duration_s if options.duration_s is not None else options.reference().duration_s
+    end_ns = round(duration_s * NS_PER_S)
+    period_ns = round(NS_PER_S / options.rate_hz)
+    end_ns -= end_ns % period_ns
+    namespace = options.namespace or None
+    context = Context()
+    rclpy.init(context=context, args=[])
+    executor = make_executor(context)
+    monitor = RunMonitor(context=context, namespace=namespace)
+    executor.add_node(monitor)
+    graph = None
+    start = time.monotonic()
+    scratch = tempfile.TemporaryDirectory(prefix='wmr-run-') if options.processes and options.record is None else None
+    bag = Path(scratch.name) / 'bag' if scratch else options.record
+    try:
+        *first, simulator = graph_specs(options, duration_s, bag)
+        if options.processes:
+            graph = ProcessGraph(first, namespace, log_dir=_log_dir(options) if options.record else None)
+        else:
+            graph = InProcessGraph(first, executor, namespace)
+        # The simulator comes last, once this monitor (and a recorder) follow the controller's outputs,
+        # so that no step of the run goes unseen; it then waits for them on its own topics.
+        listeners = 2 if bag is not None else 1
+        following = lambda: all(monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= listeners  # noqa: E731
+                                for t in ('cmd_wheel_effort', 'controller/reference'))
+        deadline = time.monotonic() + STALL_TIMEOUT_S
+        spin(executor, until=lambda: following() or time.monotonic() > deadline, slice_s=0.05)
+        if not following():
+            raise RuntimeError(f'the controller did not come up within {STALL_TIMEOUT_S:.0f} s '
+                               f'(nodes alive: {", ".join(graph.alive())})')
+        graph.start(simulator)
+        next_report, last_step, last_count = time.monotonic() + progress_period_s, time.monotonic(), 0
+        if options.processes:   # another process may drop messages to this monitor: any later step ends the run
+            done = lambda: max(monitor.measured, default=-1) >= end_ns  # noqa: E731
+        else:                   # in one process the monitor sees every step
+            done = lambda: end_ns in monitor.command and end_ns in monitor.measured and end_ns in monitor.reference  # noqa: E731
+        while not done():
+            spin(executor, until=lambda: done() or time.monotonic() >= next_report, slice_s=0.05)
+            now = time.monotonic()
+            count = len(monitor.command)
+            if count != last_count:
+                last_step, last_count = now, count
+            elif now - last_step > STALL_TIMEOUT_S:
+                raise RuntimeError(f'the graph made no control step for {STALL_TIMEOUT_S:.0f} s '
+                                   f'(nodes alive: {", ".join(graph.alive())}; seen {len(monitor.measured)} '
+                                   f'measurements, {len(monitor.reference)} references, {count} commands)')
+            if options.processes and graph.failed():
+                raise RuntimeError(f'a node exited: {graph.failed()}')
+            if now >= next_report:
+                next_report = now + progress_period_s
+                if monitor.command:
+                    t = max(monitor.command) / NS_PER_S
+                    progress(f'  {options.controller}: t = {t:5.1f} / {duration_s:g} s sim  '
+                             f'({t / (now - start):.1f}x real time)')
+        wall = time.monotonic() - start
+        drained = time.monotonic() + DRAIN_S   # let a recorder receive the last step's messages too
+        spin(executor, until=lambda: time.monotonic() >= drained, slice_s=0.05)
+        if graph is not None:
+            graph.stop()       # a recorder closes its bag here
+            graph = None
+        run = analyze_bag(bag).run if options.processes else monitor.run(start_ns=0)
+    finally:
+        if graph is not None:
+            graph.stop()
+        executor.remove_node(monitor)
+        monitor.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+        if scratch is not None:
+            scratch.cleanup()
+    metrics = compute_metrics(run, steady_window(duration_s), load_robot_params().torque_limit_nm)
+    result = RunResult(options, run, metrics, duration_s, wall, len(run.t) / wall, options.record,
+                       run_description(options, duration_s))
+    if options.record is not None:
+        (Path(options.record) / 'run.json').write_text(json.dumps(
+            {'description': result.description, 'metrics': metrics.as_dict()}, indent=2, default=str))
+    return result
+
+
+def _log_dir(options: RunOptions) -> Path:
+    """Child processes' output goes beside the bag: <bag>-logs/<node>.log."""
+    path = Path(options.record).parent / f'{Path(options.record).name}-logs'
+    path.mkdir(parents=True, exist_ok=True)
+    return path
