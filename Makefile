@@ -26,7 +26,7 @@ $(STAMP): requirements.txt requirements.lock setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m wmr_sim_stub.open_loop
+	$(BIN)/python -m wmr_bringup.cli demo
 
 test: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.metrics import Run, compute_metrics, flip_fraction
-from wmr_bringup.run_monitor import join_on_stamps
+from wmr_bringup.metrics import join_on_stamps
 
 
 def run_with(errors_x, t=None, torque=None, lateral=0.0):

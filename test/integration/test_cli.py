@@ -1,0 +1,113 @@
+"""The `wmr` command: runs through the real graph, bags read back, analysis equal to the live metrics."""
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from wmr_bringup.bag_analysis import analyze_bag
+from wmr_bringup.bag_writer import BagWriter, qos_profile
+from wmr_bringup.cli import main
+from wmr_bringup.message_definitions import definition_from_share
+from wmr_bringup.runner import RunOptions, run_tracking
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """An 8 s AFNNDSC run on the friction circle, in one process, recorded."""
+    bag = tmp_path_factory.mktemp('runs') / 'afnndsc'
+    result = run_tracking(RunOptions(controller='afnndsc', duration_s=8.0, record=bag), progress=lambda line: None)
+    return result
+
+
+def test_analyze_gives_the_live_metrics_of_the_run(recorded):
+    analysis = analyze_bag(recorded.bag)
+    assert len(recorded.run.t) == len(analysis.run.t) == 1601      # every 5 ms step of 8 s
+    assert analysis.metrics == recorded.metrics                       # to the bit
+    assert analysis.label == 'afnndsc' and analysis.measured_topic == 'ground_truth/odom' and not analysis.notes
+    assert set(analysis.signals) >= {'t', 'c1_x', 'c2_v', 'phi_hat_v_m_s2'}
+
+
+def test_the_bag_opens_in_rosbags_and_describes_the_run(recorded):
+    with AnyReader([recorded.bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        for connection, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic == '/odom'][:1]):
+            reader.deserialize(raw, connection.msgtype)
+    assert counts['/odom'] >= 1601 and counts['/cmd_wheel_effort'] >= 1601 and counts['/trajectory'] == 1
+    custom = yaml.safe_load((recorded.bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['custom_data']
+    assert custom['algorithm'] == 'afnndsc' and custom['gain_set'] == 'robust' and custom['scenario'] == 'friction'
+    assert custom['trajectory'] == 'circle' and custom['seed'] == '11' and custom['control_period_s'] == '0.005'
+    assert custom['package_version'] and '"c1": [11.0, 11.0, 11.0]' in custom['gains']
+
+
+def test_a_killed_recording_is_analysed_up_to_its_last_chunk_and_the_loss_reported(recorded, tmp_path, capfd):
+    """What SIGKILL leaves: an .mcap without summary, cut inside a chunk, and no final metadata."""
+    bag = tmp_path / 'killed'
+    shutil.copytree(recorded.bag, bag)
+    mcap_file = next(bag.glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[:len(data) * 6 // 10])
+    (bag / 'metadata.yaml').unlink()
+    assert main(['analyze', str(bag)]) == 0
+    out = capfd.readouterr().out
+    assert 'bag truncated' in out and 'bytes at the end unreadable' in out
+    analysis = analyze_bag(bag)
+    assert 100 < len(analysis.run.t) < 1601
+    assert analysis.report.lost_bytes > 0
+
+
+def test_one_process_per_node_runs_the_same_graph(tmp_path):
+    result = run_tracking(RunOptions(controller='dsc', duration_s=3.0, processes=True, record=tmp_path / 'dsc'),
+                          progress=lambda line: None)
+    assert len(result.run.t) == 601
+    assert result.metrics == analyze_bag(tmp_path / 'dsc').metrics
+    same_in_one_process = run_tracking(RunOptions(controller='dsc', duration_s=3.0), progress=lambda line: None)
+    assert result.metrics.max_e_x_m == pytest.approx(same_in_one_process.metrics.max_e_x_m, rel=1e-9)
+
+
+def test_compare_prints_the_table_beside_the_papers_and_writes_plots(tmp_path, capfd):
+    assert main(['compare', '--duration', '3', '--output', str(tmp_path)]) == 0
+    out = capfd.readouterr().out
+    assert 'paper x / y / angle' in out and '0.145 / 0.168 / 0.00652' in out
+    assert 'metrics from the bags equal the live metrics' in out
+    for name in ('comparison.png', 'afnndsc-plots/path.png', 'afnndsc-plots/phi_hat.png', 'dsc-plots/errors.png'):
+        assert (tmp_path / name).stat().st_size > 10_000, name
+
+
+def test_the_command_runs_as_a_console_script():
+    result = subprocess.run([sys.executable, '-m', 'wmr_bringup.cli', 'run', '--duration', '2', '--controller', 'afdsc',
+                             '--trajectory', 'lemniscate', '--scenario', 'nominal'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert 'AFDSC' in result.stdout and '401 control steps' in result.stdout
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['analyze', '/nonexistent/bag'], 'no bag at'),
+    (['run', '--gains', 'paper'], 'loop gain'),
+    (['run', '--record', '.'], 'is not empty'),
+])
+def test_user_errors_are_clear_messages_not_tracebacks(argv, message, capfd):
+    assert main(argv) == 2
+    err = capfd.readouterr().err
+    assert err.startswith('wmr: error:') and message in err and 'Traceback' not in err
+
+
+def test_a_bag_without_the_needed_topics_is_refused(tmp_path, capfd):
+    with BagWriter(tmp_path / 'diagnostics_only') as writer:
+        writer.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+                         definition_from_share('diagnostic_msgs/msg/DiagnosticArray'), [qos_profile()])
+    assert main(['analyze', str(tmp_path / 'diagnostics_only')]) == 2
+    err = capfd.readouterr().err
+    assert 'has no ground_truth/odom or odom, controller/reference, cmd_wheel_effort' in err
+
+
+def test_bad_arguments_exit_non_zero_with_usage():
+    for argv in (['run', '--controller', 'pid'], ['run', '--duration', '-3'], ['analyze', 'x', '--window', '5:2'], []):
+        result = subprocess.run([sys.executable, '-m', 'wmr_bringup.cli', *argv], capture_output=True, text=True,
+                                timeout=60)
+        assert result.returncode == 2 and 'usage: wmr' in result.stderr and 'Traceback' not in result.stderr
