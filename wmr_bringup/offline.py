@@ -14,7 +14,7 @@ import numpy as np
 
 from wmr_bringup.metrics import Run
 from wmr_control.model import RobotParams
-from wmr_control.supervisor import ControlSupervisor, ImuSample, Odometry, SupervisorConfig
+from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints
 from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
@@ -43,7 +43,7 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
         t = sim.t
         imu, odometry, truth = sim.imu(), sim.odometry(), sim.ground_truth()
         guard.set_imu(t, ImuSample(imu.gyro_z, imu.accel_x, imu.accel_y))
-        guard.set_odometry(t, Odometry(*odometry))
+        guard.set_odometry(t, odometry)
         result = guard.step(t)
         reference = result.reference
         rows.append((t, truth.x, truth.y, truth.yaw, truth.v, truth.lateral_speed,

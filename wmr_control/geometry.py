@@ -1,7 +1,8 @@
-"""Planar angle helpers shared by every module: wrapping and yaw <-> quaternion (REP-103, z up)."""
+"""Planar geometry shared by every module: the pose-and-twist record, angle wrapping, yaw <-> quaternion (REP-103)."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 
 def wrap_angle(angle: float) -> float:
@@ -18,3 +19,15 @@ def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
 def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
     """Yaw (rotation about z) of a quaternion, in (−π, π]; exact for planar rotations."""
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+class PoseTwist(NamedTuple):
+    """Pose of the axle midpoint A in `odom` and its body twist in `base_link`: what odometry or ground
+    truth report and what the controllers consume (control.md §2: x, y, θ, v, ω, η̇)."""
+
+    x: float              # [m]
+    y: float              # [m]
+    yaw: float            # θ [rad]
+    v: float              # forward speed [m/s]
+    omega: float          # yaw rate [rad/s]
+    lateral_speed: float  # η̇, lateral slip speed of A [m/s]

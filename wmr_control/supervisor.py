@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
+from wmr_control.geometry import PoseTwist
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, interpolate
@@ -24,15 +25,8 @@ TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
 
 
-class Odometry(NamedTuple):
-    """Pose of A in `odom` and body twist (lateral_speed NaN when the source cannot measure it)."""
-
-    x: float
-    y: float
-    yaw: float
-    v: float
-    omega: float
-    lateral_speed: float
+Odometry = PoseTwist
+"""What an odometry source gives (its lateral_speed NaN when it cannot measure slip)."""
 
 
 class ImuSample(NamedTuple):

@@ -23,7 +23,7 @@ from typing import NamedTuple
 from wmr_control import fuzzy
 from wmr_control.dsc import along_course_error, lowpass_step, reaching_acceleration, surface_position_term
 from wmr_control.gains import PRESETS, GainSet, check_discrete_loop_gain, check_for_robot
-from wmr_control.geometry import wrap_angle
+from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.los import KinematicLayer, measured_slip_angle
 from wmr_control.model import RobotParams, input_gain_inverse, nominal_drift
 from wmr_control.rbf import RbfConfig, RbfNetwork
@@ -31,15 +31,8 @@ from wmr_control.rbf import RbfConfig, RbfNetwork
 ALGORITHMS = ('dsc', 'afdsc', 'afnndsc')
 
 
-class MeasuredState(NamedTuple):
-    """Pose of A in the world frame and body twist (same fields as the simulator's PoseTwist)."""
-
-    x: float              # [m]
-    y: float              # [m]
-    yaw: float            # θ [rad]
-    v: float              # forward speed [m/s]
-    omega: float          # yaw rate [rad/s]
-    lateral_speed: float  # η̇, lateral slip speed of A [m/s] (0 if unknown; then disable slip compensation)
+MeasuredState = PoseTwist
+"""The controller's measured state: pose of A and body twist (η̇ = 0 when unknown, slip compensation off)."""
 
 
 class ReferenceSample(NamedTuple):

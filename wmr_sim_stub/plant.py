@@ -14,7 +14,7 @@ from typing import NamedTuple, Tuple
 
 import numpy as np
 
-from wmr_control.geometry import wrap_angle
+from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.model import RobotParams, body_acceleration, make_body_acceleration
 
 
@@ -113,17 +113,6 @@ class PlantState(NamedTuple):
     v: float
     omega: float
     eta_dot: float
-
-
-class PoseTwist(NamedTuple):
-    """Pose of A in `odom` and body twist in `base_link` (what odometry or ground truth report)."""
-
-    x: float
-    y: float
-    yaw: float
-    v: float
-    omega: float
-    lateral_speed: float
 
 
 class ImuReading(NamedTuple):

@@ -25,9 +25,9 @@ from sensor_msgs.msg import Imu, JointState
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
-from wmr_control.geometry import yaw_to_quaternion
+from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_sim_stub.lockstep import LockstepGate
-from wmr_sim_stub.plant import PoseTwist, SensorNoise, Simulator, scenario_by_name
+from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
 
 WHEEL_JOINTS = ('left_wheel_joint', 'right_wheel_joint')
 NOISE_FIELDS = ('position_m', 'yaw_rad', 'speed_m_s', 'yaw_rate_rad_s', 'lateral_speed_m_s', 'gyro_rad_s', 'accel_m_s2')
