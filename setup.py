@@ -30,6 +30,8 @@ setup(
             'controller = wmr_control.controller_node:main',
             'recorder = wmr_bringup.recorder_node:main',
             'wmr = wmr_bringup.cli:main',
+            'hw_bridge = wmr_hw_bridge.bridge_node:main',
+            'mock_board = wmr_hw_bridge.mock_board:main',
         ],
     },
 )

@@ -15,6 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_writer import BagReport, scan_bag
 from wmr_bringup.metrics import NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row
+from wmr_bringup.wheel_command import wheel_torques_from_command
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
@@ -67,7 +68,10 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                 layout.extend(msg.layout.dim[0].label.split(','))
             rows[name][message.log_time] = tuple(msg.data)
         elif name == COMMAND_TOPIC:
-            rows[name][_stamp_ns(msg)] = (msg.effort[0], msg.effort[1]) if len(msg.effort) >= 2 else None
+            try:
+                rows[name][_stamp_ns(msg)] = wheel_torques_from_command(msg)
+            except ValueError:
+                pass   # not a wheel command
         elif name == REFERENCE_TOPIC:
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)[:3]
         else:
@@ -87,9 +91,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     if missing:
         raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
                          f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
-    commands = {k: v for k, v in rows[COMMAND_TOPIC].items() if v is not None}
     start_ns = min(rows[REFERENCE_TOPIC])
-    run = join_on_stamps(rows[measured_topic], rows[REFERENCE_TOPIC], commands, start_ns)
+    run = join_on_stamps(rows[measured_topic], rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC], start_ns)
     if window is None:
         window = (run.t[-1] / 2, run.t[-1])
     metrics = compute_metrics(run, window)

@@ -24,9 +24,13 @@ def declare_robot_params(node: Node) -> RobotParams:
     return robot_params_from_mapping(values)
 
 
-def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
-    """Declare one parameter with a description and return its value."""
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False,
+            dynamic_typing: bool = False) -> Any:
+    """Declare one parameter with a description and return its value.
+
+    `dynamic_typing` lets a number parameter take 5 as well as 5.0 (the caller validates the value).
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only, dynamic_typing=dynamic_typing)
     return node.declare_parameter(name, default, descriptor).value
 
 
@@ -43,3 +47,8 @@ def on_parameter_change(node: Node, validate: Callable[[dict[str, Any]], None]) 
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(callback)
+
+
+def declare_number(node: Node, name: str, default: Any, description: str) -> Any:
+    """Declare a number (or list of numbers) that takes 5 as well as 5.0; the caller validates it."""
+    return declare(node, name, default, description, dynamic_typing=True)

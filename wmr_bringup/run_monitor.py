@@ -13,6 +13,7 @@ from sensor_msgs.msg import JointState
 
 from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row
 from wmr_bringup.ros_time import ns_from_stamp
+from wmr_bringup.wheel_command import wheel_torques_from_command
 
 
 class RunMonitor(Node):
@@ -35,8 +36,10 @@ class RunMonitor(Node):
         self.reference[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]
 
     def _on_command(self, msg: JointState) -> None:
-        if len(msg.effort) >= 2:
-            self.command[ns_from_stamp(msg.header.stamp)] = (msg.effort[0], msg.effort[1])
+        try:
+            self.command[ns_from_stamp(msg.header.stamp)] = wheel_torques_from_command(msg)
+        except ValueError:
+            pass   # not a wheel command: sim_stub and the bridge refuse it too
 
     def run(self, start_ns: int | None = None) -> Run:
         return join_on_stamps(self.measured, self.reference, self.command, start_ns)

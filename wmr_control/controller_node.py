@@ -29,6 +29,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_bringup.wheel_command import WHEEL_JOINTS
 from wmr_control.gains import GainSet, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
 from wmr_control.rbf import RbfConfig
@@ -36,7 +37,6 @@ from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, Health, Imu
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import msg_to_points
 
-WHEEL_JOINTS = ['left_wheel_joint', 'right_wheel_joint']
 TRIGGERS = ('odom', 'timer')
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
 RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
@@ -95,7 +95,7 @@ class ControllerNode(Node):
         on_parameter_change(self, self._validate_change)
         self.add_post_set_parameters_callback(self._apply_change)
 
-        self.command = JointState(name=WHEEL_JOINTS, effort=[0.0, 0.0])
+        self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample

@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from wmr_control.model import config_file, ros_parameters
+
 
 @dataclass(frozen=True)
 class MotorParams:
@@ -102,3 +104,8 @@ def duty_for_torque(params: MotorParams, wheel_torque_nm_request: float, wheel_r
     clipped = duty != requested
     torque = wheel_torque_nm(params, duty * bus, wheel_rate_rad_s) if clipped else float(wheel_torque_nm_request)
     return DutyCommand(duty, requested, clipped, torque)
+
+
+def load_motor_params() -> MotorParams:
+    """The drive's constants from the package's config/motor.yaml."""
+    return motor_params_from_mapping(ros_parameters(config_file('motor.yaml'))['motor'])

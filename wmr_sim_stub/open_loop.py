@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 
 from wmr_bringup.node_runtime import make_executor, spin
 from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp
+from wmr_bringup.wheel_command import WHEEL_JOINTS
 
 TorqueProfile = Callable[[float], tuple]  # sim time [s] -> (left, right) N·m
 
@@ -30,7 +31,7 @@ class OpenLoopDriver(Node):
         super().__init__('open_loop_driver', **node_kwargs)
         self.profile, self.answer = profile, answer
         self.odom: list[Odometry] = []
-        self.command = JointState(name=['left_wheel_joint', 'right_wheel_joint'])
+        self.command = JointState(name=list(WHEEL_JOINTS))
         self.pub = self.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
         self.create_subscription(Odometry, 'odom', self._on_odom, QoSProfile(depth=10))
 

@@ -25,11 +25,11 @@ from sensor_msgs.msg import Imu, JointState
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_bringup.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
 
-WHEEL_JOINTS = ('left_wheel_joint', 'right_wheel_joint')
 NOISE_FIELDS = ('position_m', 'yaw_rad', 'speed_m_s', 'yaw_rate_rad_s', 'lateral_speed_m_s', 'gyro_rad_s', 'accel_m_s2')
 RUNTIME_PARAMETERS = ('real_time_factor', 'lockstep_timeout_s', 'command_timeout_s')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
@@ -39,20 +39,6 @@ SETTLE_S = 0.3          # wall time given to discovery once the controller is se
 def _check_positive(name: str, value) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-
-
-def wheel_torques_from_command(msg: JointState) -> tuple[float, float]:
-    """(left, right) effort of a cmd_wheel_effort message; names select the wheels when given."""
-    if msg.name:
-        try:
-            index = [list(msg.name).index(joint) for joint in WHEEL_JOINTS]
-        except ValueError:
-            raise ValueError(f'cmd_wheel_effort names {list(msg.name)} lack {list(WHEEL_JOINTS)}') from None
-    else:
-        index = [0, 1]
-    if len(msg.effort) <= max(index):
-        raise ValueError(f'cmd_wheel_effort has {len(msg.effort)} efforts, needs {len(WHEEL_JOINTS)}')
-    return float(msg.effort[index[0]]), float(msg.effort[index[1]])
 
 
 class SimStubNode(Node):

@@ -1,11 +1,12 @@
-"""Link manager: through a real pseudo-terminal (unplug = close master + remove link), and with an
-injected clock and port for the exact reconnect schedule."""
+"""Serial port and link manager: through a real pseudo-terminal (unplug = close master + remove link),
+and with an injected clock and port for the exact reconnect schedule."""
 from __future__ import annotations
 
 import errno
 import math
 import os
 import select
+import termios
 import time
 import tty
 from pathlib import Path
@@ -14,7 +15,7 @@ import pytest
 import serial
 
 from wmr_hw_bridge.framing import FrameDecoder
-from wmr_hw_bridge.link import LinkManager
+from wmr_hw_bridge.link import LinkManager, SerialPort
 from wmr_hw_bridge.messages import (
     Ack,
     AckResult,
@@ -197,6 +198,40 @@ def test_an_invalid_message_is_a_caller_error(board):
     link.close()
 
 
+def test_the_port_carries_any_byte_stream_and_counts_it(board):
+    port = SerialPort(str(board.link), 115200)
+    deadline = time.monotonic() + 5
+    while not port.connected:
+        assert time.monotonic() < deadline
+        assert guarded(port.poll) == b''
+    assert port.connects == 1 and port.state().reason == 'connected'
+    assert port.write(bytes.fromhex('ff aa 69 88 b5'))
+    assert os.read(board.master, 100) == bytes.fromhex('ff aa 69 88 b5')
+    os.write(board.master, bytes(range(256)))
+    received = b''
+    while len(received) < 256:
+        assert time.monotonic() < deadline
+        received += guarded(port.poll)
+    assert received == bytes(range(256))
+    state = port.state()
+    assert (state.rx_bytes, state.tx_bytes, state.tx_dropped, state.baud) == (256, 5, 0, 115200)
+    port.close()
+    assert not port.write(b'x') and port.state().tx_dropped == 1
+
+
+def test_set_baud_reconfigures_the_open_port_at_once(board):
+    port = SerialPort(str(board.link), 9600)
+    while not port.connected:
+        guarded(port.poll)
+    assert termios.tcgetattr(board.master)[4] == termios.B9600   # a pty master reads the slave's settings
+    port.set_baud(230400)
+    assert termios.tcgetattr(board.master)[4] == termios.B230400 and port.baud == 230400
+    assert port.connected and port.connects == 1
+    with pytest.raises(ValueError):
+        port.set_baud(0)
+    port.close()
+
+
 # --- injected clock and port: the exact reconnect schedule ------------------------------------------
 
 class FakeClock:
@@ -234,17 +269,19 @@ class FakeDevice:
         self.clock = clock
         self.present = False
         self.attempts: list[float] = []
+        self.bauds: list[int] = []
         self.ports: list[FakePort] = []
 
     def open(self, device: str, baud: int) -> FakePort:
         self.attempts.append(self.clock.now)
+        self.bauds.append(baud)
         if not self.present:
             raise serial.SerialException(errno.ENOENT, f'could not open port {device}')
         self.ports.append(FakePort())
         return self.ports[-1]
 
 
-def run(link: LinkManager, clock: FakeClock, duration_s: float, step_s: float = 0.001) -> None:
+def run(link: LinkManager | SerialPort, clock: FakeClock, duration_s: float, step_s: float = 0.001) -> None:
     for _ in range(round(duration_s / step_s)):
         clock.now += step_s
         link.poll()
@@ -305,9 +342,23 @@ def test_closed_link_stays_closed():
     assert link.state().reason == 'closed'
 
 
+def test_a_baud_set_while_disconnected_is_used_by_the_next_open():
+    clock = FakeClock()
+    device = FakeDevice(clock)
+    port = SerialPort('/dev/ttyUSB0', 9600, clock=clock, open_port=device.open)
+    port.poll()
+    port.set_baud(115200)
+    device.present = True
+    run(port, clock, 0.1)
+    assert port.connected and device.bauds == [9600, 115200]
+
+
 @pytest.mark.parametrize('kwargs', [dict(device=''), dict(device='/dev/x', baud=0),
                                     dict(device='/dev/x', initial_backoff_s=0.0),
-                                    dict(device='/dev/x', initial_backoff_s=1.0, max_backoff_s=0.5)])
+                                    dict(device='/dev/x', initial_backoff_s=1.0, max_backoff_s=0.5),
+                                    dict(device='/dev/x', baud=True)])
 def test_invalid_settings_are_refused(kwargs):
     with pytest.raises(ValueError):
         LinkManager(**kwargs)
+    with pytest.raises(ValueError):
+        SerialPort(**{'baud': 9600, **kwargs})

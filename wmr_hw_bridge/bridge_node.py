@@ -1,0 +1,293 @@
+"""`hw_bridge` node: the STM32 motor board on the ROS graph (interfaces.md, docs/hw_bridge.md).
+
+Consumes `cmd_wheel_effort`; publishes `odom`, `joint_states`, `estop` (latched) and `diagnostics`;
+serves `reset_estop`. Every decision is bridge_core's (pure, unit-tested); this module wires the
+non-blocking serial link, the parameters, a steady-clock poll timer and the messages to it. The
+executor is never blocked: the link is polled from a timer (at the telemetry rate, at least 200 Hz),
+commands are written the moment they arrive, and `reset_estop` waits for the board's ACK by
+servicing the link itself for at most 0.5 s (rclpy here has no asynchronous services).
+
+Stamps: a sample's board time is mapped to the steady clock (bridge_core.BoardClock) and shifted to
+the node clock by the present (node clock − steady clock) difference, so a step of the system clock
+moves the stamps with it and never bends the mapping.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from wmr_bringup.node_runtime import run_nodes
+from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
+from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_bringup.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
+from wmr_control.geometry import yaw_to_quaternion
+
+from .bridge_core import BridgeConfig, BridgeCore, Level, WheelSample, control_mode_from_name
+from .link import DEFAULT_BAUD, LinkManager
+from .motor_model import MOTOR_PARAM_NAMES, load_motor_params, motor_params_from_mapping
+from .wheel_odometry import WheelOdometry
+
+DEFAULT_DEVICE = '/dev/serial/by-id/usb-wmr_motor_board-if00'
+MIN_POLL_HZ = 200.0
+DIAGNOSTICS_PERIOD_S = 1.0
+ESTOP_RESET_TIMEOUT_S = 0.5
+DEFAULT_POSE_COVARIANCE = [1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2]    # x, y, z, roll, pitch, yaw
+DEFAULT_TWIST_COVARIANCE = [1e-3, 1e6, 1e6, 1e6, 1e6, 1e-3]    # linear.y: lateral slip, unseen by encoders
+RUNTIME_PARAMETERS = ('command_timeout_s', 'pose_covariance_diagonal', 'twist_covariance_diagonal')
+COVARIANCE_DIAGONAL = (0, 7, 14, 21, 28, 35)
+
+
+def covariance_from_diagonal(name: str, values) -> list[float]:
+    """The 6×6 row-major covariance of a 6-value diagonal (ROS order x, y, z, roll, pitch, yaw)."""
+    values = list(values) if values is not None else []
+    if len(values) != 6 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                               or v < 0 for v in values):
+        raise ValueError(f'{name} must be 6 finite numbers >= 0, got {values!r}')
+    matrix = [0.0] * 36
+    for index, value in zip(COVARIANCE_DIAGONAL, values):
+        matrix[index] = float(value)
+    return matrix
+
+
+def _pose(values) -> tuple[float, float, float]:
+    values = list(values) if values is not None else []
+    if len(values) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                               for v in values):
+        raise ValueError(f'initial_pose must be 3 finite numbers [x m, y m, yaw rad], got {values!r}')
+    return float(values[0]), float(values[1]), float(values[2])
+
+
+def _frame_id(name: str, value) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f'{name} must be a non-empty string, got {value!r}')
+    return value
+
+
+class HwBridgeNode(Node):
+    """Thin adapter from the serial link and ROS to BridgeCore."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('hw_bridge', **node_kwargs)
+        robot = declare_robot_params(self)
+        device = declare(self, 'device', DEFAULT_DEVICE, 'serial device; a stable /dev/serial/by-id/... path')
+        baud = declare_number(self, 'baud', DEFAULT_BAUD, 'line rate (USB CDC ignores it)')
+        mode = declare(self, 'control_mode', 'torque', 'torque (board current loop) | duty (motor model)')
+        command_timeout_s = declare_number(self, 'command_timeout_s', 0.1, 'older commands give zero torque [s]')
+        heartbeat_hz = declare_number(self, 'heartbeat_hz', 50.0, 'HEARTBEAT rate, >= 20 [Hz]')
+        watchdog_ms = declare_number(self, 'watchdog_ms', 200, 'board watchdog, 10 ... 1000 [ms]')
+        telemetry_hz = declare_number(self, 'telemetry_hz', 500, 'TELEMETRY rate asked of the board, 1 ... 1000 [Hz]')
+        odom_frame = _frame_id('odom_frame_id', declare(self, 'odom_frame_id', 'odom', 'world frame of odom'))
+        base_frame = _frame_id('base_frame_id', declare(self, 'base_frame_id', 'base_link', 'body frame of odom'))
+        pose = _pose(declare_number(self, 'initial_pose', [0.0, 0.0, 0.0], 'pose of base_link in odom at start [x, y, yaw]'))
+        pose_covariance = covariance_from_diagonal('pose_covariance_diagonal', declare_number(
+            self, 'pose_covariance_diagonal', DEFAULT_POSE_COVARIANCE, 'odom pose variances (x, y, z, roll, pitch, yaw)'))
+        twist_covariance = covariance_from_diagonal('twist_covariance_diagonal', declare_number(
+            self, 'twist_covariance_diagonal', DEFAULT_TWIST_COVARIANCE, 'odom twist variances; linear.y is unobserved slip'))
+        motor_defaults = load_motor_params()
+        motor = motor_params_from_mapping({name: declare_number(
+            self, f'motor.{name}', getattr(motor_defaults, name), f'drive constant {name} (config/motor.yaml)')
+            for name in MOTOR_PARAM_NAMES})
+        if self.get_parameter('use_sim_time').value:
+            raise ValueError('hw_bridge stamps with the board clock mapped to the host clock: use_sim_time must be false')
+        config = BridgeConfig(control_mode_from_name(mode), command_timeout_s, heartbeat_hz, watchdog_ms,
+                              telemetry_hz, robot.torque_limit_nm)
+        odometry = WheelOdometry.from_robot_params(robot)
+        odometry.reset_pose(*pose)
+        self.link = LinkManager(device, baud)
+        self.core = BridgeCore(config, odometry, motor, self.link.send)
+        on_parameter_change(self, self._validate_change)
+        self.add_post_set_parameters_callback(self._apply_change)
+
+        self.odom_msg = Odometry()
+        self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = odom_frame, base_frame
+        self.odom_msg.pose.covariance, self.odom_msg.twist.covariance = pose_covariance, twist_covariance
+        self.joints_msg = JointState(name=list(WHEEL_JOINTS))
+        self._estop_published: bool | None = None
+        self._connects = 0   # the link's successful opens the core has been told about
+        self._reported: tuple[Level, bool] | None = None   # (level, connected) of the last diagnostics
+        reliable = QoSProfile(depth=10)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', reliable)
+        self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
+        self.estop_pub = self.create_publisher(Bool, 'estop', QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
+        self.create_service(Trigger, 'reset_estop', self._on_reset_estop)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / max(MIN_POLL_HZ, config.telemetry_hz), self._poll, clock=steady)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, clock=steady)
+
+    # --- parameters ---------------------------------------------------------------------------
+
+    def _validate_change(self, changes: dict) -> None:
+        for name, value in changes.items():
+            if name == 'command_timeout_s':
+                dataclasses.replace(self.core.config, command_timeout_s=value)
+            elif name in RUNTIME_PARAMETERS:
+                covariance_from_diagonal(name, value)
+            elif name == 'use_sim_time':
+                if value:
+                    raise ValueError('hw_bridge must not use sim time: it stamps with the board clock')
+            else:
+                raise ValueError(f'{name} is fixed at start-up; restart hw_bridge to change it')
+
+    def _apply_change(self, parameters) -> None:
+        for parameter in parameters:
+            if parameter.name == 'command_timeout_s':
+                self.core.config = dataclasses.replace(self.core.config, command_timeout_s=float(parameter.value))
+            elif parameter.name == 'pose_covariance_diagonal':
+                self.odom_msg.pose.covariance = covariance_from_diagonal(parameter.name, parameter.value)
+            elif parameter.name == 'twist_covariance_diagonal':
+                self.odom_msg.twist.covariance = covariance_from_diagonal(parameter.name, parameter.value)
+
+    # --- the link -----------------------------------------------------------------------------
+
+    def _poll(self) -> None:
+        """The steady-clock timer's job: service the link (see _service_link)."""
+        try:
+            self._service_link()
+        except RuntimeError:   # rclpy's RCLError, e.g. "publisher's context is invalid"
+            if self.context.ok():
+                raise
+            # SIGINT/SIGTERM shut the context down during this callback: its publishers are gone
+
+    def _service_link(self) -> None:
+        """Read the link, let the core react, publish the newest sample, e-stop and diagnostics changes."""
+        now = time.monotonic()
+        core, link = self.core, self.link
+        messages = link.poll()
+        state = link.state()
+        if state.connects != self._connects:   # the port (re)opened in this poll
+            if core.connected:                 # the previous connection ended in a failed write
+                self._lose_link(now, 'a write failed; the port reopened at once')
+            self._connects = state.connects
+            core.on_connected(now)
+            self.get_logger().info(f'connected to {link.device}')
+        sample = None
+        for message in messages:
+            result = core.on_message(message, now)
+            if result is not None:
+                sample = result
+        if not state.connected and core.connected:
+            self._lose_link(now, state.reason)
+        core.tick(now)
+        if sample is not None:
+            self._publish_sample(sample)
+        latched = core.estop_latched
+        if latched is not None and latched != self._estop_published:
+            self.estop_pub.publish(Bool(data=latched))
+            self._estop_published = latched
+            if latched:
+                self.get_logger().warning('e-stop latched on the board')
+            else:
+                self.get_logger().info('e-stop clear')
+        if (core.health(now)[0], core.connected) != self._reported:
+            self._publish_diagnostics()   # at once when the level or the link changes, else once a second
+
+    def _lose_link(self, now: float, reason: str) -> None:
+        self.core.on_disconnected(now)
+        self.get_logger().warning(f'link to the board lost ({reason}); odometry stops')
+
+    def _publish_sample(self, sample: WheelSample) -> None:
+        node_minus_steady_ns = self.get_clock().now().nanoseconds - time.monotonic_ns()
+        stamp = stamp_from_ns(round(sample.stamp_s * 1e9) + node_minus_steady_ns)
+        estimate = sample.odometry
+        odom = self.odom_msg
+        odom.header.stamp = stamp
+        odom.pose.pose.position.x, odom.pose.pose.position.y = estimate.x_m, estimate.y_m
+        q = odom.pose.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_to_quaternion(estimate.yaw_rad)
+        odom.twist.twist.linear.x = sample.linear_m_s   # linear.y stays 0: lateral slip is not measured
+        odom.twist.twist.angular.z = sample.angular_rad_s
+        joints = self.joints_msg
+        joints.header.stamp = stamp
+        joints.position = [estimate.left_wheel_rad, estimate.right_wheel_rad]
+        joints.velocity = [sample.left_rate_rad_s, sample.right_rate_rad_s]
+        joints.effort = [sample.left_effort_nm, sample.right_effort_nm]
+        self.joints_pub.publish(joints)
+        self.odom_pub.publish(odom)
+
+    def _on_command(self, msg: JointState) -> None:
+        now = time.monotonic()
+        try:
+            left, right = wheel_torques_from_command(msg)
+        except ValueError as error:
+            self.core.refuse_command(now)
+            self._warn_refused(error)
+            return
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        age_s = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9 if stamp_ns else None
+        try:
+            self.core.on_command(left, right, now, age_s)
+        except ValueError as error:
+            self._warn_refused(error)
+
+    def _warn_refused(self, error: ValueError) -> None:
+        self.get_logger().warning(f'cmd_wheel_effort refused, zero torque: {error}', throttle_duration_sec=5.0)
+
+    def _on_reset_estop(self, request, response):  # noqa: ARG002 (Trigger has an empty request)
+        core = self.core
+        if core.request_estop_reset() is None:
+            response.success, response.message = False, 'not sent: the link to the board is down'
+            return response
+        deadline = time.monotonic() + ESTOP_RESET_TIMEOUT_S
+        while core.estop_reset_answer() is None and core.connected and time.monotonic() < deadline:
+            time.sleep(0.0005)
+            self._poll()
+        ack = core.estop_reset_answer()
+        if ack is None:
+            response.success, response.message = False, f'no answer from the board within {ESTOP_RESET_TIMEOUT_S} s'
+        elif ack.accepted:
+            response.success = True
+            response.message = 'board cleared the e-stop latch; it stays disarmed until the next command'
+        else:
+            response.success, response.message = False, f'board refused the reset: {ack.result.name}'
+        return response
+
+    # --- diagnostics --------------------------------------------------------------------------
+
+    def diagnostics_status(self) -> DiagnosticStatus:
+        """Link, handshake, arming and every counter of the link, decoder, messages and board."""
+        now = time.monotonic()
+        level, message = self.core.health(now)
+        state = self.link.state()
+        if not state.connected:
+            message = f'{message}: {state.reason}'
+        values = {'device': state.device, 'connected': state.connected, 'link_reason': state.reason,
+                  'connects': state.connects, 'disconnects': state.disconnects, 'open_failures': state.open_failures,
+                  'tx_frames': state.tx_frames, 'tx_bytes': state.tx_bytes, 'tx_dropped': state.tx_dropped,
+                  'last_rx_age_s': f'{now - state.last_rx_s:.3f}' if state.last_rx_s is not None else 'never'}
+        values.update({f'rx_{name}': value for name, value in dataclasses.asdict(state.framing).items()})
+        values.update({f'rx_{name}': value for name, value in dataclasses.asdict(state.messages).items()})
+        values.update(self.core.diagnostic_values(now))
+        self._reported = (level, self.core.connected)
+        return DiagnosticStatus(level=bytes([level]), name='hw_bridge', message=message,
+                                hardware_id=f'motor board at {state.device}',
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _publish_diagnostics(self) -> None:
+        array = DiagnosticArray(status=[self.diagnostics_status()])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+    def destroy_node(self) -> None:
+        self.link.close()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    sys.exit(run_nodes(lambda: [HwBridgeNode()], args))
+
+
+if __name__ == '__main__':
+    main()
