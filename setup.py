@@ -32,6 +32,7 @@ setup(
             'wmr = wmr_bringup.cli:main',
             'hw_bridge = wmr_hw_bridge.bridge_node:main',
             'mock_board = wmr_hw_bridge.mock_board:main',
+            'imu_driver = wmr_hw_bridge.imu_node:main',
         ],
     },
 )

@@ -27,6 +27,10 @@ RUN_S = 30.0
 BOUND_M = 0.2
 CONTROL_HZ = 200.0   # the robust gains need > 160 Hz (control.md §15)
 TELEMETRY_HZ = 200   # odometry at the control rate: the least CPU for a real-time test on a shared machine
+# This VM's executor stalls for 50 ms and more under load; staleness limits of a few hundred ms keep the
+# loop closed through them (the limits themselves are tested in test_hw_bridge and test_controller_node).
+STALL_TOLERANCE_S = 0.4
+STALL_TOLERANT_BRIDGE = {'command_timeout_s': STALL_TOLERANCE_S, 'watchdog_ms': 600}
 
 
 def with_parameters(cls, context, **params):
@@ -49,9 +53,10 @@ def test_the_robot_tracks_the_circle_in_real_time_through_the_serial_bridge(tmp_
                 (ns_from_stamp(m.header.stamp) * 1e-9, math.hypot(m.vector.x, m.vector.y))), QoSProfile(depth=100))
             nodes = [listener,
                      with_parameters(HwBridgeNode, context, device=board.path, initial_pose=list(START_POSE),
-                                     telemetry_hz=TELEMETRY_HZ),
+                                     telemetry_hz=TELEMETRY_HZ, **STALL_TOLERANT_BRIDGE),
                      with_parameters(TrajectoryPublisher, context, duration_s=RUN_S + 2.0),
-                     with_parameters(ControllerNode, context, trigger='timer', rate_hz=CONTROL_HZ, slip_source='none')]
+                     with_parameters(ControllerNode, context, trigger='timer', rate_hz=CONTROL_HZ, slip_source='none',
+                                     odom_timeout_s=STALL_TOLERANCE_S)]
             for node in nodes:
                 executor.add_node(node)
             controller = nodes[-1]
@@ -72,12 +77,15 @@ def test_the_robot_tracks_the_circle_in_real_time_through_the_serial_bridge(tmp_
             bridge = nodes[1]
             counters = bridge.core.counters
             last_5_s = [e for t, e in errors if t - start > RUN_S - 5.0]
-            print(f'\nmock-hardware loop, {RUN_S:.0f} s: tracking error (odometry) max {max(e for _, e in errors):.3f} m, '
-                  f'last 5 s max {max(last_5_s):.3f} m; true position error last 5 s max {max(true_errors):.3f} m; '
+            worst = max((e for _, e in errors), default=math.nan)
+            print(f'\nmock-hardware loop, {RUN_S:.0f} s: tracking error (odometry) max {worst:.3f} m, '
+                  f'last 5 s max {max(last_5_s, default=math.nan):.3f} m; true position error last 5 s max '
+                  f'{max(true_errors, default=math.nan):.3f} m; '
                   f'{controller.steps} control steps, {counters.telemetry} telemetry frames, '
                   f'{counters.command_timeouts} command timeouts, {counters.commands_refused} refused, '
                   f'board watchdog trips {len(board.firmware.watchdog_trips)}, board tx_overflows '
                   f'{board.firmware.tx_overflows}, sequence gaps {bridge.link.state().framing.sequence_gaps}')
-            assert last_5_s and max(last_5_s) < BOUND_M and max(true_errors) < BOUND_M
+            assert last_5_s, f'the controller was not tracking in the last 5 s: {controller._last_result.reason}'
+            assert max(last_5_s) < BOUND_M and max(true_errors) < BOUND_M
     finally:
         board.stop()
