@@ -21,7 +21,7 @@ import math
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
@@ -30,6 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from type_description_interfaces.srv import GetTypeDescription
 
+from wmr_bringup import diagnostics
 from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
 from wmr_bringup.node_runtime import run_nodes
@@ -281,15 +282,12 @@ class RecorderNode(Node):
         level, message = DiagnosticStatus.OK, 'recording'
         if self.problems:
             level, message = DiagnosticStatus.WARN, f'{len(self.problems)} topics with problems'
-        return DiagnosticStatus(level=level, name='recorder', message=message, hardware_id='wmr_bringup',
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        return diagnostics.status(level, 'recorder', message, 'wmr_bringup', values)
 
     def _publish_diagnostics(self) -> None:
         if self.bag.closed:
             return
-        array = DiagnosticArray(status=[self.diagnostics_status()])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(array)
+        diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())
 
     def destroy_node(self) -> None:
         """Finish the bag (summary, metadata.yaml) before the node goes."""

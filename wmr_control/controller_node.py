@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rcl_interfaces.msg import ParameterDescriptor
@@ -26,6 +26,7 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
@@ -253,11 +254,8 @@ class ControllerNode(Node):
             level, message = LEVELS[result.health], result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
                   'trigger': self.trigger, 'steps': self.steps}
-        status = DiagnosticStatus(level=level, name='controller', message=message, hardware_id='wmr_controller',
-                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(array)
+        status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
+        diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 
 
 def main(args=None) -> None:

@@ -13,7 +13,7 @@ import inspect
 import sys
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -21,6 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import on_parameter_change
 from wmr_control.trajectories import (ANALYTIC_TRAJECTORIES, TRAJECTORY_NAMES, Trajectory, WaypointPath,
@@ -126,6 +127,9 @@ def check_parameters(values: dict[str, Any]) -> Trajectory:
     return trajectory
 
 
+HARDWARE_ID = 'wmr_trajectory_publisher'
+
+
 class TrajectoryPublisher(Node):
     """Publishes the reference on `trajectory` and `planned_path` (latched) and on every accepted change."""
 
@@ -143,8 +147,7 @@ class TrajectoryPublisher(Node):
         self._trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
         self._path_pub = self.create_publisher(Path, 'planned_path', REFERENCE_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
-        self._status = DiagnosticStatus(level=DiagnosticStatus.WARN, name=NODE_NAME, message='starting',
-                                        hardware_id='wmr_trajectory_publisher')
+        self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, 'starting', HARDWARE_ID, {})
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         on_parameter_change(self, lambda changes: check_parameters({**self._values(), **changes}))
         self.add_post_set_parameters_callback(self._republish_on_change)
@@ -168,16 +171,12 @@ class TrajectoryPublisher(Node):
         summary = (f'published {values["trajectory"]}: {len(points.t)} points over '
                    f'{trajectory.duration_s:.3f} s, start {start_time_s:g} s, frame {frame_id}')
         self.get_logger().info(summary)
-        self._status.level, self._status.message = DiagnosticStatus.OK, summary
-        self._status.values = [KeyValue(key='trajectory', value=str(values['trajectory'])),
-                               KeyValue(key='points', value=str(len(points.t))),
-                               KeyValue(key='duration_s', value=f'{trajectory.duration_s:.3f}')]
+        self._status = diagnostics.status(DiagnosticStatus.OK, NODE_NAME, summary, HARDWARE_ID, {
+            'trajectory': values['trajectory'], 'points': len(points.t), 'duration_s': f'{trajectory.duration_s:.3f}'})
         self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
-        array = DiagnosticArray(status=[self._status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics_pub.publish(array)
+        diagnostics.publish(self._diagnostics_pub, self.get_clock().now().to_msg(), self._status)
 
 
 def main(args: list[str] | None = None) -> int:

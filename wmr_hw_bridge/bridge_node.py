@@ -18,7 +18,7 @@ import math
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
+from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
@@ -271,14 +272,10 @@ class HwBridgeNode(Node):
         values.update({f'rx_{name}': value for name, value in dataclasses.asdict(state.messages).items()})
         values.update(self.core.diagnostic_values(now))
         self._reported = (level, self.core.connected)
-        return DiagnosticStatus(level=bytes([level]), name='hw_bridge', message=message,
-                                hardware_id=f'motor board at {state.device}',
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        return diagnostics.status(level, 'hw_bridge', message, f'motor board at {state.device}', values)
 
     def _publish_diagnostics(self) -> None:
-        array = DiagnosticArray(status=[self.diagnostics_status()])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(array)
+        diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())
 
     def destroy_node(self) -> None:
         self.link.close()

@@ -17,7 +17,7 @@ import math
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
+from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_number, on_parameter_change
 from wmr_control.model import config_file, ros_parameters
@@ -260,14 +261,10 @@ class ImuDriverNode(Node):
         if status.orientation_disagreement_rad is not None:
             values['angle_vs_quaternion_rad'] = f'{status.orientation_disagreement_rad:.4f}'
         self._reported = (level, status.phase)
-        return DiagnosticStatus(level=bytes([level]), name='imu_driver', message=message,
-                                hardware_id=f'HWT901B at {port.device}',
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        return diagnostics.status(level, 'imu_driver', message, f'HWT901B at {port.device}', values)
 
     def _publish_diagnostics(self) -> None:
-        array = DiagnosticArray(status=[self.diagnostics_status()])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(array)
+        diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())
 
     def destroy_node(self) -> None:
         self.port.close()

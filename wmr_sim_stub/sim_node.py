@@ -12,7 +12,7 @@ import math
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rcl_interfaces.msg import ParameterDescriptor
@@ -22,6 +22,7 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
+from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
@@ -255,13 +256,10 @@ class SimStubNode(Node):
                   'ignored_commands': c.ignored, 'resent': c.resent, 'invalid_commands': self.invalid_commands,
                   'real_time_factor_achieved': f'{sim.t / wall:.2f}' if wall > 0 else '0',
                   'scenario': sim.scenario.name, 'seed': sim.seed, 'lockstep': self.lockstep}
-        return DiagnosticStatus(level=level, name='sim_stub', message=message, hardware_id='wmr_sim_stub',
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        return diagnostics.status(level, 'sim_stub', message, 'wmr_sim_stub', values)
 
     def _publish_diagnostics(self) -> None:
-        array = DiagnosticArray(status=[self.diagnostics_status()])
-        array.header.stamp = stamp_from_ns(self.stamp_ns)
-        self.diagnostics_pub.publish(array)
+        diagnostics.publish(self.diagnostics_pub, stamp_from_ns(self.stamp_ns), self.diagnostics_status())
 
 
 def main(args=None) -> None:
