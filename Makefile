@@ -19,9 +19,12 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 
 venv: $(STAMP)
 
+# requirements.lock is a freeze of a Python 3.11 venv: exact versions there; on other Pythons the
+# ranges of requirements.txt resolve (e.g. numpy and crc releases that still support 3.10).
 $(STAMP): requirements.txt requirements.lock setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt -c requirements.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt \
+	    $$($(BIN)/python -c 'import sys; print("-c requirements.lock" if sys.version_info[:2] == (3, 11) else "")')
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 

@@ -1,0 +1,45 @@
+"""The robot's graph against the emulated motor board: mock_board + hw_bridge + trajectory_publisher +
+controller (+ recorder), in real time.
+
+mock_board (wmr_hw_bridge/mock_board.py) runs the simulator behind a pseudo-terminal linked at
+board_device, and hw_bridge opens that link (it retries until the board is up) exactly as it would
+open the real board. The controller steps on a timer at rate_hz; there is no IMU in this graph, so
+no slip estimate (slip_source none) and ω comes from odometry. For bench tests without the robot;
+shared arguments: tracking.launch.py; docs/robot.md, docs/hw_bridge.md.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, IncludeLaunchDescription
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import ExecutableInPackage
+
+SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
+
+
+def generate_launch_description():
+    share = get_package_share_directory('wmr')
+    config = os.path.join(share, 'config')
+    board_device = LaunchConfiguration('board_device')
+    tracking = IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
+        launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false')])
+    arguments = [
+        DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
+                              description='path of the symbolic link to the mock board\'s pseudo-terminal'),
+        DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
+                              description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
+    ]
+    board = ExecuteProcess(
+        cmd=[ExecutableInPackage(package='wmr', executable='mock_board'),
+             '--link', board_device, '--scenario', LaunchConfiguration('scenario')],
+        name='mock_board', output='screen')
+    bridge = Node(package='wmr', executable='hw_bridge', namespace=LaunchConfiguration('namespace'), output='screen',
+                  parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
+                              os.path.join(config, 'hw_bridge.yaml'),
+                              {'device': ParameterValue(board_device, value_type=str)}])
+    return LaunchDescription([tracking] + arguments + [board, bridge])

@@ -1,0 +1,48 @@
+"""The robot: hw_bridge (STM32 motor board) + imu_driver (HWT901B) + trajectory_publisher + controller
+(+ recorder), in real time.
+
+The controller steps on a timer at rate_hz and takes ω from the IMU's gyro while the IMU is there.
+Its lateral slip estimate defaults to none: the IMU observer integrates the lateral acceleration, and
+an uncorrected accelerometer bias or a 1° floor tilt (0.17 m/s²) makes its error several times the
+slip itself (docs/control_notes.md, "Slip observer"); slip_source:=imu turns it on. The default device
+paths are the links of udev/99-wmr.rules. Shared arguments: tracking.launch.py; docs/robot.md.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.conditions import IfCondition
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def generate_launch_description():
+    share = get_package_share_directory('wmr')
+    config = os.path.join(share, 'config')
+    namespace = LaunchConfiguration('namespace')
+    arguments = [
+        DeclareLaunchArgument('board_device', default_value='/dev/wmr_board',
+                              description='motor board serial device (a udev link or /dev/serial/by-id/...)'),
+        DeclareLaunchArgument('imu_device', default_value='/dev/wmr_imu',
+                              description='IMU serial device (a udev link or /dev/serial/by-id/...)'),
+        DeclareLaunchArgument('use_imu', default_value='true', choices=['true', 'false'],
+                              description='start imu_driver'),
+        DeclareLaunchArgument('slip_source', default_value='none', choices=['none', 'imu'],
+                              description='lateral slip speed: none, or the IMU observer (needs use_imu)'),
+    ]
+    tracking = IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
+        launch_arguments=[('trigger', 'timer'), ('slip_source', LaunchConfiguration('slip_source')),
+                          ('use_sim_time', 'false')])
+    bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
+                  parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
+                              os.path.join(config, 'hw_bridge.yaml'),
+                              {'device': ParameterValue(LaunchConfiguration('board_device'), value_type=str)}])
+    imu = Node(package='wmr', executable='imu_driver', namespace=namespace, output='screen',
+               condition=IfCondition(LaunchConfiguration('use_imu')),
+               parameters=[os.path.join(config, 'imu.yaml'),
+                           {'device': ParameterValue(LaunchConfiguration('imu_device'), value_type=str)}])
+    return LaunchDescription(arguments + [tracking, bridge, imu])

@@ -1,0 +1,49 @@
+"""The lockstep simulation: sim_stub + trajectory_publisher + controller (+ recorder).
+
+The graph `wmr run` starts (wmr_bringup/runner.py), under `ros2 launch`: every node but sim_stub on
+sim time (sim_stub publishes /clock), the controller stepping on each odometry message, its lateral
+slip speed from the simulator's odometry. With record:=true the simulator holds step 0 until the
+recorder subscribes, so the bag starts at t = 0. lockstep:=false lets the simulator free-run at real
+time instead (a live view). Shared arguments: tracking.launch.py; docs/robot.md, docs/simulator.md.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.conditions import IfCondition, UnlessCondition
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
+
+
+def generate_launch_description():
+    share = get_package_share_directory('wmr')
+    record = LaunchConfiguration('record')
+    tracking = IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
+        launch_arguments=[('trigger', 'odom'), ('slip_source', 'odom'), ('use_sim_time', 'true')])
+    arguments = [
+        DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
+                              description='simulated disturbances (docs/simulator.md)'),
+        DeclareLaunchArgument('seed', default_value='0',
+                              description='disturbance seed (wmr run uses circle 11, line 22, lemniscate 33)'),
+        DeclareLaunchArgument('lockstep', default_value='true', choices=['true', 'false'],
+                              description="step only on the controller's answer (false: free-run at real time)"),
+    ]
+
+    def sim_stub(condition, extra):
+        return Node(package='wmr', executable='sim_stub', namespace=LaunchConfiguration('namespace'), output='screen',
+                    condition=condition,
+                    parameters=[os.path.join(share, 'config', 'robot.yaml'),
+                                {'scenario': LaunchConfiguration('scenario'), 'seed': LaunchConfiguration('seed'),
+                                 'lockstep': LaunchConfiguration('lockstep'), **extra}])
+
+    simulators = [
+        sim_stub(UnlessCondition(record), {}),
+        # step 0 waits for a subscriber on joint_states, which only the recorder has
+        sim_stub(IfCondition(record), {'wait_for_subscribers': ['joint_states']}),
+    ]
+    return LaunchDescription([tracking] + arguments + simulators)

@@ -1,0 +1,294 @@
+"""The launch files (launch/*.launch.py) through a stand-in of the launch API (test/launch_standin).
+
+`launch` and `launch_ros` cannot be installed here (toolchain.md §6), so each file is loaded and its
+generate_launch_description() executed by the stand-in with given arguments, against an install
+prefix laid out as colcon installs the package (share/wmr/{config,launch}, lib/wmr/<console script>,
+the ament index marker). The tests check what `ros2 launch` would start: executables of setup.py's
+console_scripts, parameter files of the installed share directory, arguments, conditions and the
+namespace; then that every node accepts what its launch file gives it, by constructing it in-process
+with the very command line (--ros-args, --params-file ...) the launch would pass.
+"""
+import ast
+import importlib
+import inspect
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rclpy.node import Node as RclpyNode
+from support import ros_executor
+
+from wmr_bringup.runner import RunOptions, graph_specs
+
+REPO = Path(__file__).resolve().parents[2]
+STANDIN = REPO / 'test' / 'launch_standin'
+LAUNCH_FILES = ('sim', 'mock_hardware', 'robot', 'tracking')
+TRACKING_NODES = ['trajectory_publisher', 'controller']
+DEFAULT_NODES = {
+    'sim': TRACKING_NODES + ['sim_stub'],
+    'mock_hardware': TRACKING_NODES + ['hw_bridge'],
+    'robot': TRACKING_NODES + ['hw_bridge', 'imu_driver'],
+    'tracking': TRACKING_NODES,
+}
+
+
+def console_scripts() -> dict[str, str]:
+    """setup.py's console_scripts: name -> 'module:function'."""
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    return dict(entry.replace(' ', '').split('=') for entry in ast.literal_eval(value))
+    raise AssertionError('setup.py has no console_scripts')
+
+
+@pytest.fixture(scope='module')
+def prefix(tmp_path_factory):
+    """An install prefix as colcon lays it out, first on AMENT_PREFIX_PATH; its executables run this venv's Python."""
+    root = tmp_path_factory.mktemp('install')
+    index = root / 'share' / 'ament_index' / 'resource_index' / 'packages'
+    index.mkdir(parents=True)
+    (index / 'wmr').touch()
+    share = root / 'share' / 'wmr'
+    share.mkdir()
+    for name in ('config', 'launch', 'package.xml'):
+        (share / name).symlink_to(REPO / name)
+    lib = root / 'lib' / 'wmr'
+    lib.mkdir(parents=True)
+    for name, target in console_scripts().items():
+        module, function = target.split(':')
+        script = lib / name
+        script.write_text(f'#!{sys.executable}\nimport sys\nfrom {module} import {function}\nsys.exit({function}())\n')
+        script.chmod(0o755)
+    prefixes = [str(root), os.environ.get('AMENT_PREFIX_PATH')]   # first, as install/setup.bash puts it
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv('AMENT_PREFIX_PATH', os.pathsep.join(filter(None, prefixes)))
+        yield root
+
+
+@pytest.fixture(scope='module')
+def standin():
+    """The stand-in `launch` / `launch_ros` on sys.path for this module only."""
+    sys.path.insert(0, str(STANDIN))
+    try:
+        yield importlib.import_module('standin')
+    finally:
+        sys.path.remove(str(STANDIN))
+        for name in [n for n in sys.modules if n.split('.')[0] in ('launch', 'launch_ros', 'standin')]:
+            del sys.modules[name]
+
+
+@pytest.fixture
+def launch(prefix, standin):
+    """launch('sim', record='true') -> the stand-in's context after executing share/wmr/launch/sim.launch.py."""
+    def run(name: str, **arguments: str):
+        return standin.evaluate(prefix / 'share' / 'wmr' / 'launch' / f'{name}.launch.py', arguments)
+    return run
+
+
+def nodes_by_executable(context) -> dict:
+    started = [s for s in context.started if hasattr(s, 'executable')]
+    by_name = {s.executable: s for s in started}
+    assert len(by_name) == len(started), f'an executable started twice: {[s.executable for s in started]}'
+    return by_name
+
+
+def overrides(node) -> dict:
+    """The launch file's own values for a node (its parameter dictionaries, merged in order)."""
+    merged = {}
+    for params in node.parameters:
+        if isinstance(params, dict):
+            merged.update(params)
+    return merged
+
+
+# what the runner sets per run and a launch leaves to the files or the user: the reference's length,
+# the bag's description, the simulator's start condition (the runner also waits for its own monitor)
+RUN_SPECIFIC = {'duration_s', 'custom_data', 'wait_for_subscribers'}
+
+
+def effective_parameters(node) -> dict:
+    """Every value a node gets: its parameter files, then its dictionaries, in order."""
+    merged = {}
+    for params in node.parameters:
+        merged.update(params if isinstance(params, dict) else file_parameters(params))
+    return merged
+
+
+def file_parameters(path: Path) -> dict:
+    """The parameters of a ROS parameter file, flattened to dotted names; it must use the /** wildcard."""
+    data = yaml.safe_load(path.read_text())
+    assert list(data) == ['/**'], f'{path.name}: parameters must be under the /** wildcard, found {list(data)}'
+    flat = {}
+
+    def walk(prefix: str, mapping: dict) -> None:
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                walk(f'{prefix}{key}.', value)
+            else:
+                flat[prefix + key] = value
+    walk('', data['/**']['ros__parameters'])
+    return flat
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_defaults_start_console_scripts_of_the_package_with_installed_parameter_files(launch, prefix, name):
+    context = launch(name)
+    scripts = console_scripts()
+    nodes = nodes_by_executable(context)
+    assert sorted(nodes) == sorted(DEFAULT_NODES[name])
+    config = prefix / 'share' / 'wmr' / 'config'
+    for node in nodes.values():
+        assert node.package == 'wmr' and node.executable in scripts
+        assert node.executable_path == str(prefix / 'lib' / 'wmr' / node.executable)
+        assert node.namespace == '/'
+        assert node.parameter_files, f'{node.executable} gets no parameter file'
+        for path in node.parameter_files:
+            assert path.parent == config and path.is_file(), f'{node.executable}: {path} is not installed config'
+            names = file_parameters(path)
+            assert path.name == 'robot.yaml' or not any(n.startswith('robot.') for n in names), \
+                f'{path.name} sets robot constants: they live only in robot.yaml'
+        assert not any(n.startswith('robot.') for n in overrides(node)), 'a launch file sets a robot constant'
+
+
+def test_the_simulation_runs_in_lockstep_under_sim_time(launch):
+    nodes = nodes_by_executable(launch('sim'))
+    for name in TRACKING_NODES:
+        assert overrides(nodes[name])['use_sim_time'] is True
+    assert 'use_sim_time' not in overrides(nodes['sim_stub'])        # the clock's source runs on wall time
+    assert overrides(nodes['sim_stub']) == {'scenario': 'friction', 'seed': 0, 'lockstep': True}
+    controller = overrides(nodes['controller'])
+    assert controller['trigger'] == 'odom' and controller['slip_source'] == 'odom'
+    assert [p.name for p in nodes['controller'].parameter_files] == ['robot.yaml', 'controller.yaml']
+
+
+def test_the_simulation_is_the_graph_wmr_run_starts(launch):
+    """Same nodes, the same clock on each, the same run settings for the same choices (runner.graph_specs)."""
+    options = RunOptions(controller='dsc', trajectory='lemniscate', scenario='noise_hi', seed=33, gains='robust')
+    nodes = nodes_by_executable(launch('sim', algorithm='dsc', trajectory='lemniscate', scenario='noise_hi', seed='33',
+                                       gain_set='robust', record='true', record_output='runs/x'))
+    module_of = {name: target.split(':')[0] for name, target in console_scripts().items()}
+    specs = {spec.module: spec.parameters for spec in graph_specs(options, 40.0, Path('runs/x'))}
+    assert {module_of[name] for name in nodes} == set(specs)
+    for name, node in nodes.items():
+        runner, launched = specs[module_of[name]], effective_parameters(node)
+        assert launched.get('use_sim_time', False) == runner.get('use_sim_time', False), name
+        shared = set(runner) & set(launched) - RUN_SPECIFIC
+        assert {k: launched[k] for k in shared} == {k: runner[k] for k in shared}, name
+    assert overrides(nodes['sim_stub'])['wait_for_subscribers'] == ['joint_states']
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_record_adds_the_recorder_and_only_then(launch, name):
+    assert 'recorder' not in nodes_by_executable(launch(name))
+    nodes = nodes_by_executable(launch(name, record='true', record_output='runs/one', algorithm='afdsc'))
+    assert sorted(nodes) == sorted(DEFAULT_NODES[name] + ['recorder'])
+    recorder = overrides(nodes['recorder'])
+    assert recorder['output'] == 'runs/one'
+    assert 'algorithm=afdsc' in recorder['custom_data'] and 'trajectory=circle' in recorder['custom_data']
+    assert recorder['use_sim_time'] is (name == 'sim')
+    if name == 'sim':   # the simulator then holds step 0 until the recorder subscribes
+        assert overrides(nodes['sim_stub'])['wait_for_subscribers'] == ['joint_states']
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_the_namespace_applies_to_every_node(launch, name):
+    for node in nodes_by_executable(launch(name, namespace='robot1')).values():
+        assert node.namespace == '/robot1'
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_arguments_reach_the_controller_and_the_reference(launch, name):
+    nodes = nodes_by_executable(launch(name, algorithm='dsc', gain_set='paper', trajectory='/tmp/path 1.yaml'))
+    controller = overrides(nodes['controller'])
+    assert (controller['algorithm'], controller['gain_set']) == ('dsc', 'paper')
+    assert overrides(nodes['trajectory_publisher'])['trajectory'] == '/tmp/path 1.yaml'
+
+
+@pytest.mark.parametrize('arguments, reason', [
+    ({'algorithm': 'pid'}, 'Valid options'),
+    ({'record': 'yes'}, 'Valid options'),
+    ({'scenario': 'ice'}, 'Valid options'),
+    ({'board_device': '/dev/ttyACM0'}, 'declares no argument board_device'),
+])
+def test_a_bad_argument_is_refused(launch, arguments, reason):
+    with pytest.raises((RuntimeError, ValueError), match=reason):
+        launch('sim', **arguments)
+
+
+def test_mock_hardware_links_the_bridge_to_the_mock_board_in_real_time(launch, prefix):
+    context = launch('mock_hardware', board_device='/tmp/wmr-test-board', scenario='noise_lo')
+    [board] = [s for s in context.started if not hasattr(s, 'executable')]
+    assert board.cmd == [str(prefix / 'lib' / 'wmr' / 'mock_board'),
+                         '--link', '/tmp/wmr-test-board', '--scenario', 'noise_lo']
+    nodes = nodes_by_executable(context)
+    assert overrides(nodes['hw_bridge']) == {'device': '/tmp/wmr-test-board'}
+    assert [p.name for p in nodes['hw_bridge'].parameter_files] == ['robot.yaml', 'motor.yaml', 'hw_bridge.yaml']
+    controller = overrides(nodes['controller'])
+    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'none', False)
+
+
+def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
+    nodes = nodes_by_executable(launch('robot', board_device='/dev/serial/by-id/usb-x-if00', imu_device='/dev/ttyTHS1',
+                                       slip_source='imu'))
+    assert overrides(nodes['hw_bridge'])['device'] == '/dev/serial/by-id/usb-x-if00'
+    assert overrides(nodes['imu_driver'])['device'] == '/dev/ttyTHS1'
+    controller = overrides(nodes['controller'])
+    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'imu', False)
+    assert overrides(nodes_by_executable(launch('robot'))['controller'])['slip_source'] == 'none'
+    assert 'imu_driver' not in nodes_by_executable(launch('robot', use_imu='false'))
+    with pytest.raises(RuntimeError, match='Valid options'):
+        launch('robot', slip_source='odom')    # wheel odometry cannot see lateral slip
+
+
+def node_class(executable: str) -> type:
+    """The rclpy Node subclass that the console script's module defines."""
+    module = importlib.import_module(console_scripts()[executable].split(':')[0])
+    [cls] = [c for _, c in inspect.getmembers(module, inspect.isclass)
+             if issubclass(c, RclpyNode) and c.__module__ == module.__name__]
+    return cls
+
+
+CASES = [('sim', {}), ('sim', {'record': 'true', 'namespace': 'robot1'}), ('mock_hardware', {'record': 'true'}),
+         ('robot', {'namespace': 'robot1', 'slip_source': 'imu'}), ('robot', {'record': 'true', 'use_imu': 'false'}),
+         ('tracking', {'algorithm': 'afdsc', 'gain_set': 'robust', 'trajectory': 'room'})]
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize('name, arguments', CASES)
+def test_every_node_accepts_the_parameters_its_launch_file_gives(launch, tmp_path, name, arguments):
+    """Each node is built in-process from the command line the launch would run: a parameter name the
+    node does not declare, a value of the wrong type or an invalid value fails here."""
+    if arguments.get('record') == 'true':
+        arguments = {**arguments, 'record_output': str(tmp_path / 'bag')}
+    context = launch(name, **arguments)
+    with ros_executor() as executor:
+        for started in nodes_by_executable(context).values():
+            command = started.command(tmp_path)
+            node = node_class(started.executable)(context=executor.context, cli_args=command[1:])
+            executor.add_node(node)
+            assert node.get_namespace() == started.namespace
+            undeclared = sorted(n for n in effective_parameters(started) if not node.has_parameter(n))
+            assert not undeclared, f'{started.executable} does not declare {undeclared}'
+            for parameter, value in overrides(started).items():
+                assert node.get_parameter(parameter).value == value, (started.executable, parameter)
+
+
+@pytest.mark.integration
+def test_the_mock_board_process_accepts_its_command_line(launch, tmp_path):
+    link = tmp_path / 'board'
+    [board] = [s for s in launch('mock_hardware', board_device=str(link)).started if not hasattr(s, 'executable')]
+    process = subprocess.Popen(board.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    while not link.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    output = process.communicate(timeout=15)[0]
+    assert output.splitlines()[0] == str(link), output
+    assert process.returncode == 0, output

@@ -1,0 +1,76 @@
+"""Test stand-in for the ROS 2 `launch` package (not installable from PyPI: toolchain.md §6).
+
+Only the part of the real API that the package's launch files use, with the real names, arguments
+and semantics (an include shares the launch configurations; a condition is 'true'/'1'/'false'/'0';
+choices are checked; a missing configuration fails). Instead of starting processes, execution
+records what would be started in `LaunchContext.started`; test/launch_standin/standin.py drives it.
+Never installed: the tests put test/launch_standin on sys.path themselves.
+"""
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+
+class Substitution:
+    """Something that becomes text when the launch runs."""
+
+    def perform(self, context: LaunchContext) -> str:
+        raise NotImplementedError
+
+
+def perform_substitutions(context: LaunchContext, value: Any) -> str:
+    """Text of a string, a substitution, or a list of both (concatenated), as launch.utilities does."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, Substitution):
+        return value.perform(context)
+    if isinstance(value, (list, tuple)):
+        return ''.join(perform_substitutions(context, part) for part in value)
+    raise TypeError(f'not a substitution: {value!r}')
+
+
+class LaunchContext:
+    """Launch configurations, the declared arguments and what the launch started."""
+
+    def __init__(self, launch_configurations: dict[str, str] | None = None) -> None:
+        self.launch_configurations: dict[str, str] = dict(launch_configurations or {})
+        self.declared_arguments: dict[str, Any] = {}
+        self.started: list[Any] = []
+
+
+class Condition:
+    """Decides at execution whether an action runs."""
+
+    def evaluate(self, context: LaunchContext) -> bool:
+        raise NotImplementedError
+
+
+class Action:
+    """An entity with an optional condition; `execute` may return more entities to visit."""
+
+    def __init__(self, *, condition: Condition | None = None) -> None:
+        self.condition = condition
+
+    def execute(self, context: LaunchContext) -> Iterable | None:
+        raise NotImplementedError
+
+
+class LaunchDescription:
+    """An ordered list of entities, visited depth first (the real LaunchService's order)."""
+
+    def __init__(self, initial_entities: Iterable | None = None) -> None:
+        self.entities = list(initial_entities or [])
+
+
+def visit(entity, context: LaunchContext) -> None:
+    """Execute `entity` and, depth first, whatever it yields."""
+    if isinstance(entity, LaunchDescription):
+        for child in entity.entities:
+            visit(child, context)
+        return
+    if not isinstance(entity, Action):
+        raise TypeError(f'not a launch entity: {entity!r}')
+    if entity.condition is not None and not entity.condition.evaluate(context):
+        return
+    for child in entity.execute(context) or []:
+        visit(child, context)

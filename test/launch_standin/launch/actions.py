@@ -1,0 +1,65 @@
+"""Stand-in of launch.actions: DeclareLaunchArgument, IncludeLaunchDescription, ExecuteProcess."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from launch import Action, LaunchContext, perform_substitutions
+
+
+class DeclareLaunchArgument(Action):
+    """Sets the configuration to its default when it was not given; checks `choices`."""
+
+    def __init__(self, name: str, *, default_value=None, description: str = '', choices=None, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.name, self.default_value, self.description = name, default_value, description
+        self.choices = list(choices) if choices is not None else None
+
+    def execute(self, context: LaunchContext):
+        context.declared_arguments[self.name] = self
+        if self.name not in context.launch_configurations:
+            if self.default_value is None:
+                raise RuntimeError(f'Required launch argument "{self.name}" was not provided.')
+            context.launch_configurations[self.name] = perform_substitutions(context, self.default_value)
+        value = context.launch_configurations[self.name]
+        if self.choices is not None and value not in self.choices:
+            raise RuntimeError(f'Argument "{self.name}" provided value "{value}" is not valid. '
+                               f'Valid options are: {self.choices}')
+        return None
+
+
+class IncludeLaunchDescription(Action):
+    """Sets its launch arguments as launch configurations of the same (unscoped) context, then
+    includes the source's description, as the real action does."""
+
+    def __init__(self, launch_description_source, *, launch_arguments=None, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.launch_description_source = launch_description_source
+        self.launch_arguments = list(launch_arguments or [])
+
+    def execute(self, context: LaunchContext):
+        values = [(name, perform_substitutions(context, value)) for name, value in self.launch_arguments]
+        context.launch_configurations.update(values)
+        return [self.launch_description_source.get_launch_description()]
+
+
+@dataclass(frozen=True)
+class StartedProcess:
+    """What ExecuteProcess would run."""
+
+    name: str
+    cmd: list[str]
+
+
+class ExecuteProcess(Action):
+    """Records the command (each element one argument: text, a substitution or a list of both)."""
+
+    def __init__(self, *, cmd, name: str | None = None, output: str = 'log', **kwargs) -> None:
+        super().__init__(**kwargs)
+        if output not in ('log', 'screen', 'both'):
+            raise ValueError(f'output must be log, screen or both, got {output!r}')
+        self.cmd, self.name, self.output = list(cmd), name, output
+
+    def execute(self, context: LaunchContext):
+        cmd = [perform_substitutions(context, part) for part in self.cmd]
+        context.started.append(StartedProcess(self.name or cmd[0].rpartition('/')[2], cmd))
+        return None
