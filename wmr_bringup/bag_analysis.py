@@ -7,6 +7,7 @@ analysed from its bag gives the live figures to the bit.
 """
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,18 @@ def _matches(topic: str, wanted: str) -> bool:
 
 def _stamp_ns(msg) -> int:
     return msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+
+
+def hold_measurements(measured: dict, stamps) -> dict:
+    """`measured` rows re-keyed to `stamps`: for each, the newest measurement stamped at or before it
+    (a timer-stepped controller computes on the latest odometry, whose stamp is not the step's)."""
+    keys = sorted(measured)
+    held = {}
+    for stamp in stamps:
+        i = bisect.bisect_right(keys, stamp) - 1
+        if i >= 0:
+            held[stamp] = measured[keys[i]]
+    return held
 
 
 def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> BagAnalysis:
@@ -92,7 +105,11 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
         raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
                          f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
     start_ns = min(rows[REFERENCE_TOPIC])
-    run = join_on_stamps(rows[measured_topic], rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC], start_ns)
+    measured = rows[measured_topic]
+    if not set(measured) & set(rows[COMMAND_TOPIC]):
+        measured = hold_measurements(measured, rows[COMMAND_TOPIC])
+        notes.append('controller stepped on its timer: each step joined with the newest odometry at or before it')
+    run = join_on_stamps(measured, rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC], start_ns)
     if window is None:
         window = (run.t[-1] / 2, run.t[-1])
     metrics = compute_metrics(run, window)

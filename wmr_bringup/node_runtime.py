@@ -54,6 +54,9 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         print(f'error: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except KeyboardInterrupt:   # Ctrl-C while the nodes were still being built
+        rclpy.try_shutdown()
+        return 0
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)

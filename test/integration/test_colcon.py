@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from support import ros_executor, spin_until
@@ -102,18 +103,19 @@ def test_an_installed_node_runs_from_the_sourced_tree_and_publishes(workspace):
     (rewritten here to one 3 m leg, so the reference shows which file it read)."""
     corridor = workspace / 'install' / 'wmr' / 'share' / 'wmr' / 'config' / 'waypoints_corridor.yaml'
     corridor.write_text('/**:\n  ros__parameters:\n    waypoints: [0.0, 0.0, 3.0, 0.0]\n')
-    received = []
+    received, statuses = [], []
     with ros_executor() as executor:
         listener = Node('colcon_listener', context=executor.context)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         listener.create_subscription(MultiDOFJointTrajectory, f'{NAMESPACE}/trajectory', received.append, latched)
+        listener.create_subscription(DiagnosticArray, f'{NAMESPACE}/diagnostics', statuses.append, QoSProfile(depth=10))
         executor.add_node(listener)
         process = subprocess.Popen(sourced(workspace, (
             f'exec install/wmr/lib/wmr/trajectory_publisher --ros-args -r __ns:={NAMESPACE} -p trajectory:=corridor')),
             cwd=workspace, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        try:
-            spin_until(executor, lambda: received or process.poll() is not None, timeout_s=30)
+        try:   # its diagnostics come from a timer: then it spins, and SIGINT is a clean stop
+            spin_until(executor, lambda: (received and statuses) or process.poll() is not None, timeout_s=30)
         finally:
             process.send_signal(signal.SIGINT)
             output = process.communicate(timeout=15)[0]

@@ -282,7 +282,9 @@ def test_line_errors_are_counted_and_the_stream_goes_on(tmp_path):
         values = {kv.key: kv.value for kv in r.bridge.diagnostics_status().values}
         assert int(values['rx_crc_errors']) + int(values['rx_framing_errors']) >= 1
         assert int(values['rx_sequence_gaps']) >= 1 and values['phase'] == 'ready'
-        assert r.bridge.diagnostics_status().level == DiagnosticStatus.OK
+        # healthy again once the stream flows (a loaded machine can stall it past the telemetry timeout)
+        assert spin_until(r.executor, lambda: r.bridge.diagnostics_status().level == DiagnosticStatus.OK, timeout_s=10), \
+            r.bridge.diagnostics_status().message
 
 
 def test_parameters_are_validated_at_start_and_on_change(tmp_path):

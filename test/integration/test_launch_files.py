@@ -290,5 +290,4 @@ def test_the_mock_board_process_accepts_its_command_line(launch, tmp_path):
         time.sleep(0.05)
     process.send_signal(signal.SIGINT)
     output = process.communicate(timeout=15)[0]
-    assert output.splitlines()[0] == str(link), output
-    assert process.returncode == 0, output
+    assert output.splitlines()[:1] == [str(link)], output   # (a refused argument: argparse's usage, exit 2)

@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from wmr_bringup.bag_analysis import hold_measurements
 from wmr_bringup.metrics import Run, compute_metrics, flip_fraction
 from wmr_bringup.metrics import join_on_stamps
 
@@ -58,3 +59,8 @@ def test_join_keeps_only_complete_steps():
     assert run.t.tolist() == [0.0, 1e-8] and run.x.tolist() == [1, 1.2] and run.torque_right.tolist() == [0.2, 0.4]
     with pytest.raises(ValueError, match='fewer than 2'):
         join_on_stamps(measured, reference, {0: (0.0, 0.0)})
+
+
+def test_timer_stepped_bags_hold_the_newest_measurement():
+    measured = {10: 'a', 20: 'b', 30: 'c'}
+    assert hold_measurements(measured, [5, 10, 25, 40]) == {10: 'a', 25: 'b', 40: 'c'}
