@@ -8,8 +8,6 @@ difference is the yaw's round trip through a quaternion), which the integration 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from wmr_bringup.metrics import Run
@@ -20,25 +18,18 @@ from wmr_control.trajectories import DensePoints
 from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
 
 
-@dataclass(frozen=True)
-class OfflineRun:
-    run: Run
-    signals: np.ndarray        # one row of TrackingSignals per step (NaN rows where no controller ran)
-    simulator: Simulator
-
-
 def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, points: DensePoints, scenario: Scenario,
                          duration_s: float, seed: int = 0, control_period_s: float = 0.005,
                          initial_pose: tuple[float, float, float] | None = None,
                          supervisor: SupervisorConfig | None = None,
-                         sensor_noise: SensorNoise | None = None) -> OfflineRun:
+                         sensor_noise: SensorNoise | None = None) -> Run:
     """Run the loop for duration_s of sim time; the reference starts at t = 0."""
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
                     sensor_noise=sensor_noise or SensorNoise())
     guard = ControlSupervisor(TrackingController(robot, controller), supervisor or SupervisorConfig())
     guard.set_trajectory(points, 0.0)
     steps = round(duration_s / control_period_s)
-    rows, signals = [], []
+    rows = []
     for _ in range(steps + 1):
         t = sim.t
         imu, odometry, truth = sim.imu(), sim.odometry(), sim.ground_truth()
@@ -49,9 +40,5 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
         rows.append((t, truth.x, truth.y, truth.yaw, truth.v, truth.lateral_speed,
                      *((reference.x, reference.y, reference.yaw) if reference else (np.nan,) * 3),
                      result.torque_left_nm, result.torque_right_nm))
-        signals.append(tuple(result.output.signals) if result.output else None)
         sim.step(result.torque_left_nm, result.torque_right_nm)
-    table = np.array(rows, dtype=float)
-    width = len(next(s for s in signals if s is not None)) if any(s is not None for s in signals) else 0
-    signal_table = np.array([s if s is not None else (np.nan,) * width for s in signals], dtype=float)
-    return OfflineRun(Run(*table.T), signal_table, sim)
+    return Run(*np.array(rows, dtype=float).T)

@@ -99,7 +99,6 @@ class RunResult:
     metrics: Metrics
     duration_s: float
     wall_s: float
-    steps_per_s: float
     bag: Path | None
     description: dict = field(default_factory=dict)
 
@@ -231,7 +230,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         if scratch is not None:
             scratch.cleanup()
     metrics = compute_metrics(run, steady_window(duration_s), load_robot_params().torque_limit_nm)
-    result = RunResult(options, run, metrics, duration_s, wall, len(run.t) / wall, options.record,
+    result = RunResult(options, run, metrics, duration_s, wall, options.record,
                        run_description(options, duration_s))
     if options.record is not None:
         (Path(options.record) / 'run.json').write_text(json.dumps(

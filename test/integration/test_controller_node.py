@@ -71,7 +71,7 @@ def test_each_algorithm_tracks_the_circle_like_the_pure_loop(circle_runs, algori
     live = compute_metrics(run, (30.0, 60.0))
     assert live.t_1cm_s < 8.0
     offline = simulate_closed_loop(ROBOT, ControllerConfig(algorithm=algorithm), discretise(make_trajectory('circle'), 100),
-                                   SCENARIOS['friction'], 60.0).run
+                                   SCENARIOS['friction'], 60.0)
     reference = compute_metrics(offline, (30.0, 60.0))
     # the graph is the pure loop plus message round trips: the same figures to round-off
     for name in ('max_e_x_m', 'max_e_y_m', 'max_e_theta_rad', 'max_e_chi_rad', 'rms_e_x_m'):
