@@ -8,7 +8,7 @@ PACKAGE = 'wmr'
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(include=['wmr_control*', 'wmr_hw_bridge*', 'wmr_sim_stub*', 'wmr_bringup*']),
+    packages=find_packages(include=['wmr_common*', 'wmr_control*', 'wmr_hw_bridge*', 'wmr_sim_stub*', 'wmr_bringup*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
@@ -31,7 +31,7 @@ setup(
             'recorder = wmr_bringup.recorder_node:main',
             'wmr = wmr_bringup.cli:main',
             'hw_bridge = wmr_hw_bridge.bridge_node:main',
-            'mock_board = wmr_hw_bridge.mock_board:main',
+            'mock_board = wmr_sim_stub.mock_board:main',
             'imu_driver = wmr_hw_bridge.imu_node:main',
         ],
     },

@@ -11,8 +11,8 @@ import time
 import rclpy
 from rclpy.context import Context
 
-from wmr_bringup.node_runtime import make_executor, spin
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp
+from wmr_common.node_runtime import make_executor, spin
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp
 from wmr_sim_stub.open_loop import OpenLoopDriver
 from wmr_sim_stub.sim_node import SimStubNode
 

@@ -91,7 +91,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def run(mode: str, args, workdir: Path) -> dict:
-    from wmr_bringup.bag_writer import inspect_bag  # noqa: PLC0415
+    from wmr_bringup.bag_inspection import inspect_bag
 
     bag = workdir / f'{mode}_bag'
     env = dict(os.environ, WMR_EXECUTOR=args.executor)

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
-from wmr_bringup.node_runtime import make_executor
+from wmr_common.node_runtime import make_executor
 from wmr_hw_bridge.link import LinkManager
 from wmr_hw_bridge.messages import Telemetry
 
@@ -50,7 +50,7 @@ def wait_for_path(path: Path, timeout_s: float = 20.0) -> None:
 
 def link_level(folder: Path, duration_s: float) -> None:
     link_path = folder / 'usb-bench-board-if00'
-    child = subprocess.Popen([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--link', str(link_path),
+    child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link_path),
                               '--telemetry-hz', str(TELEMETRY_HZ)], stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline().strip() == str(link_path)
@@ -120,7 +120,7 @@ def node_level(folder: Path, duration_s: float) -> None:
     link_path = folder / 'usb-bench-board2-if00'
     board_log = folder / 'board.log'
     with open(board_log, 'w') as output:
-        board = subprocess.Popen([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--link', str(link_path),
+        board = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link_path),
                                   '--log-commands'], stdout=output, text=True)
     wait_for_path(link_path)
     bridge = subprocess.Popen([sys.executable, '-m', 'wmr_hw_bridge.bridge_node', '--ros-args',

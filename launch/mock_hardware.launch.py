@@ -1,7 +1,7 @@
 """The robot's graph against the emulated motor board: mock_board + hw_bridge + trajectory_publisher +
 controller (+ recorder), in real time.
 
-mock_board (wmr_hw_bridge/mock_board.py) runs the simulator behind a pseudo-terminal linked at
+mock_board (wmr_sim_stub/mock_board.py) runs the simulator behind a pseudo-terminal linked at
 board_device, and hw_bridge opens that link (it retries until the board is up) exactly as it would
 open the real board. The controller steps on a timer at rate_hz; there is no IMU in this graph, so
 no slip estimate (slip_source none) and ω comes from odometry. For bench tests without the robot;

@@ -8,12 +8,12 @@ from typing import Callable, Iterator
 import rclpy
 from rclpy.context import Context
 
-from wmr_bringup.node_runtime import make_executor
+from wmr_common.node_runtime import make_executor
 
 
 @contextmanager
 def ros_executor() -> Iterator:
-    """A fresh rclpy context and the package's executor (wmr_bringup.node_runtime.make_executor: the
+    """A fresh rclpy context and the package's executor (wmr_common.node_runtime.make_executor: the
     EventsExecutor, or the SingleThreadedExecutor with WMR_EXECUTOR=single); nodes added to it are
     destroyed after."""
     context = Context()

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 from mcap_ros2.decoder import DecoderFactory
 
-from wmr_bringup.bag_writer import BagReport, scan_bag
+from wmr_bringup.bag_inspection import BagReport, scan_bag
 from wmr_bringup.metrics import NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row
-from wmr_bringup.wheel_command import wheel_torques_from_command
+from wmr_common.wheel_command import wheel_torques_from_command
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'

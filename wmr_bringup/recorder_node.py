@@ -30,11 +30,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from type_description_interfaces.srv import GetTypeDescription
 
-from wmr_bringup import diagnostics
 from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, on_parameter_change
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, on_parameter_change
 
 # interfaces.md, "Topics": recorded when `topics` is empty (relative: they follow the namespace)
 CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_truth/odom', 'joint_states',

@@ -12,8 +12,8 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row
-from wmr_bringup.ros_time import ns_from_stamp
-from wmr_bringup.wheel_command import wheel_torques_from_command
+from wmr_common.ros_time import ns_from_stamp
+from wmr_common.wheel_command import wheel_torques_from_command
 
 
 class RunMonitor(Node):

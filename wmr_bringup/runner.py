@@ -24,9 +24,9 @@ from rclpy.context import Context
 from wmr_bringup.bag_analysis import analyze_bag
 from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import Metrics, Run, compute_metrics
-from wmr_bringup.node_runtime import make_executor, spin
-from wmr_bringup.ros_time import NS_PER_S
 from wmr_bringup.run_monitor import RunMonitor
+from wmr_common.node_runtime import make_executor, spin
+from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig

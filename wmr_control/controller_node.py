@@ -13,7 +13,6 @@ import dataclasses
 import sys
 
 import numpy as np
-
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -26,22 +25,22 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
-from wmr_bringup.wheel_command import WHEEL_JOINTS
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_common.wheel_command import WHEEL_JOINTS
 from wmr_control.gains import GainSet, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.model import robot_params_from_mapping
 from wmr_control.rbf import RbfConfig
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, Health, ImuSample, Odometry, SupervisorConfig
+from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import msg_to_points
 
 TRIGGERS = ('odom', 'timer')
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
 RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
-LEVELS = {Health.OK: DiagnosticStatus.OK, Health.WARN: DiagnosticStatus.WARN, Health.ERROR: DiagnosticStatus.ERROR}
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 # Which parameter names make up which part of the configuration.
 SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end')
@@ -70,7 +69,7 @@ class ControllerNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('controller', **node_kwargs)
-        self.robot = declare_robot_params(self)
+        self.robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         sim_time = self.get_parameter('use_sim_time').value
         declare(self, 'algorithm', 'afnndsc', f'tracking controller: {" | ".join(ALGORITHMS)}')
         declare(self, 'gain_set', 'robust', 'paper | robust (control.md §9)')
@@ -251,7 +250,7 @@ class ControllerNode(Node):
         if result is None:
             level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
         else:
-            level, message = LEVELS[result.health], result.reason or 'tracking'
+            level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
                   'trigger': self.trigger, 'steps': self.steps}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)

@@ -20,17 +20,7 @@ from typing import Any, Callable, Mapping, Tuple
 
 import numpy as np
 
-SOURCE_CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
-
-
-def config_file(name: str) -> Path:
-    """A file of the package's config/: the source tree's, else the installed share/wmr/config/."""
-    path = SOURCE_CONFIG_DIR / name
-    if path.exists():
-        return path
-    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415 (installed case)
-
-    return Path(get_package_share_directory('wmr')) / 'config' / name
+from wmr_common.config import config_file, ros_parameters
 
 
 @dataclass(frozen=True)
@@ -130,18 +120,6 @@ def robot_params_from_mapping(values: Mapping[str, Any]) -> RobotParams:
     if unknown or missing:
         raise ValueError(f'robot parameters: unknown {unknown}, missing {missing}')
     return RobotParams(**{name: values[name] for name in ROBOT_PARAM_NAMES})
-
-
-def ros_parameters(path: Path) -> dict[str, Any]:
-    """The `/**: ros__parameters:` mapping of a ROS parameter YAML file."""
-    import yaml  # noqa: PLC0415 (only needed when reading files)
-
-    with open(path, encoding='utf-8') as f:
-        document = yaml.safe_load(f) or {}
-    try:
-        return document['/**']['ros__parameters']
-    except (KeyError, TypeError):
-        raise ValueError(f'{path}: expected a "/**: ros__parameters:" block') from None
 
 
 def load_robot_params(path: Path | str | None = None) -> RobotParams:

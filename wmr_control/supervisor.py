@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 from typing import NamedTuple
 
+from wmr_common.health import Level
 from wmr_control.geometry import PoseTwist
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
@@ -37,18 +37,10 @@ class ImuSample(NamedTuple):
     accel_y: float
 
 
-class Health(Enum):
-    """Diagnostics level of a step: OK while tracking, WARN while waiting to start, ERROR on zero torque."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-
-
 class StepResult(NamedTuple):
     torque_left_nm: float
     torque_right_nm: float
-    health: Health
+    health: Level
     reason: str                                # '' while tracking
     reference: ReferenceSample | None          # the sampled reference, when there is one
     output: ControlOutput | None               # the controller's output, when it ran
@@ -123,7 +115,7 @@ class ControlSupervisor:
 
     # --- the step -----------------------------------------------------------------------------
 
-    def _zero(self, reason: str, health: Health = Health.ERROR, reference=None, output=None) -> StepResult:
+    def _zero(self, reason: str, health: Level = Level.ERROR, reference=None, output=None) -> StepResult:
         """Zero torque; tracking resumes later from a fresh controller state (no filter or weight
         update is integrated over the time the wheels were not driven)."""
         if self._last_step_s is not None:
@@ -182,10 +174,10 @@ class ControlSupervisor:
         reference = self._reference(now_s)
         if isinstance(reference, str):
             waiting = reference.startswith('trajectory starts')
-            return self._zero(reference, Health.WARN if waiting else Health.ERROR)
+            return self._zero(reference, Level.WARN if waiting else Level.ERROR)
         dt_s = 0.0 if self._last_step_s is None else now_s - self._last_step_s
         output = self.controller.step(measured, reference, dt_s)
         if output.fault_reason:
             return self._zero(output.fault_reason, reference=reference, output=output)
         self._last_step_s = now_s
-        return StepResult(output.torque_left_nm, output.torque_right_nm, Health.OK, '', reference, output)
+        return StepResult(output.torque_left_nm, output.torque_right_nm, Level.OK, '', reference, output)

@@ -23,8 +23,8 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
+from wmr_common.config import config_file, ros_parameters
 from wmr_control.geometry import wrap_angle
-from wmr_control.model import config_file, ros_parameters
 
 
 class ReferenceSample(NamedTuple):

@@ -21,12 +21,20 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import on_parameter_change
-from wmr_control.trajectories import (ANALYTIC_TRAJECTORIES, TRAJECTORY_NAMES, Trajectory, WaypointPath,
-                                      discretise, make_trajectory, require_number, trajectory_class,
-                                      waypoints_from_flat)
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import on_parameter_change
+from wmr_control.trajectories import (
+    ANALYTIC_TRAJECTORIES,
+    TRAJECTORY_NAMES,
+    Trajectory,
+    WaypointPath,
+    discretise,
+    make_trajectory,
+    require_number,
+    trajectory_class,
+    waypoints_from_flat,
+)
 from wmr_control.trajectory_msgs_codec import trajectory_to_msg, trajectory_to_path
 
 NODE_NAME = 'trajectory_publisher'

@@ -31,6 +31,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
+from wmr_common.health import Level
+
 from .framing import PROTOCOL_VERSION
 from .messages import (
     TELEMETRY_HZ_RANGE,
@@ -170,14 +172,6 @@ class Phase(enum.Enum):
     CONFIGURING = 'configuring'   # CONFIGURE sent, waiting for its ACK
     READY = 'ready'
     REFUSED = 'refused'           # this board cannot be driven (protocol, capability, configuration)
-
-
-class Level(enum.IntEnum):
-    """Diagnostics level (the values of diagnostic_msgs/DiagnosticStatus)."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
 
 
 class WheelSample(NamedTuple):

@@ -27,14 +27,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
-from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
-from wmr_bringup.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
+from wmr_common import diagnostics
+from wmr_common.health import Level
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_config_group, declare_number, on_parameter_change
+from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import yaw_to_quaternion
+from wmr_control.model import robot_params_from_mapping
 
-from .bridge_core import BridgeConfig, BridgeCore, Level, WheelSample, control_mode_from_name
+from .bridge_core import BridgeConfig, BridgeCore, WheelSample, control_mode_from_name
 from .link import DEFAULT_BAUD, LinkManager
 from .motor_model import MOTOR_PARAM_NAMES, load_motor_params, motor_params_from_mapping
 from .wheel_odometry import WheelOdometry
@@ -80,7 +82,7 @@ class HwBridgeNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('hw_bridge', **node_kwargs)
-        robot = declare_robot_params(self)
+        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         device = declare(self, 'device', DEFAULT_DEVICE, 'serial device; a stable /dev/serial/by-id/... path')
         baud = declare_number(self, 'baud', DEFAULT_BAUD, 'line rate (USB CDC ignores it)')
         mode = declare(self, 'control_mode', 'torque', 'torque (board current loop) | duty (motor model)')

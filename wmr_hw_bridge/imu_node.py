@@ -2,7 +2,7 @@
 
 Publishes `imu/data` (sensor_msgs/Imu in `frame_id`, default `imu_link`, orientation in ENU when
 `publish_orientation`) and `diagnostics`. Everything the device needs (frames, scaling, baud scan,
-reconnect, the configuration sequence, mounting) is wit_imu.WitImuDriver's, over a non-blocking
+reconnect, the configuration sequence, mounting) is wit_driver.WitImuDriver's, over a non-blocking
 link.SerialPort; this module wires parameters, a steady-clock poll timer and the messages to it. The
 executor is never blocked: the port is polled at twice the device's output rate (at least 50 Hz) and
 nothing here waits for the device.
@@ -25,26 +25,17 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_number, on_parameter_change
-from wmr_control.model import config_file, ros_parameters
+from wmr_common import diagnostics
+from wmr_common.config import config_file, ros_parameters
+from wmr_common.health import Level
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_number, on_parameter_change
 
-from .bridge_core import Level
+from .imu_mounting import Mounting
 from .link import SerialPort
-from .wit_imu import (
-    ALL_CONTENT,
-    BAUD_CODES,
-    DeviceConfiguration,
-    DriverSettings,
-    LinkPhase,
-    Mounting,
-    OrientationSource,
-    OutputContent,
-    WitImuDriver,
-    content_from_names,
-    content_names,
-)
+from .wit_commands import BAUD_CODES, DeviceConfiguration
+from .wit_driver import DriverSettings, LinkPhase, OrientationSource, WitImuDriver
+from .wit_protocol import ALL_CONTENT, OutputContent, content_from_names, content_names
 
 COVARIANCE_DESCRIPTIONS = {
     'orientation_covariance_diagonal': 'variances, rad², roll pitch yaw (when publish_orientation)',

@@ -8,7 +8,7 @@ pseudo-terminal closing) the read or write raises ``serial.SerialException`` or 
 "disconnected". The port then drops outgoing writes (counted) and reopens the device from ``poll()``
 with exponential backoff, so it is back within ``max_backoff_s`` of the device reappearing. Use a
 stable path such as ``/dev/serial/by-id/usb-...`` (a ttyACM number can change across a re-enumeration).
-A protocol on top (``LinkManager`` for the board's COBS frames, ``wit_imu.WitImuDriver`` for the IMU)
+A protocol on top (``LinkManager`` for the board's COBS frames, ``wit_driver.WitImuDriver`` for the IMU)
 notices a new connection by ``connects`` changing and resets its decoder.
 
 Writes bypass pyserial on purpose: ``Serial.write`` with ``write_timeout=0`` spins until the kernel

@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from wmr_control.model import config_file, ros_parameters
+from wmr_common.config import config_file, ros_parameters
 
 
 @dataclass(frozen=True)

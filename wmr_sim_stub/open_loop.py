@@ -17,9 +17,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
-from wmr_bringup.node_runtime import make_executor, spin
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp
-from wmr_bringup.wheel_command import WHEEL_JOINTS
+from wmr_common.node_runtime import make_executor, spin
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp
+from wmr_common.wheel_command import WHEEL_JOINTS
 
 TorqueProfile = Callable[[float], tuple]  # sim time [s] -> (left, right) N·m
 

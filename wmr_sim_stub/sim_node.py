@@ -14,20 +14,21 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
-from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
-from wmr_bringup.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
+from wmr_control.model import robot_params_from_mapping
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
 
@@ -47,7 +48,7 @@ class SimStubNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('sim_stub', **node_kwargs)
-        robot = declare_robot_params(self)
+        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         scenario = scenario_by_name(declare(self, 'scenario', 'nominal', 'nominal | noise_lo | noise_hi | friction | mismatch'))
         seed = declare(self, 'seed', 0, 'seed of the torque disturbance (and of sensor noise, + 1000)')
         period = declare(self, 'control_period_s', 0.005, 'sim time per step [s]')

@@ -90,7 +90,7 @@ def test_the_installed_package_reads_the_installed_configuration(workspace):
     robot = config / 'robot.yaml'
     robot.write_text(robot.read_text().replace('torque_limit_nm: 2.5 ', 'torque_limit_nm: 2.25'))
     module, path, limit = installed_python(workspace, (
-        'import wmr_control; from wmr_control.model import config_file, load_robot_params; '
+        'import wmr_control; from wmr_common.config import config_file; from wmr_control.model import load_robot_params; '
         "print(wmr_control.__file__); print(config_file('robot.yaml')); print(load_robot_params().torque_limit_nm)"
     )).splitlines()
     assert Path(module).is_relative_to(workspace / 'install')
@@ -133,7 +133,7 @@ def test_a_symlink_install_links_the_share_directory_to_the_source_tree(tmp_path
     for relative in ('config/robot.yaml', 'launch/robot.launch.py', 'package.xml'):
         assert (share / relative).is_symlink() and (share / relative).resolve() == REPO / relative
     assert os.access(tmp_path / 'install' / 'wmr' / 'lib' / 'wmr' / 'controller', os.X_OK)
-    lookup = installed_python(tmp_path, "from wmr_control.model import config_file; print(config_file('robot.yaml'))")
+    lookup = installed_python(tmp_path, "from wmr_common.config import config_file; print(config_file('robot.yaml'))")
     assert Path(lookup) == REPO / 'config' / 'robot.yaml'
 
 

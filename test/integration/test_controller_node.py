@@ -17,8 +17,8 @@ from support import ros_executor, spin_until
 
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import simulate_closed_loop
-from wmr_bringup.ros_time import ns_from_stamp
 from wmr_bringup.run_monitor import RunMonitor
+from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import SIGNAL_NAMES, ControllerConfig

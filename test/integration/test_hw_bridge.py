@@ -25,8 +25,8 @@ from wmr_control.model import load_robot_params
 from wmr_hw_bridge.bridge_core import Phase
 from wmr_hw_bridge.bridge_node import HwBridgeNode
 from wmr_hw_bridge.messages import ControlMode
-from wmr_hw_bridge.mock_board import MockBoard
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
+from wmr_sim_stub.mock_board import MockBoard
 
 pytestmark = pytest.mark.integration
 ROBOT = load_robot_params()

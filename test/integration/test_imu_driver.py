@@ -11,14 +11,9 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import re
 import subprocess
 import sys
-import termios
-import threading
-import time
-import tty
 from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
@@ -32,173 +27,22 @@ from sensor_msgs.msg import Imu
 from support import ros_executor, spin_until
 
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_hw_bridge.imu_mounting import quaternion_from_euler, rotation_angle_between
 from wmr_hw_bridge.imu_node import ImuDriverNode
-from wmr_hw_bridge.wit_imu import (
-    BAUD_CODES,
-    OUTPUT_RATE_CODES,
+from wmr_hw_bridge.wit_driver import ConfigurationPhase
+from wmr_hw_bridge.wit_protocol import (
     Acceleration,
-    Angle,
     AngularVelocity,
-    ConfigurationPhase,
-    MagneticField,
     OutputContent,
-    Quaternion,
-    Register,
-    UNLOCK_KEY,
-    UNLOCK_VALID_S,
     WitParser,
     decode_frame,
     encode_reading,
-    quaternion_from_euler,
-    rotation_angle_between,
 )
+from wmr_sim_stub.emulated_imu import EmulatedImu
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 G = 9.80665
-HOST_SPEEDS = {getattr(termios, f'B{baud}'): baud for baud in BAUD_CODES}
-FACTORY_CONTENT = (OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
-                   | OutputContent.MAGNETIC_FIELD)
-
-
-class EmulatedImu:
-    """An HWT901B on a pseudo-terminal behind a by-id style link, run by a thread.
-
-    Every 1/rate_hz it writes one output cycle: the frames of `content`, in type order, from the
-    physical values set on it (sensor axes). It talks at `baud` (see the module doc for a mismatch).
-    It obeys ``FF AA reg lo hi``: KEY = 0xB588 unlocks for 10 s; while unlocked, RSW, RRATE and BAUD
-    writes take effect at once and SAVE copies the settings to `flash`; a replug (a power cycle)
-    restores the settings from `flash`.
-    """
-
-    def __init__(self, link: Path, *, baud: int = 115200, rate_hz: float = 50.0,
-                 content: OutputContent = FACTORY_CONTENT) -> None:
-        self.link = link
-        self.flash = (content, rate_hz, baud)
-        self.content, self.rate_hz, self.baud = self.flash
-        self.acceleration_m_s2 = (0.5, -0.25, G)
-        self.angular_velocity_rad_s = (0.01, -0.02, 0.75)
-        self.angles_rad = (0.02, -0.03, 1.0)
-        self.temperature_c = 31.5
-        self.version = 0x4A2C
-        self.commands: list[tuple[int, int]] = []   # understood, in arrival order
-        self.ignored_writes = 0                     # register writes while locked
-        self.lock = threading.Lock()
-        self._unlocked_until = -math.inf
-        self._received = bytearray()
-        self._rng = random.Random(3)
-        self._master = self._slave = None
-        self._stop = threading.Event()
-        self._plug()
-        self._thread = threading.Thread(target=self._run, name='emulated_imu', daemon=True)
-        self._thread.start()
-
-    @property
-    def host_baud(self) -> int | None:
-        """The line rate the host has set on its end (None: unplugged, or a rate the device lacks)."""
-        return HOST_SPEEDS.get(termios.tcgetattr(self._master)[4]) if self._master is not None else None
-
-    def cycle(self) -> bytes:
-        """One output cycle as the device sends it now."""
-        q = quaternion_from_euler(*self.angles_rad)
-        readings = {OutputContent.ACCELERATION: Acceleration(*self.acceleration_m_s2, self.temperature_c),
-                    OutputContent.ANGULAR_VELOCITY: AngularVelocity(*self.angular_velocity_rad_s),
-                    OutputContent.ANGLE: Angle(*self.angles_rad, self.version),
-                    OutputContent.MAGNETIC_FIELD: MagneticField(210, -35, 410),
-                    OutputContent.QUATERNION: Quaternion(q[3], q[0], q[1], q[2])}
-        return b''.join(encode_reading(reading) for flag, reading in readings.items() if flag & self.content)
-
-    def unplug(self) -> None:
-        with self.lock:
-            self._unplug()
-
-    def replug(self) -> None:
-        """A new pty behind the same link, and a power cycle: the saved settings come back."""
-        with self.lock:
-            self.content, self.rate_hz, self.baud = self.flash
-            self._plug()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        with self.lock:
-            self._unplug()
-
-    def _plug(self) -> None:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        staging = self.link.with_name(self.link.name + '.new')
-        os.symlink(os.ttyname(self._slave), staging)
-        os.replace(staging, self.link)
-
-    def _unplug(self) -> None:
-        if self._master is None:
-            return
-        os.close(self._master)
-        os.close(self._slave)
-        self._master = self._slave = None
-        self.link.unlink(missing_ok=True)
-
-    def _run(self) -> None:
-        next_cycle_s = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            with self.lock:
-                if self._master is not None:
-                    self._read_commands(now)
-                    if now >= next_cycle_s:
-                        self._write_cycle()
-                        next_cycle_s = max(next_cycle_s + 1.0 / self.rate_hz, now)
-            time.sleep(0.002)
-
-    def _write_cycle(self) -> None:
-        data = self.cycle()
-        if self.host_baud != self.baud:
-            data = self._rng.randbytes(len(data))
-        try:
-            os.write(self._master, data)
-        except BlockingIOError:
-            pass   # nobody reads: the device's output is lost, as on a real line
-
-    def _read_commands(self, now: float) -> None:
-        try:
-            data = os.read(self._master, 4096)
-        except (BlockingIOError, OSError):
-            return
-        if self.host_baud != self.baud:
-            return   # garbled on the wire
-        self._received += data
-        while True:
-            start = self._received.find(b'\xff\xaa')
-            if start < 0:
-                del self._received[:-1]   # a last 0xFF may begin the next command
-                return
-            if len(self._received) - start < 5:
-                del self._received[:start]
-                return
-            register, low, high = self._received[start + 2:start + 5]
-            del self._received[:start + 5]
-            self._apply(register, low | high << 8, now)
-
-    def _apply(self, register: int, value: int, now: float) -> None:
-        if register == Register.KEY and value == UNLOCK_KEY:
-            self._unlocked_until = now + UNLOCK_VALID_S
-        elif now > self._unlocked_until:
-            self.ignored_writes += 1
-            return
-        elif register == Register.RSW:
-            self.content = OutputContent(value)
-        elif register == Register.RRATE:
-            self.rate_hz = {code: rate for rate, code in OUTPUT_RATE_CODES.items()}[value]
-        elif register == Register.BAUD:
-            self.baud = {code: baud for baud, code in BAUD_CODES.items()}[value]
-        elif register == Register.SAVE and value == 0:
-            self.flash = (self.content, self.rate_hz, self.baud)
-        self.commands.append((register, value))
-
-
 class Probe(Node):
     """The rest of the graph: records imu/data and diagnostics."""
 

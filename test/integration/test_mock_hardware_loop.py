@@ -14,11 +14,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from support import ros_executor, spin_until
 
-from wmr_bringup.ros_time import ns_from_stamp
+from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
 from wmr_control.trajectory_node import TrajectoryPublisher
 from wmr_hw_bridge.bridge_node import HwBridgeNode
-from wmr_hw_bridge.mock_board import MockBoard
+from wmr_sim_stub.mock_board import MockBoard
 
 pytestmark = pytest.mark.integration
 RADIUS_M, LAP_S = 5.0, 30.0

@@ -22,7 +22,7 @@ from support import ros_executor, spin_until
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_bringup import recorder_node
-from wmr_bringup.bag_writer import inspect_bag, recover_bag
+from wmr_bringup.bag_inspection import inspect_bag, recover_bag
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share
 from wmr_bringup.recorder_node import RecorderNode
 

@@ -15,7 +15,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 from support import ros_executor, spin_until
 
-from wmr_bringup.ros_time import ns_from_stamp
+from wmr_common.ros_time import ns_from_stamp
 from wmr_control.model import load_robot_params
 from wmr_sim_stub.open_loop import OpenLoopDriver
 from wmr_sim_stub.plant import SCENARIOS, Simulator

@@ -15,8 +15,8 @@ from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from sensor_msgs.msg import Imu, JointState
 
-from wmr_bringup.bag_writer import (BagWriter, inspect_bag, parse_custom_data, qos_profile, qos_profiles_yaml,
-                                    recover_bag)
+from wmr_bringup.bag_inspection import inspect_bag, recover_bag
+from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile, qos_profiles_yaml
 from wmr_bringup.message_definitions import definition_from_share
 
 with warnings.catch_warnings():   # the module warns that it is deprecated; read_ros2_messages still works

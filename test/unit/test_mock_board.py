@@ -36,9 +36,9 @@ from wmr_hw_bridge.messages import (
     decode_message,
     encode_message,
 )
-from wmr_hw_bridge.mock_board import BoardFirmware, MockBoard
-from wmr_hw_bridge.motor_model import load_motor_params
-from wmr_hw_bridge.motor_model import wheel_torque_nm
+from wmr_hw_bridge.motor_model import load_motor_params, wheel_torque_nm
+from wmr_sim_stub.board_firmware import BoardFirmware
+from wmr_sim_stub.mock_board import MockBoard
 
 ROBOT = load_robot_params()
 MOTOR = load_motor_params()
@@ -466,7 +466,7 @@ def test_a_stall_silences_the_line_while_the_firmware_runs_on(tmp_path):
 
 def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigusr1(tmp_path):
     link = tmp_path / 'usb-wmr_motor_board-if00'
-    child = subprocess.Popen([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--link', str(link),
+    child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link),
                               '--telemetry-hz', '1000', '--unplug-s', '0.2'],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -495,6 +495,6 @@ def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigu
 
 
 def test_the_process_refuses_bad_arguments():
-    result = subprocess.run([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--telemetry-hz', '5000'],
+    result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--telemetry-hz', '5000'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
+from wmr_common.config import config_file
 from wmr_control import model
 from wmr_control.model import RobotParams, load_robot_params
 
@@ -125,7 +126,7 @@ def test_steady_slip_on_the_papers_circle():
 
 
 def test_load_rejects_bad_files(tmp_path):
-    good = yaml.safe_load(model.config_file('robot.yaml').read_text())
+    good = yaml.safe_load(config_file('robot.yaml').read_text())
 
     def write(robot):
         path = tmp_path / 'robot.yaml'

@@ -3,9 +3,9 @@ import math
 
 import pytest
 
+from wmr_common.health import Level
 from wmr_control.model import load_robot_params
-from wmr_control.supervisor import (NO_TRAJECTORY, ControlSupervisor, Health, ImuSample, Odometry,
-                                    SupervisorConfig)
+from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, make_trajectory
 
@@ -37,10 +37,10 @@ def test_zero_torque_with_the_reason_until_there_is_a_reference():
     sup = supervisor()
     sup.set_odometry(0.0, ON_START)
     result = sup.step(0.0)
-    assert (result.torque_left_nm, result.torque_right_nm, result.health, result.reason) == (0.0, 0.0, Health.ERROR, NO_TRAJECTORY)
+    assert (result.torque_left_nm, result.torque_right_nm, result.health, result.reason) == (0.0, 0.0, Level.ERROR, NO_TRAJECTORY)
     sup.set_trajectory(CIRCLE, None)
     result = tracking(sup, 0.005)
-    assert result.health == Health.OK and result.reason == '' and result.output.fault_reason == ''
+    assert result.health == Level.OK and result.reason == '' and result.output.fault_reason == ''
     assert result.torque_left_nm != 0.0
 
 
@@ -57,17 +57,17 @@ def test_a_future_start_waits_with_a_warning():
     sup = supervisor()
     sup.set_trajectory(CIRCLE, 2.0)
     result = tracking(sup, 1.5)
-    assert result.health == Health.WARN and result.reason.startswith('trajectory starts in 0.500')
-    assert tracking(sup, 2.0).health == Health.OK
+    assert result.health == Level.WARN and result.reason.startswith('trajectory starts in 0.500')
+    assert tracking(sup, 2.0).health == Level.OK
 
 
 def test_stale_or_missing_odometry_gives_zero_torque():
     sup = supervisor(odom_timeout_s=0.1)
     sup.set_trajectory(CIRCLE, 0.0)
     assert sup.step(0.0).reason == 'no odometry received yet'
-    assert tracking(sup, 0.0, steps=3).health == Health.OK
+    assert tracking(sup, 0.0, steps=3).health == Level.OK
     result = sup.step(0.2)
-    assert result.health == Health.ERROR and result.reason.startswith('odometry is 0.190 s old')
+    assert result.health == Level.ERROR and result.reason.startswith('odometry is 0.190 s old')
     assert (result.torque_left_nm, result.torque_right_nm) == (0.0, 0.0)
 
 
@@ -76,17 +76,17 @@ def test_an_imu_once_seen_must_stay_fresh_and_its_gyro_is_the_yaw_rate():
     sup.set_trajectory(CIRCLE, 0.0)
     sup.set_imu(0.0, ImuSample(0.25, 0.0, 0.3))
     result = tracking(sup, 0.0)
-    assert result.health == Health.OK
+    assert result.health == Level.OK
     assert result.output.signals.s_omega_rad_s != tracking(supervisor_with_reference(), 0.0).output.signals.s_omega_rad_s
     result = tracking(sup, 0.1)
-    assert result.health == Health.ERROR and result.reason.startswith('IMU is 0.100 s old')
+    assert result.health == Level.ERROR and result.reason.startswith('IMU is 0.100 s old')
 
 
 def test_slip_source_imu_needs_an_imu_and_none_disables_compensation():
     sup = supervisor_with_reference(slip_source='imu')
     assert tracking(sup, 0.0).reason.startswith('IMU is never received')
     sup.set_imu(0.0, ImuSample(math.pi / 15, 0.0, math.pi ** 2 / 45))
-    assert tracking(sup, 0.0).health == Health.OK
+    assert tracking(sup, 0.0).health == Level.OK
     # η̇ from odometry vs none: the slip angle estimate differs
     odom_source = tracking(supervisor_with_reference(slip_source='odom'), 0.0).output.signals.beta_bar_rad
     assert odom_source == pytest.approx(math.atan(-0.0067 * (math.pi / 3) / ((math.pi / 3) ** 2 + 0.01)), rel=1e-9)
@@ -104,8 +104,8 @@ def test_estop_and_non_finite_odometry_zero_the_torque_and_tracking_restarts_afr
     sup.estop = False
     bad = ON_START._replace(v=math.nan)
     result = tracking(sup, 0.26, odometry=bad)
-    assert result.health == Health.ERROR and 'not finite' in result.reason
-    assert tracking(sup, 0.27).health == Health.OK
+    assert result.health == Level.ERROR and 'not finite' in result.reason
+    assert tracking(sup, 0.27).health == Level.OK
 
 
 def test_trajectory_end_stops_or_holds():
@@ -113,7 +113,7 @@ def test_trajectory_end_stops_or_holds():
     assert tracking(stop, 10.5).reason == 'trajectory finished'
     hold = supervisor_with_reference(on_trajectory_end='hold')
     result = tracking(hold, 10.5)
-    assert result.health == Health.OK
+    assert result.health == Level.OK
     assert (result.reference.v, result.reference.omega) == (0.0, 0.0)
     assert result.reference.x == pytest.approx(CIRCLE.x[-1]) and result.reference.y == pytest.approx(CIRCLE.y[-1])
 

@@ -1,4 +1,4 @@
-"""WIT standard protocol (wit_imu): byte vectors from the documented layout, every scale, the version
+"""WIT standard protocol (wit_protocol, wit_commands, imu_mounting, wit_driver): byte vectors from the documented layout, every scale, the version
 word, corrupt/partial/split frames and resync, the commands' exact bytes, mounting into imu_link/ENU,
 cycle assembly, and the driver core (lock, baud scan, lock loss, reconnect, configuration) on a fake
 port and clock."""
@@ -12,42 +12,44 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wmr_hw_bridge.bridge_core import Level
-from wmr_hw_bridge.wit_imu import (
-    ACCELERATION_LSB_M_S2,
-    ANGLE_LSB_RAD,
-    COMMAND_GAP_S,
-    CONFIRM_TIMEOUT_S,
-    Acceleration,
-    Angle,
-    AngularVelocity,
-    ChipTime,
-    ConfigurationPhase,
-    CycleAssembler,
+from wmr_common.health import Level
+from wmr_hw_bridge.imu_mounting import Mounting, quaternion_from_euler, rotation_angle_between
+from wmr_hw_bridge.wit_commands import (
     DeviceConfiguration,
-    DriverSettings,
-    Frame,
-    FrameType,
-    LinkPhase,
-    MagneticField,
-    Mounting,
-    OrientationSource,
-    OutputContent,
-    Quaternion,
-    WitImuDriver,
-    WitParser,
-    content_from_names,
-    content_names,
-    decode_frame,
-    encode_reading,
-    quaternion_from_euler,
-    rotation_angle_between,
     save,
     set_baud,
     set_output_content,
     set_output_rate,
     unlock,
     write_register,
+)
+from wmr_hw_bridge.wit_driver import (
+    COMMAND_GAP_S,
+    CONFIRM_TIMEOUT_S,
+    ConfigurationPhase,
+    CycleAssembler,
+    DriverSettings,
+    LinkPhase,
+    OrientationSource,
+    WitImuDriver,
+)
+from wmr_hw_bridge.wit_protocol import (
+    ACCELERATION_LSB_M_S2,
+    ANGLE_LSB_RAD,
+    Acceleration,
+    Angle,
+    AngularVelocity,
+    ChipTime,
+    Frame,
+    FrameType,
+    MagneticField,
+    OutputContent,
+    Quaternion,
+    WitParser,
+    content_from_names,
+    content_names,
+    decode_frame,
+    encode_reading,
 )
 
 G = 9.80665

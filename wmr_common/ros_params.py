@@ -6,22 +6,22 @@ from typing import Any, Callable
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from wmr_control.model import ROBOT_PARAM_NAMES, RobotParams, config_file, robot_params_from_mapping, ros_parameters
+from wmr_common.config import config_file, ros_parameters
 
 
-def declare_robot_params(node: Node) -> RobotParams:
-    """Declare the read-only `robot.*` parameters (defaults: the package's robot.yaml) and build RobotParams.
+def declare_config_group(node: Node, group: str, file_name: str) -> dict[str, Any]:
+    """Declare the read-only `<group>.*` parameters with the defaults of config/<file_name>; return them.
 
-    A parameter file (`--params-file config/robot.yaml`) or `-p robot.x:=...` overrides them; an
-    invalid value raises ValueError with the reason.
+    A parameter file (`--params-file config/robot.yaml`) or `-p robot.x:=...` overrides them; the
+    caller builds and validates its record from the mapping (e.g. robot_params_from_mapping).
     """
-    defaults = ros_parameters(config_file('robot.yaml'))['robot']
+    defaults = ros_parameters(config_file(file_name))[group]
     values = {}
-    for name in ROBOT_PARAM_NAMES:
-        descriptor = ParameterDescriptor(description=f'robot constant {name} (config/robot.yaml)',
+    for name, default in defaults.items():
+        descriptor = ParameterDescriptor(description=f'{group} constant {name} (config/{file_name})',
                                          read_only=True, dynamic_typing=True)
-        values[name] = node.declare_parameter(f'robot.{name}', defaults[name], descriptor).value
-    return robot_params_from_mapping(values)
+        values[name] = node.declare_parameter(f'{group}.{name}', default, descriptor).value
+    return values
 
 
 def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False,

@@ -1,6 +1,6 @@
 """How every executable of the package runs a node: init, spin, clean shutdown.
 
-The PyPI rclpy wheel's MultiThreadedExecutor is unusable (toolchain.md §2), so nodes spin on the
+The PyPI rclpy wheel's MultiThreadedExecutor is unusable (docs/interfaces.md, "Executors and middleware here"), so nodes spin on the
 EventsExecutor through a `spin_once(timeout_sec=...)` loop (its `spin()` delivers nothing there),
 or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
 """
@@ -12,6 +12,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 
@@ -19,8 +20,6 @@ def make_executor(context=None):
     """The executor the package spins on (EventsExecutor unless WMR_EXECUTOR=single)."""
     if os.environ.get('WMR_EXECUTOR', 'events') == 'single':
         return SingleThreadedExecutor(context=context)
-    from rclpy.experimental import EventsExecutor  # noqa: PLC0415
-
     return EventsExecutor(context=context)
 
 

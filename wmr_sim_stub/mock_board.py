@@ -1,0 +1,377 @@
+"""`mock_board`: the STM32F407 motor board emulated on a pseudo-terminal, for tests and demos.
+
+`MockBoard` puts the firmware model (wmr_sim_stub.board_firmware.BoardFirmware) on a pseudo-terminal
+(os.openpty, both ends raw) reachable through a stable symbolic link like /dev/serial/by-id, runs it
+in real time (board time = wall time since boot, in a thread or the process's main loop), throttles
+both directions to what the baud rate carries (10 bits per byte; a pty alone carries about 4 MB/s)
+and injects link faults: dropped or corrupted bytes, a stall, an unplug (pty closed, link removed)
+and a replug (new pty, relinked). No rclpy.
+
+When the loop runs late it catches up in control periods: the board's record (events, watchdog
+trips, telemetry stamps) is in board time as firmware would have it, only the bytes leave late.
+
+Usage: `mock_board --link PATH [--scenario S] [--telemetry-hz N] ...` prints the device path (PATH, or
+the pty's own path without --link) on its first line, then one line per board event (and per wheel
+command with --log-commands). SIGUSR1 unplugs the board for --unplug-s seconds, SIGUSR2 toggles the
+e-stop button, SIGINT/SIGTERM end it (with a last line of counters).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import signal
+import threading
+import time
+import tty
+from collections import deque
+from pathlib import Path
+from typing import Callable, Sequence
+
+from wmr_hw_bridge.link import DEFAULT_BAUD
+from wmr_hw_bridge.messages import (
+    Capability,
+    FaultFlag,
+    Message,
+    WheelDutyCommand,
+    WheelTorqueCommand,
+)
+from wmr_sim_stub.board_firmware import (
+    BITS_PER_BYTE,
+    BOTH_MODES,
+    CATCH_UP_SLICE_S,
+    DEFAULT_BUS_VOLTAGE_V,
+    DEFAULT_CONTROL_PERIOD_S,
+    DEFAULT_TELEMETRY_HZ,
+    MAX_BURST_S,
+    BoardEvent,
+    BoardFirmware,
+)
+from wmr_sim_stub.plant import SCENARIOS
+
+
+class MockBoard:
+    """BoardFirmware on a pseudo-terminal in real time, with fault injection; see the module doc.
+
+    `start()` runs it in a thread (`stop()` ends it, or use it as a context manager); `service()` is
+    one pass of the loop for callers that drive it themselves. Every method is thread-safe; hold
+    `lock` to read several firmware fields consistently.
+    """
+
+    def __init__(self, link: str | os.PathLike | None = None, *, baud: int = DEFAULT_BAUD,
+                 clock: Callable[[], float] = time.monotonic, firmware: BoardFirmware | None = None,
+                 **firmware_options) -> None:
+        if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
+            raise ValueError(f'baud must be a positive integer, got {baud!r}')
+        self.firmware = firmware if firmware is not None else BoardFirmware(**firmware_options)
+        self.link = Path(link) if link is not None else None
+        self.baud = baud
+        self.lock = threading.RLock()
+        self._clock = clock
+        self._boot_s = clock()
+        self._last_service_s = self._boot_s
+        self._bytes_per_s = baud / BITS_PER_BYTE
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.pty_name = ''
+        self._tx_budget = self._rx_budget = 0.0
+        self._unsent = b''
+        self._drop = {True: 0, False: 0}      # keyed by to_host
+        self._corrupt = {True: 0, False: 0}
+        self._stall_until_s = -math.inf
+        self._replug_at_s: float | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._open_pty()
+
+    @property
+    def path(self) -> str:
+        """What the host opens: the link, or the pty itself without one."""
+        return str(self.link) if self.link is not None else self.pty_name
+
+    @property
+    def plugged(self) -> bool:
+        return self._master is not None
+
+    def board_time(self, now_s: float | None = None) -> float:
+        """Board time (seconds since boot) of a clock() reading, by default now."""
+        return (self._clock() if now_s is None else now_s) - self._boot_s
+
+    # --- the pseudo-terminal ------------------------------------------------------------------
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave   # the board keeps the slave open: no EIO while unplugged
+        self.pty_name = os.ttyname(slave)
+        if self.link is not None:
+            staging = self.link.with_name(self.link.name + '.new')
+            staging.unlink(missing_ok=True)
+            os.symlink(self.pty_name, staging)
+            os.replace(staging, self.link)          # atomic: the link never points nowhere half-made
+
+    def _close_pty(self) -> None:
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                os.close(fd)
+        self._master = self._slave = None
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink()
+
+    def disappear(self) -> None:
+        """Unplug: the pty closes (the host's reads fail) and the link is removed."""
+        with self.lock:
+            if self._master is None:
+                return
+            self._close_pty()
+            self._unsent = b''
+            self.firmware.discard_output()
+            self.firmware.record_event('unplugged')
+
+    def reappear(self) -> None:
+        """Replug: a new pty behind the same link; the firmware has kept running (no reboot)."""
+        with self.lock:
+            if self._master is not None:
+                return
+            self._replug_at_s = None
+            self._open_pty()
+            self._tx_budget = self._rx_budget = 0.0
+            self.firmware.record_event('replugged', self.pty_name)
+
+    def unplug_for(self, duration_s: float) -> None:
+        """Unplug now and replug after duration_s (done by the loop)."""
+        with self.lock:
+            self.disappear()
+            self._replug_at_s = self._clock() + duration_s
+
+    # --- link faults --------------------------------------------------------------------------
+
+    def drop(self, count: int, to_host: bool = True) -> None:
+        """Lose the next `count` bytes of one direction (board -> host by default)."""
+        with self.lock:
+            self._drop[to_host] += count
+
+    def corrupt(self, count: int, to_host: bool = True) -> None:
+        """Flip bits (XOR 0x55) in the next `count` bytes of one direction."""
+        with self.lock:
+            self._corrupt[to_host] += count
+
+    def stall(self, duration_s: float) -> None:
+        """Neither read nor write for duration_s (a USB stall); the firmware keeps running, so its
+        watchdog sees the silence and its transmit buffer overflows."""
+        with self.lock:
+            self._stall_until_s = self._clock() + duration_s
+
+    def _apply_faults(self, data: bytes, to_host: bool) -> bytes:
+        dropped = min(self._drop[to_host], len(data))
+        if dropped:
+            self._drop[to_host] -= dropped
+            data = data[dropped:]
+        flipped = min(self._corrupt[to_host], len(data))
+        if flipped:
+            self._corrupt[to_host] -= flipped
+            data = bytes(b ^ 0x55 for b in data[:flipped]) + data[flipped:]
+        return data
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    def service(self, now_s: float | None = None) -> None:
+        """One pass of the loop: run the firmware up to now and move the bytes the line could carry
+        since the last pass. A late pass replays the interval in slices of CATCH_UP_SLICE_S, so the
+        frames the firmware produced meanwhile leave as they would have, instead of overflowing its
+        transmit buffer in one burst; host bytes are read at the end (their true arrival is unknown)."""
+        with self.lock:
+            now_s = self._clock() if now_s is None else now_s
+            t_s = self._last_service_s
+            while True:
+                t_s = min(now_s, t_s + CATCH_UP_SLICE_S)
+                self._pass(t_s, read=t_s >= now_s)
+                if t_s >= now_s:
+                    return
+
+    def _pass(self, now_s: float, read: bool) -> None:
+        board_s = now_s - self._boot_s
+        firmware = self.firmware
+        firmware.advance(board_s)
+        if self._replug_at_s is not None and now_s >= self._replug_at_s:
+            self.reappear()
+        elapsed = max(0.0, now_s - self._last_service_s)
+        self._last_service_s = max(self._last_service_s, now_s)
+        if self._master is None:
+            firmware.discard_output()
+            return
+        burst = self._bytes_per_s * MAX_BURST_S
+        self._tx_budget = min(self._tx_budget + elapsed * self._bytes_per_s, burst)
+        self._rx_budget = min(self._rx_budget + elapsed * self._bytes_per_s, burst)
+        if now_s < self._stall_until_s:
+            return
+        if read:
+            self._read(board_s)
+        self._write()
+
+    def _read(self, board_s: float) -> None:
+        allowed = int(self._rx_budget)
+        if allowed <= 0:
+            return
+        try:
+            data = os.read(self._master, allowed)
+        except (BlockingIOError, InterruptedError):
+            return
+        self._rx_budget -= len(data)
+        self.firmware.receive(self._apply_faults(data, to_host=False), board_s)
+
+    def _write(self) -> None:
+        if not self._unsent:
+            allowed = int(self._tx_budget)
+            chunk = self.firmware.take_output(allowed) if allowed > 0 else b''
+            if not chunk:
+                return
+            self._tx_budget -= len(chunk)
+            self._unsent = self._apply_faults(chunk, to_host=True)
+        try:
+            written = os.write(self._master, self._unsent)
+        except (BlockingIOError, InterruptedError):
+            return   # the pty is full: nobody is reading; the firmware's buffer takes the overflow
+        self._unsent = self._unsent[written:]
+
+    def wait(self) -> None:
+        """Sleep until host bytes arrive or the next control period is due."""
+        period = self.firmware.sim.control_period_s
+        master = self._master
+        if master is None:
+            time.sleep(period)
+            return
+        try:
+            select.select([master], [], [], period)
+        except (OSError, ValueError):
+            pass   # unplugged meanwhile by another thread
+
+    def start(self) -> MockBoard:
+        """Run the loop in a daemon thread."""
+        if self._thread is not None:
+            raise RuntimeError('the mock board is already running')
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='mock_board', daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.service()
+            self.wait()
+
+    def stop(self) -> None:
+        """End the loop (if running) and remove the pty and the link."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+        with self.lock:
+            self._close_pty()
+
+    def __enter__(self) -> MockBoard:
+        return self.start()
+
+    def __exit__(self, *exc_info) -> None:
+        self.stop()
+
+    # --- the board's hardware, thread-safe ----------------------------------------------------
+
+    def press_estop_button(self) -> None:
+        with self.lock:
+            self.firmware.press_estop_button()
+
+    def release_estop_button(self) -> None:
+        with self.lock:
+            self.firmware.release_estop_button()
+
+    def set_fault_condition(self, faults: FaultFlag) -> None:
+        with self.lock:
+            self.firmware.set_fault_condition(faults)
+
+    def spin_wheels(self, left_revolutions: float, right_revolutions: float, duration_s: float) -> None:
+        with self.lock:
+            self.firmware.advance(self.board_time())
+            self.firmware.spin_wheels(left_revolutions, right_revolutions, duration_s)
+
+
+def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='mock_board', description=(
+        'Emulate the wmr STM32 motor board on a pseudo-terminal. Prints the device path on the first '
+        'line, then the board events. SIGUSR1: unplug for --unplug-s; SIGUSR2: toggle the e-stop button.'))
+    parser.add_argument('--link', help='make this path a symbolic link to the pty (like /dev/serial/by-id/...)')
+    parser.add_argument('--scenario', default='nominal', choices=sorted(SCENARIOS), help='simulated plant')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the scenario\'s torque disturbance')
+    parser.add_argument('--telemetry-hz', type=int, default=DEFAULT_TELEMETRY_HZ,
+                        help='TELEMETRY rate at power-up (the host\'s CONFIGURE changes it)')
+    parser.add_argument('--initial-pose', type=float, nargs=3, metavar=('X_M', 'Y_M', 'YAW_RAD'),
+                        help='start pose of the simulated robot')
+    parser.add_argument('--baud', type=int, default=DEFAULT_BAUD, help='line rate the pty is throttled to')
+    parser.add_argument('--control-period-s', type=float, default=DEFAULT_CONTROL_PERIOD_S,
+                        help='firmware control loop period (targets held this long)')
+    parser.add_argument('--bus-voltage', type=float, default=DEFAULT_BUS_VOLTAGE_V, help='motor supply [V]')
+    parser.add_argument('--count-offset', type=int, default=0, help='encoder counts at boot (e.g. near the int32 wrap)')
+    parser.add_argument('--no-current-control', action='store_true',
+                        help='a board without current loops: DUTY mode only')
+    parser.add_argument('--unplug-s', type=float, default=1.0, help='how long SIGUSR1 unplugs the board [s]')
+    parser.add_argument('--log-commands', action='store_true',
+                        help='print every wheel command received, with the CLOCK_MONOTONIC time it was decoded')
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point `mock_board`."""
+    args = _parse_args(argv)
+    options = dict(scenario=args.scenario, seed=args.seed, telemetry_hz=args.telemetry_hz,
+                   initial_pose=tuple(args.initial_pose) if args.initial_pose else None,
+                   control_period_s=args.control_period_s, bus_voltage_v=args.bus_voltage,
+                   count_offset=args.count_offset,
+                   capabilities=Capability.DUTY_MODE if args.no_current_control else BOTH_MODES)
+    try:
+        board = MockBoard(args.link, baud=args.baud, **options)
+    except (ValueError, OSError) as error:
+        print(f'error: {error}', flush=True)
+        return 2
+
+    def print_event(event: BoardEvent) -> None:
+        print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
+
+    print(board.path, flush=True)   # first line: what the host opens
+    print(f'pty {board.pty_name}', flush=True)
+    for event in board.firmware.events:   # the boot, logged before the path could be printed
+        print_event(event)
+    board.firmware.on_event = print_event
+    if args.log_commands:
+        def print_command(message: Message, board_s: float) -> None:
+            if isinstance(message, (WheelTorqueCommand, WheelDutyCommand)):
+                print(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}', flush=True)
+        board.firmware.on_message = print_command
+    requests: deque[Callable[[], None]] = deque()
+    stop = threading.Event()
+
+    def toggle_button() -> None:
+        (board.release_estop_button if board.firmware.estop_button else board.press_estop_button)()
+
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: requests.append(lambda: board.unplug_for(args.unplug_s)))
+    signal.signal(signal.SIGUSR2, lambda *_: requests.append(toggle_button))
+    try:
+        while not stop.is_set():
+            while requests:
+                requests.popleft()()
+            board.service()
+            board.wait()
+    finally:
+        board.stop()
+        firmware = board.firmware
+        print(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '
+              f'rx_frames {firmware.decoder.counters.frames} watchdog_trips {len(firmware.watchdog_trips)}', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
