@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from pathlib import Path
-from typing import Any, Callable, Mapping, Tuple
+from typing import Any, Callable, Mapping, NamedTuple, Tuple
 
 import numpy as np
 
@@ -230,15 +230,25 @@ def generalised_forces(p: RobotParams, v: float, omega: float, eta_dot: float, t
 # --- §3.5: explicit state equation --------------------------------------------------------------
 
 BodyAcceleration = Callable[[float, float, float, float, float, float, float, float], Tuple[float, float, float]]
+StageInputs = Tuple[float, float, float, float, float, float, float, float, float]
+"""What ν̇ needs besides ν, fixed over an RK4 substep's stage: the torques' generalised forces
+(Q_v, Q_ω inputs), the viscous and Coulomb coefficients times their multipliers, and −μ k_g N_w."""
 
 
-def make_body_acceleration(p: RobotParams) -> BodyAcceleration:
-    """ν̇ = (v̇, ω̇, η̈) of §3.5 as a fast closure over p's constants.
+class BodyDynamics(NamedTuple):
+    """ν̇ of §3.5 split for the integrator: `stage_inputs` once per (torque, multipliers), `rate` per stage."""
 
-    Returns ``f(v, ω, η̇, τ_r, τ_l, k_B, k_C, k_g)`` with τ the applied torques (disturbance already
-    added) and k the friction/grip multipliers of §3.4. The simulator calls it four times per RK4
-    substep, so the §3.4 forces are written out here rather than composed from friction_force()
-    and lateral_tyre_force(); test_model checks the two against each other and the matrix form.
+    stage_inputs: Callable[..., StageInputs]        # (τ_r, τ_l, k_B=1, k_C=1, k_g=1) -> StageInputs
+    rate: Callable[[float, float, float, StageInputs], Tuple[float, float, float]]   # (v, ω, η̇, inputs) -> ν̇
+
+
+def make_body_dynamics(p: RobotParams) -> BodyDynamics:
+    """ν̇ = (v̇, ω̇, η̈) of §3.5 as fast closures over p's constants.
+
+    τ are the applied torques (disturbance already added), k the friction/grip multipliers of §3.4.
+    The simulator evaluates `rate` four times per RK4 substep with the inputs the stages share, so the
+    §3.4 forces are written out here rather than composed from friction_force() and
+    lateral_tyre_force(); test_model checks the two against each other and the matrix form.
     """
     m, a, r, L = p.mass_kg, p.cg_offset_m, p.wheel_radius_m, p.half_track_m
     (bx, bt, by), (cx, ct, cy) = p.viscous_friction, p.coulomb_friction
@@ -249,17 +259,31 @@ def make_body_acceleration(p: RobotParams) -> BodyAcceleration:
     v0_sq = p.slip_regularisation_speed_m_s ** 2
     tanh, sqrt = math.tanh, math.sqrt
 
-    def body_acceleration(v, omega, eta_dot, tau_r, tau_l, k_viscous=1.0, k_coulomb=1.0, k_grip=1.0):
+    def stage_inputs(tau_r, tau_l, k_viscous=1.0, k_coulomb=1.0, k_grip=1.0) -> StageInputs:
+        return ((tau_r + tau_l) * inv_r, (tau_r - tau_l) * l_over_r, k_viscous * bx, k_viscous * bt, k_viscous * by,
+                k_coulomb * cx, k_coulomb * ct, k_coulomb * cy, -grip_limit_n * k_grip)
+
+    def rate(v, omega, eta_dot, inputs):
+        force_v, force_w, b_v, b_w, b_y, c_v, c_w, c_y, neg_grip_n = inputs
         v_right, v_left = v + L * omega, v - L * omega
         slip = stiffness_over_limit * eta_dot  # k_g scales μ and C_α alike, so it cancels inside tanh
-        f_lat = -grip_limit_n * k_grip * (tanh(slip / sqrt(v_right * v_right + v0_sq))
-                                          + tanh(slip / sqrt(v_left * v_left + v0_sq)))
-        q_v = (tau_r + tau_l) * inv_r - k_viscous * bx * v - k_coulomb * cx * tanh(v * inv_vs)
-        q_w = (tau_r - tau_l) * l_over_r - k_viscous * bt * omega - k_coulomb * ct * tanh(omega * inv_vs)
-        q_y = f_lat - k_viscous * by * eta_dot - k_coulomb * cy * tanh(eta_dot * inv_vs)
+        f_lat = neg_grip_n * (tanh(slip / sqrt(v_right * v_right + v0_sq)) + tanh(slip / sqrt(v_left * v_left + v0_sq)))
+        q_v = force_v - b_v * v - c_v * tanh(v * inv_vs)
+        q_w = force_w - b_w * omega - c_w * tanh(omega * inv_vs)
+        q_y = f_lat - b_y * eta_dot - c_y * tanh(eta_dot * inv_vs)
         omega_dot = (q_w - a * q_y) * inv_i_eff
         return ((q_v + m * omega * eta_dot + ma * omega * omega) * inv_m_eff, omega_dot,
                 q_y * inv_m - omega * v - a * omega_dot)
+
+    return BodyDynamics(stage_inputs, rate)
+
+
+def make_body_acceleration(p: RobotParams) -> BodyAcceleration:
+    """``f(v, ω, η̇, τ_r, τ_l, k_B, k_C, k_g) -> ν̇`` of §3.5 in one call (make_body_dynamics composed)."""
+    stage_inputs, rate = make_body_dynamics(p)
+
+    def body_acceleration(v, omega, eta_dot, tau_r, tau_l, k_viscous=1.0, k_coulomb=1.0, k_grip=1.0):
+        return rate(v, omega, eta_dot, stage_inputs(tau_r, tau_l, k_viscous, k_coulomb, k_grip))
 
     return body_acceleration
 

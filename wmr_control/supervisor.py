@@ -18,7 +18,7 @@ from wmr_common.health import Level
 from wmr_control.geometry import PoseTwist
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
-from wmr_control.trajectories import DensePoints, interpolate
+from wmr_control.trajectories import DensePoints, DenseSampler
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
@@ -71,7 +71,7 @@ class ControlSupervisor:
         self.controller = controller
         self.config = config if config is not None else SupervisorConfig()
         self.slip_observer = SlipObserver(controller.robot)
-        self._points: DensePoints | None = None
+        self._sampler: DenseSampler | None = None
         self._requested_start_s: float | None = None
         self.start_s: float | None = None
         self._odom: Odometry | None = None
@@ -86,7 +86,7 @@ class ControlSupervisor:
 
     def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
         """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
-        self._points, self._requested_start_s, self.start_s = points, start_s, start_s
+        self._sampler, self._requested_start_s, self.start_s = DenseSampler(points), start_s, start_s
 
     def set_odometry(self, t_s: float, odometry: Odometry) -> None:
         self._odom, self._odom_t = odometry, t_s
@@ -148,25 +148,25 @@ class ControlSupervisor:
         return state
 
     def _reference(self, now_s: float) -> ReferenceSample | str:
-        points = self._points
+        points = self._sampler
         if self.start_s is None:
             self.start_s = now_s
         t = now_s - self.start_s
-        if t < points.t[0]:
-            return f'trajectory starts in {points.t[0] - t:.3f} s'
-        if t > points.t[-1]:
+        first, last = points.start_s, points.end_s
+        if t < first:
+            return f'trajectory starts in {first - t:.3f} s'
+        if t > last:
             if self.config.on_trajectory_end == 'stop':
                 return 'trajectory finished'
-            last = interpolate(points, float(points.t[-1]))   # hold: the last point, at rest
-            return ReferenceSample(last.x, last.y, last.yaw, 0.0, 0.0)
-        sample = interpolate(points, t)
-        return ReferenceSample(sample.x, sample.y, sample.yaw, sample.speed, sample.yaw_rate)
+            x, y, yaw, _, _ = points.pose_and_rates(last)   # hold: the last point, at rest
+            return ReferenceSample(x, y, yaw, 0.0, 0.0)
+        return ReferenceSample(*points.pose_and_rates(t))
 
     def step(self, now_s: float) -> StepResult:
         """One control step at time now_s (sim time or the node clock)."""
         if self.estop:
             return self._zero('e-stop active')
-        if self._points is None:
+        if self._sampler is None:
             return self._zero(NO_TRAJECTORY)
         measured = self._measured_state(now_s)
         if isinstance(measured, str):

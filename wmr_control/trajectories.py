@@ -450,19 +450,55 @@ def discretise(trajectory: Trajectory, rate_hz: float) -> DensePoints:
     return sample_many(trajectory, np.linspace(0.0, trajectory.duration_s, max(count, 2)))
 
 
-def interpolate(points: DensePoints, t: float) -> ReferenceSample:
-    """Linear interpolation between the dense points around t (yaw along the shorter arc).
+class DenseSampler:
+    """Samples DensePoints by linear interpolation (yaw along the shorter arc), fast for increasing t.
 
-    This is how a received reference is evaluated between its points. t outside [t_first, t_last] is
-    an error: what to do before the start or after the end is the caller's decision.
+    The points are held as plain lists (a numpy scalar index costs several times a list's) and the
+    interval is found by moving an index forward from the previous sample, with a bisection only
+    when t moves back or jumps: a controller sampling once per step touches one or two points.
+    t outside [t_first, t_last] is an error: what to do before the start or after the end is the
+    caller's decision.
     """
-    t = require_number('t', t)
-    times = points.t
-    if not times[0] <= t <= times[-1]:
-        raise ValueError(f't = {t} s is outside the points [{times[0]}, {times[-1]}] s')
-    i = min(int(np.searchsorted(times, t, side='right')) - 1, len(times) - 2)
-    f = (t - times[i]) / (times[i + 1] - times[i])
-    values = [float(a[i] + f * (a[i + 1] - a[i])) for a in points[1:]]
-    yaw0 = float(points.yaw[i])
-    values[2] = wrap_angle(yaw0 + f * wrap_angle(float(points.yaw[i + 1]) - yaw0))
-    return ReferenceSample(t, *values)
+
+    def __init__(self, points: DensePoints) -> None:
+        self.points = points
+        self._columns = [column.tolist() for column in points]
+        self._times = self._columns[0]
+        self._last = len(self._times) - 2    # the last interval's first index
+        self._i = 0
+        self.start_s, self.end_s = self._times[0], self._times[-1]
+
+    def _interval(self, t: float) -> tuple[int, float]:
+        """(i, f): t lies at fraction f of [t_i, t_i+1] (the last interval for t = t_last)."""
+        times, i = self._times, self._i
+        if not times[0] <= t <= times[-1]:
+            raise ValueError(f't = {t} s is outside the points [{times[0]}, {times[-1]}] s')
+        if t < times[i] or (i + 2 < len(times) and t >= times[i + 2]):
+            i = min(bisect_right(times, t) - 1, self._last)
+        elif i < self._last and t >= times[i + 1]:
+            i += 1
+        self._i = i
+        return i, (t - times[i]) / (times[i + 1] - times[i])
+
+    def _value(self, column: int, i: int, f: float) -> float:
+        a = self._columns[column]
+        if column == 3:   # yaw
+            return wrap_angle(a[i] + f * wrap_angle(a[i + 1] - a[i]))
+        return a[i] + f * (a[i + 1] - a[i])
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Every field at time t."""
+        t = require_number('t', t)
+        i, f = self._interval(t)
+        return ReferenceSample(t, *(self._value(c, i, f) for c in range(1, len(self._columns))))
+
+    def pose_and_rates(self, t: float) -> tuple[float, float, float, float, float]:
+        """(x, y, yaw, speed, yaw_rate) at time t: what a tracking controller takes."""
+        i, f = self._interval(require_number('t', t))
+        value = self._value
+        return value(1, i, f), value(2, i, f), value(3, i, f), value(9, i, f), value(6, i, f)
+
+
+def interpolate(points: DensePoints, t: float) -> ReferenceSample:
+    """The points sampled once at time t (DenseSampler.sample; keep a DenseSampler to sample often)."""
+    return DenseSampler(points).sample(t)

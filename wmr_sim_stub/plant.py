@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from typing import NamedTuple, Tuple
 
 import numpy as np
 
 from wmr_control.geometry import PoseTwist, wrap_angle
-from wmr_control.model import RobotParams, body_acceleration, make_body_acceleration
+from wmr_control.model import RobotParams, make_body_acceleration, make_body_dynamics
 
 
 FrictionMultipliers = Tuple[float, float, float]
@@ -96,7 +97,7 @@ class SensorNoise:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f'sensor noise {f.name} must be a finite number >= 0, got {value!r}')
 
-    @property
+    @cached_property
     def is_zero(self) -> bool:
         return not any(getattr(self, f.name) for f in fields(self))
 
@@ -144,24 +145,40 @@ def make_rk4_step(p: RobotParams, schedule, schedule_varies: bool):
     ν's dynamics do not depend on the pose, so the stages are those of ν; θ, η, φ_r, φ_l are RK4
     quadratures of the stage values of ω, η̇, v ± Lω, and (x, y) of R(θ)[v, η̇] at the stage angles.
     This is exactly classical RK4 on the 9-state system, written out for speed (§3.8).
+
+    What the stages share is computed once: the torque's forces and the scaled friction per
+    (torque, stage time), the friction schedule once per distinct time (a substep's end time is the
+    next one's start when the floats agree, and the torque only changes with the disturbance hold).
     """
-    accel = make_body_acceleration(p)
+    stage_inputs, accel = make_body_dynamics(p)
     L, inv_r = p.half_track_m, 1 / p.wheel_radius_m
     sin, cos = math.sin, math.cos
-    constant = schedule(0.0)
+    last = [None, None, None]   # (τ_r, τ_l), end time and the stage inputs there, of the previous substep
+
+    def inputs_at(taus: tuple, t: float):
+        if taus == last[0] and (not schedule_varies or t == last[1]):
+            return last[2]
+        return stage_inputs(*taus, *schedule(t))
 
     def rk4_step(s: tuple, t: float, h: float, tau_r: float, tau_l: float) -> tuple:
         x, y, th, eta, phi_r, phi_l, v1, w1, e1 = s
-        k_start, k_mid, k_end = ((schedule(t), schedule(t + 0.5 * h), schedule(t + h)) if schedule_varies
-                                 else (constant, constant, constant))
         hh = 0.5 * h
-        a1 = accel(v1, w1, e1, tau_r, tau_l, *k_start)
+        taus = (tau_r, tau_l)
+        if schedule_varies:
+            i_start, i_mid = inputs_at(taus, t), stage_inputs(tau_r, tau_l, *schedule(t + hh))
+            t_end = t + h
+            i_end = stage_inputs(tau_r, tau_l, *schedule(t_end))
+        else:
+            i_start = i_mid = i_end = inputs_at(taus, t)
+            t_end = None
+        last[0], last[1], last[2] = taus, t_end, i_end
+        a1 = accel(v1, w1, e1, i_start)
         v2, w2, e2 = v1 + hh * a1[0], w1 + hh * a1[1], e1 + hh * a1[2]
-        a2 = accel(v2, w2, e2, tau_r, tau_l, *k_mid)
+        a2 = accel(v2, w2, e2, i_mid)
         v3, w3, e3 = v1 + hh * a2[0], w1 + hh * a2[1], e1 + hh * a2[2]
-        a3 = accel(v3, w3, e3, tau_r, tau_l, *k_mid)
+        a3 = accel(v3, w3, e3, i_mid)
         v4, w4, e4 = v1 + h * a3[0], w1 + h * a3[1], e1 + h * a3[2]
-        a4 = accel(v4, w4, e4, tau_r, tau_l, *k_end)
+        a4 = accel(v4, w4, e4, i_end)
         th2, th3, th4 = th + hh * w1, th + hh * w2, th + h * w3
         c1, s1, c2, s2, c3, s3, c4, s4 = cos(th), sin(th), cos(th2), sin(th2), cos(th3), sin(th3), cos(th4), sin(th4)
         h6 = h / 6.0
@@ -204,6 +221,7 @@ class Simulator:
         self.substeps = max(1, math.ceil(self.control_period_s / self.max_substep_s - 1e-9))
         self._schedule = self.scenario.friction_schedule()
         self._rk4_step = make_rk4_step(self.plant_robot, self._schedule, self.scenario.friction_varies)
+        self._body_acceleration = make_body_acceleration(self.plant_robot)
         self.reset(pose)
 
     def reset(self, pose: tuple[float, float, float]) -> None:
@@ -260,7 +278,7 @@ class Simulator:
         """ν̇ at the current state with the torque last applied (for the accelerometer)."""
         s, k = self.state, self._schedule(self.t)
         tau_r, tau_l = self.applied_torque_nm
-        return body_acceleration(self.plant_robot, s.v, s.omega, s.eta_dot, tau_r, tau_l, *k)
+        return self._body_acceleration(s.v, s.omega, s.eta_dot, tau_r, tau_l, *k)
 
     # --- sensors ------------------------------------------------------------------------------
 

@@ -9,7 +9,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import trajectories as tr
-from wmr_control.trajectories import (Circle, Lemniscate, Line, WaypointPath, discretise, interpolate,
+from wmr_control.trajectories import (Circle, DenseSampler, Lemniscate, Line, WaypointPath, discretise, interpolate,
                                       load_waypoints, make_trajectory, sample_many, waypoints_from_flat,
                                       wrap_angle)
 from wmr_control.trajectory_msgs_codec import msg_to_points, trajectory_to_msg, trajectory_to_path
@@ -404,3 +404,17 @@ def test_message_with_a_bad_layout_is_refused():
         msg_to_points(msg)
     with pytest.raises(ValueError, match='finite and >= 0'):
         trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0), start_time_s=-1.0)
+
+
+def test_sampler_moving_forward_back_and_jumping_gives_the_one_shot_samples():
+    # The forward-moving index must land on the interval a fresh bisection finds, whatever the order.
+    points = discretise(Circle(), 100.0)
+    sampler = DenseSampler(points)
+    times = [0.0, 0.004, 0.01, 0.013, 0.02, 0.0299, 5.0, 4.99, 4.995, 60.0, 59.995, 0.0, 30.0, 30.01, 30.02]
+    for t in times:
+        assert sampler.sample(t) == interpolate(points, t)
+        x, y, yaw, speed, yaw_rate = sampler.pose_and_rates(t)
+        exact = interpolate(points, t)
+        assert (x, y, yaw, speed, yaw_rate) == (exact.x, exact.y, exact.yaw, exact.speed, exact.yaw_rate)
+    with pytest.raises(ValueError, match='outside the points'):
+        sampler.sample(-0.001)
