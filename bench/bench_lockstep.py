@@ -1,7 +1,14 @@
-"""Lockstep steps per second of sim_stub with a trivial answering node (target: >= 20x real time at 200 Hz).
+"""Lockstep speed: sim_stub with a trivial answering node, and the whole `wmr run` graph.
 
-One process (both nodes on one executor) and two processes (sim_stub as a child process), with the
+Default: steps per second of sim_stub answered by a trivial node (the floor of any lockstep graph), in
+one process (both nodes on one executor) and two processes (sim_stub as a child process), with the
 EventsExecutor (default) and the SingleThreadedExecutor. Usage: python bench/bench_lockstep.py [wall_s]
+
+`--run [sim_s]`: `wmr run` in one process (sim_stub + trajectory_publisher + controller + run monitor,
+AFNNDSC on the friction circle; issue target >= 8x real time), timed, then profiled once for a per-step
+breakdown (µs of CPU per control step by kind of work; the profiler inflates the Python parts, so the
+shares matter more than the sum). Run it with another checkout's venv for the figures before a change:
+    /other/checkout/.venv/bin/python bench/bench_lockstep.py --run 20
 """
 import os
 import subprocess
@@ -56,7 +63,56 @@ def run(processes: int, wall_s: float) -> float:
         rclpy.shutdown(context=context)
 
 
+CATEGORIES = (   # (kind of work, test on the profiled function's file and name), first match wins
+    ('physics (plant)', lambda f, n: 'wmr_sim_stub/plant.py' in f or 'wmr_control/model.py' in f),
+    ('control law + supervisor', lambda f, n: any(f'wmr_control/{m}.py' in f for m in (
+        'tracking', 'los', 'dsc', 'fuzzy', 'rbf', 'slip_observer', 'supervisor', 'trajectories', 'geometry')) or 'numpy' in f),
+    ('publish (serialise + send)', lambda f, n: 'publish' in n and ('rclpy' in f or '~' in f)),
+    ('message objects (build, fill, deserialise)', lambda f, n: '/msg/_' in f),
+    ('executor + take (rclpy)', lambda f, n: 'rclpy' in f or n.startswith('<built-in method rclpy') or '~' in f),
+    ('node code (wmr nodes, monitor)', lambda f, n: '/wmr_' in f),
+)
+
+
+def breakdown(stats, steps: int) -> list[tuple[str, float]]:
+    totals = {name: 0.0 for name, _ in CATEGORIES}
+    totals['other'] = 0.0
+    for (filename, _, function), (_, _, tottime, _, _) in stats.stats.items():
+        name = next((c for c, test in CATEGORIES if test(filename, function)), 'other')
+        totals[name] += tottime
+    return [(name, 1e6 * t / steps) for name, t in totals.items()]
+
+
+def graph_run(sim_s: float) -> None:
+    import cProfile  # noqa: PLC0415
+    import pstats  # noqa: PLC0415
+
+    from wmr_bringup.runner import RunOptions, run_tracking  # noqa: PLC0415
+
+    options = RunOptions(controller='afnndsc', duration_s=sim_s)
+    factors = []
+    for _ in range(2):
+        result = run_tracking(options, progress=lambda line: None)
+        factors.append(result.duration_s / result.wall_s)
+    print(f'wmr run, one process, {sim_s:g} s sim: ' + ', '.join(f'{f:.1f}x' for f in factors) + ' real time '
+          f'(wall includes start-up and the 1 s drain)')
+    profile = cProfile.Profile()
+    profile.enable()
+    result = run_tracking(options, progress=lambda line: None)
+    profile.disable()
+    steps = len(result.run.t)
+    rows = breakdown(pstats.Stats(profile), steps)
+    print(f'profiled run ({result.duration_s / result.wall_s:.1f}x under the profiler), CPU µs per control step:')
+    for name, us in rows:
+        print(f'  {name:<45} {us:8.0f}')
+    print(f'  {"total":<45} {sum(us for _, us in rows):8.0f}')
+
+
 def main() -> None:
+    if '--run' in sys.argv:
+        rest = sys.argv[sys.argv.index('--run') + 1:]
+        graph_run(float(rest[0]) if rest else 20.0)
+        return
     wall_s = float(sys.argv[1]) if len(sys.argv) > 1 else 5.0
     print(f'lockstep sim_stub + answering node, {PERIOD_S * 1e3:g} ms steps (200 Hz), {wall_s:g} s windows')
     print(f'{"executor":<8} {"processes":>9} {"steps/s":>9} {"x real time":>12}')

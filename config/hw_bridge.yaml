@@ -10,6 +10,7 @@
     heartbeat_hz: 50.0            # >= 20, and at least two heartbeats per watchdog period
     watchdog_ms: 200              # board zeroes and disarms after this long without a valid command
     telemetry_hz: 500             # board -> host TELEMETRY rate (1 ... 1000)
+    publish_rate_hz: 200.0        # odom / joint_states rate (every sample is integrated); the control rate
     odom_frame_id: odom
     base_frame_id: base_link
     initial_pose: [0.0, 0.0, 0.0] # pose of base_link in odom at start-up [x m, y m, yaw rad]

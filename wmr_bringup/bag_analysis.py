@@ -8,6 +8,7 @@ analysed from its bag gives the live figures to the bit.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,11 +16,15 @@ import numpy as np
 from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_inspection import BagReport, scan_bag
-from wmr_bringup.metrics import NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row
+from wmr_bringup.metrics import (NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row,
+                                 rebuilt_reference)
 from wmr_common.wheel_command import wheel_torques_from_command
+from wmr_control.trajectory_msgs_codec import msg_to_points
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
+TRAJECTORY_TOPIC = 'trajectory'
+REBUILD_TOLERANCE = 1e-9   # [m, rad]: a recorded reference sample and the rebuilt one agree to round-off
 
 
 @dataclass
@@ -54,12 +59,41 @@ def hold_measurements(measured: dict, stamps) -> dict:
     return held
 
 
+def _reference(rows: dict, notes: list[str]) -> tuple[dict, int]:
+    """The reference at each commanded stamp, and its start.
+
+    controller/reference when it was recorded at every step; otherwise (debug outputs reduced or off)
+    rebuilt from the last recorded `trajectory`, started at its stamp or (a zero stamp: start when
+    received) at the first controller/reference, which the controller publishes on the step the
+    reference starts, or failing that at the first command. Recorded samples are checked against the
+    rebuilt ones.
+    """
+    recorded, commands = rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC]
+    if recorded and set(commands) <= set(recorded) or not rows[TRAJECTORY_TOPIC]:
+        return recorded, min(recorded)
+    trajectory = rows[TRAJECTORY_TOPIC][max(rows[TRAJECTORY_TOPIC])]
+    points = msg_to_points(trajectory)
+    start_ns = _stamp_ns(trajectory) or (min(recorded) if recorded else min(commands))
+    if not _stamp_ns(trajectory) and not recorded:
+        notes.append('no controller/reference recorded: the reference is taken to start at the first command')
+    reference = rebuilt_reference(points, start_ns, set(commands) | set(recorded))
+    off = [s for s, row in recorded.items() if s not in reference or not all(
+        abs(a - b) <= REBUILD_TOLERANCE for a, b in zip(row[:2], reference[s][:2]))
+        or abs(math.remainder(row[2] - reference[s][2], 2 * math.pi)) > REBUILD_TOLERANCE]
+    if off:
+        notes.append(f'the reference rebuilt from {TRAJECTORY_TOPIC} differs from the recorded {REFERENCE_TOPIC} at '
+                     f'{len(off)} of {len(recorded)} stamps (first at {(min(off) - start_ns) / NS_PER_S:.3f} s): '
+                     'the controller was reset or the reference restarted')
+    return reference, start_ns
+
+
 def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> BagAnalysis:
     """Metrics of the run recorded in a bag folder or a bare .mcap; ValueError says what is missing."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f'no bag at {path}')
-    decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC)}
+    decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC,
+                                                TRAJECTORY_TOPIC)}
     factory = DecoderFactory()
     layout: list[str] = []
 
@@ -87,6 +121,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                 pass   # not a wheel command
         elif name == REFERENCE_TOPIC:
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)[:3]
+        elif name == TRAJECTORY_TOPIC:
+            rows[name][message.log_time] = msg
         else:
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)
 
@@ -99,17 +135,19 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
         notes.append(f'bag truncated (recorder stopped without closing it): {report.message_count} messages '
                      f'recovered from the complete chunks, {report.lost_bytes} bytes at the end unreadable')
     measured_topic = next((t for t in MEASURED_TOPICS if rows[t]), None)
-    missing = [t for t, present in (('ground_truth/odom or odom', measured_topic), (REFERENCE_TOPIC, rows[REFERENCE_TOPIC]),
+    has_reference = bool(rows[REFERENCE_TOPIC]) or bool(rows[TRAJECTORY_TOPIC])
+    missing = [t for t, present in (('ground_truth/odom or odom', measured_topic),
+                                    (f'{REFERENCE_TOPIC} or {TRAJECTORY_TOPIC}', has_reference),
                                     (COMMAND_TOPIC, rows[COMMAND_TOPIC])) if not present]
     if missing:
         raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
                          f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
-    start_ns = min(rows[REFERENCE_TOPIC])
+    reference, start_ns = _reference(rows, notes)
     measured = rows[measured_topic]
     if not set(measured) & set(rows[COMMAND_TOPIC]):
         measured = hold_measurements(measured, rows[COMMAND_TOPIC])
         notes.append('controller stepped on its timer: each step joined with the newest odometry at or before it')
-    run = join_on_stamps(measured, rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC], start_ns)
+    run = join_on_stamps(measured, reference, rows[COMMAND_TOPIC], start_ns)
     if window is None:
         window = (run.t[-1] / 2, run.t[-1])
     metrics = compute_metrics(run, window)

@@ -1,4 +1,4 @@
-"""The `wmr` command: run, analyze, compare and demo (README "The wmr command").
+"""The `wmr` command: run, analyze, compare, demo and sweep (README "The wmr command").
 
 Every failure a user can cause (a bad argument, a missing or truncated bag, a bag without the needed
 topics, a run that stalls) ends in `wmr: error: <reason>` and a non-zero exit, never a traceback.
@@ -45,6 +45,24 @@ def _trajectory(text: str) -> str:
     raise argparse.ArgumentTypeError(f'{text!r} is neither one of {", ".join(TRAJECTORY_NAMES)} nor a waypoint file')
 
 
+def _choice(choices):
+    def parse(text: str) -> str:
+        if text not in choices:
+            raise argparse.ArgumentTypeError(f'{text!r} is not one of {", ".join(choices)}')
+        return text
+    return parse
+
+
+def _names(parse_one):
+    """A comma-separated list, each item checked by parse_one."""
+    def parse(text: str) -> list:
+        items = [parse_one(item.strip()) for item in text.split(',') if item.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError('expected at least one name')
+        return items
+    return parse
+
+
 def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
     if single:
         parser.add_argument('--controller', choices=ALGORITHMS, default='afnndsc')
@@ -74,6 +92,20 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser('demo', help='the paper experiment: compare on the circle with friction variation')
     demo.add_argument('--output', type=Path, default=None, help=f'folder (default: {DEMO_ROOT}/demo-<time>)')
     demo.add_argument('--processes', action='store_true')
+    sweep = commands.add_parser('sweep', help='Monte Carlo over seeds x controllers x scenarios x trajectories, offline')
+    sweep.add_argument('--trajectories', type=_names(_trajectory), default=['circle'],
+                       help=f'comma-separated: {" | ".join(TRAJECTORY_NAMES)} | waypoint YAML files (default circle)')
+    sweep.add_argument('--scenarios', type=_names(_choice(list(SCENARIOS))), default=['friction', 'noise_lo', 'noise_hi'],
+                       help=f'comma-separated: {" | ".join(SCENARIOS)} (default friction,noise_lo,noise_hi)')
+    sweep.add_argument('--controllers', type=_names(_choice(ALGORITHMS)), default=list(ALGORITHMS),
+                       help=f'comma-separated: {" | ".join(ALGORITHMS)} (default all)')
+    sweep.add_argument('--seeds', type=_positive(int), default=20, help='seeds 0 .. N-1 per noisy case (default 20)')
+    sweep.add_argument('--duration', type=_positive(float), default=None, help='sim seconds (default: the trajectory)')
+    sweep.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
+    sweep.add_argument('--gains', choices=['paper', 'robust'], default='robust')
+    sweep.add_argument('--jobs', type=_positive(int), default=None, help='worker processes (default: every core)')
+    sweep.add_argument('--output', type=Path, default=None,
+                       help=f'folder; an existing one resumes its sweep (default: {DEMO_ROOT}/sweep-<time>)')
     return parser
 
 
@@ -158,7 +190,38 @@ def command_demo(args) -> int:
     return compare(defaults, output)
 
 
-COMMANDS = {'run': command_run, 'analyze': command_analyze, 'compare': command_compare, 'demo': command_demo}
+def command_sweep(args) -> int:
+    from wmr_bringup.plots import plot_sweep  # noqa: PLC0415
+    from wmr_bringup.sweep import (SUMMARY_FILE, SweepSettings, expand_cases, run_sweep,  # noqa: PLC0415
+                                   summarise, summary_table, write_summary_csv)
+
+    output = args.output or DEMO_ROOT / time.strftime('sweep-%Y%m%d-%H%M%S')
+    settings = SweepSettings(duration_s=args.duration, rate_hz=args.rate, gains=args.gains)
+    cases = expand_cases(args.trajectories, args.scenarios, args.controllers, list(range(args.seeds)))
+    print(f'wmr sweep: {len(cases)} cases ({", ".join(args.trajectories)} x {", ".join(args.scenarios)} x '
+          f'{", ".join(args.controllers)} x {args.seeds} seeds; a scenario without noise runs once), '
+          f'{settings.gains} gains at {settings.rate_hz:g} Hz; results in {output}')
+    try:
+        outcome = run_sweep(cases, settings, output, args.jobs)
+    except KeyboardInterrupt:
+        print(f'wmr: interrupted; the finished cases are in {output}; the same command resumes', file=sys.stderr)
+        return 130
+    if outcome.skipped:
+        print(f'{outcome.skipped} cases were already in {output} (resumed)')
+    if outcome.ran:
+        print(f'{outcome.ran} cases, {outcome.sim_s_run:.0f} s sim in {outcome.wall_s:.1f} s wall on {outcome.jobs} '
+              f'processes: {outcome.sim_s_run / outcome.wall_s:.1f}x real time, '
+              f'{outcome.sim_s_run / outcome.cpu_s_run:.1f}x per CPU-second of the workers (per core)')
+    summary = summarise(outcome.records)
+    print(summary_table(summary))
+    print(f'summary: {write_summary_csv(summary, output / SUMMARY_FILE)}')
+    for path in plot_sweep(outcome.records, output):
+        print(f'plot: {path}')
+    return 0
+
+
+COMMANDS = {'run': command_run, 'analyze': command_analyze, 'compare': command_compare, 'demo': command_demo,
+            'sweep': command_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wmr_control.geometry import quaternion_to_yaw
+from wmr_control.trajectories import DensePoints, DenseSampler
 
 NS_PER_S = 1_000_000_000
 
@@ -127,3 +128,18 @@ def join_on_stamps(measured: dict, reference: dict, command: dict, start_ns: int
     c = np.array([command[s] for s in stamps], dtype=float)
     t = (np.array(stamps, dtype=np.int64) - origin) / NS_PER_S
     return Run(t, m[:, 0], m[:, 1], m[:, 2], m[:, 3], m[:, 4], r[:, 0], r[:, 1], r[:, 2], c[:, 0], c[:, 1])
+
+
+def rebuilt_reference(points: DensePoints, start_ns: int, stamps) -> dict[int, tuple[float, float, float]]:
+    """{stamp: (x_d, y_d, yaw_d)}: the reference the controller sampled at each stamp, from the `trajectory`
+    points started at start_ns, computed as the controller does (wmr_control.supervisor); stamps outside
+    the points' span get none (the controller commands zero torque there, on_trajectory_end = stop).
+
+    This is how a run's reference is known when the controller's debug outputs are reduced or off
+    (docs/controller.md, "Debug outputs")."""
+    sampler, start_s, rows = DenseSampler(points), start_ns / NS_PER_S, {}
+    for stamp in sorted(stamps):
+        t = stamp / NS_PER_S - start_s
+        if sampler.start_s <= t <= sampler.end_s:
+            rows[stamp] = sampler.pose_and_rates(t)[:3]
+    return rows

@@ -1,9 +1,10 @@
 """PNG plots like the paper's figures: path against reference, errors per axis, wheel torques,
-fuzzy gains c1 and c2 = c3, the network output Φ̂ (matplotlib, headless)."""
+fuzzy gains c1 and c2 = c3, the network output Φ̂; box plots of a sweep (matplotlib, headless)."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import matplotlib
 
@@ -116,3 +117,34 @@ def plot_comparison(analyses: Mapping[str, BagAnalysis], folder: Path) -> list[P
     _error_axes(axes, analyses, window)
     fig.suptitle('DSC / AFDSC / AFNNDSC: path, and errors in the steady window')
     return [_save(fig, folder / 'comparison.png')]
+
+
+BOX_METRICS = (('max_e_x_m', 'max|e_x| [m]'), ('max_e_y_m', 'max|e_y| [m]'), ('max_e_theta_rad', 'max|e_θ| [rad]'),
+               ('t_1cm_s', 't_1cm [s]'), ('torque_tv_nm_per_s', 'torque TV [N·m/s]'))
+
+
+def plot_sweep(records: Sequence[dict], folder: Path) -> list[Path]:
+    """Box plots of a sweep (wmr_bringup.sweep): one figure per trajectory and scenario, one box per
+    controller over the seeds, per metric; error axes logarithmic (the controllers differ by decades)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    panels: dict[tuple[str, str], dict[str, list[dict]]] = {}
+    for record in records:
+        case = record['case']
+        panels.setdefault((case['trajectory'], case['scenario']), {}).setdefault(case['controller'], []).append(
+            record['metrics'])
+    paths = []
+    for (trajectory, scenario), by_controller in panels.items():
+        fig, axes = plt.subplots(1, len(BOX_METRICS), figsize=(3.2 * len(BOX_METRICS), 3.8))
+        names = list(by_controller)
+        for ax, (metric, label) in zip(axes, BOX_METRICS):
+            data = [[m[metric] for m in by_controller[name] if math.isfinite(m[metric])] for name in names]
+            ax.boxplot(data, whis=(0, 100))   # whiskers at the extremes: the worst seed is visible
+            ax.set_xticks(range(1, len(names) + 1), [LABELS.get(n, n) for n in names], fontsize=8)
+            ax.set_title(label, fontsize=9)
+            if metric.startswith('max_e') and all(v > 0 for values in data for v in values):
+                ax.set_yscale('log')
+            ax.grid(True, alpha=0.3)
+        seeds = max(len(v) for v in by_controller.values())
+        fig.suptitle(f'{trajectory}, {scenario}: {seeds} seed{"s" if seeds > 1 else " (no noise)"} per controller')
+        paths.append(_save(fig, folder / f'sweep-{trajectory}-{scenario}.png'))
+    return paths

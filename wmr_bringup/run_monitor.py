@@ -1,39 +1,41 @@
 """A node that watches a run live and assembles it for wmr_bringup.metrics (the in-process metrics).
 
 It keeps, per control step stamp t_k, the measured pose and twist (`ground_truth/odom` when a
-simulator provides it, otherwise `odom`), the reference (`controller/reference`) and the command
-(`cmd_wheel_effort`); `run()` joins them on equal stamps, exactly as `wmr analyze` does with a bag.
+simulator provides it, otherwise `odom`) and the command (`cmd_wheel_effort`), and the reference
+(`trajectory`); `run()` rebuilds the reference the controller sampled at each step and joins them on
+equal stamps, exactly as `wmr analyze` does with a bag. The controller's own `controller/reference` is
+not needed (it publishes it only at `debug_rate_hz`, and only while someone subscribes).
 """
 from __future__ import annotations
 
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row
+from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row, rebuilt_reference
 from wmr_common.ros_time import ns_from_stamp
 from wmr_common.wheel_command import wheel_torques_from_command
+from wmr_control.trajectory_msgs_codec import msg_to_points
 
 
 class RunMonitor(Node):
-    """Collects a run's measurement, reference and command by stamp."""
+    """Collects a run's measurement, command and reference by stamp."""
 
     def __init__(self, measured_topic: str = 'ground_truth/odom', **node_kwargs) -> None:
         super().__init__('run_monitor', **node_kwargs)
         self.measured: dict[int, tuple] = {}
-        self.reference: dict[int, tuple] = {}
         self.command: dict[int, tuple] = {}
+        self.trajectory: MultiDOFJointTrajectory | None = None
         qos = QoSProfile(depth=1000)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
-        self.create_subscription(Odometry, 'controller/reference', self._on_reference, qos)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
+                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
     def _on_measured(self, msg: Odometry) -> None:
         self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
-
-    def _on_reference(self, msg: Odometry) -> None:
-        self.reference[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]
 
     def _on_command(self, msg: JointState) -> None:
         try:
@@ -41,5 +43,17 @@ class RunMonitor(Node):
         except ValueError:
             pass   # not a wheel command: sim_stub and the bridge refuse it too
 
+    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+        self.trajectory = msg
+
+    def reference(self) -> dict[int, tuple]:
+        """The reference at each commanded stamp. It starts at the trajectory's stamp, or (a zero stamp:
+        start when received) at the first command: in lockstep the simulator holds step 0 until the
+        controller, its reference in hand, answers it."""
+        if self.trajectory is None or not self.command:
+            return {}
+        start_ns = ns_from_stamp(self.trajectory.header.stamp) or min(self.command)
+        return rebuilt_reference(msg_to_points(self.trajectory), start_ns, self.command)
+
     def run(self, start_ns: int | None = None) -> Run:
-        return join_on_stamps(self.measured, self.reference, self.command, start_ns)
+        return join_on_stamps(self.measured, self.reference(), self.command, start_ns)

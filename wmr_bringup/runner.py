@@ -22,6 +22,7 @@ import rclpy
 from rclpy.context import Context
 
 from wmr_bringup.bag_analysis import analyze_bag
+from wmr_bringup.experiment import NOISE_SEEDS, PAPER_TRAJECTORIES, reference, start_pose, steady_window
 from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import Metrics, Run, compute_metrics
 from wmr_bringup.run_monitor import RunMonitor
@@ -30,13 +31,9 @@ from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
-from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory
+from wmr_control.trajectories import TRAJECTORY_NAMES
 from wmr_sim_stub.plant import scenario_by_name
 
-# The paper's starts (control.md §10); other references start on their first point.
-START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
-# Disturbance seeds of control.md §10 per trajectory.
-NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
 
@@ -77,19 +74,14 @@ class RunOptions:
         return Path(self.trajectory).stem if self.trajectory not in TRAJECTORY_NAMES else self.trajectory
 
     def reference(self):
-        params = {} if self.duration_s is None or self.trajectory not in ('circle', 'line', 'lemniscate') \
-            else {'duration_s': self.duration_s}
-        return make_trajectory(self.trajectory, **params)
+        return reference(self.trajectory, self.duration_s)
 
     @property
     def effective_seed(self) -> int:
         return self.seed if self.seed is not None else NOISE_SEEDS.get(self.trajectory, 0)
 
     def start_pose(self) -> tuple[float, float, float]:
-        if self.trajectory in START_POSES:
-            return START_POSES[self.trajectory]
-        first = self.reference().sample(0.0)
-        return (first.x, first.y, first.yaw)
+        return start_pose(self.trajectory, self.duration_s)
 
 
 @dataclass
@@ -131,7 +123,7 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
     sim_time = {'use_sim_time': True}
     trajectory_params = {'trajectory': options.trajectory, **sim_time}
-    if options.trajectory in ('circle', 'line', 'lemniscate'):
+    if options.trajectory in PAPER_TRAJECTORIES:
         trajectory_params['duration_s'] = float(duration_s)
     specs = [
         NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),
@@ -150,11 +142,6 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
         # only the recorder subscribes to joint_states: step 0 waits until it records the simulator
         specs[-1].parameters['wait_for_subscribers'].append('joint_states')
     return specs
-
-
-def steady_window(duration_s: float) -> tuple[float, float]:
-    """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
-    return duration_s / 2, duration_s
 
 
 def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, progress_period_s: float = 2.0) -> RunResult:
@@ -182,8 +169,11 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         # The simulator comes last, once this monitor (and a recorder) follow the controller's outputs,
         # so that no step of the run goes unseen; it then waits for them on its own topics.
         listeners = 2 if bag is not None else 1
-        following = lambda: all(monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= listeners  # noqa: E731
-                                for t in ('cmd_wheel_effort', 'controller/reference'))
+        # a recorder must also follow controller/reference: its first message marks the reference's start
+        debug = ('controller/reference',) if bag is not None else ()
+        following = lambda: (monitor.trajectory is not None and all(  # noqa: E731
+            monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= listeners for t in ('cmd_wheel_effort',))
+            and all(monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= 1 for t in debug))
         deadline = time.monotonic() + STALL_TIMEOUT_S
         spin(executor, until=lambda: following() or time.monotonic() > deadline, slice_s=0.05)
         if not following():
@@ -194,7 +184,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         if options.processes:   # another process may drop messages to this monitor: any later step ends the run
             done = lambda: max(monitor.measured, default=-1) >= end_ns  # noqa: E731
         else:                   # in one process the monitor sees every step
-            done = lambda: end_ns in monitor.command and end_ns in monitor.measured and end_ns in monitor.reference  # noqa: E731
+            done = lambda: end_ns in monitor.command and end_ns in monitor.measured  # noqa: E731
         while not done():
             spin(executor, until=lambda: done() or time.monotonic() >= next_report, slice_s=0.05)
             now = time.monotonic()
@@ -204,7 +194,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
             elif now - last_step > STALL_TIMEOUT_S:
                 raise RuntimeError(f'the graph made no control step for {STALL_TIMEOUT_S:.0f} s '
                                    f'(nodes alive: {", ".join(graph.alive())}; seen {len(monitor.measured)} '
-                                   f'measurements, {len(monitor.reference)} references, {count} commands)')
+                                   f'measurements, {count} commands)')
             if options.processes and graph.failed():
                 raise RuntimeError(f'a node exited: {graph.failed()}')
             if now >= next_report:

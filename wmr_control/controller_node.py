@@ -10,7 +10,9 @@ simulator resending a step) is answered with the same command without stepping a
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
+from array import array
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -60,6 +62,13 @@ def controller_config(values: dict) -> ControllerConfig:
                             control_period_s=1.0 / rate_hz)
 
 
+def debug_period_ns(rate_hz) -> int | None:
+    """The debug outputs' period for debug_rate_hz (None: off)."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not (math.isfinite(rate_hz) and rate_hz >= 0):
+        raise ValueError(f'debug_rate_hz must be a finite number >= 0 (0: off), got {rate_hz!r}')
+    return round(NS_PER_S / rate_hz) if rate_hz > 0 else None
+
+
 def _as_tuple(value):
     return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
 
@@ -80,6 +89,9 @@ class ControllerNode(Node):
         declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
         declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
+        debug_rate_hz = declare(self, 'debug_rate_hz', 20.0, 'rate of controller/reference, tracking_error and state '
+                                '(0: off; >= rate_hz: every step); each only while it has a subscriber [Hz]',
+                                dynamic_typing=True)
         for f in GAIN_FIELDS:
             self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
                 description=f'override of the gain set\'s {f} (unset: the gain set\'s value)', dynamic_typing=True))
@@ -90,12 +102,16 @@ class ControllerNode(Node):
         if values['trigger'] not in TRIGGERS:
             raise ValueError(f'trigger must be one of {TRIGGERS}, got {values["trigger"]!r}')
         self.trigger = values['trigger']
+        self.debug_period_ns = debug_period_ns(debug_rate_hz)
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
                                             SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS}))
         on_parameter_change(self, self._validate_change)
         self.add_post_set_parameters_callback(self._apply_change)
 
         self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
+        self._build_debug_messages()
+        self._debug_due_ns = None    # stamp from which the next debug outputs are due
+        self._debug_start_s = None   # the reference start they were last published for
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
@@ -129,6 +145,8 @@ class ControllerNode(Node):
     def _validate_change(self, changes: dict) -> None:
         if 'trigger' in changes:
             raise ValueError('trigger is fixed at start-up; restart the controller to change it')
+        if 'debug_rate_hz' in changes:
+            debug_period_ns(changes['debug_rate_hz'])
         values = self._values(changes)
         controller_config(values)
         SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
@@ -136,6 +154,9 @@ class ControllerNode(Node):
     def _apply_change(self, parameters) -> None:
         names = {p.name for p in parameters}
         values = self._values()
+        if 'debug_rate_hz' in names:
+            self.debug_period_ns = debug_period_ns(self.get_parameter('debug_rate_hz').value)
+            self._debug_due_ns = None
         if names & set(SUPERVISOR_PARAMETERS):
             self.supervisor.config = SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
         if names & set(CONTROLLER_PARAMETERS):
@@ -218,32 +239,61 @@ class ControllerNode(Node):
         self._answered_ns = stamp_ns
         self.steps += 1
         self._report(result)
-        if result.reference is not None:
-            self._publish_reference(stamp, result.reference)
-        if result.output is not None and not result.output.fault_reason:
-            signals = result.output.signals
-            error = Vector3Stamped()
-            error.header.stamp, error.header.frame_id = stamp, 'odom'
+        if result.reference is not None and self._debug_due(stamp_ns):
+            self._publish_debug(stamp, result)
+
+    def _debug_due(self, stamp_ns: int) -> bool:
+        """Debug outputs at debug_rate_hz, and always on the first step of a (re)started reference, so
+        that a recording shows where the reference started (docs/controller.md, "Debug outputs")."""
+        period = self.debug_period_ns
+        if period is None:
+            return False
+        start_s = self.supervisor.start_s
+        if start_s != self._debug_start_s or self._debug_due_ns is None or stamp_ns >= self._debug_due_ns \
+                or stamp_ns < self._debug_due_ns - period:   # the clock went back (a restarted simulation)
+            self._debug_start_s = start_s
+            self._debug_due_ns = stamp_ns + period
+            return True
+        return False
+
+    def _build_debug_messages(self) -> None:
+        """The debug outputs' messages, built once and refilled on each publication."""
+        self.reference_msg = OdometryMsg()
+        self.reference_msg.header.frame_id, self.reference_msg.child_frame_id = 'odom', 'base_link'
+        self.error_msg = Vector3Stamped()
+        self.error_msg.header.frame_id = 'odom'
+        self.state_msg = Float64MultiArray()
+        self.state_msg.layout.dim = [MultiArrayDimension(label=STATE_LAYOUT_LABEL, size=len(SIGNAL_NAMES),
+                                                         stride=len(SIGNAL_NAMES))]
+
+    def _publish_debug(self, stamp, result) -> None:
+        """controller/reference, and tracking_error and state of a step that ran the controller; each
+        only while someone subscribes to it."""
+        if self.reference_pub.get_subscription_count():
+            reference, msg = result.reference, self.reference_msg
+            msg.header.stamp = stamp
+            msg.pose.pose.position.x, msg.pose.pose.position.y = reference.x, reference.y
+            q = msg.pose.pose.orientation
+            q.x, q.y, q.z, q.w = yaw_to_quaternion(reference.yaw)
+            msg.twist.twist.linear.x, msg.twist.twist.angular.z = reference.v, reference.omega
+            self.reference_pub.publish(msg)
+        if result.output is None or result.output.fault_reason:
+            return
+        signals = result.output.signals
+        if self.error_pub.get_subscription_count():
+            error = self.error_msg
+            error.header.stamp = stamp
             # the contract's sign: reference minus measured
             error.vector.x, error.vector.y, error.vector.z = -signals.e_x_m, -signals.e_y_m, -signals.e_theta_rad
             self.error_pub.publish(error)
-            state = Float64MultiArray(data=[float(v) for v in signals])
-            state.layout.dim = [MultiArrayDimension(label=STATE_LAYOUT_LABEL, size=len(signals), stride=len(signals))]
-            self.state_pub.publish(state)
+        if self.state_pub.get_subscription_count():
+            self.state_msg.data = array('d', signals)
+            self.state_pub.publish(self.state_msg)
 
     def _report(self, result) -> None:
         previous, self._last_result = self._last_result, result
         if previous is None or (previous.health, previous.reason) != (result.health, result.reason):
             self._publish_diagnostics()   # at once when the condition changes, else once a second
-
-    def _publish_reference(self, stamp, reference) -> None:
-        msg = OdometryMsg()
-        msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, 'odom', 'base_link'
-        msg.pose.pose.position.x, msg.pose.pose.position.y = reference.x, reference.y
-        q = msg.pose.pose.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(reference.yaw)
-        msg.twist.twist.linear.x, msg.twist.twist.angular.z = reference.v, reference.omega
-        self.reference_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
         result = self._last_result

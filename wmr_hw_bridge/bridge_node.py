@@ -44,6 +44,7 @@ from .wheel_odometry import WheelOdometry
 DEFAULT_DEVICE = '/dev/serial/by-id/usb-wmr_motor_board-if00'
 MIN_POLL_HZ = 200.0
 DIAGNOSTICS_PERIOD_S = 1.0
+LEVEL_CHECK_PERIOD_S = 0.02   # the health level is checked this often for an immediate diagnostics message
 ESTOP_RESET_TIMEOUT_S = 0.5
 DEFAULT_POSE_COVARIANCE = [1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2]    # x, y, z, roll, pitch, yaw
 DEFAULT_TWIST_COVARIANCE = [1e-3, 1e6, 1e6, 1e6, 1e6, 1e-3]    # linear.y: lateral slip, unseen by encoders
@@ -90,6 +91,8 @@ class HwBridgeNode(Node):
         heartbeat_hz = declare_number(self, 'heartbeat_hz', 50.0, 'HEARTBEAT rate, >= 20 [Hz]')
         watchdog_ms = declare_number(self, 'watchdog_ms', 200, 'board watchdog, 10 ... 1000 [ms]')
         telemetry_hz = declare_number(self, 'telemetry_hz', 500, 'TELEMETRY rate asked of the board, 1 ... 1000 [Hz]')
+        publish_rate_hz = declare_number(self, 'publish_rate_hz', 200.0, 'odom and joint_states rate (every TELEMETRY '
+                                         'sample is integrated; >= telemetry_hz: every sample) [Hz]')
         odom_frame = _frame_id('odom_frame_id', declare(self, 'odom_frame_id', 'odom', 'world frame of odom'))
         base_frame = _frame_id('base_frame_id', declare(self, 'base_frame_id', 'base_link', 'body frame of odom'))
         pose = _pose(declare_number(self, 'initial_pose', [0.0, 0.0, 0.0], 'pose of base_link in odom at start [x, y, yaw]'))
@@ -103,6 +106,12 @@ class HwBridgeNode(Node):
             for name in MOTOR_PARAM_NAMES})
         if self.get_parameter('use_sim_time').value:
             raise ValueError('hw_bridge stamps with the board clock mapped to the host clock: use_sim_time must be false')
+        if isinstance(publish_rate_hz, bool) or not isinstance(publish_rate_hz, (int, float)) \
+                or not (math.isfinite(publish_rate_hz) and publish_rate_hz > 0):
+            raise ValueError(f'publish_rate_hz must be a finite number > 0, got {publish_rate_hz!r}')
+        self.publish_period_s = 1.0 / publish_rate_hz
+        self._next_publish_s = -math.inf   # steady-clock stamp from which the next sample is published
+        self._next_level_check_s = -math.inf
         config = BridgeConfig(control_mode_from_name(mode), command_timeout_s, heartbeat_hz, watchdog_ms,
                               telemetry_hz, robot.torque_limit_nm)
         odometry = WheelOdometry.from_robot_params(robot)
@@ -165,15 +174,20 @@ class HwBridgeNode(Node):
             # SIGINT/SIGTERM shut the context down during this callback: its publishers are gone
 
     def _service_link(self) -> None:
-        """Read the link, let the core react, publish the newest sample, e-stop and diagnostics changes."""
+        """Read the link, let the core react, publish the newest sample when due, e-stop and diagnostics changes.
+
+        Every TELEMETRY sample goes into the odometry (BridgeCore.on_message); `odom` and `joint_states`
+        go out at publish_rate_hz. The link's counters are read only for diagnostics (state() copies
+        them all), the health level every LEVEL_CHECK_PERIOD_S.
+        """
         now = time.monotonic()
         core, link = self.core, self.link
         messages = link.poll()
-        state = link.state()
-        if state.connects != self._connects:   # the port (re)opened in this poll
+        connects = link.connects
+        if connects != self._connects:         # the port (re)opened in this poll
             if core.connected:                 # the previous connection ended in a failed write
                 self._lose_link(now, 'a write failed; the port reopened at once')
-            self._connects = state.connects
+            self._connects = connects
             core.on_connected(now)
             self.get_logger().info(f'connected to {link.device}')
         sample = None
@@ -181,11 +195,15 @@ class HwBridgeNode(Node):
             result = core.on_message(message, now)
             if result is not None:
                 sample = result
-        if not state.connected and core.connected:
-            self._lose_link(now, state.reason)
+        if not link.connected and core.connected:
+            self._lose_link(now, link.state().reason)
         core.tick(now)
-        if sample is not None:
+        if sample is not None and sample.stamp_s >= self._next_publish_s:
             self._publish_sample(sample)
+            period = self.publish_period_s
+            # on the rate's grid; a gap (silence, a late poll) restarts the grid at this sample
+            late = sample.stamp_s >= self._next_publish_s + period
+            self._next_publish_s = (sample.stamp_s if late else self._next_publish_s) + period
         latched = core.estop_latched
         if latched is not None and latched != self._estop_published:
             self.estop_pub.publish(Bool(data=latched))
@@ -194,8 +212,10 @@ class HwBridgeNode(Node):
                 self.get_logger().warning('e-stop latched on the board')
             else:
                 self.get_logger().info('e-stop clear')
-        if (core.health(now)[0], core.connected) != self._reported:
-            self._publish_diagnostics()   # at once when the level or the link changes, else once a second
+        if now >= self._next_level_check_s or self._reported is None or core.connected != self._reported[1]:
+            self._next_level_check_s = now + LEVEL_CHECK_PERIOD_S
+            if (core.health(now)[0], core.connected) != self._reported:
+                self._publish_diagnostics()   # at once when the level or the link changes, else once a second
 
     def _lose_link(self, now: float, reason: str) -> None:
         self.core.on_disconnected(now)
@@ -212,12 +232,13 @@ class HwBridgeNode(Node):
         q.x, q.y, q.z, q.w = yaw_to_quaternion(estimate.yaw_rad)
         odom.twist.twist.linear.x = sample.linear_m_s   # linear.y stays 0: lateral slip is not measured
         odom.twist.twist.angular.z = sample.angular_rad_s
-        joints = self.joints_msg
-        joints.header.stamp = stamp
-        joints.position = [estimate.left_wheel_rad, estimate.right_wheel_rad]
-        joints.velocity = [sample.left_rate_rad_s, sample.right_rate_rad_s]
-        joints.effort = [sample.left_effort_nm, sample.right_effort_nm]
-        self.joints_pub.publish(joints)
+        if self.joints_pub.get_subscription_count():   # the wheel states are for recording and display
+            joints = self.joints_msg
+            joints.header.stamp = stamp
+            joints.position = [estimate.left_wheel_rad, estimate.right_wheel_rad]
+            joints.velocity = [sample.left_rate_rad_s, sample.right_rate_rad_s]
+            joints.effort = [sample.left_effort_nm, sample.right_effort_nm]
+            self.joints_pub.publish(joints)
         self.odom_pub.publish(odom)
 
     def _on_command(self, msg: JointState) -> None:

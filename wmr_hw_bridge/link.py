@@ -253,6 +253,11 @@ class LinkManager:
     def connected(self) -> bool:
         return self.port.connected
 
+    @property
+    def connects(self) -> int:
+        """Successful opens so far (cheap: for every poll; state() copies every counter)."""
+        return self.port.connects
+
     def state(self) -> LinkState:
         port = self.port.state()
         return LinkState(port.device, port.connected, port.reason, port.connects, port.disconnects,

@@ -213,30 +213,40 @@ class SimStubNode(Node):
         msg.twist.twist.angular.z = reading.omega
 
     def _publish_step(self, resend: bool = False) -> None:
-        """/clock first, then the sensors, all stamped t_k (interfaces.md lockstep step 1)."""
+        """/clock first, then the sensors, all stamped t_k (interfaces.md lockstep step 1).
+
+        `odom` always goes out (it paces the lockstep); /clock, ground truth, joint states and the IMU
+        only while someone subscribes (each publication costs about as much as the physics of a step,
+        docs/simulator.md "Speed"). The readings are taken either way, so that the sensor noise streams
+        do not depend on who listens.
+        """
         sim, stamp_ns = self.sim, self.stamp_ns
         stamp = stamp_from_ns(stamp_ns)
         if not resend:
             self._odometry, self._truth, self._imu, self._wheels = sim.odometry(), sim.ground_truth(), sim.imu(), sim.wheels()
-        self.clock_msg.clock = stamp
-        self.clock_pub.publish(self.clock_msg)
+        if self.clock_pub.get_subscription_count():
+            self.clock_msg.clock = stamp
+            self.clock_pub.publish(self.clock_msg)
+        if self.truth_pub.get_subscription_count():
+            self._fill_odometry(self.truth_msg, stamp, self._truth)
+            self.truth_pub.publish(self.truth_msg)
+        if self.joints_pub.get_subscription_count():
+            w = self._wheels
+            self.joints_msg.header.stamp = stamp
+            self.joints_msg.position = [w.angle_left_rad, w.angle_right_rad]
+            self.joints_msg.velocity = [w.rate_left_rad_s, w.rate_right_rad_s]
+            self.joints_msg.effort = [w.torque_left_nm, w.torque_right_nm]
+            self.joints_pub.publish(self.joints_msg)
+        if self.imu_pub.get_subscription_count():
+            imu = self._imu
+            self.imu_msg.header.stamp = stamp
+            q = self.imu_msg.orientation
+            q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
+            self.imu_msg.angular_velocity.z = imu.gyro_z
+            a = self.imu_msg.linear_acceleration
+            a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
+            self.imu_pub.publish(self.imu_msg)
         self._fill_odometry(self.odom_msg, stamp, self._odometry)
-        self._fill_odometry(self.truth_msg, stamp, self._truth)
-        imu = self._imu
-        self.imu_msg.header.stamp = stamp
-        q = self.imu_msg.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
-        self.imu_msg.angular_velocity.z = imu.gyro_z
-        a = self.imu_msg.linear_acceleration
-        a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
-        w = self._wheels
-        self.joints_msg.header.stamp = stamp
-        self.joints_msg.position = [w.angle_left_rad, w.angle_right_rad]
-        self.joints_msg.velocity = [w.rate_left_rad_s, w.rate_right_rad_s]
-        self.joints_msg.effort = [w.torque_left_nm, w.torque_right_nm]
-        self.truth_pub.publish(self.truth_msg)
-        self.joints_pub.publish(self.joints_msg)
-        self.imu_pub.publish(self.imu_msg)
         self.odom_pub.publish(self.odom_msg)   # last: the controller computes on odom
         if self.lockstep and not resend:
             now = self._wall()

@@ -78,6 +78,22 @@ def test_compare_prints_the_table_beside_the_papers_and_writes_plots(tmp_path, c
         assert (tmp_path / name).stat().st_size > 10_000, name
 
 
+def test_sweep_prints_the_spread_writes_plots_and_resumes(tmp_path, capfd):
+    argv = ['sweep', '--duration', '2', '--seeds', '3', '--scenarios', 'nominal,noise_hi', '--controllers', 'dsc,afdsc',
+            '--jobs', '2', '--output', str(tmp_path)]
+    assert main(argv) == 0
+    out = capfd.readouterr().out
+    assert '8 cases' in out and 'x real time' in out                    # 2 nominal (one seed) + 2 x 3 noise_hi
+    rows = [line.split() for line in out.splitlines() if line.startswith('circle ')]
+    assert [(r[1], r[2], r[3]) for r in rows] == [('nominal', 'dsc', '1'), ('nominal', 'afdsc', '1'),
+                                                  ('noise_hi', 'dsc', '3'), ('noise_hi', 'afdsc', '3')]
+    assert (tmp_path / 'sweep-circle-noise_hi.png').stat().st_size > 10_000
+    assert len((tmp_path / 'summary.csv').read_text().splitlines()) == 5
+    assert main(argv[:4] + ['4'] + argv[5:]) == 0                       # one more seed: only 2 new cases
+    out = capfd.readouterr().out
+    assert '8 cases were already in' in out and '2 cases,' in out
+
+
 def test_the_command_runs_as_a_console_script():
     result = subprocess.run([sys.executable, '-m', 'wmr_bringup.cli', 'run', '--duration', '2', '--controller', 'afdsc',
                              '--trajectory', 'lemniscate', '--scenario', 'nominal'],
@@ -103,7 +119,7 @@ def test_a_bag_without_the_needed_topics_is_refused(tmp_path, capfd):
                          definition_from_share('diagnostic_msgs/msg/DiagnosticArray'), [qos_profile()])
     assert main(['analyze', str(tmp_path / 'diagnostics_only')]) == 2
     err = capfd.readouterr().err
-    assert 'has no ground_truth/odom or odom, controller/reference, cmd_wheel_effort' in err
+    assert 'has no ground_truth/odom or odom, controller/reference or trajectory, cmd_wheel_effort' in err
 
 
 def test_bad_arguments_exit_non_zero_with_usage():

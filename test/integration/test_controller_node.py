@@ -3,6 +3,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
@@ -20,6 +21,7 @@ from wmr_bringup.offline import simulate_closed_loop
 from wmr_bringup.run_monitor import RunMonitor
 from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
+from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import SIGNAL_NAMES, ControllerConfig
 from wmr_control.trajectories import discretise, make_trajectory
@@ -53,19 +55,32 @@ def circle_runs():
     for algorithm in ('dsc', 'afdsc', 'afnndsc'):
         with ros_executor() as executor:
             sim, _, controller, monitor = lockstep_graph(executor, algorithm)
-            states = []
+            states, references = [], []
             controller.create_subscription(Float64MultiArray, 'controller/state', states.append, QoSProfile(depth=100))
+            controller.create_subscription(Odometry, 'controller/reference', references.append, QoSProfile(depth=100))
             assert spin_until(executor, lambda: sim.sim.t >= 60.0, timeout_s=240)
             end = 60 * 10**9
-            assert spin_until(executor, lambda: end in monitor.command and end in monitor.measured
-                              and end in monitor.reference, timeout_s=10)
-            runs[algorithm] = (monitor.run(start_ns=0), sim.gate.counters, states[-1])
+            assert spin_until(executor, lambda: end in monitor.command and end in monitor.measured, timeout_s=10)
+            runs[algorithm] = (monitor.run(start_ns=0), sim.gate.counters, states[-1], references)
     return runs
+
+
+def test_debug_outputs_come_at_their_rate_and_match_the_rebuilt_reference(circle_runs):
+    # debug_rate_hz 20 (the default): every 50 ms of sim time, from the reference's start at t = 0
+    run, _, _, references = circle_runs['afnndsc']
+    stamps = [ns_from_stamp(m.header.stamp) for m in references]
+    assert stamps[:3] == [0, 50_000_000, 100_000_000] and len(stamps) >= 1150
+    rebuilt = dict(zip(np.round(run.t * 1e9).astype(np.int64).tolist(), zip(run.x_d, run.y_d, run.yaw_d)))
+    for stamp, msg in zip(stamps, references):
+        x_d, y_d, yaw_d = rebuilt[stamp]
+        q = msg.pose.pose.orientation
+        assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == (x_d, y_d)
+        assert abs(wrap_angle(2 * math.atan2(q.z, q.w) - yaw_d)) < 1e-12
 
 
 @pytest.mark.parametrize('algorithm', ['dsc', 'afdsc', 'afnndsc'])
 def test_each_algorithm_tracks_the_circle_like_the_pure_loop(circle_runs, algorithm):
-    run, counters, _ = circle_runs[algorithm]
+    run, counters, _, _ = circle_runs[algorithm]
     assert counters.missed == 0 and counters.ignored == 0
     assert len(run.t) == 12001                         # every step measured, referenced and commanded
     live = compute_metrics(run, (30.0, 60.0))

@@ -20,6 +20,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from support import ros_executor, spin_until
 
+from wmr_common.ros_time import ns_from_stamp
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.model import load_robot_params
 from wmr_hw_bridge.bridge_core import Phase
@@ -105,8 +106,24 @@ def rig(tmp_path, board_options=None, **params):
         board.stop()
 
 
-def test_odometry_after_whole_revolutions_and_along_a_turn_is_exact(tmp_path):
+def test_every_sample_is_integrated_and_odometry_published_at_its_rate(tmp_path):
+    # telemetry at 500 Hz (the default), odom and joint_states at publish_rate_hz = 200 Hz (the default)
     with rig(tmp_path) as r:
+        r.board.spin_wheels(1, 1, 0.5)
+        first, samples0 = len(r.probe.odom), r.bridge.core.counters.telemetry
+        assert spin_until(r.executor, lambda: len(r.probe.odom) >= first + 100, timeout_s=20)
+        published, integrated = len(r.probe.odom) - first, r.bridge.core.counters.telemetry - samples0
+        stamps = [ns_from_stamp(m.header.stamp) for m in r.probe.odom[first:]]
+        # one sample per slot of the 5 ms grid at most (late polls publish less, never more)
+        assert len(stamps) - 1 <= (stamps[-1] - stamps[0]) / 5e6 + 1
+        assert integrated >= 2 * published
+        spin_for(r.executor, 0.2)    # the wheels have stopped: the last sample published is the whole turn
+        assert list(r.probe.joints[-1].position) == pytest.approx([2 * math.pi] * 2, abs=1e-12)
+        assert r.probe.odom[-1].pose.pose.position.x == pytest.approx(2 * math.pi * ROBOT.wheel_radius_m, abs=1e-12)
+
+
+def test_odometry_after_whole_revolutions_and_along_a_turn_is_exact(tmp_path):
+    with rig(tmp_path, publish_rate_hz=1000.0) as r:   # every sample published: the last one is the estimate
         # three revolutions of both wheels, straight: 3 · 2πr, no turn
         r.board.spin_wheels(3, 3, 0.6)
         assert spin_until(r.executor, lambda: r.probe.joints[-1].position[0] >= 3 * 2 * math.pi - 1e-9, timeout_s=10)

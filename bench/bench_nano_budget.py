@@ -1,0 +1,309 @@
+"""The robot's graph against mock hardware with every process held to 1/k of a core (a Jetson Nano budget).
+
+Issue target, k = 4 without the recorder: no missed control step, command age at the board p99 < 10 ms.
+control.md §13 expects Python on the Nano's Cortex-A57 to run 3-5x slower than on this x86 machine, so
+each process gets a CPU quota of 1/k of one core (k = 4 by default): a cgroup of its own, with the
+cgroup v2 `cpu.max` or, where the cpu controller is on cgroup v1, `cpu.cfs_quota_us`/`cpu.cfs_period_us`.
+The quota period is short (--period-us, default 2 ms) so that a process is slowed evenly, as on a slower
+core, instead of running at full speed and then stalling for most of a long period. Needs root; when
+neither interface is writable the bench says why and stops.
+
+Graph (one process each, as on the robot; docs/robot.md §6):
+  mock_board --log-commands (the STM32 and the robot's physics behind a pty; TELEMETRY 500 Hz),
+  hw_bridge, imu_driver on an emulated HWT901B (100 Hz; the emulator runs in this process, unconfined),
+  state_estimator (when the package has it: wmr_control.estimator_node; then the controller tracks its
+  `odometry/filtered` and it takes the IMU), trajectory_publisher (the circle), controller (timer
+  trigger, 200 Hz, AFNNDSC, robust gains), and with --record the recorder (every contract topic).
+Without the estimator the imu_driver publishes to `imu_emulated/data`, which nothing consumes: the
+emulated IMU is static, and the controller (slip_source none, as in mock_hardware.launch.py) takes ω
+from the odometry; the driver's own CPU is what is measured.
+
+Printed after --duration-s (default 60) of tracking: CPU per process (% of one core, and how often
+its quota throttled it), the control loop's step period p50/p99/max and missed steps (from the
+command stamps), the command age when the board decodes it p50/p99 (stamp to `mock_board
+--log-commands`, both clocks of this host), and the odometry age (stamp to arrival here, this process
+unconfined). Compare k = 1 (no real limit) in the same session for a baseline.
+
+    sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--duration-s 60]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import re
+import signal
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / 'bench'))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 110))
+
+import rclpy  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from cpu_usage import CpuMeter  # noqa: E402
+from wmr_common.node_runtime import make_executor  # noqa: E402
+from wmr_common.ros_time import ns_from_stamp  # noqa: E402
+
+CONTROL_HZ = 200.0
+TELEMETRY_HZ = 500
+IMU_HZ = 100.0
+START_TIMEOUT_S = 60.0
+COMMAND_LINE = re.compile(r'command WheelTorqueCommand\(left_nm=([^,]+),.* monotonic ([0-9.]+)')
+HAS_ESTIMATOR = importlib.util.find_spec('wmr_control.estimator_node') is not None
+
+
+# --- CPU quotas -------------------------------------------------------------------------------------
+
+class CpuQuota:
+    """One cgroup per process with a CPU quota, on cgroup v2 (cpu.max) or v1 (cpu.cfs_*)."""
+
+    def __init__(self, root: Path, version: int) -> None:
+        self.root, self.version = root, version
+        self.groups: list[Path] = []
+
+    @staticmethod
+    def find() -> CpuQuota:
+        """The writable cpu controller, or SystemExit with what was tried."""
+        tried = []
+        for mount in Path('/proc/mounts').read_text().splitlines():
+            device, path, kind, options = mount.split()[:4]
+            if kind == 'cgroup2' and 'cpu' in (Path(path) / 'cgroup.controllers').read_text().split():
+                root = Path(path) / f'wmr_nano_{os.getpid()}'
+                try:
+                    (Path(path) / 'cgroup.subtree_control').write_text('+cpu')
+                    root.mkdir()
+                    (root / 'cgroup.subtree_control').write_text('+cpu')
+                    return CpuQuota(root, 2)
+                except OSError as error:
+                    tried.append(f'cgroup v2 at {path}: {error}')
+            elif kind == 'cgroup' and 'cpu' in options.split(','):
+                root = Path(path) / f'wmr_nano_{os.getpid()}'
+                try:
+                    root.mkdir()
+                    return CpuQuota(root, 1)
+                except OSError as error:
+                    tried.append(f'cgroup v1 cpu at {path}: {error}')
+        raise SystemExit('no writable cgroup cpu controller, so no CPU quota can be set: '
+                         + ('; '.join(tried) or 'neither a cgroup v2 mount with the cpu controller nor a v1 cpu mount')
+                         + '. Run as root on a host (or a container with a writable /sys/fs/cgroup).')
+
+    def confine(self, name: str, pid: int, quota_us: int, period_us: int) -> Path:
+        group = self.root / name
+        group.mkdir()
+        if self.version == 2:
+            (group / 'cpu.max').write_text(f'{quota_us} {period_us}')
+        else:
+            (group / 'cpu.cfs_period_us').write_text(str(period_us))
+            (group / 'cpu.cfs_quota_us').write_text(str(quota_us))
+        (group / 'cgroup.procs').write_text(str(pid))
+        self.groups.append(group)
+        return group
+
+    def throttled(self, group: Path) -> tuple[int, int]:
+        """(periods, periods throttled) so far."""
+        stat = dict(line.split() for line in (group / 'cpu.stat').read_text().splitlines())
+        return int(stat['nr_periods']), int(stat['nr_throttled'])
+
+    def remove(self) -> None:
+        for group in reversed(self.groups):
+            for _ in range(50):
+                try:
+                    group.rmdir()
+                    break
+                except OSError:
+                    time.sleep(0.1)   # its processes are still exiting
+        try:
+            self.root.rmdir()
+        except OSError:
+            pass
+
+
+# --- the observer -----------------------------------------------------------------------------------
+
+class Observer(Node):
+    """Records the command stamps and odometry ages; unconfined (this process)."""
+
+    def __init__(self, context, odom_topic: str) -> None:
+        super().__init__('nano_budget_observer', context=context)
+        self.commands: list[tuple[int, float]] = []   # (stamp ns, left torque)
+        self.odom_age_ms: list[float] = []
+        self.recording = False
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000))
+        self.create_subscription(Odometry, odom_topic, self._on_odom, QoSProfile(depth=1000))
+
+    def _on_command(self, msg) -> None:
+        if self.recording and len(msg.effort) == 2:
+            self.commands.append((ns_from_stamp(msg.header.stamp), msg.effort[0]))
+
+    def _on_odom(self, msg) -> None:
+        if self.recording:
+            self.odom_age_ms.append((self.get_clock().now().nanoseconds - ns_from_stamp(msg.header.stamp)) / 1e6)
+
+
+def percentile(values: list[float], fraction: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(fraction * len(ordered)))] if ordered else float('nan')
+
+
+def float32_key(value: float) -> bytes:
+    return struct.pack('<f', value)
+
+
+# --- the run ----------------------------------------------------------------------------------------
+
+def node_command(module: str, *ros_args: str) -> list[str]:
+    return [sys.executable, '-m', module, '--ros-args', *ros_args]
+
+
+def graph(folder: Path, board: str, imu: str, record: bool) -> dict[str, list[str]]:
+    """The processes after mock_board, by name."""
+    p = lambda name, value: ['-p', f'{name}:={value}']  # noqa: E731
+    imu_topic = 'imu/data' if HAS_ESTIMATOR else 'imu_emulated/data'
+    processes = {
+        'hw_bridge': node_command('wmr_hw_bridge.bridge_node', *p('device', board), *p('telemetry_hz', TELEMETRY_HZ)),
+        'imu_driver': node_command('wmr_hw_bridge.imu_node', *p('device', imu), *p('scan_bauds', '[115200]'),
+                                   *p('output_rate_hz', IMU_HZ), '-r', f'imu/data:={imu_topic}'),
+    }
+    controller_inputs = ['-r', 'odom:=odometry/filtered'] if HAS_ESTIMATOR else []
+    if HAS_ESTIMATOR:
+        processes['state_estimator'] = node_command('wmr_control.estimator_node')
+    processes['trajectory_publisher'] = node_command('wmr_control.trajectory_node', *p('duration_s', 600.0))
+    processes['controller'] = node_command('wmr_control.controller_node', *p('trigger', 'timer'),
+                                           *p('rate_hz', CONTROL_HZ), *p('slip_source', 'none'), *controller_inputs)
+    if record:
+        processes['recorder'] = node_command('wmr_bringup.recorder_node', *p('output', folder / 'bag'))
+    return processes
+
+
+def run(args) -> None:
+    quota = CpuQuota.find()
+    quota_us = round(args.period_us / args.k)
+    from wmr_hw_bridge.wit_protocol import OutputContent  # noqa: PLC0415
+    from wmr_sim_stub.emulated_imu import EmulatedImu  # noqa: PLC0415
+
+    folder = Path(tempfile.mkdtemp(prefix='wmr_nano_'))
+    board_log = folder / 'board.log'
+    children: dict[str, subprocess.Popen] = {}
+    groups: dict[str, Path] = {}
+    context = Context()
+    rclpy.init(context=context, args=[])
+    executor = make_executor(context)
+    observer = Observer(context, 'odometry/filtered' if HAS_ESTIMATOR else 'odom')
+    executor.add_node(observer)
+    imu = EmulatedImu(folder / 'usb-1a86_USB_Serial-if00-port0', rate_hz=IMU_HZ,
+                      content=OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE)
+    imu.angular_velocity_rad_s = (0.0, 0.0, 0.0)
+    try:
+        board_path = folder / 'usb-wmr_motor_board-if00'
+        with open(board_log, 'w') as log:
+            children['mock_board'] = subprocess.Popen(
+                [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario', 'friction',
+                 '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands'], stdout=log, text=True)
+        groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, quota_us, args.period_us)
+        for name, command in graph(folder, str(board_path), str(imu.link), args.record).items():
+            children[name] = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+            groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
+        print(f'k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
+              f'({100 / args.k:.0f} % of a core, cgroup v{quota.version}); state_estimator '
+              f'{"included" if HAS_ESTIMATOR else "not in this package yet (left out)"}; recorder '
+              f'{"on" if args.record else "off"}; load average {os.getloadavg()[0]:.1f}', flush=True)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        observer.recording = True
+        while len(observer.commands) < CONTROL_HZ * 3:   # tracking for 3 s: start-up is over
+            executor.spin_once(timeout_sec=0.05)
+            failed = [n for n, c in children.items() if c.poll() is not None]
+            if failed or time.monotonic() > deadline:
+                raise SystemExit(f'the graph did not come up (exited: {failed or "none"}; '
+                                 f'{len(observer.commands)} commands seen)')
+        observer.commands.clear()
+        observer.odom_age_ms.clear()
+        meter = CpuMeter({name: child.pid for name, child in children.items()})
+        throttle0 = {name: quota.throttled(group) for name, group in groups.items()}
+        start = time.monotonic()
+        meter.start(start)
+        while time.monotonic() - start < args.duration_s:
+            executor.spin_once(timeout_sec=0.05)
+        share = meter.share(time.monotonic())
+        throttle = {name: tuple(b - a for a, b in zip(throttle0[name], quota.throttled(group)))
+                    for name, group in groups.items()}
+        observer.recording = False
+        wall_minus_monotonic_ns = time.time_ns() - time.monotonic_ns()
+    finally:
+        for child in reversed(list(children.values())):
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+        for child in children.values():
+            try:
+                child.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                child.kill()
+        imu.stop()
+        executor.remove_node(observer)
+        observer.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+        quota.remove()
+    report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns)
+
+
+def report(args, share, throttle, observer, board_log: Path, wall_minus_monotonic_ns: int) -> None:
+    print(f'{"process":<22} {"CPU % of a core":>16} {"throttled periods":>18}')
+    for name, value in share.items():
+        periods, throttled = throttle[name]
+        print(f'{name:<22} {value:>16.1f} {100 * throttled / max(periods, 1):>17.1f}%')
+    print(f'{"total":<22} {sum(share.values()):>16.1f}')
+    stamps = [s for s, _ in observer.commands]
+    period_ns = round(1e9 / CONTROL_HZ)
+    steps_ms = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
+    missed = sum(max(0, round((b - a) / period_ns) - 1) for a, b in zip(stamps, stamps[1:]))
+    expected = round(args.duration_s * CONTROL_HZ)
+    print(f'control steps: {len(stamps)} in {args.duration_s:g} s (expected {expected}); step period p50 '
+          f'{percentile(steps_ms, 0.5):.2f} ms, p99 {percentile(steps_ms, 0.99):.2f} ms, max {max(steps_ms):.2f} ms; '
+          f'missed steps {missed}')
+    sent = {float32_key(left): stamp for stamp, left in observer.commands}
+    ages = []
+    for line in board_log.read_text().splitlines():
+        match = COMMAND_LINE.search(line)
+        if match:
+            key = float32_key(float(match.group(1)))
+            if key in sent:
+                stamp_monotonic_ns = sent.pop(key) - wall_minus_monotonic_ns
+                ages.append(float(match.group(2)) * 1e3 - stamp_monotonic_ns / 1e6)
+    print(f'command age at the board: p50 {percentile(ages, 0.5):.2f} ms, p99 {percentile(ages, 0.99):.2f} ms, '
+          f'max {max(ages, default=float("nan")):.2f} ms over {len(ages)} commands matched '
+          f'({len(sent)} not seen on the wire)')
+    odom = observer.odom_age_ms
+    print(f'odometry age on arrival (unconfined observer): p50 {percentile(odom, 0.5):.2f} ms, '
+          f'p99 {percentile(odom, 0.99):.2f} ms over {len(odom)} messages '
+          f'({len(odom) / args.duration_s:.0f}/s)')
+    print(f'load average {os.getloadavg()[0]:.1f} at the end')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--k', type=float, default=4.0, help='slow-down: each process gets 1/k of a core')
+    parser.add_argument('--period-us', type=int, default=2000, help='cgroup quota period [µs] (>= 1000)')
+    parser.add_argument('--duration-s', type=float, default=60.0)
+    parser.add_argument('--record', action='store_true', help='with the recorder')
+    args = parser.parse_args()
+    if not (args.k >= 1 and args.period_us >= 1000):
+        parser.error('need k >= 1 and period >= 1000 µs')
+    run(args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,33 @@
+"""The experiments of control.md §10 as data: start poses, disturbance seeds, steady windows (pure).
+
+Shared by the ROS-graph runs (`wmr run`, wmr_bringup.runner) and the offline sweeps (`wmr sweep`,
+wmr_bringup.sweep), so both set a run up the same way.
+"""
+from __future__ import annotations
+
+from wmr_control.trajectories import Trajectory, make_trajectory
+
+PAPER_TRAJECTORIES = ('circle', 'line', 'lemniscate')
+# The paper's starts (control.md §10); other references start on their first point.
+START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
+# Disturbance seeds of control.md §10 per trajectory.
+NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
+
+
+def reference(trajectory: str, duration_s: float | None = None) -> Trajectory:
+    """The named trajectory (or waypoint file); duration_s shortens or lengthens the paper's three."""
+    params = {'duration_s': duration_s} if duration_s is not None and trajectory in PAPER_TRAJECTORIES else {}
+    return make_trajectory(trajectory, **params)
+
+
+def start_pose(trajectory: str, duration_s: float | None = None) -> tuple[float, float, float]:
+    """Where the robot starts: the paper's start, else the reference's first point."""
+    if trajectory in START_POSES:
+        return START_POSES[trajectory]
+    first = reference(trajectory, duration_s).sample(0.0)
+    return (first.x, first.y, first.yaw)
+
+
+def steady_window(duration_s: float) -> tuple[float, float]:
+    """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
+    return duration_s / 2, duration_s
