@@ -15,12 +15,15 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from wmr_common.health import Level
-from wmr_control.geometry import PoseTwist
+from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, interpolate
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
+CONTINUATION_TOLERANCE = (1e-3, 1e-3, 1e-3)
+"""Position [m], heading [rad] and speed [m/s] within which a new reference passes through the current
+one at the step time, for it to count as a continuation (docs/interfaces.md "Continuation")."""
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
 
@@ -72,6 +75,9 @@ class ControlSupervisor:
         self.config = config if config is not None else SupervisorConfig()
         self.slip_observer = SlipObserver(controller.robot)
         self._points: DensePoints | None = None
+        self._incoming: tuple[DensePoints, float | None] | None = None   # taken at the next step
+        self.continuations = 0   # references taken without a reset (docs/interfaces.md "Continuation")
+        self.new_runs = 0
         self._requested_start_s: float | None = None
         self.start_s: float | None = None
         self._odom: Odometry | None = None
@@ -85,7 +91,36 @@ class ControlSupervisor:
     # --- inputs -------------------------------------------------------------------------------
 
     def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
-        """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
+        """A new reference, taken at the next step; start_s None = it starts then (a zero header stamp).
+
+        At that step it is a continuation of the reference being tracked if it started in the past and
+        passes through the current reference at the step time (CONTINUATION_TOLERANCE): the controller
+        keeps its filters and adaptive weights. Anything else is a new run, which starts afresh.
+        """
+        self._incoming = (points, start_s)
+
+    def _continues(self, points: DensePoints, start_s: float | None, now_s: float) -> bool:
+        """Whether (points, start_s) continues the reference being tracked at now_s."""
+        if self._last_step_s is None or self._points is None or self.start_s is None or start_s is None:
+            return False   # nothing being tracked, or a zero stamp (start when received): a new run
+        old_points, t_old, t_new = self._points, now_s - self.start_s, now_s - start_s
+        if not (old_points.t[0] <= t_old <= old_points.t[-1] and points.t[0] <= t_new <= points.t[-1]):
+            return False
+        old, new = interpolate(old_points, t_old), interpolate(points, t_new)
+        position_tol, yaw_tol, speed_tol = CONTINUATION_TOLERANCE
+        return (math.hypot(new.x - old.x, new.y - old.y) <= position_tol
+                and abs(wrap_angle(new.yaw - old.yaw)) <= yaw_tol and abs(new.speed - old.speed) <= speed_tol)
+
+    def _take_incoming(self, now_s: float) -> None:
+        points, start_s = self._incoming
+        self._incoming = None
+        if self._continues(points, start_s, now_s):
+            self.continuations += 1
+        else:
+            self.new_runs += 1
+            if self._last_step_s is not None:
+                self.controller.reset()
+                self._last_step_s = None
         self._points, self._requested_start_s, self.start_s = points, start_s, start_s
 
     def set_odometry(self, t_s: float, odometry: Odometry) -> None:
@@ -164,6 +199,8 @@ class ControlSupervisor:
 
     def step(self, now_s: float) -> StepResult:
         """One control step at time now_s (sim time or the node clock)."""
+        if self._incoming is not None:
+            self._take_incoming(now_s)
         if self.estop:
             return self._zero('e-stop active')
         if self._points is None:

@@ -233,8 +233,9 @@ COLLINEAR_TURN_RAD = 1e-9  # a smaller turn at a waypoint is rounding of colline
 class WaypointPath(Trajectory):
     """Straight segments through the waypoints, each corner rounded by a circular-arc fillet.
 
-    Geometry: at waypoint i the path turns by δ_i (|δ_i| < π) along an arc of radius corner_radius_m,
-    tangent to both segments at distance r·tan(|δ_i|/2) from the waypoint, so it passes the waypoint at
+    Geometry: at waypoint i the path turns by δ_i (|δ_i| < π) along an arc of radius r_i =
+    corner_radius_m (one number for every corner, or one per interior waypoint, as the plan smoother of
+    path_smoothing.py gives), tangent to both segments at distance r·tan(|δ_i|/2) from the waypoint, so it passes the waypoint at
     r(1/cos(δ_i/2) − 1) (0.41 r at 90°) with continuous heading; curvature steps between 0 and ±1/r
     (no clothoids), so ω_d = v κ steps at the fillet ends. The path starts at the first and ends at
     the last waypoint.
@@ -247,12 +248,12 @@ class WaypointPath(Trajectory):
     means for the LOS law).
     """
 
-    def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float = 0.5,
+    def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float | Sequence[float] = 0.5,
                  max_speed_m_s: float = 1.0, max_accel_m_s2: float = 0.5,
                  max_lateral_accel_m_s2: float = 0.8, start_speed_m_s: float = 0.0,
                  end_speed_m_s: float = 0.0) -> None:
         self.waypoints = _checked_waypoints(waypoints)
-        self.corner_radius_m = _positive('corner_radius_m', corner_radius_m)
+        self.corner_radius_m = _corner_radii(corner_radius_m, len(self.waypoints))
         self.max_speed_m_s = _positive('max_speed_m_s', max_speed_m_s)
         self.max_accel_m_s2 = _positive('max_accel_m_s2', max_accel_m_s2)
         self.max_lateral_accel_m_s2 = _positive('max_lateral_accel_m_s2', max_lateral_accel_m_s2)
@@ -267,7 +268,9 @@ class WaypointPath(Trajectory):
 
     def _build_segments(self) -> list[_Segment]:
         points = self.waypoints
-        r = self.corner_radius_m
+        radii = self.corner_radius_m if isinstance(self.corner_radius_m, tuple) \
+            else (self.corner_radius_m,) * (len(points) - 2)
+        radii = (0.0, *radii, 0.0)  # per waypoint; none at the two ends
         legs = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:])]
         lengths = [math.hypot(dx, dy) for dx, dy in legs]
         headings = [math.atan2(dy, dx) for dx, dy in legs]
@@ -280,13 +283,13 @@ class WaypointPath(Trajectory):
                 raise ValueError(f'waypoint {i} {points[i]} reverses the direction of travel (turn of 180°)')
             turns.append(turn)
         turns.append(0.0)
-        tangent = [r * math.tan(abs(turn) / 2) for turn in turns]
-        arc_limit = min(self.max_speed_m_s, math.sqrt(self.max_lateral_accel_m_s2 * r))
+        tangent = [r * math.tan(abs(turn) / 2) for r, turn in zip(radii, turns)]
         segments: list[_Segment] = []
         s = 0.0
         for i, (length, heading) in enumerate(zip(lengths, headings)):
             straight = length - tangent[i] - tangent[i + 1]
             if straight < -1e-9 * length:
+                r = max(radii[i], radii[i + 1])
                 raise ValueError(
                     f'corner_radius_m = {r} m is too big for the segment from waypoint {i} {points[i]} to '
                     f'{i + 1} {points[i + 1]}: its fillets need {tangent[i] + tangent[i + 1]:.4g} m of its '
@@ -298,6 +301,8 @@ class WaypointPath(Trajectory):
                 s += straight
             turn = turns[i + 1]
             if turn != 0.0:
+                r = radii[i + 1]
+                arc_limit = min(self.max_speed_m_s, math.sqrt(self.max_lateral_accel_m_s2 * r))
                 x0, y0 = points[i + 1][0] - tangent[i + 1] * c, points[i + 1][1] - tangent[i + 1] * sn
                 segments.append(_Segment(s, r * abs(turn), x0, y0, heading, math.copysign(1 / r, turn), arc_limit))
                 s += r * abs(turn)
@@ -377,6 +382,16 @@ def _checked_waypoints(waypoints: Sequence[Sequence[float]]) -> tuple[tuple[floa
         if points[i] == points[i + 1]:
             raise ValueError(f'waypoints {i} and {i + 1} are the same point {points[i]}')
     return tuple(points)
+
+
+def _corner_radii(value: Any, waypoint_count: int) -> float | tuple[float, ...]:
+    """corner_radius_m: one radius for every corner, or one per interior waypoint."""
+    if isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes)):
+        if len(value) != waypoint_count - 2:
+            raise ValueError(f'corner_radius_m needs one radius per interior waypoint ({waypoint_count - 2}), '
+                             f'got {len(value)}')
+        return tuple(_positive(f'corner_radius_m[{i}]', r) for i, r in enumerate(value))
+    return _positive('corner_radius_m', value)
 
 
 def waypoints_from_flat(values: Sequence[float]) -> list[tuple[float, float]]:

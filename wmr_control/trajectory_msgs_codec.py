@@ -5,7 +5,8 @@ header.stamp = start time (zero: start when received), joint_names = ["base_link
 transform (x, y, yaw as a quaternion about z), one velocity (linear.x = ẋ, linear.y = ẏ,
 angular.z = θ̇, world frame) and one acceleration (linear.x = ẍ, linear.y = ÿ), and time_from_start.
 The trajectory publisher encodes with `trajectory_to_msg`; the controller decodes a received message
-with `msg_to_points` and samples it with `trajectories.interpolate`. Imports message types only, no
+with `msg_to_points` and samples it with `trajectories.interpolate`. A planner's nav_msgs/Path (`plan`)
+is decoded by `plan_to_xy` for path_smoothing. Imports message types only, no
 rclpy, so it is unit-tested directly.
 """
 from __future__ import annotations
@@ -20,6 +21,7 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectories import DensePoints
 
 JOINT_NAME = 'base_link'
@@ -106,3 +108,24 @@ def msg_to_points(msg: MultiDOFJointTrajectory, frame_id: str = 'odom') -> Dense
     speed = np.hypot(vx, vy)
     curvature = np.divide(yaw_rate, speed, out=np.zeros_like(speed), where=speed > 0)
     return DensePoints(t, x, y, yaw, vx, vy, yaw_rate, ax, ay, speed, curvature)
+
+
+def plan_to_xy(msg: Path, frame_id: str = 'odom') -> np.ndarray:
+    """The (n, 2) positions of a planner's path, checking the frame (the path's and every pose's, empty
+    allowed for a pose) and the pose count before touching the poses, so decoding time is bounded by
+    MAX_PLAN_POSES; orientations are not used (the path's tangent sets the heading) but must be finite.
+    ValueError says what is wrong; the geometry is checked by path_smoothing.check_plan."""
+    if msg.header.frame_id != frame_id:
+        raise ValueError(f'plan frame is {msg.header.frame_id!r}, expected the world frame {frame_id!r}')
+    poses = msg.poses
+    if len(poses) > MAX_PLAN_POSES:
+        raise ValueError(f'plan has {len(poses)} poses, more than the maximum {MAX_PLAN_POSES}')
+    frames = {pose.header.frame_id for pose in poses} - {'', frame_id}
+    if frames:
+        raise ValueError(f'plan poses are in frame(s) {sorted(frames)}, expected {frame_id!r}')
+    table = np.array([(p.pose.position.x, p.pose.position.y, p.pose.orientation.x, p.pose.orientation.y,
+                       p.pose.orientation.z, p.pose.orientation.w) for p in poses], dtype=float).reshape(-1, 6)
+    bad = np.flatnonzero(~np.all(np.isfinite(table), axis=1))
+    if len(bad):
+        raise ValueError(f'plan pose {bad[0]} is not finite: {tuple(table[bad[0]])}')
+    return table[:, :2].copy()

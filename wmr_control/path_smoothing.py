@@ -1,0 +1,271 @@
+"""A planner's path (geometry only) → a time-parameterised trajectory that starts where the robot is
+(docs/trajectories.md "Planned paths").
+
+Planners give dense, jagged poses (grid cells, 8-connected steps). This module
+1. checks the poses (finite, a bounded count, at least two distinct points, no reversal),
+2. simplifies the polyline (Ramer-Douglas-Peucker, tolerance `simplify_tolerance_m`),
+3. joins it to the start state (position, heading, speed) with a straight start leg along the start
+   heading when moving,
+4. rounds every corner with the fillet construction of the waypoint paths (trajectories.WaypointPath),
+   one radius per corner: as large as the neighbouring segments allow, at most what keeps the corner
+   within `corner_deviation_m` of the polyline, and never below `min_corner_radius_m` (the curvature
+   bound),
+5. times it with the waypoint paths' speed profile (v_max, a_long, a_lat), from the start speed to rest.
+
+`splice` puts the result after the reference being tracked: the old points up to now + lead time, then
+the new path from the old reference's state there, so position, heading and speed are continuous.
+Pure: numpy and trajectories only, no rclpy.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from wmr_control.geometry import wrap_angle
+from wmr_control.trajectories import (
+    COLLINEAR_TURN_RAD,
+    DensePoints,
+    WaypointPath,
+    discretise,
+    require_number,
+)
+
+MAX_PLAN_POSES = 20_000
+"""Longest plan accepted: 1 km at a 5 cm grid (the simplification is O(n log n), O(n²) at worst)."""
+DUPLICATE_DISTANCE_M = 1e-6
+"""Consecutive poses closer than this are one point (a repeated pose carries no direction)."""
+REVERSAL_TURN_RAD = math.radians(150.0)
+"""A simplified corner turning more than this is a reversal: the robot only drives forward."""
+REST_SPEED_M_S = 0.05
+"""Below this start speed the robot may turn on the spot: the path starts along the plan, not along
+the robot's heading."""
+HISTORY_S = 0.5
+"""How much of the old reference before `now` a spliced reference keeps, so that its stamp is in the
+past for a controller whose clock lags the publisher's (docs/interfaces.md "Continuation")."""
+
+
+class StartState(NamedTuple):
+    """Where the trajectory starts: position [m], heading [rad], speed [m/s] (≥ 0) in the world frame."""
+
+    x: float
+    y: float
+    yaw: float
+    speed: float
+
+
+@dataclass(frozen=True)
+class PlanLimits:
+    """Limits of a planned trajectory: the waypoint paths' speed limits plus the smoothing tolerances."""
+
+    max_speed_m_s: float = 1.0
+    max_accel_m_s2: float = 0.5
+    max_lateral_accel_m_s2: float = 0.8
+    simplify_tolerance_m: float = 0.05
+    corner_deviation_m: float = 0.15
+    min_corner_radius_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2', 'simplify_tolerance_m',
+                     'corner_deviation_m', 'min_corner_radius_m'):
+            value = require_number(name, getattr(self, name))
+            if value <= 0:
+                raise ValueError(f'{name} must be > 0, got {value}')
+            object.__setattr__(self, name, value)
+
+    @property
+    def distance_bound_m(self) -> float:
+        """How far the trajectory may be from the plan (after the start leg): simplification + corner."""
+        return self.simplify_tolerance_m + self.corner_deviation_m
+
+
+def check_plan(xy: np.ndarray) -> np.ndarray:
+    """The plan's (n, 2) positions without consecutive duplicates; ValueError with the reason."""
+    xy = np.asarray(xy, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f'plan positions must be an (n, 2) array, got shape {xy.shape}')
+    if len(xy) == 0:
+        raise ValueError('plan is empty')
+    if len(xy) > MAX_PLAN_POSES:
+        raise ValueError(f'plan has {len(xy)} poses, more than the maximum {MAX_PLAN_POSES}')
+    if not np.all(np.isfinite(xy)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(xy), axis=1))[0])
+        raise ValueError(f'plan pose {bad} is not finite: {tuple(xy[bad])}')
+    if len(xy) == 1:
+        raise ValueError('plan has one pose: a path needs at least two')
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    distinct = np.concatenate(([True], step > DUPLICATE_DISTANCE_M))
+    xy = xy[distinct]
+    if len(xy) < 2:
+        raise ValueError('plan poses are all the same point: nothing to follow')
+    return xy
+
+
+def simplify_polyline(xy: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Ramer-Douglas-Peucker: the fewest vertices of `xy` such that every dropped point is within
+    tolerance_m of the simplified polyline (first and last kept). Iterative, vectorised per split."""
+    n = len(xy)
+    keep = np.zeros(n, dtype=bool)
+    keep[0] = keep[-1] = True
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        a, ab = xy[i], xy[j] - xy[i]
+        rel = xy[i + 1:j] - a
+        length2 = float(ab @ ab)
+        f = np.clip(rel @ ab / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(rel))
+        distance = np.hypot(*(rel - f[:, None] * ab).T)
+        k = int(np.argmax(distance))
+        if distance[k] > tolerance_m:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return xy[keep]
+
+
+def _arc_lengths(xy: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
+
+
+def _projection_arc_length(xy: np.ndarray, point: np.ndarray) -> float:
+    """Arc length along the polyline of the point nearest to `point`."""
+    a, ab = xy[:-1], np.diff(xy, axis=0)
+    length2 = np.einsum('ij,ij->i', ab, ab)
+    f = np.clip(np.einsum('ij,ij->i', point - a, ab) / length2, 0.0, 1.0)
+    distance = np.hypot(*(a + f[:, None] * ab - point).T)
+    k = int(np.argmin(distance))
+    return float(_arc_lengths(xy)[k] + f[k] * math.sqrt(length2[k]))
+
+
+def _turns(xy: np.ndarray) -> np.ndarray:
+    """Turn angle at each interior vertex, wrapped to (−π, π]."""
+    heading = np.arctan2(*np.diff(xy, axis=0)[:, ::-1].T)
+    return np.array([wrap_angle(float(d)) for d in np.diff(heading)])
+
+
+def corner_radii(xy: np.ndarray, limits: PlanLimits) -> list[float]:
+    """One fillet radius per interior vertex: the largest that fits both neighbouring segments (shared
+    in proportion to the corners' tangent lengths), keeps the arc within corner_deviation_m of the
+    vertex and is no larger than v_max²/a_lat (beyond which a corner needs no slowing). ValueError when
+    a corner reverses or needs a radius below min_corner_radius_m."""
+    turns = _turns(xy)
+    lengths = np.hypot(*np.diff(xy, axis=0).T)
+    half_tan = np.concatenate(([0.0], np.tan(np.abs(turns) / 2), [0.0]))
+    no_slowing = limits.max_speed_m_s**2 / limits.max_lateral_accel_m_s2
+    radii = []
+    for i, turn in enumerate(turns, start=1):
+        if abs(turn) < COLLINEAR_TURN_RAD:
+            radii.append(no_slowing)   # WaypointPath puts no arc there
+            continue
+        where = f'plan corner at ({xy[i][0]:.3f}, {xy[i][1]:.3f})'
+        if abs(turn) > REVERSAL_TURN_RAD:
+            raise ValueError(f'{where} turns {math.degrees(abs(turn)):.0f}°: a reversal the robot cannot '
+                             f'follow (at most {math.degrees(REVERSAL_TURN_RAD):.0f}°)')
+        fit = min(lengths[i - 1] / (half_tan[i - 1] + half_tan[i]), lengths[i] / (half_tan[i] + half_tan[i + 1]))
+        within = limits.corner_deviation_m / (1 / math.cos(turn / 2) - 1)
+        radius = min(fit, within, no_slowing)
+        if radius < limits.min_corner_radius_m:
+            raise ValueError(f'{where} turns {math.degrees(abs(turn)):.0f}° within {min(lengths[i - 1], lengths[i]):.3f} m: '
+                             f'it needs a radius of {radius:.3f} m, below min_corner_radius_m = '
+                             f'{limits.min_corner_radius_m} m')
+        radii.append(float(radius))
+    return radii
+
+
+def _path_through(polyline: np.ndarray, start: StartState, limits: PlanLimits) -> WaypointPath:
+    return WaypointPath([tuple(p) for p in polyline.tolist()], corner_radius_m=corner_radii(polyline, limits),
+                        max_speed_m_s=limits.max_speed_m_s, max_accel_m_s2=limits.max_accel_m_s2,
+                        max_lateral_accel_m_s2=limits.max_lateral_accel_m_s2, start_speed_m_s=start.speed,
+                        end_speed_m_s=0.0)
+
+
+def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> WaypointPath:
+    """The smoothed, timed path from `start` along the plan to rest at its last pose.
+
+    The plan is simplified, then the part of it behind the start (up to the start's projection onto it)
+    is dropped. Moving (speed ≥ REST_SPEED_M_S), the path first runs straight along the start heading
+    for a start leg, long enough to brake to rest (v²/2a, at least min_corner_radius_m; doubled up to
+    three times if the corner after it does not fit), then joins the plan's next vertex beyond the leg.
+    At rest it starts along the plan (the robot may turn on the spot).
+    """
+    start = StartState(*(require_number(f'start.{name}', value) for name, value in zip(StartState._fields, start)))
+    if start.speed < 0:
+        raise ValueError(f'start.speed must be >= 0 (forward only), got {start.speed}')
+    simplified = simplify_polyline(check_plan(plan_xy), limits.simplify_tolerance_m)
+    reversal = np.flatnonzero(np.abs(_turns(simplified)) > REVERSAL_TURN_RAD) if len(simplified) > 2 else []
+    if len(reversal):
+        corner = simplified[reversal[0] + 1]
+        raise ValueError(f'plan reverses at ({corner[0]:.3f}, {corner[1]:.3f}): a turn of more than '
+                         f'{math.degrees(REVERSAL_TURN_RAD):.0f}° the robot cannot follow forwards')
+    origin = np.array([start.x, start.y])
+    along = _arc_lengths(simplified)
+    s_start = _projection_arc_length(simplified, origin)
+    moving = start.speed >= REST_SPEED_M_S
+    leg = max(start.speed**2 / (2 * limits.max_accel_m_s2), limits.min_corner_radius_m)
+    heading = np.array([math.cos(start.yaw), math.sin(start.yaw)])
+    error = None
+    for attempt in range(4 if moving else 1):
+        reach = s_start + (leg * 2**attempt + limits.min_corner_radius_m if moving else DUPLICATE_DISTANCE_M)
+        ahead = simplified[np.searchsorted(along, reach, side='right'):]
+        if not len(ahead):
+            ahead = simplified[-1:]
+        head = [origin, origin + leg * 2**attempt * heading] if moving else [origin]
+        polyline = np.vstack(head + [ahead])
+        polyline = polyline[np.concatenate(([True], np.hypot(*np.diff(polyline, axis=0).T) > DUPLICATE_DISTANCE_M))]
+        if len(polyline) < 2:
+            raise ValueError('the robot is already at the end of the plan')
+        try:
+            return _path_through(polyline, start, limits)
+        except ValueError as problem:
+            error = problem
+    raise ValueError(f'no path from the robot (x {start.x:.3f} m, y {start.y:.3f} m, heading '
+                     f'{start.yaw:.3f} rad, {start.speed:.3f} m/s) onto the plan: {error}')
+
+
+class Reference(NamedTuple):
+    """A published reference: dense points and the absolute time of their t = 0 (header.stamp)."""
+
+    points: DensePoints
+    start_s: float
+
+
+def _take(points: DensePoints, index: slice) -> DensePoints:
+    return DensePoints._make(field[index] for field in points)
+
+
+def active_at(reference: Reference | None, now_s: float) -> bool:
+    """Whether `reference` has a known start (stamp ≠ 0) and covers now_s."""
+    if reference is None or reference.start_s <= 0:
+        return False
+    t = now_s - reference.start_s
+    return bool(reference.points.t[0] <= t <= reference.points.t[-1])
+
+
+def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz: float,
+           build: Callable[[StartState], WaypointPath], robot: StartState | None) -> Reference:
+    """The reference to publish for a new plan at now_s.
+
+    While `current` is active, the old points are kept from now − HISTORY_S to the first point at or
+    after now + lead_time_s (the splice point), and `build` starts the new path from the old
+    reference's state there; the result is stamped with the time of its first kept point (in the
+    past), so at every time up to the splice it is the old reference. Otherwise the new path starts
+    from the robot's state (`robot`, from odometry) at now_s.
+    """
+    if active_at(current, now_s):
+        old = current.points
+        t_now = now_s - current.start_s
+        first = max(int(np.searchsorted(old.t, t_now - HISTORY_S, side='right')) - 1, 0)
+        joint = min(int(np.searchsorted(old.t, t_now + lead_time_s, side='left')), len(old.t) - 1)
+        state = StartState(float(old.x[joint]), float(old.y[joint]), float(old.yaw[joint]), float(old.speed[joint]))
+        new = discretise(build(state), rate_hz)
+        kept = _take(old, slice(first, joint + 1))
+        t0 = float(old.t[first])
+        joined = DensePoints(np.concatenate((kept.t - t0, new.t[1:] + (old.t[joint] - t0))),
+                             *(np.concatenate((a, b[1:])) for a, b in zip(kept[1:], new[1:])))
+        return Reference(joined, current.start_s + t0)
+    if robot is None:
+        raise ValueError('no odometry yet: a planned trajectory starts at the robot\'s pose')
+    return Reference(discretise(build(robot), rate_hz), now_s)
