@@ -187,9 +187,11 @@ def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Way
 
     The plan is simplified, then the part of it behind the start (up to the start's projection onto it)
     is dropped. Moving (speed ≥ REST_SPEED_M_S), the path first runs straight along the start heading
-    for a start leg, long enough to brake to rest (v²/2a, at least min_corner_radius_m; doubled up to
-    three times if the corner after it does not fit), then joins the plan's next vertex beyond the leg.
-    At rest it starts along the plan (the robot may turn on the spot).
+    for a start leg of length ℓ, long enough to brake to rest (v²/2a, at least min_corner_radius_m;
+    doubled up to three times if the corners after it do not fit), then heads for the plan's point 2ℓ
+    beyond the start's projection (or the vertex within min_corner_radius_m after it) and follows the
+    plan from there. At rest there is no start leg: it heads straight for that point, ℓ =
+    min_corner_radius_m (the robot may turn on the spot to face along the plan).
     """
     start = StartState(*(require_number(f'start.{name}', value) for name, value in zip(StartState._fields, start)))
     if start.speed < 0:
@@ -208,12 +210,15 @@ def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Way
     heading = np.array([math.cos(start.yaw), math.sin(start.yaw)])
     error = None
     for attempt in range(4 if moving else 1):
-        reach = s_start + (leg * 2**attempt + limits.min_corner_radius_m if moving else DUPLICATE_DISTANCE_M)
-        ahead = simplified[np.searchsorted(along, reach, side='right'):]
-        if not len(ahead):
-            ahead = simplified[-1:]
-        head = [origin, origin + leg * 2**attempt * heading] if moving else [origin]
-        polyline = np.vstack(head + [ahead])
+        length = leg * 2**attempt
+        reach = min(s_start + 2 * length, along[-1])
+        k = min(int(np.searchsorted(along, reach, side='right')), len(simplified) - 1)
+        if along[k] - reach < limits.min_corner_radius_m:   # next to a vertex: rejoin there
+            rejoin, k = simplified[k], k + 1
+        else:
+            rejoin = simplified[k - 1] + (reach - along[k - 1]) / (along[k] - along[k - 1]) * (simplified[k] - simplified[k - 1])
+        head = [origin, origin + length * heading] if moving else [origin]
+        polyline = np.vstack(head + [rejoin[None], simplified[k:]])
         polyline = polyline[np.concatenate(([True], np.hypot(*np.diff(polyline, axis=0).T) > DUPLICATE_DISTANCE_M))]
         if len(polyline) < 2:
             raise ValueError('the robot is already at the end of the plan')
