@@ -28,6 +28,8 @@ from wmr_control.geometry import wrap_angle
 from wmr_control.trajectories import (
     COLLINEAR_TURN_RAD,
     DensePoints,
+    ReferenceSample,
+    Trajectory,
     WaypointPath,
     discretise,
     require_number,
@@ -42,6 +44,8 @@ REVERSAL_TURN_RAD = math.radians(150.0)
 REST_SPEED_M_S = 0.05
 """Below this start speed the robot may turn on the spot: the path starts along the plan, not along
 the robot's heading."""
+TURN_THRESHOLD_RAD = 1e-3
+"""From rest, a heading this far or more from the path's is turned on the spot first."""
 HISTORY_S = 0.5
 """How much of the old reference before `now` a spliced reference keeps, so that its stamp is in the
 past for a controller whose clock lags the publisher's (docs/interfaces.md "Continuation")."""
@@ -64,12 +68,13 @@ class PlanLimits:
     max_accel_m_s2: float = 0.5
     max_lateral_accel_m_s2: float = 0.8
     simplify_tolerance_m: float = 0.05
-    corner_deviation_m: float = 0.15
+    corner_deviation_m: float = 0.2
     min_corner_radius_m: float = 0.1
+    turn_rate_rad_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2', 'simplify_tolerance_m',
-                     'corner_deviation_m', 'min_corner_radius_m'):
+                     'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s'):
             value = require_number(name, getattr(self, name))
             if value <= 0:
                 raise ValueError(f'{name} must be > 0, got {value}')
@@ -182,6 +187,17 @@ def _path_through(polyline: np.ndarray, start: StartState, limits: PlanLimits) -
                         end_speed_m_s=0.0)
 
 
+def plan_trajectory(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Trajectory:
+    """plan_path from `start`; from rest (below REST_SPEED_M_S, taken as 0), preceded by a turn on the
+    spot to the path's heading when the robot faces elsewhere (more than TURN_THRESHOLD_RAD off)."""
+    if start.speed >= REST_SPEED_M_S:
+        return plan_path(plan_xy, start, limits)
+    path = plan_path(plan_xy, start._replace(speed=0.0), limits)
+    if abs(wrap_angle(path.sample(0.0).yaw - start.yaw)) > TURN_THRESHOLD_RAD:
+        return TurnThenPath(start.yaw, path, limits.turn_rate_rad_s)
+    return path
+
+
 def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> WaypointPath:
     """The smoothed, timed path from `start` along the plan to rest at its last pose.
 
@@ -230,6 +246,33 @@ def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Way
                      f'{start.yaw:.3f} rad, {start.speed:.3f} m/s) onto the plan: {error}')
 
 
+class TurnThenPath(Trajectory):
+    """A turn on the spot from `yaw0` to the path's first heading, then the path.
+
+    The turn is yaw(t) = yaw0 + δ(1 − cos(πt/T))/2 with T = π|δ|/(2 ω_max): the yaw rate rises from 0 to
+    ω_max and back, at rest (speed 0, position fixed). It is the one part of a reference whose yaw is not
+    the tangent heading (a robot at rest has none): a differential drive turns on the spot, which the
+    controller follows through ω_d (docs/trajectories.md "Planned paths").
+    """
+
+    def __init__(self, yaw0: float, path: WaypointPath, turn_rate_rad_s: float) -> None:
+        self.path = path
+        first = path.sample(0.0)
+        self._x, self._y, self._yaw0 = first.x, first.y, yaw0
+        self._delta = wrap_angle(first.yaw - yaw0)
+        self.turn_s = math.pi * abs(self._delta) / (2 * turn_rate_rad_s)
+        self.duration_s = self.turn_s + path.duration_s
+
+    def _sample(self, t: float) -> ReferenceSample:
+        if t >= self.turn_s:
+            sample = self.path.sample(min(t - self.turn_s, self.path.duration_s))
+            return sample._replace(t=t)
+        phase = math.pi * t / self.turn_s
+        yaw = wrap_angle(self._yaw0 + self._delta * (1 - math.cos(phase)) / 2)
+        yaw_rate = self._delta * math.pi / (2 * self.turn_s) * math.sin(phase)
+        return ReferenceSample(t, self._x, self._y, yaw, 0.0, 0.0, yaw_rate, 0.0, 0.0, 0.0, 0.0)
+
+
 class Reference(NamedTuple):
     """A published reference: dense points and the absolute time of their t = 0 (header.stamp)."""
 
@@ -250,7 +293,7 @@ def active_at(reference: Reference | None, now_s: float) -> bool:
 
 
 def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz: float,
-           build: Callable[[StartState], WaypointPath], robot: StartState | None) -> Reference:
+           build: Callable[[StartState], Trajectory], robot: StartState | None) -> Reference:
     """The reference to publish for a new plan at now_s.
 
     While `current` is active, the old points are kept from now − HISTORY_S to the first point at or

@@ -5,6 +5,11 @@ sampled at `rate_hz` and published once on `trajectory` (MultiDOFJointTrajectory
 (nav_msgs/Path), both reliable + transient_local + depth 1, so a subscriber that joins later still gets
 the reference. Every parameter change is validated as a whole (a refused change keeps the old value and
 the old reference and returns the reason) and an accepted one republishes.
+
+A planner's path on `plan` (nav_msgs/Path in `frame_id`) replaces the reference: `path_smoothing`
+smooths and times it from the robot's state (`odometry/filtered`, else `odom`), or splices it into the
+reference being tracked at now + `plan.lead_time_s` (docs/trajectories.md "Planned paths"). A bad plan
+is refused with the reason (log and diagnostics) and the previous reference stays.
 """
 from __future__ import annotations
 
@@ -13,17 +18,22 @@ import inspect
 import sys
 from typing import Any
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
 from wmr_common.ros_params import on_parameter_change
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp
+from wmr_control.geometry import quaternion_to_yaw
+from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_trajectory, splice
 from wmr_control.trajectories import (
     ANALYTIC_TRAJECTORIES,
     TRAJECTORY_NAMES,
@@ -35,13 +45,18 @@ from wmr_control.trajectories import (
     trajectory_class,
     waypoints_from_flat,
 )
-from wmr_control.trajectory_msgs_codec import trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import plan_to_xy, stamp_to_seconds, trajectory_to_msg, trajectory_to_path
 
 NODE_NAME = 'trajectory_publisher'
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MIN_RATE_HZ = 50.0  # interfaces.md: at least 50 points per second
 MAX_POINTS = 100_000  # about 18 MB of message: a longer reference is surely a mistake
+PLANS_ONLY = 'none'   # `trajectory: none`: publish nothing until a plan arrives
+PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)   # matches Nav2's planner_server `plan` publisher
+ODOMETRY_TOPICS = ('odometry/filtered', 'odom')   # the robot's state: the first one fresh enough
+ODOMETRY_TIMEOUT_S = 0.5
 
 # Shape parameters, declared as `<group>.<keyword>` with the library's defaults: group `circle`,
 # `line`, `lemniscate` for the analytic shapes, `path` for the waypoint paths (room, corridor, a file).
@@ -49,7 +64,8 @@ SHAPE_GROUPS: dict[str, type] = {**ANALYTIC_TRAJECTORIES, 'path': WaypointPath}
 SHARED_KEYWORDS = ('duration_s', 'waypoints')  # top-level parameters, not per group
 
 DESCRIPTIONS = {
-    'trajectory': f'one of {", ".join(TRAJECTORY_NAMES)}, or the path of a waypoint .yaml file',
+    'trajectory': f'one of {", ".join(TRAJECTORY_NAMES)}, the path of a waypoint .yaml file, or '
+                  f'{PLANS_ONLY} (only plans received on `plan`)',
     'duration_s': 's; 0: the trajectory\'s own (circle 60, line 30, lemniscate 40); must be 0 for a '
                   'waypoint path, whose speed profile fixes it',
     'start_time_s': 's, header.stamp of the reference; 0: start when received',
@@ -65,7 +81,16 @@ DESCRIPTIONS = {
     'max_speed_m_s': 'm/s, speed limit', 'max_accel_m_s2': 'm/s^2, longitudinal acceleration limit',
     'max_lateral_accel_m_s2': 'm/s^2, limit of v^2 * curvature',
     'start_speed_m_s': 'm/s, speed at the first waypoint', 'end_speed_m_s': 'm/s, speed at the last waypoint',
+    'lead_time_s': 's, a new plan is spliced into the reference being tracked this long after it arrives',
+    'simplify_tolerance_m': 'm, a plan is simplified to a polyline this close to its poses',
+    'corner_deviation_m': 'm, a planned corner is rounded at most this far from its vertex',
+    'min_corner_radius_m': 'm, the smallest corner radius of a planned path (its curvature bound)',
+    'turn_rate_rad_s': 'rad/s, peak yaw rate of the turn on the spot that starts a plan from rest',
 }
+PLAN_PARAMETERS = {'plan.lead_time_s': 0.5, 'plan.simplify_tolerance_m': PlanLimits.simplify_tolerance_m,
+                   'plan.corner_deviation_m': PlanLimits.corner_deviation_m,
+                   'plan.min_corner_radius_m': PlanLimits.min_corner_radius_m,
+                   'plan.turn_rate_rad_s': PlanLimits.turn_rate_rad_s}
 
 
 def _shape_defaults(cls: type) -> dict[str, Any]:
@@ -78,6 +103,7 @@ PARAMETER_DEFAULTS: dict[str, Any] = {
     'waypoints': [],
     **{f'{group}.{name}': float(value) for group, cls in SHAPE_GROUPS.items()
        for name, value in _shape_defaults(cls).items()},
+    **PLAN_PARAMETERS,
 }
 
 
@@ -90,11 +116,14 @@ def _flat_waypoints(value: Any) -> list[float]:
     return list(value)
 
 
-def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory:
-    """The trajectory the node's parameter values describe; ValueError with the reason if invalid."""
+def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory | None:
+    """The trajectory the node's parameter values describe (None for `none`: plans only); ValueError
+    with the reason if invalid."""
     name = values['trajectory']
     if not isinstance(name, str) or not name:
         raise ValueError(f'trajectory must be a non-empty string, got {name!r}')
+    if name == PLANS_ONLY:
+        return None
     duration_s = require_number('duration_s', values['duration_s'])
     if duration_s < 0:
         raise ValueError(f'duration_s must be >= 0 (0: the trajectory\'s own), got {duration_s}')
@@ -116,8 +145,19 @@ def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory:
         raise ValueError(f'{name}: {error}') from None
 
 
-def check_parameters(values: dict[str, Any]) -> Trajectory:
-    """Validate all parameter values together; returns the trajectory they describe."""
+def plan_limits(values: dict[str, Any]) -> PlanLimits:
+    """The limits of planned trajectories: the waypoint paths' speed limits and the `plan.*` tolerances."""
+    return PlanLimits(**{name: values[f'path.{name}'] for name in
+                         ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2')},
+                      **{name: values[f'plan.{name}'] for name in
+                         ('simplify_tolerance_m', 'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s')})
+
+
+def check_parameters(values: dict[str, Any]) -> Trajectory | None:
+    """Validate all parameter values together; returns the trajectory they describe (None: plans only)."""
+    plan_limits(values)
+    if require_number('plan.lead_time_s', values['plan.lead_time_s']) < 0:
+        raise ValueError(f'plan.lead_time_s must be >= 0, got {values["plan.lead_time_s"]}')
     frame_id = values['frame_id']
     if not isinstance(frame_id, str) or not frame_id:
         raise ValueError(f'frame_id must be a non-empty string, got {frame_id!r}')
@@ -128,11 +168,20 @@ def check_parameters(values: dict[str, Any]) -> Trajectory:
         raise ValueError(f'rate_hz must be >= {MIN_RATE_HZ:g} (the contract\'s minimum point density), '
                          f'got {rate_hz}')
     trajectory = trajectory_from_parameters(values)
-    points = trajectory.duration_s * rate_hz + 1
+    points = 0 if trajectory is None else trajectory.duration_s * rate_hz + 1
     if points > MAX_POINTS:
         raise ValueError(f'{trajectory.duration_s:g} s at {rate_hz:g} Hz makes {points:.0f} points, '
                          f'more than {MAX_POINTS}')
     return trajectory
+
+
+def plan_time(stamp_s: float, now_s: float, lead_time_s: float) -> float:
+    """When a plan counts as made: its header stamp (so the splice point, stamp + lead time, does not
+    depend on when the message is delivered: a lockstep run is deterministic), unless the stamp is zero,
+    more than half the lead time old or in the future (another clock): then now. Never exactly 0 s, which
+    as a reference stamp would mean "start when received" (sim time at step 0)."""
+    fresh = 0.0 < stamp_s <= now_s and now_s - stamp_s <= lead_time_s / 2
+    return max(stamp_s if fresh else now_s, 1e-9)
 
 
 HARDWARE_ID = 'wmr_trajectory_publisher'
@@ -155,6 +204,14 @@ class TrajectoryPublisher(Node):
         self._trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
         self._path_pub = self.create_publisher(Path, 'planned_path', REFERENCE_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
+        self._current: Reference | None = None   # what was last published, for splicing a plan into it
+        self._last_plan = None                   # positions of the last accepted plan
+        self._odometry: dict[str, Odometry] = {}
+        self.plans_accepted = self.plans_refused = 0
+        self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
+        for topic in ODOMETRY_TOPICS:
+            self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
+                                     qos_profile_sensor_data)
         self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, 'starting', HARDWARE_ID, {})
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         on_parameter_change(self, lambda changes: check_parameters({**self._values(), **changes}))
@@ -165,23 +222,73 @@ class TrajectoryPublisher(Node):
         return {name: self.get_parameter(name).value for name in PARAMETER_DEFAULTS}
 
     def _republish_on_change(self, changes: list) -> None:
-        if any(p.name in PARAMETER_DEFAULTS for p in changes):
+        if any(p.name in PARAMETER_DEFAULTS and p.name not in PLAN_PARAMETERS for p in changes):
             self.publish_reference()
 
     def publish_reference(self) -> None:
-        """Sample the current trajectory and publish it on both topics."""
+        """Sample the configured trajectory and publish it on both topics (nothing for `none`)."""
         values = self._values()
         trajectory = check_parameters(values)
+        if trajectory is None:
+            self._status = diagnostics.status(DiagnosticStatus.OK, NODE_NAME, 'waiting for a plan', HARDWARE_ID, {
+                'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
+            self._publish_diagnostics()
+            return
         points = discretise(trajectory, values['rate_hz'])
-        frame_id, start_time_s = values['frame_id'], float(values['start_time_s'])
-        self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_time_s))
-        self._path_pub.publish(trajectory_to_path(points, frame_id, start_time_s))
-        summary = (f'published {values["trajectory"]}: {len(points.t)} points over '
-                   f'{trajectory.duration_s:.3f} s, start {start_time_s:g} s, frame {frame_id}')
+        start_time_s = float(values['start_time_s'])
+        self._publish(Reference(points, start_time_s), values['trajectory'])
+
+    def _publish(self, reference: Reference, what: str, detail: str = '') -> None:
+        points, start_s, frame_id = reference.points, reference.start_s, self.get_parameter('frame_id').value
+        self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_s))
+        self._path_pub.publish(trajectory_to_path(points, frame_id, start_s))
+        self._current = reference
+        duration_s = float(points.t[-1])
+        summary = (f'published {what}: {len(points.t)} points over {duration_s:.3f} s, start {start_s:g} s, '
+                   f'frame {frame_id}{detail}')
         self.get_logger().info(summary)
         self._status = diagnostics.status(DiagnosticStatus.OK, NODE_NAME, summary, HARDWARE_ID, {
-            'trajectory': values['trajectory'], 'points': len(points.t), 'duration_s': f'{trajectory.duration_s:.3f}'})
+            'trajectory': what, 'points': len(points.t), 'duration_s': f'{duration_s:.3f}',
+            'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
         self._publish_diagnostics()
+
+    def _robot_state(self, now_s: float) -> StartState | None:
+        """The robot's pose and forward speed from the freshest odometry (`odometry/filtered` first)."""
+        frame_id = self.get_parameter('frame_id').value
+        for topic in ODOMETRY_TOPICS:
+            msg = self._odometry.get(topic)
+            if msg is None or msg.header.frame_id != frame_id or now_s - ns_from_stamp(msg.header.stamp) / NS_PER_S > ODOMETRY_TIMEOUT_S:
+                continue
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            return StartState(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), max(msg.twist.twist.linear.x, 0.0))
+        return None
+
+    def _on_plan(self, msg: Path) -> None:
+        values = self._values()
+        try:
+            xy = plan_to_xy(msg, values['frame_id'])
+            if self._last_plan is not None and np.array_equal(xy, self._last_plan):
+                return   # the same plan again (a planner republishing it): the reference stays as it is
+            now_s = self.get_clock().now().nanoseconds / NS_PER_S
+            lead_time_s = float(values['plan.lead_time_s'])
+            made_s = plan_time(stamp_to_seconds(msg.header.stamp), now_s, lead_time_s)
+            limits = plan_limits(values)
+            reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
+                               lambda start: plan_trajectory(xy, start, limits), self._robot_state(now_s))
+            if len(reference.points.t) > MAX_POINTS:
+                raise ValueError(f'the trajectory would have {len(reference.points.t)} points, more than {MAX_POINTS}')
+        except ValueError as error:
+            self.plans_refused += 1
+            reason = f'plan refused ({len(msg.poses)} poses): {error}; the previous reference stays'
+            self.get_logger().error(reason)
+            self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, reason, HARDWARE_ID, {
+                'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
+            self._publish_diagnostics()
+            return
+        self.plans_accepted += 1
+        self._last_plan = xy
+        spliced = reference.start_s != made_s
+        self._publish(reference, 'plan', f' ({len(xy)} poses, {"spliced at now + lead time" if spliced else "from the robot"})')
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self._diagnostics_pub, self.get_clock().now().to_msg(), self._status)

@@ -14,7 +14,7 @@ from wmr_control.model import load_robot_params
 from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_path, simplify_polyline, splice
 from wmr_control.supervisor import ControlSupervisor, Odometry
 from wmr_control.tracking import ControllerConfig, TrackingController
-from wmr_control.trajectories import discretise, interpolate
+from wmr_control.trajectories import DensePoints, discretise, interpolate
 from wmr_control.trajectory_msgs_codec import msg_to_points, plan_to_xy, trajectory_to_msg
 
 LIMITS = PlanLimits()
@@ -80,10 +80,22 @@ def test_a_moving_start_keeps_position_heading_and_speed():
     assert distance_to_polyline(np.column_stack((p.x[rejoined], p.y[rejoined])), cells).max() <= LIMITS.distance_bound_m
 
 
-def test_at_rest_the_path_starts_along_the_plan_whatever_the_robot_faces():
+def test_from_rest_the_robot_first_turns_on_the_spot_to_face_along_the_plan():
     cells = plan(corridor_grid(), (0.0, 0.0), (10.0, 6.0))
-    p = discretise(plan_path(cells, StartState(0.0, 0.0, math.pi, 0.0), LIMITS), 100.0)
-    assert abs(p.yaw[0]) < 0.1 and p.speed[0] == 0.0
+    trajectory = ps.plan_trajectory(cells, StartState(0.0, 0.0, 3.0, 0.0), LIMITS)
+    path_heading = trajectory.path.sample(0.0).yaw
+    turn = abs(math.remainder(path_heading - 3.0, math.tau))
+    assert trajectory.turn_s == pytest.approx(math.pi * turn / (2 * LIMITS.turn_rate_rad_s))
+    p = discretise(trajectory, 1000.0)
+    turning = p.t <= trajectory.turn_s
+    assert p.yaw[0] == 3.0 and p.yaw[turning][-1] == pytest.approx(path_heading, abs=1e-12)
+    assert np.all(p.speed[turning] == 0) and np.all(p.x[turning] == p.x[0]) and np.all(p.y[turning] == p.y[0])
+    assert np.abs(p.yaw_rate).max() == pytest.approx(LIMITS.turn_rate_rad_s, rel=1e-5)
+    yaw = np.unwrap(p.yaw[turning])
+    np.testing.assert_allclose(np.gradient(yaw, p.t[turning]), p.yaw_rate[turning], atol=2e-3)
+    check_limits(DensePoints._make(a[~turning] for a in p))
+    # facing along the plan already: no turn
+    assert isinstance(ps.plan_trajectory(cells, StartState(0.0, 0.0, path_heading, 0.0), LIMITS), ps.WaypointPath)
 
 
 def reference_along(goal, start_s=100.0):
