@@ -90,7 +90,7 @@ def test_from_rest_the_robot_first_turns_on_the_spot_to_face_along_the_plan():
     turning = p.t <= trajectory.turn_s
     assert p.yaw[0] == 3.0 and trajectory.sample(trajectory.turn_s).yaw == pytest.approx(path_heading, abs=1e-12)
     assert np.all(p.speed[turning] == 0) and np.all(p.x[turning] == p.x[0]) and np.all(p.y[turning] == p.y[0])
-    assert np.abs(p.yaw_rate).max() == pytest.approx(LIMITS.turn_rate_rad_s, rel=1e-5)
+    assert np.abs(p.yaw_rate[turning]).max() == pytest.approx(LIMITS.turn_rate_rad_s, rel=1e-5)
     yaw = np.unwrap(p.yaw[turning])
     np.testing.assert_allclose(np.gradient(yaw, p.t[turning]), p.yaw_rate[turning], atol=2e-3)
     check_limits(DensePoints._make(a[~turning] for a in p))
