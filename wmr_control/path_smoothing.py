@@ -46,6 +46,9 @@ REST_SPEED_M_S = 0.05
 the robot's heading."""
 TURN_THRESHOLD_RAD = 1e-3
 """From rest, a heading this far or more from the path's is turned on the spot first."""
+SPLICE_SEARCH_S = 2.0
+"""A splice goes to the first point within this time after now + lead time where the old reference runs
+straight (ω_d = 0), if there is one, so that ω_d does not step there either."""
 HISTORY_S = 0.5
 """How much of the old reference before `now` a spliced reference keeps, so that its stamp is in the
 past for a controller whose clock lags the publisher's (docs/interfaces.md "Continuation")."""
@@ -71,10 +74,11 @@ class PlanLimits:
     corner_deviation_m: float = 0.2
     min_corner_radius_m: float = 0.1
     turn_rate_rad_s: float = 1.0
+    max_yaw_rate_step_rad_s: float = 0.6
 
     def __post_init__(self) -> None:
         for name in ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2', 'simplify_tolerance_m',
-                     'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s'):
+                     'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s', 'max_yaw_rate_step_rad_s'):
             value = require_number(name, getattr(self, name))
             if value <= 0:
                 raise ValueError(f'{name} must be > 0, got {value}')
@@ -184,7 +188,7 @@ def _path_through(polyline: np.ndarray, start: StartState, limits: PlanLimits) -
     return WaypointPath([tuple(p) for p in polyline.tolist()], corner_radius_m=corner_radii(polyline, limits),
                         max_speed_m_s=limits.max_speed_m_s, max_accel_m_s2=limits.max_accel_m_s2,
                         max_lateral_accel_m_s2=limits.max_lateral_accel_m_s2, start_speed_m_s=start.speed,
-                        end_speed_m_s=0.0)
+                        end_speed_m_s=0.0, max_yaw_rate_step_rad_s=limits.max_yaw_rate_step_rad_s)
 
 
 def plan_trajectory(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Trajectory:
@@ -296,10 +300,11 @@ def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz:
            build: Callable[[StartState], Trajectory], robot: StartState | None) -> Reference:
     """The reference to publish for a new plan at now_s.
 
-    While `current` is active, the old points are kept from now − HISTORY_S to the first point at or
-    after now + lead_time_s (the splice point), and `build` starts the new path from the old
-    reference's state there; the result is stamped with the time of its first kept point (in the
-    past), so at every time up to the splice it is the old reference. Otherwise the new path starts
+    While `current` is active, the old points are kept from now − HISTORY_S to the splice point: the
+    first point at or after now + lead_time_s, or the first within SPLICE_SEARCH_S after it where the
+    old reference runs straight. `build` starts the new path from the old reference's state there; the
+    result is stamped with the time of its first kept point (in the past), so at every time up to the
+    splice it is the old reference. Otherwise the new path starts
     from the robot's state (`robot`, from odometry) at now_s.
     """
     if active_at(current, now_s):
@@ -307,6 +312,10 @@ def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz:
         t_now = now_s - current.start_s
         first = max(int(np.searchsorted(old.t, t_now - HISTORY_S, side='right')) - 1, 0)
         joint = min(int(np.searchsorted(old.t, t_now + lead_time_s, side='left')), len(old.t) - 1)
+        horizon = int(np.searchsorted(old.t, old.t[joint] + SPLICE_SEARCH_S, side='right'))
+        straight = np.flatnonzero(old.yaw_rate[joint:horizon] == 0.0)
+        if len(straight):   # a point where ω_d = 0: the new path, which starts straight, continues ω_d too
+            joint += int(straight[0])
         state = StartState(float(old.x[joint]), float(old.y[joint]), float(old.yaw[joint]), float(old.speed[joint]))
         new = discretise(build(state), rate_hz)
         kept = _take(old, slice(first, joint + 1))

@@ -241,7 +241,8 @@ class WaypointPath(Trajectory):
     the last waypoint.
 
     Timing: the fastest speed profile v(s) with v ≤ max_speed_m_s, v² |κ| ≤ max_lateral_accel_m_s2,
-    |dv/dt| ≤ max_accel_m_s2, v(0) = start_speed_m_s, v(end) = end_speed_m_s. The limit is constant
+    |dv/dt| ≤ max_accel_m_s2, v(0) = start_speed_m_s, v(end) = end_speed_m_s, and, where the curvature
+    steps (the fillet ends), v |Δκ| ≤ max_yaw_rate_step_rad_s (off by default; the planned paths use it). The limit is constant
     on each segment, so the exact solution of the usual forward/backward pass is v² piecewise linear
     in s (slopes ±2a or 0): each phase has constant acceleration and is timed in closed form.
     With the default zero end speeds v_d → 0 at both ends (see docs/trajectories.md for what that
@@ -251,7 +252,7 @@ class WaypointPath(Trajectory):
     def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float | Sequence[float] = 0.5,
                  max_speed_m_s: float = 1.0, max_accel_m_s2: float = 0.5,
                  max_lateral_accel_m_s2: float = 0.8, start_speed_m_s: float = 0.0,
-                 end_speed_m_s: float = 0.0) -> None:
+                 end_speed_m_s: float = 0.0, max_yaw_rate_step_rad_s: float = math.inf) -> None:
         self.waypoints = _checked_waypoints(waypoints)
         self.corner_radius_m = _corner_radii(corner_radius_m, len(self.waypoints))
         self.max_speed_m_s = _positive('max_speed_m_s', max_speed_m_s)
@@ -259,6 +260,8 @@ class WaypointPath(Trajectory):
         self.max_lateral_accel_m_s2 = _positive('max_lateral_accel_m_s2', max_lateral_accel_m_s2)
         self.start_speed_m_s = _non_negative('start_speed_m_s', start_speed_m_s)
         self.end_speed_m_s = _non_negative('end_speed_m_s', end_speed_m_s)
+        self.max_yaw_rate_step_rad_s = math.inf if max_yaw_rate_step_rad_s == math.inf \
+            else _positive('max_yaw_rate_step_rad_s', max_yaw_rate_step_rad_s)
         self.segments = self._build_segments()
         self.length_m = self.segments[-1].s0 + self.segments[-1].length
         self._phases = self._build_phases()
@@ -319,7 +322,8 @@ class WaypointPath(Trajectory):
         # v² at the segment junctions: forward pass (accelerate at most a), then backward (brake at most a).
         junction = [v0**2]
         for k, seg in enumerate(segs):
-            cap = min(limit2[k], limit2[k + 1]) if k + 1 < len(segs) else limit2[k]
+            cap = min(limit2[k], limit2[k + 1], self._yaw_rate_step_cap2(seg, segs[k + 1])) \
+                if k + 1 < len(segs) else limit2[k]
             junction.append(min(cap, junction[-1] + 2 * a * seg.length))
         if v1**2 > junction[-1] * (1 + 1e-12):
             raise ValueError(f'end_speed_m_s = {v1} cannot be reached: at most {math.sqrt(junction[-1]):.4g} m/s '
@@ -354,6 +358,11 @@ class WaypointPath(Trajectory):
                 s += piece_len
                 speed = end_speed
         return phases
+
+    def _yaw_rate_step_cap2(self, before: _Segment, after: _Segment) -> float:
+        """v² at which the step of ω_d = vκ between two segments is max_yaw_rate_step_rad_s."""
+        jump = abs(after.curvature - before.curvature)
+        return math.inf if jump == 0 else (self.max_yaw_rate_step_rad_s / jump)**2
 
     def _sample(self, t: float) -> ReferenceSample:
         phase = self._phases[max(bisect_right(self._phase_starts, t) - 1, 0)]

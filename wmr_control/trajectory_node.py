@@ -62,6 +62,7 @@ ODOMETRY_TIMEOUT_S = 0.5
 # `line`, `lemniscate` for the analytic shapes, `path` for the waypoint paths (room, corridor, a file).
 SHAPE_GROUPS: dict[str, type] = {**ANALYTIC_TRAJECTORIES, 'path': WaypointPath}
 SHARED_KEYWORDS = ('duration_s', 'waypoints')  # top-level parameters, not per group
+PLAN_KEYWORDS = ('max_yaw_rate_step_rad_s',)    # of WaypointPath, set for planned paths only (`plan.*`)
 
 DESCRIPTIONS = {
     'trajectory': f'one of {", ".join(TRAJECTORY_NAMES)}, the path of a waypoint .yaml file, or '
@@ -86,16 +87,18 @@ DESCRIPTIONS = {
     'corner_deviation_m': 'm, a planned corner is rounded at most this far from its vertex',
     'min_corner_radius_m': 'm, the smallest corner radius of a planned path (its curvature bound)',
     'turn_rate_rad_s': 'rad/s, peak yaw rate of the turn on the spot that starts a plan from rest',
+    'max_yaw_rate_step_rad_s': 'rad/s, largest step of the yaw rate where a planned path\'s curvature steps',
 }
 PLAN_PARAMETERS = {'plan.lead_time_s': 0.5, 'plan.simplify_tolerance_m': PlanLimits.simplify_tolerance_m,
                    'plan.corner_deviation_m': PlanLimits.corner_deviation_m,
                    'plan.min_corner_radius_m': PlanLimits.min_corner_radius_m,
-                   'plan.turn_rate_rad_s': PlanLimits.turn_rate_rad_s}
+                   'plan.turn_rate_rad_s': PlanLimits.turn_rate_rad_s,
+                   'plan.max_yaw_rate_step_rad_s': PlanLimits.max_yaw_rate_step_rad_s}
 
 
 def _shape_defaults(cls: type) -> dict[str, Any]:
     return {name: p.default for name, p in inspect.signature(cls).parameters.items()
-            if name not in SHARED_KEYWORDS}
+            if name not in SHARED_KEYWORDS + PLAN_KEYWORDS}
 
 
 PARAMETER_DEFAULTS: dict[str, Any] = {
@@ -150,7 +153,8 @@ def plan_limits(values: dict[str, Any]) -> PlanLimits:
     return PlanLimits(**{name: values[f'path.{name}'] for name in
                          ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2')},
                       **{name: values[f'plan.{name}'] for name in
-                         ('simplify_tolerance_m', 'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s')})
+                         ('simplify_tolerance_m', 'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s',
+                          'max_yaw_rate_step_rad_s')})
 
 
 def check_parameters(values: dict[str, Any]) -> Trajectory | None:
