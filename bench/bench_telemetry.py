@@ -63,7 +63,7 @@ def link_level(folder: Path, duration_s: float) -> None:
         stamps, cpu0, wall0 = [], time.process_time(), time.monotonic()
         gaps0 = link.state().framing.sequence_gaps
         while time.monotonic() - wall0 < duration_s:
-            stamps += [m.timestamp_us for m in link.poll() if isinstance(m, Telemetry)]
+            stamps += [r.message.timestamp_us for r in link.poll() if isinstance(r.message, Telemetry)]
             time.sleep(0.001)
         wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
         state = link.state()

@@ -15,20 +15,29 @@ injected time. docs/protocol.md §6 is the board's side of the contract, docs/hw
 * **Heartbeat** at the fixed rate `heartbeat_hz` (≥ 20 Hz, two or more per watchdog period); while
   arming is wanted each heartbeat also carries the present wheel target, so a lost command frame costs
   one heartbeat period.
-* **Stale command**: a command received more than `command_timeout_s` ago (steady clock), or stamped
-  that much before it arrived, is replaced by zero torque, sent at once. The board stays armed.
+* **Stale command**: a command received more than the command time-out ago (steady clock), or stamped
+  that much before it arrived, is replaced by zero torque, sent at once, and the heartbeats disarm the
+  board until a fresh command. The time-out is `command_timeout_s`, never longer than the board's
+  watchdog period: no heartbeat carries a target older than that, so host silence stops the board.
+* **Silent board**: no TELEMETRY for `telemetry_timeout_s` withdraws arming (zero target, heartbeats
+  arm=0) until telemetry returns and a fresh command arrives.
 * **Duty mode**: the torque target becomes a duty through the motor model (§7.1) at the last measured
-  wheel rate and bus voltage, sent again after every TELEMETRY (the back-EMF changes with the rate);
-  zero torque is then the duty that cancels the back-EMF, not duty 0.
+  wheel rate and bus voltage, sent again after every TELEMETRY (the back-EMF changes with the rate).
+  Zero torque (and every stale, refused or disarmed state) is duty 0; the back-EMF feed-forward only
+  comes with a fresh non-zero command, in proportion to it below `duty_feedforward_full_nm`.
 * **Telemetry** -> odometry (WheelOdometry, exact arcs from the counts), twist from the board's wheel
   rates, joint efforts from the measured motor currents (τ = k_t·G·I), board time mapped to host time
-  (BoardClock). Without telemetry nothing is published: odometry stops, it is never extrapolated.
+  (BoardClock). Without telemetry nothing is published: odometry stops, it is never extrapolated. A
+  sample with a rate, bus voltage or encoder step outside the drive's physical limits is dropped,
+  counted, reported as ERROR and gives zero torque until a plausible sample arrives.
+* **HELLO**: a board's boot HELLO is its first frame (seq 0): a restart. A HELLO with another seq
+  answers one of our PINGs; once identified, late answers to repeated PINGs are ignored and counted.
 """
 from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
 
 from wmr_common.health import Level
@@ -54,13 +63,15 @@ from .messages import (
     WheelDutyCommand,
     WheelTorqueCommand,
 )
-from .motor_model import MotorParams, duty_for_torque, wheel_torque_from_current_nm
-from .wheel_odometry import OdometryEstimate, WheelOdometry, wrapping_delta
+from .motor_model import DriveLimits, MotorParams, duty_for_torque, load_drive_limits, wheel_torque_from_current_nm
+from .wheel_odometry import ImplausibleStep, OdometryEstimate, WheelOdometry, wrapping_delta
 
 MIN_HEARTBEAT_HZ = 20.0      # docs/protocol.md §4.1: heartbeats at most 50 ms apart
 CONTROL_MODES = {'torque': ControlMode.TORQUE, 'duty': ControlMode.DUTY}
 REQUIRED_CAPABILITY = {ControlMode.TORQUE: Capability.TORQUE_MODE, ControlMode.DUTY: Capability.DUTY_MODE}
 US_PER_S = 1_000_000
+MAX_TELEMETRY_TIMEOUT_S = 0.5
+IMPLAUSIBLE_REPORT_S = 1.0   # diagnostics stay ERROR this long after a refused sample, so it is seen
 
 
 def _positive_finite(name: str, value) -> float:
@@ -95,11 +106,23 @@ class BridgeConfig:
     telemetry_hz: int = 500
     torque_limit_nm: float = 2.5       # robot.torque_limit_nm: larger commands are refused
     handshake_retry_s: float = 0.25
+    telemetry_timeout_s: float = 0.1   # no TELEMETRY for this long: arming withdrawn
+    duty_feedforward_full_nm: float = 0.05   # duty mode: full back-EMF feed-forward from this torque up
+    drive_limits: DriveLimits = field(default_factory=load_drive_limits)   # config/motor.yaml
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'control_mode', ControlMode(self.control_mode))
-        for name in ('command_timeout_s', 'heartbeat_hz', 'torque_limit_nm', 'handshake_retry_s'):
+        for name in ('command_timeout_s', 'heartbeat_hz', 'torque_limit_nm', 'handshake_retry_s',
+                     'telemetry_timeout_s', 'duty_feedforward_full_nm'):
             object.__setattr__(self, name, _positive_finite(name, getattr(self, name)))
+        if self.telemetry_timeout_s > MAX_TELEMETRY_TIMEOUT_S:
+            raise ValueError(f'telemetry_timeout_s must be <= {MAX_TELEMETRY_TIMEOUT_S:g} s (a silent board must '
+                             f'stop the wheels quickly), got {self.telemetry_timeout_s:g}')
+        if self.duty_feedforward_full_nm > self.torque_limit_nm:
+            raise ValueError(f'duty_feedforward_full_nm must be <= the torque limit {self.torque_limit_nm:g} N·m, '
+                             f'got {self.duty_feedforward_full_nm:g}')
+        if not isinstance(self.drive_limits, DriveLimits):
+            raise ValueError(f'drive_limits must be a DriveLimits, got {self.drive_limits!r}')
         _integer_in('watchdog_ms', self.watchdog_ms, WATCHDOG_MS_RANGE)
         _integer_in('telemetry_hz', self.telemetry_hz, TELEMETRY_HZ_RANGE)
         if self.heartbeat_hz < MIN_HEARTBEAT_HZ:
@@ -115,8 +138,14 @@ class BridgeConfig:
 
     @property
     def telemetry_silence_s(self) -> float:
-        """Connected but no telemetry for this long: the board is silent (diagnostics ERROR)."""
-        return max(0.1, 5.0 / self.telemetry_hz)
+        """Connected but no telemetry for this long: the board is silent (arming withdrawn, ERROR)."""
+        return max(self.telemetry_timeout_s, 5.0 / self.telemetry_hz)
+
+    @property
+    def effective_command_timeout_s(self) -> float:
+        """A command is used for at most this long: `command_timeout_s`, capped by the board's watchdog
+        period, so no heartbeat repeats a target the board would have dropped had the host gone silent."""
+        return min(self.command_timeout_s, self.watchdog_ms / 1000)
 
 
 class BoardClock:
@@ -201,11 +230,14 @@ class BridgeCounters:
     revocations: int = 0           # arming permits withdrawn (reconnect, restart, board disarmed itself)
     telemetry: int = 0
     telemetry_refused: int = 0     # non-finite values or a timestamp that did not advance
+    telemetry_implausible: int = 0   # rate, bus voltage or encoder step beyond the drive's limits: dropped
+    telemetry_timeouts: int = 0    # arming withdrawn because the board went silent
     statuses: int = 0
     nacks: int = 0                 # refusals of streamed commands (ACK with a result other than OK)
     board_restarts: int = 0        # unsolicited HELLO or board clock stepping back
     handshakes: int = 0            # completed (ACK OK to CONFIGURE)
     handshake_retries: int = 0
+    hellos_ignored: int = 0        # HELLOs answering repeated PINGs once identified (not restarts)
 
 
 class BridgeCore:
@@ -244,6 +276,9 @@ class BridgeCore:
         self.last_telemetry: Telemetry | None = None   # the last one used, since the (re)connect
         self._last_telemetry_s = -math.inf
         self._window = _Window()
+        self._plausible = True               # the last sample was within the drive's limits
+        self.last_implausible = ''           # why the last refused sample was refused
+        self._implausible_s = -math.inf
 
     # --- link events --------------------------------------------------------------------------
 
@@ -270,6 +305,7 @@ class BridgeCore:
         self.clock.reset()
         self.last_telemetry = None
         self._last_telemetry_s = now_s   # telemetry silence is counted from here
+        self._plausible = True
         self.flags, self.faults = StatusFlag(0), FaultFlag(0)
 
     def _board_restarted(self, reason: str, now_s: float) -> None:
@@ -283,8 +319,12 @@ class BridgeCore:
         self.refusal = ''
         self._configure_seq = None
         self._send(Heartbeat(arm=False))
+        self._send_ping(now_s)
+        self._request_s = now_s
+
+    def _send_ping(self, now_s: float) -> None:
         self._send(Ping())
-        self._request_s = self._ping_s = now_s
+        self._ping_s = now_s
 
     def _refuse(self, reason: str) -> None:
         self.phase = Phase.REFUSED
@@ -311,17 +351,19 @@ class BridgeCore:
             problem = f'command not finite: ({left_nm!r}, {right_nm!r})'
         elif abs(left_nm) > limit or abs(right_nm) > limit:
             problem = f'command ({left_nm:g}, {right_nm:g}) N·m beyond the torque limit {limit:g} N·m'
-        elif stamp_age_s is not None and stamp_age_s > self.config.command_timeout_s:
+        elif stamp_age_s is not None and stamp_age_s > self.config.effective_command_timeout_s:
             problem = (f'command stamped {stamp_age_s:.3f} s before it arrived '
-                       f'(command_timeout_s {self.config.command_timeout_s:g})')
+                       f'(command time-out {self.config.effective_command_timeout_s:g} s)')
         if problem:
             self.refuse_command(now_s)
             raise ValueError(problem)
+        if self.connected:
+            self._check_timeouts(now_s)   # a silent board is withdrawn before this command could use it
         self.counters.commands += 1
         self._command, self._command_s, self._stale = (float(left_nm), float(right_nm)), now_s, False
         self._window.commands += 1
-        if not (self.estop_latched or self.faults):   # a command during an e-stop or fault grants nothing
-            self._permit = True
+        if not (self.estop_latched or self.faults or self._board_silent(now_s)):
+            self._permit = True   # a command during an e-stop, a fault or a silent board grants nothing
         if self._arm_wanted():
             if not self._arm_requested:
                 self._send_heartbeat()   # arm first: a command reaching a disarmed board is ignored
@@ -337,10 +379,15 @@ class BridgeCore:
             self._send_target(now_s)
 
     def target_nm(self, now_s: float) -> tuple[float, float]:
-        """The wheel torques the board should apply now: the command, or zero once it is stale."""
-        if self._command is None or now_s - self._command_s > self.config.command_timeout_s:
+        """The wheel torques the board should apply now: the command, or zero once it is stale, while
+        arming is withdrawn, or while the last telemetry was implausible."""
+        if (self._command is None or now_s - self._command_s > self.config.effective_command_timeout_s
+                or not self._permit or not self._plausible):
             return 0.0, 0.0
         return self._command
+
+    def _board_silent(self, now_s: float) -> bool:
+        return now_s - self._last_telemetry_s > self.config.telemetry_silence_s
 
     def _arm_wanted(self) -> bool:
         return (self.phase is Phase.READY and self._permit and not self.estop_latched
@@ -364,13 +411,23 @@ class BridgeCore:
             self.counters.commands_sent += 1
 
     def _duties(self, left_nm: float, right_nm: float) -> tuple[float, float]:
-        """Duty for each wheel torque at the last measured rate and bus voltage (0 without telemetry)."""
+        """Duty for each wheel torque at the last measured rate and bus voltage (0 without telemetry).
+
+        Zero torque is duty 0 (the bridge brakes the motor), never the duty that cancels the back-EMF;
+        the feed-forward share grows with the request, full from `duty_feedforward_full_nm`, so a
+        request near zero is a duty near zero and a wrong k_e or rate cannot keep the wheels driven.
+        """
         telemetry = self.last_telemetry
-        if telemetry is None or not telemetry.bus_voltage_v > 0:
+        if telemetry is None:
             return 0.0, 0.0
+        full_nm = self.config.duty_feedforward_full_nm
         duties = []
         for torque, rate in ((left_nm, telemetry.left_rate_rad_s), (right_nm, telemetry.right_rate_rad_s)):
-            command = duty_for_torque(self.motor, torque, rate, telemetry.bus_voltage_v)
+            if torque == 0.0:
+                duties.append(0.0)
+                continue
+            command = duty_for_torque(self.motor, torque, rate, telemetry.bus_voltage_v,
+                                      back_emf_share=min(1.0, abs(torque) / full_nm))
             self.counters.duty_clipped += command.clipped
             duties.append(command.duty)
         return duties[0], duties[1]
@@ -386,15 +443,10 @@ class BridgeCore:
             self.counters.handshake_retries += 1
             self._request_s = now_s
             if self.phase is Phase.IDENTIFYING:
-                self._send(Ping())
-                self._ping_s = now_s
+                self._send_ping(now_s)
             else:
                 self._send_configure()
-        if not self._stale and now_s - self._command_s > config.command_timeout_s:
-            self._stale = True
-            self.counters.command_timeouts += 1
-            if self._arm_requested:
-                self._send_target(now_s)   # zero at once, not at the next heartbeat
+        self._check_timeouts(now_s)
         if now_s >= self._next_heartbeat_s:
             self._send_heartbeat()
             if self._arm_requested:
@@ -403,10 +455,31 @@ class BridgeCore:
             if self._next_heartbeat_s <= now_s:   # we were late: keep the rate, drop the missed beats
                 self._next_heartbeat_s = now_s + config.heartbeat_period_s
 
+    def _check_timeouts(self, now_s: float) -> None:
+        """A stale command or a silent board withdraws arming (see _withdraw)."""
+        timeout_s = self.config.effective_command_timeout_s
+        if not self._stale and now_s - self._command_s > timeout_s:
+            self._stale = True
+            self.counters.command_timeouts += 1
+        if self._permit and now_s - self._command_s > timeout_s:   # also after refused commands
+            self._withdraw(now_s, f'no usable command for {timeout_s:g} s')
+        if self._permit and self._board_silent(now_s):
+            self.counters.telemetry_timeouts += 1
+            self._withdraw(now_s, f'no telemetry for {now_s - self._last_telemetry_s:.3f} s')
+
+    def _withdraw(self, now_s: float, reason: str) -> None:
+        """Stop driving now: zero target, then a disarming heartbeat; a fresh command arms again."""
+        was_armed = self._arm_requested
+        self._revoke(reason)
+        if was_armed:
+            self._send_target(now_s)     # zero at once, not at the next heartbeat
+            self._send_heartbeat()       # arm=0: the board disarms now, not a watchdog period later
+
     # --- what the board sends -----------------------------------------------------------------
 
-    def on_message(self, message: Message, now_s: float) -> WheelSample | None:
-        """Handle one message from the board received at now_s; a TELEMETRY gives a WheelSample."""
+    def on_message(self, message: Message, now_s: float, seq: int | None = None) -> WheelSample | None:
+        """Handle one message from the board received at now_s (seq: its frame's sequence number);
+        a TELEMETRY gives a WheelSample."""
         if isinstance(message, Telemetry):
             return self._on_telemetry(message, now_s)
         if isinstance(message, Status):
@@ -414,12 +487,17 @@ class BridgeCore:
             self.status = message
             self._on_flags(message.flags, message.faults)
         elif isinstance(message, Hello):
-            self._on_hello(message, now_s)
+            self._on_hello(message, now_s, seq)
         elif isinstance(message, Ack):
             self._on_ack(message, now_s)
         return None
 
-    def _on_hello(self, hello: Hello, now_s: float) -> None:
+    def _on_hello(self, hello: Hello, now_s: float, seq: int | None) -> None:
+        boot = seq == 0   # docs/protocol.md §6.1: the boot HELLO is the board's first frame
+        if self.phase is not Phase.IDENTIFYING and not boot:
+            # an answer to a repeated PING that arrived after the first answer: not a restart
+            self.counters.hellos_ignored += 1
+            return
         self.hello = hello
         if self.phase is Phase.IDENTIFYING:
             self.handshake_rtt_s = now_s - self._ping_s
@@ -433,7 +511,7 @@ class BridgeCore:
                 self.phase = Phase.CONFIGURING
                 self._request_s = now_s
                 self._send_configure()
-        elif self.phase is not Phase.CONFIGURING:   # in CONFIGURING: the answer to a repeated PING
+        else:
             self._board_restarted('board restarted (HELLO)', now_s)
 
     def _send_configure(self) -> None:
@@ -488,6 +566,11 @@ class BridgeCore:
         if not all(map(math.isfinite, values)):
             counters.telemetry_refused += 1
             return None
+        problem = self.config.drive_limits.problem(telemetry.left_rate_rad_s, telemetry.right_rate_rad_s,
+                                                   telemetry.bus_voltage_v)
+        if problem:
+            self._implausible(problem, now_s)
+            return None
         stamp_s = self.clock.to_host(telemetry.timestamp_us, now_s)
         if stamp_s is None:
             previous = self.last_telemetry
@@ -495,18 +578,31 @@ class BridgeCore:
             if previous is not None and wrapping_delta(telemetry.timestamp_us, previous.timestamp_us) < 0:
                 self._board_restarted('board restarted (clock stepped back)', now_s)   # its HELLO was lost
             return None
-        self._window.add_delay(self.clock.delay_s)
-        self.last_telemetry, self._last_telemetry_s = telemetry, now_s
-        if self.config.control_mode is ControlMode.DUTY and self._arm_requested:
-            self._send_target(now_s)   # the duty for a torque depends on the wheel rate: follow each measurement
         # the baseline sample (step_s None) ignores dt
         dt_s = self.clock.step_s if self.clock.step_s is not None else 1.0 / self.config.telemetry_hz
-        estimate = self.odometry.update(telemetry.left_count, telemetry.right_count, dt_s)
+        try:
+            estimate = self.odometry.update(telemetry.left_count, telemetry.right_count, dt_s)
+        except ImplausibleStep as error:
+            self._implausible(str(error), now_s)
+            return None
+        self._window.add_delay(self.clock.delay_s)
+        self.last_telemetry, self._last_telemetry_s = telemetry, now_s
+        was_plausible, self._plausible = self._plausible, True
+        if self._arm_requested and (self.config.control_mode is ControlMode.DUTY or not was_plausible):
+            self._send_target(now_s)   # the duty for a torque depends on the wheel rate: follow each measurement
         left_rate, right_rate = telemetry.left_rate_rad_s, telemetry.right_rate_rad_s
         linear, angular = self.odometry.twist_from_wheel_rates(left_rate, right_rate)
         return WheelSample(stamp_s, estimate, linear, angular, left_rate, right_rate,
                            wheel_torque_from_current_nm(self.motor, telemetry.left_current_a),
                            wheel_torque_from_current_nm(self.motor, telemetry.right_current_a))
+
+    def _implausible(self, problem: str, now_s: float) -> None:
+        """A sample outside the drive's physical limits: dropped, counted, ERROR, zero torque at once."""
+        self.counters.telemetry_implausible += 1
+        self.last_implausible, self._implausible_s = problem, now_s
+        was_plausible, self._plausible = self._plausible, False
+        if was_plausible and self._arm_requested:
+            self._send_target(now_s)
 
     # --- e-stop reset -------------------------------------------------------------------------
 
@@ -532,6 +628,8 @@ class BridgeCore:
             return Level.ERROR, f'no telemetry for {now_s - self._last_telemetry_s:.2f} s'
         if self.faults:
             return Level.ERROR, f'board fault {self.faults!r}'
+        if not self._plausible or now_s - self._implausible_s < IMPLAUSIBLE_REPORT_S:
+            return Level.ERROR, f'implausible telemetry refused (zero torque): {self.last_implausible}'
         if self.phase is not Phase.READY:
             return Level.WARN, f'handshake: {self.phase.value}'
         if self.estop_latched:
@@ -548,7 +646,7 @@ class BridgeCore:
                                      'arm_permit': self._permit, 'arm_requested': self._arm_requested,
                                      'board_flags': repr(self.flags), 'board_faults': repr(self.faults),
                                      'estop_latched': self.estop_latched, 'last_revocation': self.last_revocation,
-                                     'last_nack': self.last_nack,
+                                     'last_nack': self.last_nack, 'last_implausible': self.last_implausible,
                                      'handshake_rtt_ms': f'{self.handshake_rtt_s * 1e3:.3f}'}
         values.update(self._window.take(now_s))
         values.update(vars(self.counters))

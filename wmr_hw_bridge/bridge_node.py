@@ -38,7 +38,7 @@ from wmr_control.model import robot_params_from_mapping
 
 from .bridge_core import BridgeConfig, BridgeCore, WheelSample, control_mode_from_name
 from .link import DEFAULT_BAUD, LinkManager
-from .motor_model import MOTOR_PARAM_NAMES, load_motor_params, motor_params_from_mapping
+from .motor_model import MOTOR_PARAM_NAMES, drive_limits_from_mapping, load_motor_params, motor_params_from_mapping
 from .wheel_odometry import WheelOdometry
 
 DEFAULT_DEVICE = '/dev/serial/by-id/usb-wmr_motor_board-if00'
@@ -86,7 +86,13 @@ class HwBridgeNode(Node):
         device = declare(self, 'device', DEFAULT_DEVICE, 'serial device; a stable /dev/serial/by-id/... path')
         baud = declare_number(self, 'baud', DEFAULT_BAUD, 'line rate (USB CDC ignores it)')
         mode = declare(self, 'control_mode', 'torque', 'torque (board current loop) | duty (motor model)')
-        command_timeout_s = declare_number(self, 'command_timeout_s', 0.1, 'older commands give zero torque [s]')
+        command_timeout_s = declare_number(self, 'command_timeout_s', 0.1,
+                                           'older commands give zero torque and disarm; capped by watchdog_ms [s]')
+        telemetry_timeout_s = declare_number(self, 'telemetry_timeout_s', 0.1,
+                                             'no TELEMETRY for this long disarms until a fresh command [s]')
+        feedforward_nm = declare_number(self, 'duty_feedforward_full_nm', 0.05,
+                                        'duty mode: full back-EMF feed-forward from this torque up [N·m]')
+        drive_limits = drive_limits_from_mapping(declare_config_group(self, 'drive_limits', 'motor.yaml'))
         heartbeat_hz = declare_number(self, 'heartbeat_hz', 50.0, 'HEARTBEAT rate, >= 20 [Hz]')
         watchdog_ms = declare_number(self, 'watchdog_ms', 200, 'board watchdog, 10 ... 1000 [ms]')
         telemetry_hz = declare_number(self, 'telemetry_hz', 500, 'TELEMETRY rate asked of the board, 1 ... 1000 [Hz]')
@@ -104,8 +110,9 @@ class HwBridgeNode(Node):
         if self.get_parameter('use_sim_time').value:
             raise ValueError('hw_bridge stamps with the board clock mapped to the host clock: use_sim_time must be false')
         config = BridgeConfig(control_mode_from_name(mode), command_timeout_s, heartbeat_hz, watchdog_ms,
-                              telemetry_hz, robot.torque_limit_nm)
-        odometry = WheelOdometry.from_robot_params(robot)
+                              telemetry_hz, robot.torque_limit_nm, telemetry_timeout_s=telemetry_timeout_s,
+                              duty_feedforward_full_nm=feedforward_nm, drive_limits=drive_limits)
+        odometry = WheelOdometry.from_robot_params(robot, drive_limits.max_wheel_rate_rad_s)
         odometry.reset_pose(*pose)
         self.link = LinkManager(device, baud)
         self.core = BridgeCore(config, odometry, motor, self.link.send)
@@ -177,8 +184,8 @@ class HwBridgeNode(Node):
             core.on_connected(now)
             self.get_logger().info(f'connected to {link.device}')
         sample = None
-        for message in messages:
-            result = core.on_message(message, now)
+        for message, seq in messages:
+            result = core.on_message(message, now, seq)
             if result is not None:
                 sample = result
         if not state.connected and core.connected:

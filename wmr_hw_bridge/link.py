@@ -21,7 +21,7 @@ import dataclasses
 import os
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import serial
 
@@ -226,6 +226,13 @@ class LinkState:
     messages: MessageCounters
 
 
+class Received(NamedTuple):
+    """A decoded message from the board and the seq of the frame that carried it."""
+
+    message: Message
+    seq: int
+
+
 class LinkManager:
     """The motor board's link: COBS frames and messages over a SerialPort (one frame per write)."""
 
@@ -259,8 +266,9 @@ class LinkManager:
                          port.open_failures, self._tx_frames, port.tx_bytes, port.tx_dropped, port.last_rx_s,
                          dataclasses.replace(self._decoder.counters), dataclasses.replace(self._message_counters))
 
-    def poll(self) -> list[Message]:
-        """Reopen the device if it is due, send queued bytes, return the messages that have arrived."""
+    def poll(self) -> list[Received]:
+        """Reopen the device if it is due, send queued bytes, return the messages that have arrived,
+        each with its frame's seq (bridge_core tells a boot HELLO, seq 0, from an answer to PING)."""
         data = self.port.poll()
         if self.port.connects != self._connection:
             # a new connection: forget the old partial frame, end whatever partial frame the board holds
@@ -271,7 +279,7 @@ class LinkManager:
         for frame in self._decoder.feed(data):
             message = decode_message(frame, self._message_counters)
             if message is not None:
-                messages.append(message)
+                messages.append(Received(message, frame.seq))
         return messages
 
     def send(self, message: Message) -> int | None:

@@ -94,18 +94,77 @@ def wheel_torque_from_current_nm(params: MotorParams, current_a: float) -> float
 
 
 def duty_for_torque(params: MotorParams, wheel_torque_nm_request: float, wheel_rate_rad_s: float,
-                    bus_voltage_v: float) -> DutyCommand:
-    """The PWM duty that makes the requested wheel torque at the present wheel rate and bus voltage."""
+                    bus_voltage_v: float, back_emf_share: float = 1.0) -> DutyCommand:
+    """The PWM duty that makes the requested wheel torque at the present wheel rate and bus voltage.
+
+    `back_emf_share` in [0, 1] is the part of the back-EMF k_e·G·ω the duty compensates (the
+    feed-forward): 1 is the full model; the bridge lowers it for small requests and sets it to 0 for
+    zero torque, so a zero request is duty 0 whatever the measured rate (docs/hw_bridge.md, duty mode).
+    `wheel_torque_nm` is then what the duty really gives per the model.
+    """
     bus = _finite('bus_voltage_v', bus_voltage_v)
     if bus <= 0:
         raise ValueError(f'bus_voltage_v must be > 0 to compute a duty, got {bus!r}')
-    requested = motor_voltage_v(params, wheel_torque_nm_request, wheel_rate_rad_s) / bus
+    share = _finite('back_emf_share', back_emf_share)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f'back_emf_share must be in [0, 1], got {share!r}')
+    torque_request = _finite('wheel_torque_nm', wheel_torque_nm_request)
+    rate = _finite('wheel_rate_rad_s', wheel_rate_rad_s)
+    requested = motor_voltage_v(params, torque_request, share * rate) / bus
     duty = min(1.0, max(-1.0, requested))
     clipped = duty != requested
-    torque = wheel_torque_nm(params, duty * bus, wheel_rate_rad_s) if clipped else float(wheel_torque_nm_request)
+    exact = not clipped and share == 1.0
+    torque = torque_request if exact else wheel_torque_nm(params, duty * bus, rate)
     return DutyCommand(duty, requested, clipped, torque)
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """What a plausible TELEMETRY can say about the drive (config/motor.yaml `drive_limits`): a bus
+    voltage outside [min, max] or a wheel rate beyond the maximum is a glitch or a fault, never used."""
+
+    bus_voltage_min_v: float
+    bus_voltage_max_v: float
+    max_wheel_rate_rad_s: float
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f'drive_limits.{f.name} must be a finite number > 0, got {value!r}')
+            object.__setattr__(self, f.name, float(value))
+        if self.bus_voltage_min_v >= self.bus_voltage_max_v:
+            raise ValueError(f'drive_limits.bus_voltage_min_v {self.bus_voltage_min_v:g} must be below '
+                             f'bus_voltage_max_v {self.bus_voltage_max_v:g}')
+
+    def problem(self, left_rate_rad_s: float, right_rate_rad_s: float, bus_voltage_v: float) -> str:
+        """Why these measurements are implausible, or '' if they are not."""
+        if not self.bus_voltage_min_v <= bus_voltage_v <= self.bus_voltage_max_v:
+            return (f'bus voltage {bus_voltage_v:g} V outside [{self.bus_voltage_min_v:g}, '
+                    f'{self.bus_voltage_max_v:g}] V')
+        for side, rate in (('left', left_rate_rad_s), ('right', right_rate_rad_s)):
+            if not abs(rate) <= self.max_wheel_rate_rad_s:
+                return f'{side} wheel rate {rate:g} rad/s beyond {self.max_wheel_rate_rad_s:g} rad/s'
+        return ''
+
+
+DRIVE_LIMIT_NAMES = tuple(f.name for f in dataclasses.fields(DriveLimits))
+
+
+def drive_limits_from_mapping(values: Mapping[str, Any]) -> DriveLimits:
+    """Build DriveLimits from a `drive_limits:` parameter mapping; unknown or missing keys are errors."""
+    unknown = sorted(set(values) - set(DRIVE_LIMIT_NAMES))
+    missing = sorted(set(DRIVE_LIMIT_NAMES) - set(values))
+    if unknown or missing:
+        raise ValueError(f'drive_limits parameters: unknown {unknown}, missing {missing}')
+    return DriveLimits(**{name: values[name] for name in DRIVE_LIMIT_NAMES})
 
 
 def load_motor_params() -> MotorParams:
     """The drive's constants from the package's config/motor.yaml."""
     return motor_params_from_mapping(ros_parameters(config_file('motor.yaml'))['motor'])
+
+
+def load_drive_limits() -> DriveLimits:
+    """The plausible ranges of the drive's measurements from the package's config/motor.yaml."""
+    return drive_limits_from_mapping(ros_parameters(config_file('motor.yaml'))['drive_limits'])

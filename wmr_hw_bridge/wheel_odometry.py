@@ -11,6 +11,12 @@ with sinc(h) = sin(h)/h evaluated by its series near 0, so the straight-line lim
 division. The arc is exact for constant wheel rates and splitting an interval changes nothing.
 Encoders do not see lateral slip (η̇ of control.md §3.1): the pose drifts with it, and the ROS
 layer states that through the covariance.
+
+A step that would need a wheel faster than `max_wheel_rate_rad_s` (plus two ticks of quantisation)
+is a glitch, not motion: it raises ImplausibleStep, the pose stays at the last good one, and the next
+sample is differenced against the last good counts over the whole time since. After
+`rebaseline_after` implausible steps in a row the counts really moved (e.g. the board's counters were
+reset unseen): the latest counts become the new baseline, the motion between is lost, not guessed.
 """
 from __future__ import annotations
 
@@ -18,6 +24,11 @@ import math
 from dataclasses import dataclass
 
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+QUANTISATION_TICKS = 2      # a step may exceed the rate limit by this many ticks (edges on both ends)
+
+
+class ImplausibleStep(ValueError):
+    """An encoder step beyond the robot's physical wheel rate: the sample is refused."""
 _SINC_SERIES_BELOW = 1e-4  # |h| where 1 - h²/6 + h⁴/120 equals sin(h)/h to double precision
 
 
@@ -58,13 +69,24 @@ class OdometryEstimate:
 class WheelOdometry:
     """Integrates encoder counts into pose and twist; the first sample only sets the baseline."""
 
-    def __init__(self, wheel_radius_m: float, track_width_m: float, ticks_per_rev: int) -> None:
+    def __init__(self, wheel_radius_m: float, track_width_m: float, ticks_per_rev: int,
+                 max_wheel_rate_rad_s: float = math.inf, rebaseline_after: int = 5) -> None:
         for name, value in (('wheel_radius_m', wheel_radius_m), ('track_width_m', track_width_m),
                             ('ticks_per_rev', ticks_per_rev)):
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be finite and > 0, got {value!r}')
         if int(ticks_per_rev) != ticks_per_rev:
             raise ValueError(f'ticks_per_rev must be a whole number, got {ticks_per_rev!r}')
+        if not max_wheel_rate_rad_s > 0:
+            raise ValueError(f'max_wheel_rate_rad_s must be > 0, got {max_wheel_rate_rad_s!r}')
+        if isinstance(rebaseline_after, bool) or not isinstance(rebaseline_after, int) or rebaseline_after < 1:
+            raise ValueError(f'rebaseline_after must be an integer >= 1, got {rebaseline_after!r}')
+        self.max_wheel_rate_rad_s = float(max_wheel_rate_rad_s)
+        self.rebaseline_after = rebaseline_after
+        self.refused_steps = 0      # implausible steps, counted
+        self.forced_rebaselines = 0
+        self._refused_run = 0
+        self._refused_dt_s = 0.0    # time covered by the refused steps since the last good one
         self.wheel_radius_m = float(wheel_radius_m)
         self.track_width_m = float(track_width_m)
         self.ticks_per_rev = int(ticks_per_rev)
@@ -75,9 +97,10 @@ class WheelOdometry:
         self._v = self._omega = 0.0
 
     @classmethod
-    def from_robot_params(cls, params) -> WheelOdometry:
-        """Build from wmr_control.model.RobotParams (config/robot.yaml)."""
-        return cls(params.wheel_radius_m, params.track_width_m, params.encoder_ticks_per_rev)
+    def from_robot_params(cls, params, max_wheel_rate_rad_s: float = math.inf) -> WheelOdometry:
+        """Build from wmr_control.model.RobotParams (config/robot.yaml) and the drive's rate limit
+        (config/motor.yaml `drive_limits.max_wheel_rate_rad_s`)."""
+        return cls(params.wheel_radius_m, params.track_width_m, params.encoder_ticks_per_rev, max_wheel_rate_rad_s)
 
     @property
     def estimate(self) -> OdometryEstimate:
@@ -98,6 +121,21 @@ class WheelOdometry:
             return self.estimate
         delta_left = wrapping_delta(counts[0], self._previous_counts[0])
         delta_right = wrapping_delta(counts[1], self._previous_counts[1])
+        dt_s += self._refused_dt_s
+        max_ticks = self.max_wheel_rate_rad_s * dt_s / self._rad_per_tick + QUANTISATION_TICKS
+        if max(abs(delta_left), abs(delta_right)) > max_ticks:
+            self.refused_steps += 1
+            self._refused_run += 1
+            self._refused_dt_s = dt_s
+            reason = (f'encoder step ({delta_left}, {delta_right}) ticks in {dt_s:.4f} s: faster than '
+                      f'{self.max_wheel_rate_rad_s:g} rad/s')
+            if self._refused_run >= self.rebaseline_after:
+                self.forced_rebaselines += 1
+                self._previous_counts = counts
+                self._refused_run, self._refused_dt_s = 0, 0.0
+                reason += f'; {self.rebaseline_after} in a row: new count baseline'
+            raise ImplausibleStep(reason)
+        self._refused_run, self._refused_dt_s = 0, 0.0
         self._previous_counts = counts
         self._wheel_ticks[0] += delta_left
         self._wheel_ticks[1] += delta_right
@@ -130,3 +168,4 @@ class WheelOdometry:
         """Forget the previous counts: the next update only sets the baseline. Call it when the board
         restarted (HELLO) or the link reconnected, so a count reset is not taken as motion."""
         self._previous_counts = None
+        self._refused_run, self._refused_dt_s = 0, 0.0

@@ -24,7 +24,7 @@ from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.model import load_robot_params
 from wmr_hw_bridge.bridge_core import Phase
 from wmr_hw_bridge.bridge_node import HwBridgeNode
-from wmr_hw_bridge.messages import ControlMode
+from wmr_hw_bridge.messages import Capability, ControlMode, WheelTorqueCommand
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
 from wmr_sim_stub.mock_board import MockBoard
 
@@ -238,14 +238,15 @@ def test_estop_latch_is_published_and_reset_through_the_service(tmp_path):
         assert drive_until(r, (0.5, 0.5), lambda: r.board.firmware.armed)
 
 
-def test_a_stale_command_becomes_zero_torque_on_the_board(tmp_path):
+def test_a_stale_command_becomes_zero_torque_on_the_board_then_disarms_it(tmp_path):
     with rig(tmp_path, command_timeout_s=0.1) as r:
         r.probe.command(1.0, 1.0)
         assert spin_until(r.executor, lambda: r.board.firmware.targets == (1.0, 1.0), timeout_s=5)
         assert spin_until(r.executor, lambda: r.board.firmware.targets == (0.0, 0.0), timeout_s=5)
-        assert r.board.firmware.armed and r.bridge.core.counters.command_timeouts == 1
-        spin_for(r.executor, 0.3)   # the heartbeats keep the board armed at zero torque
-        assert r.board.firmware.armed and r.board.firmware.watchdog_trips == []
+        assert spin_until(r.executor, lambda: not r.board.firmware.armed, timeout_s=5)   # heartbeat arm=0
+        assert r.bridge.core.counters.command_timeouts == 1
+        spin_for(r.executor, 0.3)   # disarmed by the host, not by the watchdog; it stays so
+        assert not r.board.firmware.armed and r.board.firmware.watchdog_trips == []
         assert r.probe.joints[-1].effort.tolist() == [0.0, 0.0]
         r.probe.command(1.0, 1.0)
         assert spin_until(r.executor, lambda: r.board.firmware.targets == (1.0, 1.0), timeout_s=5)
@@ -269,6 +270,34 @@ def test_duty_mode_makes_the_commanded_torque_through_the_motor_model(tmp_path):
         assert len(driven) > 100 and 0.25 < mean_torque < 0.38
         assert list(r.probe.joints[-1].effort) == pytest.approx([0.35, 0.35], abs=0.05)   # measured current
         assert r.board.firmware.sim.state.v > 0.1
+
+
+def test_duty_mode_zero_torque_stops_the_robot_even_with_a_wrong_back_emf_constant(tmp_path):
+    """Issue 10 item 1: with k_e 30 % above the board's, "zero torque" used to keep full duty (1.81 m/s)."""
+    wrong_k_e = 1.3 * MockBoard().firmware.motor.back_emf_v_s_per_rad
+    board_options = {'capabilities': Capability.DUTY_MODE}
+    with rig(tmp_path, board_options, control_mode='duty', **{'motor.back_emf_v_s_per_rad': wrong_k_e}) as r:
+        drive(r, (1.0, 1.0), 1.5)
+        assert r.board.firmware.sim.state.v > 0.5
+        drive(r, (0.0, 0.0), 1.5)                     # the controller's stop
+        assert abs(r.board.firmware.sim.state.v) < 0.05
+        assert r.board.firmware.armed                 # stopped by the duty, not by a disarm
+
+
+def test_a_board_that_stops_talking_is_disarmed_until_it_talks_and_a_command_comes(tmp_path):
+    """Issue 10 item 6: half a frame, then no telemetry; the bridge used to send torque for seconds."""
+    with rig(tmp_path) as r:
+        received = []
+        r.board.firmware.on_message = lambda message, board_s: received.append((board_s, message))
+        drive(r, (1.0, 1.0), 0.2)
+        assert r.board.firmware.armed
+        r.board.drop(30_000)                        # the next ~1.3 s of telemetry (22 kB/s) is lost
+        silent_from = r.board.firmware.now_s
+        drive(r, (1.0, 1.0), 1.0)                   # the controller goes on commanding
+        late = [m for t, m in received if t > silent_from + 0.2 and isinstance(m, WheelTorqueCommand)]
+        assert all((m.left_nm, m.right_nm) == (0.0, 0.0) for m in late)
+        assert not r.board.firmware.armed and r.bridge.core.counters.telemetry_timeouts == 1
+        assert drive_until(r, (0.5, 0.5), lambda: r.board.firmware.armed and r.board.firmware.targets == (0.5, 0.5))
 
 
 def test_line_errors_are_counted_and_the_stream_goes_on(tmp_path):

@@ -85,7 +85,7 @@ class Harness:
         """Connect and complete the handshake."""
         core = self.core
         core.on_connected(self.t)
-        core.on_message(HELLO, self.t + 0.001)
+        core.on_message(HELLO, self.t + 0.001, seq=1)
         core.on_message(Ack(self.link.seq_of(Configure), Configure.TYPE_ID, AckResult.OK), self.t + 0.002)
         assert core.phase is Phase.READY
         self.t += 0.002
@@ -101,6 +101,16 @@ class Harness:
         message = Telemetry(self.board_us % (1 << 32), self.counts[0], self.counts[1], rates[0], rates[1],
                             currents[0], currents[1], bus_v, flags, faults)
         return self.core.on_message(message, self.t + delay_s)
+
+    def run(self, until_s: float, flags=StatusFlag(0)) -> list:
+        """TELEMETRY (with flags) and a tick every 2 ms, a board that keeps talking, until until_s;
+        the messages sent meanwhile."""
+        sent = []
+        while self.t < until_s:
+            self.telemetry(flags)
+            self.core.tick(self.t)
+            sent += self.link.take()
+        return sent
 
     def heartbeats(self, until_s: float, step_s: float = 0.001) -> list:
         """Tick every step_s until until_s; the heartbeats sent."""
@@ -191,7 +201,7 @@ def test_configure_refused_while_armed_disarms_and_retries_other_refusals_are_fi
 
 def test_no_arming_before_a_command_then_heartbeat_arms_before_the_first_torque():
     h = Harness().ready()
-    beats = h.heartbeats(h.t + 0.5)
+    beats = [m for m in h.run(h.t + 0.5) if isinstance(m, Heartbeat)]
     assert len(beats) in (24, 25, 26) and not any(b.arm for b in beats)
     h.core.on_command(1.25, -0.5, h.t)
     assert h.link.take() == [Heartbeat(arm=True), WheelTorqueCommand(1.25, -0.5)]
@@ -228,7 +238,7 @@ def test_the_board_disarming_itself_withdraws_arming_until_the_next_command():
     h.telemetry(StatusFlag.WATCHDOG_TRIPPED)   # the board's watchdog fired (e.g. a host stall)
     assert h.core.last_revocation == 'board watchdog tripped'
     assert h.core.health(h.t) == (Level.WARN, 'board watchdog tripped; arms again on the next command')
-    beats = h.heartbeats(h.t + 0.2)
+    beats = [m for m in h.run(h.t + 0.2, StatusFlag.WATCHDOG_TRIPPED) if isinstance(m, Heartbeat)]
     assert beats and not any(b.arm for b in beats)
     h.core.on_command(0.2, 0.2, h.t)
     assert h.link.take() == [Heartbeat(arm=True), WheelTorqueCommand(0.2, 0.2)]
@@ -270,7 +280,7 @@ def test_a_fault_withdraws_arming_and_is_an_error():
 
 # --- commands and the heartbeat schedule --------------------------------------------------------
 
-def test_a_stale_command_becomes_zero_torque_at_once_and_the_board_stays_armed():
+def test_a_stale_command_becomes_zero_torque_at_once_then_the_board_is_disarmed():
     h = Harness(command_timeout_s=0.1).ready()
     start = h.t
     h.core.on_command(1.5, 1.0, start)
@@ -279,14 +289,12 @@ def test_a_stale_command_becomes_zero_torque_at_once_and_the_board_stays_armed()
     h.at(start).heartbeats(start + 0.1)
     assert h.core.target_nm(start + 0.1) == (1.5, 1.0)
     h.core.tick(start + 0.1011)
-    assert h.link.take() == [WheelTorqueCommand(0.0, 0.0)]
-    assert h.core.counters.command_timeouts == 1
-    h.at(start + 0.1011).heartbeats(start + 0.3)
-    sent = h.link.history[-4:]
-    assert {type(m) for m, _ in sent} == {Heartbeat, WheelTorqueCommand}
-    assert all(m == Heartbeat(arm=True) or m == WheelTorqueCommand(0.0, 0.0) for m, _ in sent)
-    h.telemetry(ARMED)
-    assert h.core.health(h.t) == (Level.OK, 'armed, command stale: zero torque')
+    assert h.link.take() == [WheelTorqueCommand(0.0, 0.0), Heartbeat(arm=False)]
+    assert h.core.counters.command_timeouts == 1 and 'no usable command' in h.core.last_revocation
+    before = len(h.link.history)
+    beats = h.at(start + 0.1011).heartbeats(start + 0.3)
+    assert len(beats) >= 9 and not any(b.arm for b in beats)                  # disarmed, nothing else sent
+    assert len(h.link.history) - before == len(beats)
 
 
 @pytest.mark.parametrize('left, right, age, reason', [
@@ -379,7 +387,7 @@ def test_unsolicited_hello_or_a_clock_step_back_is_a_board_restart():
     h.core.on_command(1.0, 1.0, h.t)
     h.telemetry(ARMED)
     h.link.take()
-    h.core.on_message(HELLO, h.t)
+    h.core.on_message(HELLO, h.t, seq=0)
     assert h.link.take() == [Heartbeat(arm=False), Ping()] and h.core.phase is Phase.IDENTIFYING
     assert h.core.counters.board_restarts == 1 and h.core.last_revocation == 'board restarted (HELLO)'
     h2 = Harness().ready()
@@ -415,10 +423,8 @@ def test_duty_mode_converts_torque_with_the_motor_model_at_the_measured_rate():
     h.telemetry(ARMED, rates=(21.0, 0.0), bus_v=24.0)
     h.core.on_command(2.5, 0.0, h.t)
     assert h.link.take()[-1].left == 1.0 and h.core.counters.duty_clipped >= 1
-    h.core.tick(h.t + 0.2)   # stale: zero torque is the duty that cancels the back-EMF
-    stale = [m for m in h.link.take() if isinstance(m, WheelDutyCommand)][0]
-    assert stale.left == pytest.approx(MOTOR.back_emf_v_s_per_rad * MOTOR.gear_ratio * 21.0 / 24.0)
-    assert stale.right == 0.0
+    h.core.tick(h.t + 0.2)   # stale: zero torque is duty 0 (the motor brakes), not a coasting duty
+    assert [m for m in h.link.take() if isinstance(m, WheelDutyCommand)][0] == WheelDutyCommand(0.0, 0.0)
 
 
 def test_diagnostic_values_hold_every_counter_and_window_rates():
@@ -469,3 +475,171 @@ def test_board_clock_follows_crystal_drift_within_its_allowance():
         stamp = clock.to_host(k * 1000, true_host + 0.0002 + 0.0003 * (k % 7 == 0))
         error = stamp - true_host
     assert 0.0 <= error < 0.001   # still within a millisecond after 20 ms of accumulated drift
+
+
+# --- safety (issue 10) -------------------------------------------------------------------------
+
+def _pair(message):
+    """(left, right) of a torque or duty command, else None."""
+    if isinstance(message, WheelTorqueCommand):
+        return message.left_nm, message.right_nm
+    if isinstance(message, WheelDutyCommand):
+        return message.left, message.right
+    return None
+
+
+def _duties(messages) -> list:
+    return [(m.left, m.right) for m in messages if isinstance(m, WheelDutyCommand)]
+
+
+def test_duty_mode_zero_torque_is_duty_zero_whatever_the_rate():
+    h = Harness(control_mode=ControlMode.DUTY).ready()
+    h.core.on_command(1.0, 1.0, h.t)
+    h.telemetry(ARMED, rates=(21.0, 21.0))
+    h.link.take()
+    h.core.on_command(0.0, 0.0, h.t)              # the controller's stop: brake, never cancel the back-EMF
+    assert _duties(h.link.take()) == [(0.0, 0.0)]
+    h.telemetry(ARMED, rates=(21.0, 21.0))        # each measurement re-sends the duty: still 0
+    assert _duties(h.link.take()) == [(0.0, 0.0)]
+    h.core.on_command(1.0, 0.0, h.t)
+    h.core.tick(h.t + 0.2)                        # stale: duty 0, not the coasting duty
+    assert _duties(h.link.take())[-1] == (0.0, 0.0)
+
+
+def test_duty_mode_feed_forward_is_bounded_by_the_requested_torque():
+    h = Harness(control_mode=ControlMode.DUTY, duty_feedforward_full_nm=0.05).ready()
+    h.core.on_command(1.0, 1.0, h.t)
+    h.telemetry(ARMED, rates=(21.0, 21.0))
+    h.link.take()
+    h.core.on_command(1e-9, -0.025, h.t)   # a "zero" of rounding noise, half the feed-forward torque
+    (left, right), = _duties(h.link.take())
+    assert abs(left) < 1e-6
+    assert right == pytest.approx(duty_for_torque(MOTOR, -0.025, 21.0, 24.0, back_emf_share=0.5).duty)
+    assert right < duty_for_torque(MOTOR, -0.025, 21.0, 24.0).duty
+    h.core.on_command(0.05, 1.0, h.t)      # from duty_feedforward_full_nm up: the full model
+    assert _duties(h.link.take()) == [(duty_for_torque(MOTOR, 0.05, 21.0, 24.0).duty,
+                                       duty_for_torque(MOTOR, 1.0, 21.0, 24.0).duty)]
+
+
+@pytest.mark.parametrize('rates, bus_v, reason', [
+    ((60.0, 0.0), 24.0, 'left wheel rate 60 rad/s beyond 40 rad/s'),
+    ((0.0, -3e38), 24.0, 'right wheel rate'),
+    ((0.0, 0.0), 1e-30, 'bus voltage 1e-30 V outside [18, 30] V'),
+    ((0.0, 0.0), 80.0, 'bus voltage 80 V outside'),
+])
+def test_implausible_rates_or_bus_voltage_are_refused_with_zero_torque(rates, bus_v, reason):
+    for mode in (ControlMode.DUTY, ControlMode.TORQUE):
+        h = Harness(control_mode=mode).ready()
+        h.core.on_command(0.5, 0.5, h.t)
+        h.telemetry(ARMED, rates=(5.0, 5.0))
+        h.link.take()
+        assert h.telemetry(ARMED, rates=rates, bus_v=bus_v) is None           # dropped: nothing published
+        assert h.core.counters.telemetry_implausible == 1
+        level, message = h.core.health(h.t)
+        assert level is Level.ERROR and reason in message
+        sent = [m for m in h.link.take() if isinstance(m, (WheelDutyCommand, WheelTorqueCommand))]
+        assert sent and all(_pair(m) == (0.0, 0.0) for m in sent)
+        h.core.on_command(0.5, 0.5, h.t)                                     # zero until a plausible sample
+        assert all(_pair(m) == (0.0, 0.0) for m in h.link.take() if _pair(m) is not None)
+        assert h.telemetry(ARMED, rates=(5.0, 5.0)) is not None
+        h.core.on_command(0.5, 0.5, h.t)
+        assert [_pair(m) for m in h.link.take() if _pair(m) is not None][-1][0] != 0.0
+
+
+def test_no_heartbeat_carries_a_target_older_than_the_watchdog_period():
+    h = Harness(command_timeout_s=0.5, watchdog_ms=200).ready()   # a time-out longer than the watchdog
+    start = h.t
+    h.core.on_command(1.0, 1.0, start)
+    h.telemetry(ARMED)
+    h.link.take()
+    sent = []
+    while h.t < start + 0.45:
+        h.telemetry(ARMED)   # the board keeps talking; only the command source is silent
+        h.core.tick(h.t)
+        sent += [(h.t, m) for m in h.link.take()]
+    targets = [(t, m) for t, m in sent if isinstance(m, WheelTorqueCommand)]
+    assert all(m == WheelTorqueCommand(0.0, 0.0) for t, m in targets if t > start + 0.2)
+    beats = [(t, m) for t, m in sent if isinstance(m, Heartbeat)]
+    assert all(not m.arm for t, m in beats if t > start + 0.2)   # disarmed: the board sees the silence
+    assert h.core.counters.command_timeouts == 1
+    h.core.on_command(0.5, 0.5, h.t)                              # a fresh command arms again at once
+    assert h.link.take() == [Heartbeat(arm=True), WheelTorqueCommand(0.5, 0.5)]
+
+
+def test_a_stale_command_disarms_the_board():
+    h = Harness(command_timeout_s=0.1).ready()
+    h.core.on_command(1.5, 1.0, h.t)
+    h.telemetry(ARMED)
+    h.link.take()
+    start = h.t
+    while h.t < start + 0.2:
+        h.telemetry(ARMED, dt_s=0.002)
+        h.core.tick(h.t)
+    sent = h.link.take()
+    assert WheelTorqueCommand(0.0, 0.0) in sent
+    assert not [m for m in sent[sent.index(WheelTorqueCommand(0.0, 0.0)):] if isinstance(m, Heartbeat) and m.arm]
+
+
+def test_a_silent_board_is_disarmed_until_telemetry_returns_and_a_fresh_command_arrives():
+    h = Harness(telemetry_timeout_s=0.1).ready()
+    h.core.on_command(1.0, 1.0, h.t)
+    h.telemetry(ARMED)
+    last = h.t
+    h.link.take()
+    commands = []
+    while h.t < last + 0.3:                       # half a frame, then nothing: commands keep coming
+        h.t = round(h.t + 0.005, 9)
+        h.core.on_command(1.0, 1.0, h.t)
+        h.core.tick(h.t)
+        commands += [(h.t, m) for m in h.link.take()]
+    late = [m for t, m in commands if t > last + 0.1 + 0.001]
+    assert late and all(m == WheelTorqueCommand(0.0, 0.0) or m == Heartbeat(arm=False) for m in late)
+    assert Heartbeat(arm=False) in late and 'no telemetry' in h.core.last_revocation
+    h.telemetry(ARMED)                            # telemetry returns: still disarmed
+    h.core.tick(h.t + 0.03)
+    assert not any(isinstance(m, Heartbeat) and m.arm for m in h.link.take())
+    h.core.on_command(0.5, 0.5, h.t + 0.031)      # ... until a fresh command
+    assert h.link.take() == [Heartbeat(arm=True), WheelTorqueCommand(0.5, 0.5)]
+
+
+def test_a_late_hello_answering_a_repeated_ping_is_not_a_restart():
+    h = Harness(handshake_retry_s=0.25)
+    h.core.on_connected(1.0)
+    h.at(1.0).heartbeats(1.6)                     # PINGs at 1.0, 1.25, 1.5; the board answers 0.4 s late
+    h.core.on_message(HELLO, 1.4, seq=17)
+    h.core.on_message(Ack(h.link.seq_of(Configure), Configure.TYPE_ID, AckResult.OK), 1.41)
+    assert h.core.phase is Phase.READY
+    h.core.on_message(HELLO, 1.65, seq=60)        # the answer to the PING of 1.25
+    h.core.on_message(HELLO, 1.9, seq=110)        # ... and of 1.5
+    assert h.core.phase is Phase.READY and h.core.counters.board_restarts == 0
+    assert h.core.counters.hellos_ignored == 2
+    h.core.on_message(HELLO, 2.0, seq=0)          # a boot HELLO is the board's first frame: a restart
+    assert h.core.counters.board_restarts == 1 and h.core.phase is Phase.IDENTIFYING
+
+
+def test_an_encoder_jump_or_an_absurd_rate_is_dropped_and_odometry_keeps_its_pose():
+    h = Harness()
+    h.core.odometry = WheelOdometry.from_robot_params(ROBOT, h.config.drive_limits.max_wheel_rate_rad_s)
+    h.ready()
+    h.telemetry()
+    good = h.telemetry(ticks=(5, 5), rates=(13.0, 13.0))
+    assert h.telemetry(ticks=(10**9, 0)) is None                  # was x = 418,879 m
+    assert h.telemetry(rates=(3e38, 0.0)) is None                 # was a twist of 2.4e37 m/s
+    assert h.core.counters.telemetry_implausible == 2
+    assert 'encoder step' in h.core.last_implausible or 'wheel rate' in h.core.last_implausible
+    h.counts = [good_count + 5 for good_count in (5, 5)]          # the counts the board really has
+    after = h.telemetry(rates=(13.0, 13.0))
+    assert after is not None and after.odometry.x_m == pytest.approx(good.odometry.x_m + 5 * TICK_RAD * ROBOT.wheel_radius_m)
+    assert h.core.health(h.t)[0] is Level.ERROR                   # reported for a while after
+    h.telemetry(dt_s=1.5)
+    assert h.core.health(h.t)[0] is Level.OK
+
+
+@pytest.mark.parametrize('changes, reason', [
+    ({'telemetry_timeout_s': 5.0}, 'telemetry_timeout_s must be <= 0.5'),
+    ({'duty_feedforward_full_nm': 3.0}, 'duty_feedforward_full_nm must be <= the torque limit'),
+    ({'telemetry_timeout_s': -1.0}, 'telemetry_timeout_s must be a finite number > 0'),
+])
+def test_new_safety_settings_have_bounds(changes, reason):
+    with pytest.raises(ValueError, match=reason):
+        BridgeConfig(**changes)

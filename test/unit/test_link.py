@@ -84,7 +84,7 @@ def poll_until(link: LinkManager, predicate, timeout_s: float = 5.0) -> list:
     messages, deadline = [], time.monotonic() + timeout_s
     while not predicate(messages):
         assert time.monotonic() < deadline, f'gave up waiting; link state {link.state()}'
-        messages += guarded(link.poll)
+        messages += [received.message for received in guarded(link.poll)]
         time.sleep(0.002)
     return messages
 

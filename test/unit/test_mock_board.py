@@ -101,6 +101,19 @@ def armed_host(**options) -> Host:
 
 # --- boot, telemetry -------------------------------------------------------------------------
 
+def test_the_boot_hello_is_frame_seq_0_and_an_answer_to_ping_is_not():
+    """docs/protocol.md §6.1: how the host tells a restart from a late answer to a repeated PING."""
+    host = Host(telemetry_hz=500)
+    boot = FrameDecoder().feed(host.board.take_output(1 << 20))
+    assert boot[0].msg_type == Hello.TYPE_ID and boot[0].seq == 0
+    host.run(0.1, drain=False)
+    host.board.take_output(1 << 20)
+    host.send(Ping())
+    host.run(0.102, drain=False)
+    answers = [f for f in FrameDecoder().feed(host.board.take_output(1 << 20)) if f.msg_type == Hello.TYPE_ID]
+    assert len(answers) == 1 and answers[0].seq != 0
+
+
 def test_boot_sends_a_delimiter_then_hello_then_telemetry_at_the_power_up_rate():
     host = Host(telemetry_hz=500)
     first = host.board.take_output(1)

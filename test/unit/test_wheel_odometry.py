@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wmr_control.model import load_robot_params
-from wmr_hw_bridge.wheel_odometry import INT32_MAX, INT32_MIN, WheelOdometry, wrapping_delta
+from wmr_hw_bridge.wheel_odometry import INT32_MAX, INT32_MIN, ImplausibleStep, WheelOdometry, wrapping_delta
 
 PARAMS = load_robot_params()
 R, TRACK, TICKS = PARAMS.wheel_radius_m, PARAMS.track_width_m, PARAMS.encoder_ticks_per_rev
@@ -167,3 +167,34 @@ def test_invalid_samples_are_refused(args):
 def test_invalid_geometry_is_refused(args):
     with pytest.raises(ValueError):
         WheelOdometry(*args)
+
+
+def test_an_encoder_step_faster_than_the_wheel_can_turn_is_refused_and_the_pose_kept():
+    odometry = WheelOdometry(0.08, 0.6, 1200, max_wheel_rate_rad_s=40.0)
+    odometry.update(0, 0, 0.002)
+    good = odometry.update(10, 10, 0.002)           # 10 ticks in 2 ms = 26 rad/s: plausible
+    with pytest.raises(ImplausibleStep, match='faster than 40 rad/s'):
+        odometry.update(10 + 10**9, 10, 0.002)      # a one-sample jump of 1e9 ticks
+    assert odometry.estimate.x_m == good.x_m and odometry.refused_steps == 1
+    after = odometry.update(30, 30, 0.002)          # the glitch passed: 20 ticks over the 4 ms since
+    assert after.x_m == pytest.approx(30 * 2 * math.pi / 1200 * 0.08, rel=1e-12)
+    assert after.linear_m_s == pytest.approx(20 * 2 * math.pi / 1200 * 0.08 / 0.004, rel=1e-12)
+
+
+def test_a_run_of_implausible_steps_rebaselines_without_moving_the_pose():
+    odometry = WheelOdometry(0.08, 0.6, 1200, max_wheel_rate_rad_s=40.0, rebaseline_after=3)
+    odometry.update(0, 0, 0.002)
+    for k in range(3):                              # the counters jumped for good (reset unseen)
+        with pytest.raises(ImplausibleStep):
+            odometry.update(500_000 + k, 500_000 + k, 0.002)
+    assert odometry.forced_rebaselines == 1 and odometry.estimate.x_m == 0.0
+    moved = odometry.update(500_002 + 12, 500_002 + 12, 0.002)   # 12 ticks from the new baseline
+    assert moved.x_m == pytest.approx(12 * 2 * math.pi / 1200 * 0.08, rel=1e-12)
+
+
+def test_the_quantisation_slack_keeps_a_real_fast_step():
+    odometry = WheelOdometry(0.08, 0.6, 1200, max_wheel_rate_rad_s=40.0)
+    odometry.update(0, 0, 0.001)
+    limit_ticks = 40.0 * 0.001 / (2 * math.pi / 1200)   # 7.6 ticks in 1 ms
+    odometry.update(int(limit_ticks) + 2, 0, 0.001)     # rounding at both ends: still accepted
+    assert odometry.refused_steps == 0
