@@ -43,7 +43,8 @@ GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'na
 RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 # Which parameter names make up which part of the configuration.
-SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end')
+SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end',
+                         'future_stamp_tolerance_s')
 CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
     + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
 
@@ -79,6 +80,7 @@ class ControllerNode(Node):
         declare(self, 'slip_compensation', True, 'compensate the slip angle in the kinematic layer')
         declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
         declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
+        declare(self, 'future_stamp_tolerance_s', 0.05, 'odometry or IMU stamped further ahead of the clock is refused [s]')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
         for f in GAIN_FIELDS:
             self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
@@ -148,8 +150,13 @@ class ControllerNode(Node):
     def _on_odom(self, msg: OdometryMsg) -> None:
         stamp_ns = ns_from_stamp(msg.header.stamp)
         p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
-            p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y))
+        try:
+            self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
+                p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y),
+                received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
         if self.trigger != 'odom':
             return
         if stamp_ns == self._answered_ns:
@@ -172,8 +179,14 @@ class ControllerNode(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
-        self._imu_ns = ns_from_stamp(msg.header.stamp)
-        self.supervisor.set_imu(self._imu_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y))
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        try:
+            self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y),
+                                    received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
+        self._imu_ns = stamp_ns
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
@@ -198,6 +211,9 @@ class ControllerNode(Node):
         self.supervisor.reset()
         response.success, response.message = True, 'filters and adaptive weights cleared'
         return response
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds / NS_PER_S
 
     def _on_timer(self) -> None:
         self._step(self.get_clock().now().nanoseconds)
@@ -252,7 +268,8 @@ class ControllerNode(Node):
         else:
             level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
-                  'trigger': self.trigger, 'steps': self.steps}
+                  'trigger': self.trigger, 'steps': self.steps,
+                  'refused_future_stamps': self.supervisor.refused_future_stamps}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 

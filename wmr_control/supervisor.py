@@ -7,6 +7,10 @@ older than its timeout, a non-finite value, e-stop). The controller's state is b
 says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
 the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
 compensation off).
+
+Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived (node clock) is
+refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so
+neither a stamp from the future nor a stamp from the past hides that the source went silent.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from wmr_control.trajectories import DensePoints, interpolate
 SLIP_SOURCES = ('odom', 'imu', 'none')
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
+MAX_TIMEOUT_S = 1.0   # upper bound of every staleness limit and of the future-stamp tolerance
 
 
 Odometry = PoseTwist
@@ -52,16 +57,20 @@ class SupervisorConfig:
     odom_timeout_s: float = 0.1
     imu_timeout_s: float = 0.1
     on_trajectory_end: str = 'stop'
+    future_stamp_tolerance_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.slip_source not in SLIP_SOURCES:
             raise ValueError(f'slip_source must be one of {SLIP_SOURCES}, got {self.slip_source!r}')
         if self.on_trajectory_end not in TRAJECTORY_END_ACTIONS:
             raise ValueError(f'on_trajectory_end must be one of {TRAJECTORY_END_ACTIONS}, got {self.on_trajectory_end!r}')
-        for name in ('odom_timeout_s', 'imu_timeout_s'):
+        for name in ('odom_timeout_s', 'imu_timeout_s', 'future_stamp_tolerance_s'):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+            if value > MAX_TIMEOUT_S:
+                raise ValueError(f'{name} must be <= {MAX_TIMEOUT_S:g} s (older data must stop the robot), '
+                                 f'got {value!r}')
 
 
 class ControlSupervisor:
@@ -75,9 +84,10 @@ class ControlSupervisor:
         self._requested_start_s: float | None = None
         self.start_s: float | None = None
         self._odom: Odometry | None = None
-        self._odom_t = -math.inf
+        self._odom_t = self._odom_arrival = -math.inf
         self._imu: ImuSample | None = None
-        self._imu_t = -math.inf
+        self._imu_t = self._imu_arrival = -math.inf
+        self.refused_future_stamps = 0   # odometry and IMU messages stamped too far ahead
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
         self._observer_t = -math.inf
         self.estop = False
@@ -88,11 +98,25 @@ class ControlSupervisor:
         """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
         self._points, self._requested_start_s, self.start_s = points, start_s, start_s
 
-    def set_odometry(self, t_s: float, odometry: Odometry) -> None:
-        self._odom, self._odom_t = odometry, t_s
+    def _check_stamp(self, what: str, t_s: float, received_s: float) -> None:
+        ahead = t_s - received_s
+        if not ahead <= self.config.future_stamp_tolerance_s:   # also NaN
+            self.refused_future_stamps += 1
+            raise ValueError(f'{what} stamped {ahead:.3f} s ahead of the clock (tolerance '
+                             f'{self.config.future_stamp_tolerance_s:g} s): refused')
 
-    def set_imu(self, t_s: float, imu: ImuSample) -> None:
-        self._imu, self._imu_t = imu, t_s
+    def set_odometry(self, t_s: float, odometry: Odometry, received_s: float | None = None) -> None:
+        """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
+        lockstep loop). Raises ValueError, keeping the previous odometry, if it is stamped too far ahead."""
+        received_s = t_s if received_s is None else received_s
+        self._check_stamp('odometry', t_s, received_s)
+        self._odom, self._odom_t, self._odom_arrival = odometry, t_s, received_s
+
+    def set_imu(self, t_s: float, imu: ImuSample, received_s: float | None = None) -> None:
+        """An IMU sample; like set_odometry."""
+        received_s = t_s if received_s is None else received_s
+        self._check_stamp('IMU', t_s, received_s)
+        self._imu, self._imu_t, self._imu_arrival = imu, t_s, received_s
 
     def _update_slip_observer(self) -> None:
         """Advance the IMU slip observer with the latest IMU sample and odometry speed, once per sample."""
@@ -128,11 +152,13 @@ class ControlSupervisor:
         cfg, odom = self.config, self._odom
         if odom is None:
             return 'no odometry received yet'
-        if now_s - self._odom_t > cfg.odom_timeout_s:
-            return f'odometry is {now_s - self._odom_t:.3f} s old (timeout {cfg.odom_timeout_s} s)'
+        odom_age = now_s - min(self._odom_t, self._odom_arrival)
+        if not odom_age <= cfg.odom_timeout_s:
+            return f'odometry is {odom_age:.3f} s old (timeout {cfg.odom_timeout_s} s)'
         imu_present = self._imu is not None
-        if (imu_present or cfg.slip_source == 'imu') and now_s - self._imu_t > cfg.imu_timeout_s:
-            age = 'never received' if not imu_present else f'{now_s - self._imu_t:.3f} s old'
+        imu_age = now_s - min(self._imu_t, self._imu_arrival)
+        if (imu_present or cfg.slip_source == 'imu') and not imu_age <= cfg.imu_timeout_s:
+            age = 'never received' if not imu_present else f'{imu_age:.3f} s old'
             return f'IMU is {age} (timeout {cfg.imu_timeout_s} s)'
         omega = self._imu.gyro_z if imu_present else odom.omega
         if cfg.slip_source == 'odom':

@@ -275,6 +275,7 @@ class BridgeCore:
         self._next_heartbeat_s = -math.inf
         self.last_telemetry: Telemetry | None = None   # the last one used, since the (re)connect
         self._last_telemetry_s = -math.inf
+        self._read_s = -math.inf             # the last tick, which follows a read of the link
         self._window = _Window()
         self._plausible = True               # the last sample was within the drive's limits
         self.last_implausible = ''           # why the last refused sample was refused
@@ -304,7 +305,7 @@ class BridgeCore:
         self.odometry.rebaseline()
         self.clock.reset()
         self.last_telemetry = None
-        self._last_telemetry_s = now_s   # telemetry silence is counted from here
+        self._last_telemetry_s = self._read_s = now_s   # telemetry silence is counted from here
         self._plausible = True
         self.flags, self.faults = StatusFlag(0), FaultFlag(0)
 
@@ -362,7 +363,7 @@ class BridgeCore:
         self.counters.commands += 1
         self._command, self._command_s, self._stale = (float(left_nm), float(right_nm)), now_s, False
         self._window.commands += 1
-        if not (self.estop_latched or self.faults or self._board_silent(now_s)):
+        if not (self.estop_latched or self.faults or self._board_silent()):
             self._permit = True   # a command during an e-stop, a fault or a silent board grants nothing
         if self._arm_wanted():
             if not self._arm_requested:
@@ -386,8 +387,10 @@ class BridgeCore:
             return 0.0, 0.0
         return self._command
 
-    def _board_silent(self, now_s: float) -> bool:
-        return now_s - self._last_telemetry_s > self.config.telemetry_silence_s
+    def _board_silent(self) -> bool:
+        """No telemetry for the silence time up to the last read of the link (the last tick): when the
+        host itself stalls, unread frames are not the board's silence (its watchdog covers the host)."""
+        return self._read_s - self._last_telemetry_s > self.config.telemetry_silence_s
 
     def _arm_wanted(self) -> bool:
         return (self.phase is Phase.READY and self._permit and not self.estop_latched
@@ -438,6 +441,7 @@ class BridgeCore:
         """Call often (every poll): handshake retries, stale-command zeroing, the heartbeat schedule."""
         if not self.connected:
             return
+        self._read_s = now_s
         config = self.config
         if self.phase in (Phase.IDENTIFYING, Phase.CONFIGURING) and now_s - self._request_s >= config.handshake_retry_s:
             self.counters.handshake_retries += 1
@@ -463,9 +467,9 @@ class BridgeCore:
             self.counters.command_timeouts += 1
         if self._permit and now_s - self._command_s > timeout_s:   # also after refused commands
             self._withdraw(now_s, f'no usable command for {timeout_s:g} s')
-        if self._permit and self._board_silent(now_s):
+        if self._permit and self._board_silent():
             self.counters.telemetry_timeouts += 1
-            self._withdraw(now_s, f'no telemetry for {now_s - self._last_telemetry_s:.3f} s')
+            self._withdraw(now_s, f'no telemetry for {self._read_s - self._last_telemetry_s:.3f} s')
 
     def _withdraw(self, now_s: float, reason: str) -> None:
         """Stop driving now: zero target, then a disarming heartbeat; a fresh command arms again."""

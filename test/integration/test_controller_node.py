@@ -18,7 +18,7 @@ from support import ros_executor, spin_until
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import simulate_closed_loop
 from wmr_bringup.run_monitor import RunMonitor
-from wmr_common.ros_time import ns_from_stamp
+from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_control.controller_node import ControllerNode
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import SIGNAL_NAMES, ControllerConfig
@@ -149,6 +149,26 @@ def test_silenced_odometry_gives_zero_torque_after_the_timeout():
         assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
         assert all(any(c.effort) for c in on_time[-5:])
         assert spin_until(executor, lambda: robot.diagnostics and 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
+        assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+
+def test_one_odometry_stamped_an_hour_ahead_then_silence_gives_zero_torque():
+    """Issue 10 item 2: the future stamp used to disable the staleness check (3 s of saturated torque)."""
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor, odom_timeout_s=0.1)
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        robot.publishing = False
+        msg = Odometry()
+        msg.header.stamp = stamp_from_ns(robot.get_clock().now().nanoseconds + 3600 * 10**9)
+        msg.pose.pose.position.x = 5.0
+        robot.odom_pub.publish(msg)
+        silenced_ns = robot.get_clock().now().nanoseconds
+        assert spin_until(executor, lambda: controller.supervisor.refused_future_stamps == 1, timeout_s=10)
+        assert spin_until(executor, lambda: ns_from_stamp(robot.commands[-1].header.stamp) > silenced_ns + 0.3e9,
+                          timeout_s=30)
+        late = [c for c in robot.commands if ns_from_stamp(c.header.stamp) > silenced_ns + 0.15e9]
+        assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
+        assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
         assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
 
 

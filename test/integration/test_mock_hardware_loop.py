@@ -30,7 +30,8 @@ TELEMETRY_HZ = 200   # odometry at the control rate: the least CPU for a real-ti
 # This VM's executor stalls for 50 ms and more under load; staleness limits of a few hundred ms keep the
 # loop closed through them (the limits themselves are tested in test_hw_bridge and test_controller_node).
 STALL_TOLERANCE_S = 0.4
-STALL_TOLERANT_BRIDGE = {'command_timeout_s': STALL_TOLERANCE_S, 'watchdog_ms': 600}
+STALL_TOLERANT_BRIDGE = {'command_timeout_s': STALL_TOLERANCE_S, 'telemetry_timeout_s': STALL_TOLERANCE_S,
+                         'watchdog_ms': 600}
 
 
 def with_parameters(cls, context, **params):
@@ -82,7 +83,8 @@ def test_the_robot_tracks_the_circle_in_real_time_through_the_serial_bridge(tmp_
                   f'last 5 s max {max(last_5_s, default=math.nan):.3f} m; true position error last 5 s max '
                   f'{max(true_errors, default=math.nan):.3f} m; '
                   f'{controller.steps} control steps, {counters.telemetry} telemetry frames, '
-                  f'{counters.command_timeouts} command timeouts, {counters.commands_refused} refused, '
+                  f'{counters.command_timeouts} command timeouts, {counters.telemetry_timeouts} telemetry timeouts, '
+                  f'{counters.commands_refused} refused, '
                   f'board watchdog trips {len(board.firmware.watchdog_trips)}, board tx_overflows '
                   f'{board.firmware.tx_overflows}, sequence gaps {bridge.link.state().framing.sequence_gaps}')
             assert last_5_s, f'the controller was not tracking in the last 5 s: {controller._last_result.reason}'

@@ -592,7 +592,7 @@ def test_a_silent_board_is_disarmed_until_telemetry_returns_and_a_fresh_command_
         h.core.on_command(1.0, 1.0, h.t)
         h.core.tick(h.t)
         commands += [(h.t, m) for m in h.link.take()]
-    late = [m for t, m in commands if t > last + 0.1 + 0.001]
+    late = [m for t, m in commands if t > last + 0.1 + 0.005]   # detected at the next tick
     assert late and all(m == WheelTorqueCommand(0.0, 0.0) or m == Heartbeat(arm=False) for m in late)
     assert Heartbeat(arm=False) in late and 'no telemetry' in h.core.last_revocation
     h.telemetry(ARMED)                            # telemetry returns: still disarmed

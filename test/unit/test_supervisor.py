@@ -133,3 +133,34 @@ def test_reset_restarts_a_zero_stamp_reference():
 def test_bad_configuration_is_refused(config, message):
     with pytest.raises(ValueError, match=message):
         SupervisorConfig(**config)
+
+
+# --- stamps from the future, staleness from arrival (issue 10 item 2) ---------------------------
+
+def test_a_message_stamped_beyond_the_tolerance_ahead_is_refused_and_silence_still_stops():
+    sup = supervisor_with_reference(future_stamp_tolerance_s=0.05)
+    assert tracking(sup, 0.0).health == Level.OK
+    with pytest.raises(ValueError, match='stamped 3600.000 s ahead'):
+        sup.set_odometry(3600.005, ON_START, received_s=0.005)     # one message an hour ahead
+    assert sup.refused_future_stamps == 1
+    result = sup.step(0.2)                                         # then silence
+    assert (result.torque_left_nm, result.torque_right_nm, result.health) == (0.0, 0.0, Level.ERROR)
+    assert result.reason.startswith('odometry is 0.200 s old')
+    with pytest.raises(ValueError, match='IMU stamped'):
+        sup.set_imu(10.0, ImuSample(0.2, 0.0, 0.0), received_s=0.2)
+    assert sup.refused_future_stamps == 2
+
+
+def test_staleness_counts_from_arrival_as_well_as_from_the_stamp():
+    sup = supervisor_with_reference(odom_timeout_s=0.1, imu_timeout_s=0.1, future_stamp_tolerance_s=0.05)
+    assert tracking(sup, 0.0).health == Level.OK
+    sup.set_odometry(1.04, ON_START, received_s=1.0)   # 40 ms ahead: within the tolerance, accepted
+    assert sup.step(1.0).health == Level.OK
+    result = sup.step(1.11)                            # 70 ms after its stamp, 110 ms after it arrived
+    assert result.health == Level.ERROR and 'odometry' in result.reason and '0.110 s old' in result.reason
+    sup.set_odometry(1.2, ON_START, received_s=1.2)
+    sup.set_imu(1.24, ImuSample(math.pi / 15, 0.0, 0.0), received_s=1.2)
+    assert sup.step(1.2).health == Level.OK
+    sup.set_odometry(1.31, ON_START, received_s=1.31)
+    result = sup.step(1.31)
+    assert result.health == Level.ERROR and result.reason.startswith('IMU is 0.110 s old')
