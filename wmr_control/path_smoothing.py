@@ -35,8 +35,11 @@ from wmr_control.trajectories import (
     require_number,
 )
 
-MAX_PLAN_POSES = 20_000
-"""Longest plan accepted: 1 km at a 5 cm grid (the simplification is O(n log n), O(n²) at worst)."""
+MAX_PLAN_POSES = 10_000
+"""Longest plan accepted: 500 m at a 5 cm grid (decoding it takes about 0.3 s: bench/bench_plan_smoothing.py)."""
+MAX_CORNERS = 1_000
+"""Most vertices a simplified plan may keep: more is noise, not a route (and bounds the simplification's
+time, one vectorised split per vertex)."""
 DUPLICATE_DISTANCE_M = 1e-6
 """Consecutive poses closer than this are one point (a repeated pose carries no direction)."""
 REVERSAL_TURN_RAD = math.radians(150.0)
@@ -112,10 +115,12 @@ def check_plan(xy: np.ndarray) -> np.ndarray:
     return xy
 
 
-def simplify_polyline(xy: np.ndarray, tolerance_m: float) -> np.ndarray:
-    """Ramer-Douglas-Peucker: the fewest vertices of `xy` such that every dropped point is within
-    tolerance_m of the simplified polyline (first and last kept). Iterative, vectorised per split."""
+def simplify_polyline(xy: np.ndarray, tolerance_m: float, max_vertices: int = MAX_CORNERS + 2) -> np.ndarray:
+    """Ramer-Douglas-Peucker: the vertices of `xy` such that every dropped point is within tolerance_m of
+    the simplified polyline (first and last kept). Iterative, vectorised per split; ValueError once it
+    would keep more than max_vertices (a jagged plan, refused in bounded time)."""
     n = len(xy)
+    kept = 2
     keep = np.zeros(n, dtype=bool)
     keep[0] = keep[-1] = True
     stack = [(0, n - 1)]
@@ -130,6 +135,10 @@ def simplify_polyline(xy: np.ndarray, tolerance_m: float) -> np.ndarray:
         distance = np.hypot(*(rel - f[:, None] * ab).T)
         k = int(np.argmax(distance))
         if distance[k] > tolerance_m:
+            kept += 1
+            if kept > max_vertices:
+                raise ValueError(f'plan is too jagged: more than {max_vertices - 2} corners stay after simplifying '
+                                 f'it to {tolerance_m} m')
             keep[i + 1 + k] = True
             stack += [(i, i + 1 + k), (i + 1 + k, j)]
     return xy[keep]
@@ -139,13 +148,14 @@ def _arc_lengths(xy: np.ndarray) -> np.ndarray:
     return np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
 
 
-def _projection_arc_length(xy: np.ndarray, point: np.ndarray) -> float:
-    """Arc length along the polyline of the point nearest to `point`."""
+def _projection_arc_length(xy: np.ndarray, point: np.ndarray, slack_m: float) -> float:
+    """Arc length along the polyline of its point nearest to `point`; of the earliest one within slack_m
+    of the nearest distance (a loop ends where it starts: the robot is at its start)."""
     a, ab = xy[:-1], np.diff(xy, axis=0)
     length2 = np.einsum('ij,ij->i', ab, ab)
     f = np.clip(np.einsum('ij,ij->i', point - a, ab) / length2, 0.0, 1.0)
     distance = np.hypot(*(a + f[:, None] * ab - point).T)
-    k = int(np.argmin(distance))
+    k = int(np.argmax(distance <= distance.min() + slack_m))
     return float(_arc_lengths(xy)[k] + f[k] * math.sqrt(length2[k]))
 
 
@@ -224,7 +234,7 @@ def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Way
                          f'{math.degrees(REVERSAL_TURN_RAD):.0f}° the robot cannot follow forwards')
     origin = np.array([start.x, start.y])
     along = _arc_lengths(simplified)
-    s_start = _projection_arc_length(simplified, origin)
+    s_start = _projection_arc_length(simplified, origin, limits.simplify_tolerance_m)
     moving = start.speed >= REST_SPEED_M_S
     leg = max(start.speed**2 / (2 * limits.max_accel_m_s2), limits.min_corner_radius_m)
     heading = np.array([math.cos(start.yaw), math.sin(start.yaw)])

@@ -26,7 +26,7 @@ def distance_to_polyline(points, xy):
     """Distance from each of `points` (m, 2) to the broken line through xy (n, 2)."""
     a, ab = xy[:-1], np.diff(xy, axis=0)
     rel = points[:, None, :] - a[None]
-    f = np.clip(np.einsum('mnk,nk->mn', rel, ab) / np.einsum('nk,nk->n', ab, ab), 0, 1)
+    f = np.clip(np.einsum('mnk,nk->mn', rel, ab) / np.maximum(np.einsum('nk,nk->n', ab, ab), 1e-300), 0, 1)
     return np.hypot(*(rel - f[..., None] * ab).transpose(2, 0, 1)).min(axis=1)
 
 
@@ -59,6 +59,19 @@ def test_a_jagged_grid_path_gives_a_trajectory_within_the_limits_and_near_the_pl
     assert distance_to_polyline(on_path, cells).max() <= LIMITS.distance_bound_m
     assert distance_to_polyline(cells, on_path).max() <= LIMITS.distance_bound_m
     assert np.count_nonzero(np.diff(np.sign(p.curvature))) <= 20   # a few corners, not one per grid step
+
+
+def test_the_room_loop_through_its_corners_goes_round_from_the_start():
+    """A path through poses (Nav2's ComputePathThroughPoses) that ends where it starts, as the room run."""
+    corners = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (-2.0, 2.0), (-2.0, 0.0), (0.0, 0.0)]
+    loop = np.vstack([plan(room_grid(), a, b)[1 if i else 0:] for i, (a, b) in enumerate(zip(corners, corners[1:]))])
+    trajectory = ps.plan_trajectory(loop, AT_REST, LIMITS)
+    p = discretise(trajectory, 200.0)
+    check_limits(p)
+    assert trajectory.path.length_m == pytest.approx(11.2, abs=0.1)        # once round, not the last 4 cm
+    on_path = np.column_stack((p.x, p.y))
+    assert distance_to_polyline(on_path, loop).max() <= LIMITS.distance_bound_m
+    assert distance_to_polyline(loop, on_path).max() <= LIMITS.distance_bound_m
 
 
 def test_simplification_keeps_every_point_within_the_tolerance():
@@ -149,7 +162,8 @@ def test_without_an_active_reference_the_plan_starts_at_the_robot_and_needs_odom
     (np.array([[0.0, 0.0], [1.0, math.nan], [2.0, 0.0]]), 'plan pose 1 is not finite'),
     (np.array([[1.0, 1.0]] * 5), 'all the same point'),
     (np.array([[0.0, 0.0], [2.0, 0.0], [0.5, 0.01]]), 'reverses at (2.000, 0.000)'),
-    (np.zeros((ps.MAX_PLAN_POSES + 1, 2)), 'more than the maximum 20000'),
+    (np.zeros((ps.MAX_PLAN_POSES + 1, 2)), 'more than the maximum 10000'),
+    (np.column_stack((np.arange(3000) * 0.05, np.arange(3000) % 2 * 0.2)), 'more than 1000 corners'),
     (np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.12], [2.0, 0.12]]), 'below min_corner_radius_m'),
 ])
 def test_bad_plans_are_refused_with_the_reason(xy, reason):
