@@ -2,7 +2,7 @@
 # Parameters and message layout: docs/trajectories.md. SI units; angles in rad.
 /**:
   ros__parameters:
-    trajectory: circle          # circle | line | lemniscate | room | corridor | path/to/waypoints.yaml
+    trajectory: circle          # circle | line | lemniscate | room | corridor | path/to/waypoints.yaml | none (plans only)
     duration_s: 0.0             # 0: the trajectory's own (circle 60, line 30, lemniscate 40); 0 for waypoint paths
     start_time_s: 0.0           # header.stamp of the reference; 0: start when received
     rate_hz: 100.0              # points per second (>= 50)
@@ -31,3 +31,10 @@
       max_lateral_accel_m_s2: 0.8
       start_speed_m_s: 0.0
       end_speed_m_s: 0.0
+    plan:                       # planned paths on `plan` (nav_msgs/Path); limits from path.* above
+      lead_time_s: 0.5          # a replan is spliced in at its stamp + this
+      simplify_tolerance_m: 0.05
+      corner_deviation_m: 0.2   # a fillet passes at most this far from its corner
+      min_corner_radius_m: 0.1  # the curvature bound
+      turn_rate_rad_s: 1.0      # peak rate of the turn on the spot that starts a plan from rest
+      max_yaw_rate_step_rad_s: 0.6   # largest step of the yaw rate where the curvature steps

@@ -36,7 +36,8 @@ def generate_launch_description():
         DeclareLaunchArgument('gain_set', default_value='robust', choices=['paper', 'robust'],
                               description='gain set (paper needs >= 1.7 kHz with the fuzzy schedule)'),
         DeclareLaunchArgument('trajectory', default_value='circle',
-                              description='circle | line | lemniscate | room | corridor | a waypoint YAML file'),
+                              description='circle | line | lemniscate | room | corridor | a waypoint YAML file | '
+                                          'none (follow plans on `plan`)'),
         DeclareLaunchArgument('trigger', default_value='timer', choices=['odom', 'timer'],
                               description='controller step: on each odometry message, or at rate_hz'),
         DeclareLaunchArgument('slip_source', default_value='none', choices=['odom', 'imu', 'none'],

@@ -269,7 +269,8 @@ class ControllerNode(Node):
             level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
                   'trigger': self.trigger, 'steps': self.steps,
-                  'refused_future_stamps': self.supervisor.refused_future_stamps}
+                  'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 

@@ -40,6 +40,8 @@ MAX_PLAN_POSES = 10_000
 MAX_CORNERS = 1_000
 """Most vertices a simplified plan may keep: more is noise, not a route (and bounds the simplification's
 time, one vectorised split per vertex)."""
+MAX_COORDINATE_M = 1e6
+"""Plan positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
 DUPLICATE_DISTANCE_M = 1e-6
 """Consecutive poses closer than this are one point (a repeated pose carries no direction)."""
 REVERSAL_TURN_RAD = math.radians(150.0)
@@ -105,6 +107,9 @@ def check_plan(xy: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(xy)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(xy), axis=1))[0])
         raise ValueError(f'plan pose {bad} is not finite: {tuple(xy[bad])}')
+    far = np.flatnonzero(np.abs(xy).max(axis=1) > MAX_COORDINATE_M)
+    if len(far):
+        raise ValueError(f'plan pose {far[0]} {tuple(xy[far[0]])} is more than {MAX_COORDINATE_M:g} m from the origin')
     if len(xy) == 1:
         raise ValueError('plan has one pose: a path needs at least two')
     step = np.hypot(*np.diff(xy, axis=0).T)

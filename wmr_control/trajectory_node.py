@@ -33,7 +33,7 @@ from wmr_common.node_runtime import run_nodes
 from wmr_common.ros_params import on_parameter_change
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp
 from wmr_control.geometry import quaternion_to_yaw
-from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_trajectory, splice
+from wmr_control.path_smoothing import PlanLimits, Reference, StartState, active_at, plan_trajectory, splice
 from wmr_control.trajectories import (
     ANALYTIC_TRAJECTORIES,
     TRAJECTORY_NAMES,
@@ -240,6 +240,7 @@ class TrajectoryPublisher(Node):
             return
         points = discretise(trajectory, values['rate_hz'])
         start_time_s = float(values['start_time_s'])
+        self._last_plan = None   # the shape replaces any plan: the same plan again is a new one
         self._publish(Reference(points, start_time_s), values['trajectory'])
 
     def _publish(self, reference: Reference, what: str, detail: str = '') -> None:
@@ -277,11 +278,12 @@ class TrajectoryPublisher(Node):
             lead_time_s = float(values['plan.lead_time_s'])
             made_s = plan_time(stamp_to_seconds(msg.header.stamp), now_s, lead_time_s)
             limits = plan_limits(values)
+            spliced = active_at(self._current, made_s)
             reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
                                lambda start: plan_trajectory(xy, start, limits), self._robot_state(now_s))
             if len(reference.points.t) > MAX_POINTS:
                 raise ValueError(f'the trajectory would have {len(reference.points.t)} points, more than {MAX_POINTS}')
-        except ValueError as error:
+        except (ValueError, ArithmeticError) as error:   # arithmetic: a plan no check foresaw, refused all the same
             self.plans_refused += 1
             reason = f'plan refused ({len(msg.poses)} poses): {error}; the previous reference stays'
             self.get_logger().error(reason)
@@ -291,7 +293,6 @@ class TrajectoryPublisher(Node):
             return
         self.plans_accepted += 1
         self._last_plan = xy
-        spliced = reference.start_s != made_s
         self._publish(reference, 'plan', f' ({len(xy)} poses, {"spliced at now + lead time" if spliced else "from the robot"})')
 
     def _publish_diagnostics(self) -> None:

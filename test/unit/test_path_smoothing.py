@@ -1,6 +1,7 @@
 """Planner paths to trajectories (path_smoothing.py): limits, distance to the plan, start state, splicing,
 refusals; the plan message decoder; how the supervisor tells a continuation from a new run."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -161,13 +162,14 @@ def test_without_an_active_reference_the_plan_starts_at_the_robot_and_needs_odom
     (np.array([[1.0, 2.0]]), 'plan has one pose'),
     (np.array([[0.0, 0.0], [1.0, math.nan], [2.0, 0.0]]), 'plan pose 1 is not finite'),
     (np.array([[1.0, 1.0]] * 5), 'all the same point'),
+    (np.array([[0.0, 0.0], [1e300, 0.0]]), 'more than 1e+06 m from the origin'),
     (np.array([[0.0, 0.0], [2.0, 0.0], [0.5, 0.01]]), 'reverses at (2.000, 0.000)'),
     (np.zeros((ps.MAX_PLAN_POSES + 1, 2)), 'more than the maximum 10000'),
     (np.column_stack((np.arange(3000) * 0.05, np.arange(3000) % 2 * 0.2)), 'more than 1000 corners'),
     (np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.12], [2.0, 0.12]]), 'below min_corner_radius_m'),
 ])
 def test_bad_plans_are_refused_with_the_reason(xy, reason):
-    with pytest.raises(ValueError, match=reason.replace('(', r'\(').replace(')', r'\)')):
+    with pytest.raises(ValueError, match=re.escape(reason)):
         plan_path(xy, AT_REST, LIMITS)
 
 
