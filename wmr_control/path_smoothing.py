@@ -311,6 +311,15 @@ def active_at(reference: Reference | None, now_s: float) -> bool:
     return bool(reference.points.t[0] <= t <= reference.points.t[-1])
 
 
+def plan_time(stamp_s: float, now_s: float, lead_time_s: float) -> float:
+    """When a plan counts as made: its header stamp (so the splice point, stamp + lead time, does not
+    depend on when the message is delivered: a lockstep run is deterministic), unless the stamp is zero,
+    more than half the lead time old or in the future (another clock): then now. Never exactly 0 s, which
+    as a reference stamp would mean "start when received" (sim time at step 0)."""
+    fresh = 0.0 < stamp_s <= now_s and now_s - stamp_s <= lead_time_s / 2
+    return max(stamp_s if fresh else now_s, 1e-9)
+
+
 def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz: float,
            build: Callable[[StartState], Trajectory], robot: StartState | None) -> Reference:
     """The reference to publish for a new plan at now_s.

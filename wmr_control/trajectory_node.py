@@ -33,7 +33,7 @@ from wmr_common.node_runtime import run_nodes
 from wmr_common.ros_params import on_parameter_change
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp
 from wmr_control.geometry import quaternion_to_yaw
-from wmr_control.path_smoothing import PlanLimits, Reference, StartState, active_at, plan_trajectory, splice
+from wmr_control.path_smoothing import PlanLimits, Reference, StartState, active_at, plan_time, plan_trajectory, splice
 from wmr_control.trajectories import (
     ANALYTIC_TRAJECTORIES,
     TRAJECTORY_NAMES,
@@ -177,15 +177,6 @@ def check_parameters(values: dict[str, Any]) -> Trajectory | None:
         raise ValueError(f'{trajectory.duration_s:g} s at {rate_hz:g} Hz makes {points:.0f} points, '
                          f'more than {MAX_POINTS}')
     return trajectory
-
-
-def plan_time(stamp_s: float, now_s: float, lead_time_s: float) -> float:
-    """When a plan counts as made: its header stamp (so the splice point, stamp + lead time, does not
-    depend on when the message is delivered: a lockstep run is deterministic), unless the stamp is zero,
-    more than half the lead time old or in the future (another clock): then now. Never exactly 0 s, which
-    as a reference stamp would mean "start when received" (sim time at step 0)."""
-    fresh = 0.0 < stamp_s <= now_s and now_s - stamp_s <= lead_time_s / 2
-    return max(stamp_s if fresh else now_s, 1e-9)
 
 
 HARDWARE_ID = 'wmr_trajectory_publisher'

@@ -252,3 +252,11 @@ def test_the_controller_keeps_its_adaptive_state_on_a_continuation_and_starts_af
     sup.step(t + 0.01)
     assert (sup.continuations, sup.new_runs) == (1, 2)
     assert np.abs(sup.controller.weights).max() < np.abs(weights).max() / 10   # started afresh
+
+
+def test_a_plan_counts_from_its_stamp_when_that_is_fresh_else_from_now():
+    assert ps.plan_time(99.8, 100.0, 0.5) == 99.8          # the splice does not depend on delivery
+    assert ps.plan_time(99.7, 100.0, 0.5) == 100.0         # older than half the lead time
+    assert ps.plan_time(100.2, 100.0, 0.5) == 100.0        # from another clock's future
+    assert ps.plan_time(0.0, 100.0, 0.5) == 100.0          # unstamped
+    assert ps.plan_time(0.0, 0.0, 0.5) == 1e-9             # sim time 0: a stamp that is not "when received"
