@@ -205,6 +205,24 @@ def test_flying_start_and_end_keep_the_reference_moving():
     assert p.speed.min() == pytest.approx(0.3)
 
 
+def test_each_corner_can_have_its_own_radius_and_the_yaw_rate_step_can_be_limited():
+    waypoints = [(0, 0), (4, 0), (4, 3), (8, 3)]
+    path = WaypointPath(waypoints, corner_radius_m=[0.3, 1.0])
+    arcs = [seg for seg in path.segments if seg.curvature != 0]
+    assert [seg.curvature for seg in arcs] == pytest.approx([1 / 0.3, -1 / 1.0])
+    assert [seg.speed_limit for seg in arcs] == pytest.approx([math.sqrt(0.8 * 0.3), math.sqrt(0.8 * 1.0)])
+    with pytest.raises(ValueError, match='one radius per interior waypoint'):
+        WaypointPath(waypoints, corner_radius_m=[0.3])
+    with pytest.raises(ValueError, match=r'corner_radius_m\[1\] must be > 0'):
+        WaypointPath(waypoints, corner_radius_m=[0.3, 0.0])
+    # ω_d = vκ steps at each end of an arc: limited to 0.2 rad/s there, the junction speed is 0.2 r
+    limited = WaypointPath(waypoints, corner_radius_m=[0.3, 1.0], max_yaw_rate_step_rad_s=0.2)
+    p = discretise(limited, 1000.0)
+    steps = np.abs(np.diff(p.yaw_rate))
+    assert steps.max() <= 0.2 + 0.5 / 0.3 / 1000 and limited.duration_s > path.duration_s   # + a κ dt within a sample
+    assert np.abs(np.diff(discretise(path, 1000.0).yaw_rate)).max() > 0.4
+
+
 def test_collinear_waypoints_need_no_fillet():
     path = WaypointPath([(0, 0), (1, 1), (3, 3)], corner_radius_m=100.0)
     assert path.length_m == pytest.approx(3 * math.sqrt(2))
