@@ -24,7 +24,6 @@ from wmr_control.trajectory_msgs_codec import msg_to_points
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
 TRAJECTORY_TOPIC = 'trajectory'
-REBUILD_TOLERANCE = 1e-9   # [m, rad]: a recorded reference sample and the rebuilt one agree to round-off
 
 
 @dataclass
@@ -62,29 +61,30 @@ def hold_measurements(measured: dict, stamps) -> dict:
 def _reference(rows: dict, notes: list[str]) -> tuple[dict, int]:
     """The reference at each commanded stamp, and its start.
 
-    controller/reference when it was recorded at every step; otherwise (debug outputs reduced or off)
-    rebuilt from the last recorded `trajectory`, started at its stamp or (a zero stamp: start when
-    received) at the first controller/reference, which the controller publishes on the step the
-    reference starts, or failing that at the first command. Recorded samples are checked against the
-    rebuilt ones.
+    controller/reference when it was recorded at every step (or no `trajectory` was); otherwise (the
+    debug outputs reduced or off) rebuilt from the recorded `trajectory` messages, with the recorded
+    controller/reference samples saying which one was in use from when (metrics.rebuilt_reference).
     """
     recorded, commands = rows[REFERENCE_TOPIC], rows[COMMAND_TOPIC]
     if recorded and set(commands) <= set(recorded) or not rows[TRAJECTORY_TOPIC]:
         return recorded, min(recorded)
-    trajectory = rows[TRAJECTORY_TOPIC][max(rows[TRAJECTORY_TOPIC])]
-    points = msg_to_points(trajectory)
-    start_ns = _stamp_ns(trajectory) or (min(recorded) if recorded else min(commands))
-    if not _stamp_ns(trajectory) and not recorded:
-        notes.append('no controller/reference recorded: the reference is taken to start at the first command')
-    reference = rebuilt_reference(points, start_ns, set(commands) | set(recorded))
-    off = [s for s, row in recorded.items() if s not in reference or not all(
-        abs(a - b) <= REBUILD_TOLERANCE for a, b in zip(row[:2], reference[s][:2]))
-        or abs(math.remainder(row[2] - reference[s][2], 2 * math.pi)) > REBUILD_TOLERANCE]
-    if off:
-        notes.append(f'the reference rebuilt from {TRAJECTORY_TOPIC} differs from the recorded {REFERENCE_TOPIC} at '
-                     f'{len(off)} of {len(recorded)} stamps (first at {(min(off) - start_ns) / NS_PER_S:.3f} s): '
-                     'the controller was reset or the reference restarted')
-    return reference, start_ns
+    trajectories = []
+    for _, msg in sorted(rows[TRAJECTORY_TOPIC].items()):
+        try:
+            trajectories.append((_stamp_ns(msg) or None, msg_to_points(msg)))
+        except ValueError:
+            pass   # the controller refused it too
+    if not recorded:
+        # no sample says when the reference started: a zero-stamp one is taken to start at the first command
+        start_ns = trajectories[-1][0] if trajectories[-1][0] is not None else min(commands)
+        if trajectories[-1][0] is None:
+            notes.append('no controller/reference recorded: the reference is taken to start at the first command')
+        return rebuilt_reference([(start_ns, trajectories[-1][1])], {}, commands)[0], start_ns
+    reference, unexplained = rebuilt_reference(trajectories, recorded, set(commands))
+    if unexplained:
+        notes.append(f'{unexplained} of {len(recorded)} recorded {REFERENCE_TOPIC} samples match no recorded '
+                     f'{TRAJECTORY_TOPIC} (on_trajectory_end hold, or a reference the recorder missed)')
+    return reference, min(recorded)
 
 
 def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> BagAnalysis:

@@ -130,16 +130,55 @@ def join_on_stamps(measured: dict, reference: dict, command: dict, start_ns: int
     return Run(t, m[:, 0], m[:, 1], m[:, 2], m[:, 3], m[:, 4], r[:, 0], r[:, 1], r[:, 2], c[:, 0], c[:, 1])
 
 
-def rebuilt_reference(points: DensePoints, start_ns: int, stamps) -> dict[int, tuple[float, float, float]]:
-    """{stamp: (x_d, y_d, yaw_d)}: the reference the controller sampled at each stamp, from the `trajectory`
-    points started at start_ns, computed as the controller does (wmr_control.supervisor); stamps outside
-    the points' span get none (the controller commands zero torque there, on_trajectory_end = stop).
+MARKER_TOLERANCE = 1e-9   # [m, rad]: a recorded reference sample equals the rebuilt one to round-off
 
-    This is how a run's reference is known when the controller's debug outputs are reduced or off
-    (docs/controller.md, "Debug outputs")."""
-    sampler, start_s, rows = DenseSampler(points), start_ns / NS_PER_S, {}
-    for stamp in sorted(stamps):
-        t = stamp / NS_PER_S - start_s
-        if sampler.start_s <= t <= sampler.end_s:
-            rows[stamp] = sampler.pose_and_rates(t)[:3]
-    return rows
+
+def rebuilt_reference(trajectories, markers: dict, stamps) -> tuple[dict[int, tuple[float, float, float]], int]:
+    """The reference the controller sampled at each stamp, rebuilt from the references it received.
+
+    trajectories: (start_ns, DensePoints) in the order received (start None: a zero header stamp, it
+    started when the controller took it); markers: {stamp: (x_d, y_d, yaw_d)} of the recorded `controller/reference`, which the
+    controller publishes on the first step of every reference it takes (and of every restart) and at
+    `debug_rate_hz` in between (docs/controller.md, "Debug outputs"). Each marker names the reference in
+    use from its stamp on: the one that, sampled as the supervisor samples it, gives the marker to
+    round-off (for a zero-stamp reference, started at its known start or at this very stamp). Without
+    markers a single reference of known start is the one. Stamps outside the reference's span get none
+    (zero torque there with on_trajectory_end = stop).
+
+    Returns ({stamp: (x_d, y_d, yaw_d)}, the number of markers no reference explains).
+    """
+    candidates = [[start_ns, DenseSampler(points), start_ns is None] for start_ns, points in trajectories]
+    active, rows, unexplained = None, {}, 0
+    if not markers and len(candidates) == 1 and candidates[0][0] is not None:
+        active = candidates[0]
+
+    def sample(candidate, start_ns, stamp):
+        sampler = candidate[1]
+        t = stamp / NS_PER_S - start_ns / NS_PER_S
+        return sampler.pose_and_rates(t)[:3] if sampler.start_s <= t <= sampler.end_s else None
+
+    def explains(candidate, start_ns, stamp, marker) -> bool:
+        got = sample(candidate, start_ns, stamp)
+        return got is not None and abs(got[0] - marker[0]) <= MARKER_TOLERANCE \
+            and abs(got[1] - marker[1]) <= MARKER_TOLERANCE \
+            and abs(math.remainder(got[2] - marker[2], 2 * math.pi)) <= MARKER_TOLERANCE
+
+    for stamp in sorted(set(stamps) | set(markers)):
+        marker = markers.get(stamp)
+        if marker is not None:
+            order = ([active] if active is not None else []) + [c for c in reversed(candidates) if c is not active]
+            for candidate in order:
+                starts = [candidate[0]] if candidate[0] is not None else []
+                if candidate[2]:
+                    starts.append(stamp)   # a zero-stamp reference (re)started at this step
+                start = next((s for s in starts if explains(candidate, s, stamp, marker)), None)
+                if start is not None:
+                    active, candidate[0] = candidate, start
+                    break
+            else:
+                unexplained += 1
+        if active is not None:
+            got = sample(active, active[0], stamp)
+            if got is not None:
+                rows[stamp] = got
+    return rows, unexplained

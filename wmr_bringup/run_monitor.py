@@ -1,10 +1,11 @@
 """A node that watches a run live and assembles it for wmr_bringup.metrics (the in-process metrics).
 
 It keeps, per control step stamp t_k, the measured pose and twist (`ground_truth/odom` when a
-simulator provides it, otherwise `odom`) and the command (`cmd_wheel_effort`), and the reference
-(`trajectory`); `run()` rebuilds the reference the controller sampled at each step and joins them on
-equal stamps, exactly as `wmr analyze` does with a bag. The controller's own `controller/reference` is
-not needed (it publishes it only at `debug_rate_hz`, and only while someone subscribes).
+simulator provides it, otherwise `odom`) and the command (`cmd_wheel_effort`); the references
+received (`trajectory`) and the controller's `controller/reference` samples, which it publishes at
+`debug_rate_hz` and on the first step of each reference. `reference` rebuilds the reference of every
+step from those (metrics.rebuilt_reference) and `run()` joins them on equal stamps, exactly as
+`wmr analyze` does with a bag.
 """
 from __future__ import annotations
 
@@ -27,12 +28,16 @@ class RunMonitor(Node):
         super().__init__('run_monitor', **node_kwargs)
         self.measured: dict[int, tuple] = {}
         self.command: dict[int, tuple] = {}
-        self.trajectory: MultiDOFJointTrajectory | None = None
+        self.markers: dict[int, tuple] = {}          # controller/reference samples by stamp
+        self.trajectories: list[tuple[int | None, object]] = []   # (start stamp ns or None, DensePoints)
+        self.unexplained_markers = 0
+        self._cache_key, self._reference = None, {}
         qos = QoSProfile(depth=1000)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
+        self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
-                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+                                 QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
     def _on_measured(self, msg: Odometry) -> None:
         self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
@@ -43,17 +48,24 @@ class RunMonitor(Node):
         except ValueError:
             pass   # not a wheel command: sim_stub and the bridge refuse it too
 
-    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
-        self.trajectory = msg
+    def _on_marker(self, msg: Odometry) -> None:
+        self.markers[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]
 
+    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            self.trajectories.append((ns_from_stamp(msg.header.stamp) or None, msg_to_points(msg)))
+        except ValueError:
+            pass   # the controller refuses it too
+
+    @property
     def reference(self) -> dict[int, tuple]:
-        """The reference at each commanded stamp. It starts at the trajectory's stamp, or (a zero stamp:
-        start when received) at the first command: in lockstep the simulator holds step 0 until the
-        controller, its reference in hand, answers it."""
-        if self.trajectory is None or not self.command:
-            return {}
-        start_ns = ns_from_stamp(self.trajectory.header.stamp) or min(self.command)
-        return rebuilt_reference(msg_to_points(self.trajectory), start_ns, self.command)
+        """The reference at each commanded stamp (rebuilt when new steps came in)."""
+        key = (len(self.command), len(self.markers), len(self.trajectories))
+        if key != self._cache_key:
+            self._reference, self.unexplained_markers = rebuilt_reference(self.trajectories, self.markers,
+                                                                         self.command)
+            self._cache_key = key
+        return self._reference
 
     def run(self, start_ns: int | None = None) -> Run:
-        return join_on_stamps(self.measured, self.reference(), self.command, start_ns)
+        return join_on_stamps(self.measured, self.reference, self.command, start_ns)

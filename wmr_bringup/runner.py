@@ -169,11 +169,9 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         # The simulator comes last, once this monitor (and a recorder) follow the controller's outputs,
         # so that no step of the run goes unseen; it then waits for them on its own topics.
         listeners = 2 if bag is not None else 1
-        # a recorder must also follow controller/reference: its first message marks the reference's start
-        debug = ('controller/reference',) if bag is not None else ()
-        following = lambda: (monitor.trajectory is not None and all(  # noqa: E731
-            monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= listeners for t in ('cmd_wheel_effort',))
-            and all(monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= 1 for t in debug))
+        # controller/reference: the debug samples that mark where each reference starts (docs/controller.md)
+        following = lambda: all(monitor.count_publishers(t) > 0 and monitor.count_subscribers(t) >= listeners  # noqa: E731
+                                for t in ('cmd_wheel_effort', 'controller/reference'))
         deadline = time.monotonic() + STALL_TIMEOUT_S
         spin(executor, until=lambda: following() or time.monotonic() > deadline, slice_s=0.05)
         if not following():

@@ -64,3 +64,28 @@ def test_join_keeps_only_complete_steps():
 def test_timer_stepped_bags_hold_the_newest_measurement():
     measured = {10: 'a', 20: 'b', 30: 'c'}
     assert hold_measurements(measured, [5, 10, 25, 40]) == {10: 'a', 25: 'b', 40: 'c'}
+
+
+def test_the_reference_is_rebuilt_from_the_trajectories_and_the_debug_samples():
+    from wmr_bringup.metrics import rebuilt_reference
+    from wmr_control.trajectories import DenseSampler, Line, discretise, make_trajectory
+
+    circle, line = discretise(make_trajectory('circle', duration_s=10.0), 100), discretise(Line(), 100)
+    period = 5_000_000
+    stamps = list(range(0, 6_000_000_000, period))
+    switch = 2_500_000_000                     # the line (stamped 2 s) taken at 2.5 s
+    restart = 4_000_000_000                    # the circle again (zero stamp) from 4 s
+
+    def pose(points, start_ns, stamp):
+        return DenseSampler(points).pose_and_rates(stamp / 1e9 - start_ns / 1e9)[:3]
+
+    truth = {s: pose(circle, 0, s) if s < switch else pose(line, 2_000_000_000, s) if s < restart
+             else pose(circle, restart, s) for s in stamps}
+    markers = {s: truth[s] for s in stamps[::10] + [switch, restart]}   # 20 Hz and each start
+    markers[5_500_000_000] = (9.0, 9.0, 0.0)  # a sample no reference explains
+    rows, unexplained = rebuilt_reference([(None, circle), (2_000_000_000, line), (None, circle)], markers, stamps)
+    assert unexplained == 1
+    assert all(rows[s] == truth[s] for s in stamps)
+    # a single reference of known start needs no samples
+    rows, _ = rebuilt_reference([(0, circle)], {}, stamps[:100])
+    assert rows == {s: truth[s] for s in stamps[:100]}
