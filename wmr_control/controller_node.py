@@ -113,7 +113,7 @@ class ControllerNode(Node):
         self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
         self._build_debug_messages()
         self._debug_due_ns = None    # stamp from which the next debug outputs are due
-        self._debug_start_s = None   # the reference start they were last published for
+        self._debug_start_s = None   # (start, reference count) they were last published for
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
@@ -259,12 +259,13 @@ class ControllerNode(Node):
             self._publish_debug(stamp, result)
 
     def _debug_due(self, stamp_ns: int) -> bool:
-        """Debug outputs at debug_rate_hz, and always on the first step of a (re)started reference, so
-        that a recording shows where the reference started (docs/controller.md, "Debug outputs")."""
+        """Debug outputs at debug_rate_hz, and always on the first step of a new or restarted reference,
+        so that a recording shows which reference was in use from when (docs/controller.md, "Debug outputs")."""
         period = self.debug_period_ns
         if period is None:
             return False
-        start_s = self.supervisor.start_s
+        supervisor = self.supervisor
+        start_s = (supervisor.start_s, supervisor.continuations + supervisor.new_runs)   # which reference, from when
         if start_s != self._debug_start_s or self._debug_due_ns is None or stamp_ns >= self._debug_due_ns \
                 or stamp_ns < self._debug_due_ns - period:   # the clock went back (a restarted simulation)
             self._debug_start_s = start_s
