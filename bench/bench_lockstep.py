@@ -90,12 +90,16 @@ def graph_run(sim_s: float) -> None:
     from wmr_bringup.runner import RunOptions, run_tracking  # noqa: PLC0415
 
     options = RunOptions(controller='afnndsc', duration_s=sim_s)
-    factors = []
+    factors, cpu_per_step = [], []
     for _ in range(2):
+        cpu = time.process_time()
         result = run_tracking(options, progress=lambda line: None)
         factors.append(result.duration_s / result.wall_s)
+        cpu_per_step.append(1e6 * (time.process_time() - cpu) / len(result.run.t))
     print(f'wmr run, one process, {sim_s:g} s sim: ' + ', '.join(f'{f:.1f}x' for f in factors) + ' real time '
-          f'(wall includes start-up and the 1 s drain)')
+          f'(wall includes start-up and the 1 s drain); CPU per step (start-up included) '
+          + ', '.join(f'{us:.0f}' for us in cpu_per_step) + f' µs = {5000 / min(cpu_per_step):.1f}x real time '
+          'on a core of its own')
     profile = cProfile.Profile()
     profile.enable()
     result = run_tracking(options, progress=lambda line: None)

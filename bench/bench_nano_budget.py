@@ -4,8 +4,9 @@ Issue target, k = 4 without the recorder: no missed control step, command age at
 control.md §13 expects Python on the Nano's Cortex-A57 to run 3-5x slower than on this x86 machine, so
 each process gets a CPU quota of 1/k of one core (k = 4 by default): a cgroup of its own, with the
 cgroup v2 `cpu.max` or, where the cpu controller is on cgroup v1, `cpu.cfs_quota_us`/`cpu.cfs_period_us`.
-The quota period is short (--period-us, default 2 ms) so that a process is slowed evenly, as on a slower
-core, instead of running at full speed and then stalling for most of a long period. Needs root; when
+The quota period is short (--period-us, default 5 ms, one control period; the kernel's smallest
+quota is 1 ms) so that a process is slowed evenly, as on a slower core, instead of running at full
+speed and then stalling for most of the default 100 ms period. Needs root; when
 neither interface is writable the bench says why and stops.
 
 Graph (one process each, as on the robot; docs/robot.md §6):
@@ -39,6 +40,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import deque
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -181,7 +183,9 @@ def graph(folder: Path, board: str, imu: str, record: bool) -> dict[str, list[st
     controller_inputs = ['-r', 'odom:=odometry/filtered'] if HAS_ESTIMATOR else []
     if HAS_ESTIMATOR:
         processes['state_estimator'] = node_command('wmr_control.estimator_node')
-    processes['trajectory_publisher'] = node_command('wmr_control.trajectory_node', *p('duration_s', 600.0))
+    # 120 s of circle (12,001 points): a 600 s one is a 9 MB message that a throttled controller takes
+    # seconds to decode
+    processes['trajectory_publisher'] = node_command('wmr_control.trajectory_node', *p('duration_s', 120.0))
     processes['controller'] = node_command('wmr_control.controller_node', *p('trigger', 'timer'),
                                            *p('rate_hz', CONTROL_HZ), *p('slip_source', 'none'), *controller_inputs)
     if record:
@@ -223,7 +227,7 @@ def run(args) -> None:
               f'{"on" if args.record else "off"}; load average {os.getloadavg()[0]:.1f}', flush=True)
         deadline = time.monotonic() + START_TIMEOUT_S
         observer.recording = True
-        while len(observer.commands) < CONTROL_HZ * 3:   # tracking for 3 s: start-up is over
+        while sum(left != 0.0 for _, left in observer.commands[-600:]) < CONTROL_HZ * 2:   # tracking: start-up is over
             executor.spin_once(timeout_sec=0.05)
             failed = [n for n, c in children.items() if c.poll() is not None]
             if failed or time.monotonic() > deadline:
@@ -269,23 +273,27 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
     stamps = [s for s, _ in observer.commands]
     period_ns = round(1e9 / CONTROL_HZ)
     steps_ms = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
-    missed = sum(max(0, round((b - a) / period_ns) - 1) for a, b in zip(stamps, stamps[1:]))
+    missed = round((stamps[-1] - stamps[0]) / period_ns) + 1 - len(stamps)   # slots of the 200 Hz grid without a step
     expected = round(args.duration_s * CONTROL_HZ)
     print(f'control steps: {len(stamps)} in {args.duration_s:g} s (expected {expected}); step period p50 '
           f'{percentile(steps_ms, 0.5):.2f} ms, p99 {percentile(steps_ms, 0.99):.2f} ms, max {max(steps_ms):.2f} ms; '
           f'missed steps {missed}')
-    sent = {float32_key(left): stamp for stamp, left in observer.commands}
+    sent: dict[bytes, deque] = {}   # torque (as the board decodes it) -> stamps, in order
+    for stamp, left in observer.commands:
+        if left != 0.0:   # zero torque (the bridge sends zeros of its own too) cannot be told apart
+            sent.setdefault(float32_key(left), deque()).append(stamp)
     ages = []
     for line in board_log.read_text().splitlines():
         match = COMMAND_LINE.search(line)
         if match:
-            key = float32_key(float(match.group(1)))
-            if key in sent:
-                stamp_monotonic_ns = sent.pop(key) - wall_minus_monotonic_ns
+            stamps = sent.get(float32_key(float(match.group(1))))
+            if stamps:   # equal torques are matched in order of sending
+                stamp_monotonic_ns = stamps.popleft() - wall_minus_monotonic_ns
                 ages.append(float(match.group(2)) * 1e3 - stamp_monotonic_ns / 1e6)
+    zero = sum(1 for _, left in observer.commands if left == 0.0)
     print(f'command age at the board: p50 {percentile(ages, 0.5):.2f} ms, p99 {percentile(ages, 0.99):.2f} ms, '
           f'max {max(ages, default=float("nan")):.2f} ms over {len(ages)} commands matched '
-          f'({len(sent)} not seen on the wire)')
+          f'({sum(map(len, sent.values()))} not seen on the wire); {zero} commands were zero torque (not matched)')
     odom = observer.odom_age_ms
     print(f'odometry age on arrival (unconfined observer): p50 {percentile(odom, 0.5):.2f} ms, '
           f'p99 {percentile(odom, 0.99):.2f} ms over {len(odom)} messages '
@@ -296,12 +304,12 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--k', type=float, default=4.0, help='slow-down: each process gets 1/k of a core')
-    parser.add_argument('--period-us', type=int, default=2000, help='cgroup quota period [µs] (>= 1000)')
+    parser.add_argument('--period-us', type=int, default=5000, help='cgroup quota period [µs] (quota >= 1000)')
     parser.add_argument('--duration-s', type=float, default=60.0)
     parser.add_argument('--record', action='store_true', help='with the recorder')
     args = parser.parse_args()
-    if not (args.k >= 1 and args.period_us >= 1000):
-        parser.error('need k >= 1 and period >= 1000 µs')
+    if not (args.k >= 1 and args.period_us / args.k >= 1000):
+        parser.error('need k >= 1 and a quota period / k >= 1000 µs (the kernel\'s smallest quota)')
     run(args)
 
 
