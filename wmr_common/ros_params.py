@@ -1,54 +1,92 @@
-"""Declaring and validating ROS parameters the same way in every node."""
+"""The rclpy side of the parameter tables (wmr_common.parameters, docs/parameters.md): declare a
+node's Schema, keep its validated values, refuse bad changes with the reason, apply good ones.
+
+Every parameter is declared with dynamic typing, so rcl never throws at a value of the wrong type
+(`-p baud:=fast`, a scalar for a list): the table judges it and the node exits with
+`error: <reason>` (node_runtime.run_nodes). At run time a change is validated with all the other
+values (Schema.update); a refused change keeps every old value and returns the reason; an accepted
+one reaches the node's `apply(values, changed_names)` after rclpy stored it.
+"""
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from wmr_common.config import config_file, ros_parameters
+from wmr_common.parameters import Param, ParameterError, Schema
 
 
-def declare_config_group(node: Node, group: str, file_name: str) -> dict[str, Any]:
-    """Declare the read-only `<group>.*` parameters with the defaults of config/<file_name>; return them.
+def _descriptor(param: Param) -> ParameterDescriptor:
+    unit = f' [{param.unit}]' if param.unit else ''
+    when = 'changes at run time' if param.dynamic else 'fixed at start-up'
+    return ParameterDescriptor(description=f'{param.description}{unit}; {param.requirement()}; {when}',
+                               dynamic_typing=True)
 
-    A parameter file (`--params-file config/robot.yaml`) or `-p robot.x:=...` overrides them; the
-    caller builds and validates its record from the mapping (e.g. robot_params_from_mapping).
+
+def _ros_default(param: Param) -> Any:
+    """The default as rclpy takes it: lists as lists, an empty list or None as "not set"."""
+    default = param.default
+    if isinstance(default, (list, tuple)):
+        return list(default) or None
+    return default
+
+
+def refuse_sim_time(reason: str) -> Callable[[Mapping[str, Any]], None]:
+    """An `others` check for a node that stamps with the host clock: use_sim_time must stay false."""
+    def check(values: Mapping[str, Any]) -> None:
+        if values.get('use_sim_time'):
+            raise ParameterError(f'{reason}: use_sim_time must be false')
+    return check
+
+
+class NodeParameters:
+    """A Schema declared on a node; `values` holds the validated, normalised values in use.
+
+    `others` judges the node's parameters outside the table (use_sim_time) at start-up and on change;
+    `apply(values, changed)` is called after an accepted change with the new values.
     """
-    defaults = ros_parameters(config_file(file_name))[group]
-    values = {}
-    for name, default in defaults.items():
-        descriptor = ParameterDescriptor(description=f'{group} constant {name} (config/{file_name})',
-                                         read_only=True, dynamic_typing=True)
-        values[name] = node.declare_parameter(f'{group}.{name}', default, descriptor).value
-    return values
 
+    def __init__(self, node: Node, schema: Schema, apply: Callable[[dict, set], None] | None = None,
+                 others: Callable[[Mapping[str, Any]], None] | None = None) -> None:
+        self.schema, self._apply, self._others = schema, apply, others
+        raw = {}
+        for param in schema.params:
+            value = node.declare_parameter(param.name, _ros_default(param), _descriptor(param)).value
+            if value is not None or param.optional:   # not set: the table's default
+                raw[param.name] = value
+        if others is not None:
+            try:
+                others({'use_sim_time': node.get_parameter('use_sim_time').value})
+            except Exception as error:   # noqa: BLE001 (refused with the reason, whatever it raised)
+                raise ParameterError(str(error)) from None
+        self.values: dict[str, Any] = schema.validate(raw)
+        self._pending: dict[str, Any] | None = None
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._on_post_set)
 
-def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False,
-            dynamic_typing: bool = False) -> Any:
-    """Declare one parameter with a description and return its value.
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
 
-    `dynamic_typing` lets a number parameter take 5 as well as 5.0 (the caller validates the value).
-    """
-    descriptor = ParameterDescriptor(description=description, read_only=read_only, dynamic_typing=dynamic_typing)
-    return node.declare_parameter(name, default, descriptor).value
-
-
-def on_parameter_change(node: Node, validate: Callable[[dict[str, Any]], None]) -> None:
-    """Validate every runtime change: `validate({name: value})` raises ValueError to refuse it.
-
-    A refused change keeps the old values, and the reason goes back to the caller.
-    """
-    def callback(parameters) -> SetParametersResult:
+    def _on_set(self, parameters) -> SetParametersResult:
+        changes = {p.name: p.value for p in parameters}
+        table = self.schema.by_name
+        ours = {name: value for name, value in changes.items() if name in table}
+        others = {name: value for name, value in changes.items() if name not in table}
         try:
-            validate({p.name: p.value for p in parameters})
-        except ValueError as error:
-            return SetParametersResult(successful=False, reason=str(error))
+            if others and self._others is not None:
+                self._others(others)
+            self._pending = self.schema.update(self.values, ours) if ours else None
+        except Exception as error:   # noqa: BLE001 (no value of any type may crash the node)
+            self._pending = None
+            return SetParametersResult(successful=False, reason=str(error) or type(error).__name__)
         return SetParametersResult(successful=True)
 
-    node.add_on_set_parameters_callback(callback)
-
-
-def declare_number(node: Node, name: str, default: Any, description: str) -> Any:
-    """Declare a number (or list of numbers) that takes 5 as well as 5.0; the caller validates it."""
-    return declare(node, name, default, description, dynamic_typing=True)
+    def _on_post_set(self, parameters) -> None:
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        changed = {p.name for p in parameters if p.name in pending}
+        self.values = pending
+        if self._apply is not None:
+            self._apply(pending, changed)

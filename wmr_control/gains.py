@@ -15,65 +15,68 @@ every gain the algorithm can reach (fuzzy scheduling: c2 = c3 up to 40).
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
+from wmr_common.parameters import FLOAT, FLOAT_LIST, Param, check_fields, require_number
 from wmr_control.fuzzy import C23_MAX
 from wmr_control.model import RobotParams
 
 LOOP_GAIN_PERIOD_LIMIT = 0.5
 """Largest allowed (c3 + c2/φ)·T_c (control.md §15 "below about 0.5/T_c")."""
 
-_VECTOR_LENGTHS = {'c1': 3, 'c2': 2, 'c3': 2, 'surface_gain': 2, 'boundary_layer': 2, 'surface_bound': 2,
-                   'fuzzy_error_scale': 3, 'fuzzy_rate_scale': 3}
+GAIN_PARAMETERS = tuple(p.prefixed('gains.') for p in (
+    Param('c1', FLOAT_LIST, (11.0, 11.0, 11.0), '(c1x, c1y, c1θ) kinematic gains', '1/s', length=3, gt=0),
+    Param('c2', FLOAT_LIST, (15.0, 15.0), 'switching gains (v, ω)', length=2, gt=0),
+    Param('c3', FLOAT_LIST, (15.0, 15.0), 'proportional reaching gains (v, ω)', '1/s', length=2, gt=0),
+    Param('surface_gain', FLOAT_LIST, (10.0, 10.0), 'λ = (λ_x, λ_θ)', '1/s', length=2, gt=0),
+    Param('filter_time_constant_s', FLOAT, 0.01, 'T_f of the DSC filter', 's', gt=0),
+    Param('boundary_layer', FLOAT_LIST, (0.05, 0.05), 'φ (m/s, rad/s)', length=2, gt=0),
+    Param('surface_bound', FLOAT_LIST, (0.5, 1.0), 'Z (m/s, rad/s)', length=2, gt=0),
+    Param('catch_up_speed_m_s', FLOAT, 1.5, 'V_fb (at most max_speed_m_s)', 'm/s', gt=0, le=5.0),
+    Param('max_speed_m_s', FLOAT, 2.5, 'v_max', 'm/s', gt=0, le=5.0),
+    Param('course_rate_bound_rad_s', FLOAT, 3.0, 'Ω_fb', 'rad/s', gt=0, le=20.0),
+    Param('speed_scale_m_s', FLOAT, 1.0, 'v̄ in Δ₀ = v̄ / c1y', 'm/s', gt=0),
+    Param('min_lookahead_m', FLOAT, 0.15, 'Δ_min (above the CG offset a)', 'm', gt=0),
+    Param('capture_lateral_accel_m_s2', FLOAT, 2.0, 'a_lat', 'm/s²', gt=0),
+    Param('lookahead_blend_m', FLOAT, 0.1, 'e_Δ', 'm', gt=0),
+    Param('cos_min', FLOAT, 0.3, 'speed fade-out threshold on cos ψ', gt=0, lt=1),
+    Param('slip_angle_speed_m_s', FLOAT, 0.1, 'v_β', 'm/s', gt=0),
+    Param('slip_angle_time_constant_s', FLOAT, 0.2, 'T_β', 's', gt=0),
+    Param('fuzzy_error_scale', FLOAT_LIST, (0.5, 0.5, 0.5), 'E (m, m, rad)', length=3, gt=0),
+    Param('fuzzy_rate_scale', FLOAT_LIST, (1.0, 1.0, 1.0), 'Ė (m/s, m/s, rad/s)', length=3, gt=0),
+))
+"""Every GainSet field, its unit and its range (control.md §2, §9); the defaults are the `paper` set's."""
 
 
 @dataclass(frozen=True)
 class GainSet:
-    """Tuning constants of control.md §2 / §9; vectors are per axis (x, y, θ) or per channel (v, ω)."""
+    """Tuning constants of control.md §2 / §9 (GAIN_PARAMETERS: meaning, unit, range); vectors are per
+    axis (x, y, θ) or per channel (v, ω)."""
 
     name: str
-    c1: tuple[float, float, float] = (11.0, 11.0, 11.0)          # (c1x, c1y, c1θ) kinematic gains [1/s]
-    c2: tuple[float, float] = (15.0, 15.0)                       # switching gains (v, ω)
-    c3: tuple[float, float] = (15.0, 15.0)                       # proportional reaching gains (v, ω) [1/s]
-    surface_gain: tuple[float, float] = (10.0, 10.0)             # λ = (λ_x, λ_θ) [1/s]
-    filter_time_constant_s: float = 0.01                         # T_f of the DSC filter
-    boundary_layer: tuple[float, float] = (0.05, 0.05)           # φ (m/s, rad/s)
-    surface_bound: tuple[float, float] = (0.5, 1.0)              # Z (m/s, rad/s)
-    catch_up_speed_m_s: float = 1.5                              # V_fb
-    max_speed_m_s: float = 2.5                                   # v_max
-    course_rate_bound_rad_s: float = 3.0                         # Ω_fb
-    speed_scale_m_s: float = 1.0                                 # v̄ in Δ₀ = v̄ / c1y
-    min_lookahead_m: float = 0.15                                # Δ_min
-    capture_lateral_accel_m_s2: float = 2.0                      # a_lat
-    lookahead_blend_m: float = 0.1                               # e_Δ
-    cos_min: float = 0.3                                         # speed fade-out threshold on cos ψ
-    slip_angle_speed_m_s: float = 0.1                            # v_β
-    slip_angle_time_constant_s: float = 0.2                      # T_β
-    fuzzy_error_scale: tuple[float, float, float] = (0.5, 0.5, 0.5)   # E (m, m, rad)
-    fuzzy_rate_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)    # Ė (m/s, m/s, rad/s)
+    c1: tuple[float, float, float] = (11.0, 11.0, 11.0)
+    c2: tuple[float, float] = (15.0, 15.0)
+    c3: tuple[float, float] = (15.0, 15.0)
+    surface_gain: tuple[float, float] = (10.0, 10.0)
+    filter_time_constant_s: float = 0.01
+    boundary_layer: tuple[float, float] = (0.05, 0.05)
+    surface_bound: tuple[float, float] = (0.5, 1.0)
+    catch_up_speed_m_s: float = 1.5
+    max_speed_m_s: float = 2.5
+    course_rate_bound_rad_s: float = 3.0
+    speed_scale_m_s: float = 1.0
+    min_lookahead_m: float = 0.15
+    capture_lateral_accel_m_s2: float = 2.0
+    lookahead_blend_m: float = 0.1
+    cos_min: float = 0.3
+    slip_angle_speed_m_s: float = 0.1
+    slip_angle_time_constant_s: float = 0.2
+    fuzzy_error_scale: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    fuzzy_rate_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            if field.name == 'name':
-                continue
-            value = getattr(self, field.name)
-            if field.name in _VECTOR_LENGTHS:
-                try:
-                    value = tuple(float(x) for x in value)
-                except TypeError:
-                    raise ValueError(f'gains.{field.name} must be a sequence of numbers, got {value!r}') from None
-                if len(value) != _VECTOR_LENGTHS[field.name]:
-                    raise ValueError(f'gains.{field.name} needs {_VECTOR_LENGTHS[field.name]} values, '
-                                     f'got {len(value)}')
-            else:
-                value = float(value)
-            object.__setattr__(self, field.name, value)
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(math.isfinite(x) and x > 0 for x in values):
-                raise ValueError(f'gains.{field.name} must be finite and > 0, got {value!r}')
-        if self.cos_min >= 1:
-            raise ValueError(f'gains.cos_min must lie in (0, 1), got {self.cos_min!r}')
+        check_fields(self, GAIN_PARAMETERS, 'gains.')
         if self.catch_up_speed_m_s > self.max_speed_m_s:
             raise ValueError('gains.catch_up_speed_m_s must not exceed max_speed_m_s')
 
@@ -109,8 +112,7 @@ def max_loop_gain_per_s(gains: GainSet, fuzzy_scheduled: bool) -> tuple[float, f
 
 def check_discrete_loop_gain(gains: GainSet, fuzzy_scheduled: bool, control_period_s: float) -> None:
     """Refuse gains whose sampled sliding loop is too fast for the control period (module docstring)."""
-    if not (math.isfinite(control_period_s) and control_period_s > 0):
-        raise ValueError(f'control_period_s must be finite and > 0, got {control_period_s!r}')
+    require_number('control_period_s', control_period_s, gt=0)
     limit = LOOP_GAIN_PERIOD_LIMIT / control_period_s
     for channel, k in zip(('v', 'ω'), max_loop_gain_per_s(gains, fuzzy_scheduled)):
         if k >= limit:

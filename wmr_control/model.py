@@ -21,6 +21,30 @@ from typing import Any, Callable, Mapping, Tuple
 import numpy as np
 
 from wmr_common.config import config_file, ros_parameters
+from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, Param, check_fields
+
+
+ROBOT_PARAMETERS = tuple(p.prefixed('robot.') for p in (
+    Param('mass_kg', FLOAT, 13.0, 'm, total mass including the wheels', 'kg', gt=0),
+    Param('yaw_inertia_kgm2', FLOAT, 0.56, 'J, yaw inertia about the CG, without wheel spin', 'kg·m²', gt=0),
+    Param('wheel_radius_m', FLOAT, 0.08, 'r, driven wheel radius', 'm', gt=0),
+    Param('track_width_m', FLOAT, 0.6, '2L, distance between the driven wheels', 'm', gt=0),
+    Param('cg_offset_m', FLOAT, 0.05, 'a, CG ahead of the axle midpoint (below castor_offset_m)', 'm', ge=0),
+    Param('wheel_mass_kg', FLOAT, 0.8, 'm_w, part of mass_kg; wheel spin inertia m_w r²/2', 'kg', gt=0),
+    Param('castor_offset_m', FLOAT, 0.35, 'd_c, castor ahead of the axle midpoint', 'm', gt=0),
+    Param('viscous_friction', FLOAT_LIST, (2.0, 0.3, 1.0), 'B_x [N·s/m], B_θ [N·m·s], B_y [N·s/m] on (v, ω, lateral)',
+          length=3, ge=0),
+    Param('coulomb_friction', FLOAT_LIST, (3.0, 0.5, 0.5), 'C_x [N], C_θ [N·m], C_y [N]', length=3, ge=0),
+    Param('friction_smoothing', FLOAT, 0.01, 'v_s: sgn(u) is smoothed as tanh(u / v_s)', 'm/s', gt=0),
+    Param('tyre_friction_coefficient', FLOAT, 0.6, 'μ, tyre/floor', gt=0),
+    Param('cornering_stiffness_n_per_rad', FLOAT, 200.0, 'C_α, per driven wheel', 'N/rad', gt=0),
+    Param('slip_regularisation_speed_m_s', FLOAT, 0.05, 'v_0 in the tyre slip angle', 'm/s', gt=0),
+    Param('torque_limit_nm', FLOAT, 2.5, 'τ_max per wheel (about the traction limit)', 'N·m', gt=0, le=10.0),
+    Param('gravity_m_s2', FLOAT, 9.81, 'g', 'm/s²', gt=0),
+    Param('encoder_ticks_per_rev', INT, 1200, 'encoder counts per wheel revolution', ge=1),
+    Param('imu_offset_m', FLOAT_LIST, (0.0, 0.0, 0.1), 'IMU (imu_link) position in base_link [x, y, z]', 'm', length=3),
+))
+"""The robot's constants (control.md §2); config/robot.yaml holds the same values (a test checks)."""
 
 
 @dataclass(frozen=True)
@@ -46,32 +70,12 @@ class RobotParams:
     imu_offset_m: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        for name in ('viscous_friction', 'coulomb_friction', 'imu_offset_m'):
-            value = tuple(float(x) for x in getattr(self, name))
-            if len(value) != 3:
-                raise ValueError(f'robot.{name} needs 3 values, got {len(value)}')
-            object.__setattr__(self, name, value)
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(math.isfinite(float(x)) for x in values):
-                raise ValueError(f'robot.{f.name} must be finite, got {value!r}')
-        positive = ('mass_kg', 'yaw_inertia_kgm2', 'wheel_radius_m', 'track_width_m', 'wheel_mass_kg',
-                    'castor_offset_m', 'friction_smoothing', 'tyre_friction_coefficient',
-                    'cornering_stiffness_n_per_rad', 'slip_regularisation_speed_m_s',
-                    'torque_limit_nm', 'gravity_m_s2', 'encoder_ticks_per_rev')
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f'robot.{name} must be > 0, got {getattr(self, name)!r}')
-        if min(self.viscous_friction + self.coulomb_friction) < 0:
-            raise ValueError('robot friction coefficients must be >= 0')
-        if not 0 <= self.cg_offset_m < self.castor_offset_m:
+        check_fields(self, ROBOT_PARAMETERS, 'robot.')
+        if not self.cg_offset_m < self.castor_offset_m:
             raise ValueError('robot.cg_offset_m must lie in [0, castor_offset_m): the CG has to sit between '
                              'the axle and the castor for both driven wheels to carry load')
         if self.wheel_mass_kg >= self.mass_kg / 2:
             raise ValueError('robot.wheel_mass_kg must be below half of mass_kg (it is part of it)')
-        if int(self.encoder_ticks_per_rev) != self.encoder_ticks_per_rev:
-            raise ValueError('robot.encoder_ticks_per_rev must be a whole number')
 
     # Derived quantities (control.md §2, "derived").
     @cached_property

@@ -13,11 +13,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wmr_common.parameters import FLOAT, INT, STR, Param, check_fields
+
 INPUT_DIMENSION = 8
 INPUT_CLIP = 2.0
 HALTON_BASES = (2, 3, 5, 7, 11, 13, 17, 19)
 CENTRE_LAYOUTS = ('halton', 'grid')
 MODES = ('residual', 'full')
+
+RBF_PARAMETERS = tuple(p.prefixed('rbf.') for p in (
+    Param('kernel_count', INT, 25, 'n, AFNNDSC kernels (grid: n = k², k >= 2)', ge=1, le=10_000),
+    Param('centres', STR, 'halton', 'kernel centre layout', choices=CENTRE_LAYOUTS),
+    Param('mode', STR, 'residual', 'residual: Φ = f − f̂₀ + Gτ_d; full: f̂₀ ≡ 0 (the paper\'s eq 45)', choices=MODES),
+    Param('width', FLOAT, 1.5, 'ψ_w, kernel width', gt=0),
+    Param('adaptation_gain', FLOAT, 5000.0, 'r_a (R = r_a I_n)', gt=0),
+    Param('e_modification', FLOAT, 0.1, 'σ_e', gt=0),
+    Param('weight_bound', FLOAT, 5.0, 'μ_max', gt=0),
+    Param('position_scale_m', FLOAT, 5.0, 'R_w, input scale of the position errors', 'm', gt=0),
+    Param('speed_scale_m_s', FLOAT, 1.5, 'V_s, input scale of the speeds', 'm/s', gt=0),
+    Param('yaw_rate_scale_rad_s', FLOAT, 1.0, 'Ω_s, input scale of the yaw rate', 'rad/s', gt=0),
+    Param('lateral_speed_scale_m_s', FLOAT, 0.05, 'W_s, input scale of the lateral slip speed', 'm/s', gt=0),
+))
+"""The network's settings (control.md §2, §7), checked by RbfConfig and declared by the controller node."""
 
 
 @dataclass(frozen=True)
@@ -37,24 +54,12 @@ class RbfConfig:
     lateral_speed_scale_m_s: float = 0.05       # W_s
 
     def __post_init__(self) -> None:
-        if isinstance(self.kernel_count, bool) or int(self.kernel_count) != self.kernel_count or self.kernel_count < 1:
-            raise ValueError(f'rbf.kernel_count must be a whole number >= 1, got {self.kernel_count!r}')
-        object.__setattr__(self, 'kernel_count', int(self.kernel_count))
-        if self.centres not in CENTRE_LAYOUTS:
-            raise ValueError(f'rbf.centres must be one of {CENTRE_LAYOUTS}, got {self.centres!r}')
+        check_fields(self, RBF_PARAMETERS, 'rbf.')
         if self.centres == 'grid':
             side = math.isqrt(self.kernel_count)
             if side * side != self.kernel_count or side < 2:
                 raise ValueError(f'rbf.centres = grid needs kernel_count = k² with k >= 2 (9, 25, 49, ...), '
                                  f'got {self.kernel_count}')
-        if self.mode not in MODES:
-            raise ValueError(f'rbf.mode must be one of {MODES}, got {self.mode!r}')
-        for name in ('width', 'adaptation_gain', 'e_modification', 'weight_bound', 'position_scale_m',
-                     'speed_scale_m_s', 'yaw_rate_scale_rad_s', 'lateral_speed_scale_m_s'):
-            value = float(getattr(self, name))
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f'rbf.{name} must be finite and > 0, got {getattr(self, name)!r}')
-            object.__setattr__(self, name, value)
 
 
 def radical_inverse(index: int, base: int) -> float:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from wmr_common.health import Level
+from wmr_common.parameters import FLOAT, STR, Param, check_fields
 from wmr_control.geometry import PoseTwist
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
@@ -46,6 +47,20 @@ class StepResult(NamedTuple):
     output: ControlOutput | None               # the controller's output, when it ran
 
 
+MAX_TIMEOUT_S = 0.5
+"""Upper bound of the staleness limits: older inputs than this must never drive the wheels."""
+SUPERVISOR_PARAMETERS = (
+    Param('slip_source', STR, 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none',
+          choices=SLIP_SOURCES, dynamic=True),
+    Param('odom_timeout_s', FLOAT, 0.1, 'older odometry commands zero torque', 's', gt=0, le=MAX_TIMEOUT_S,
+          dynamic=True),
+    Param('imu_timeout_s', FLOAT, 0.1, 'older IMU data (once an IMU was seen) commands zero torque', 's', gt=0,
+          le=MAX_TIMEOUT_S, dynamic=True),
+    Param('on_trajectory_end', STR, 'stop', 'stop: zero torque after the last point | hold: hold the last point',
+          choices=TRAJECTORY_END_ACTIONS, dynamic=True),
+)
+
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     slip_source: str = 'odom'
@@ -54,14 +69,7 @@ class SupervisorConfig:
     on_trajectory_end: str = 'stop'
 
     def __post_init__(self) -> None:
-        if self.slip_source not in SLIP_SOURCES:
-            raise ValueError(f'slip_source must be one of {SLIP_SOURCES}, got {self.slip_source!r}')
-        if self.on_trajectory_end not in TRAJECTORY_END_ACTIONS:
-            raise ValueError(f'on_trajectory_end must be one of {TRAJECTORY_END_ACTIONS}, got {self.on_trajectory_end!r}')
-        for name in ('odom_timeout_s', 'imu_timeout_s'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+        check_fields(self, SUPERVISOR_PARAMETERS)
 
 
 class ControlSupervisor:

@@ -17,14 +17,19 @@ import math
 from abc import ABC, abstractmethod
 from bisect import bisect_right
 from dataclasses import dataclass
-from numbers import Real
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, ClassVar, NamedTuple, Sequence
 
 import numpy as np
 
 from wmr_common.config import config_file, ros_parameters
+from wmr_common.parameters import FLOAT, Param, check_fields, require_number
 from wmr_control.geometry import wrap_angle
+
+MAX_SPEED_M_S = 5.0
+MAX_ACCEL_M_S2 = 10.0
+"""Upper bounds of the speed and acceleration limits of a reference (no drive of this size goes faster)."""
+DURATION = Param('duration_s', FLOAT, 60.0, "the trajectory's length in time", 's', gt=0)
 
 
 class ReferenceSample(NamedTuple):
@@ -59,34 +64,16 @@ class DensePoints(NamedTuple):
     curvature: np.ndarray
 
 
-def require_number(name: str, value: Any) -> float:
-    """value as a float; ValueError naming `name` if it is not a finite real number (bools refused)."""
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise ValueError(f'{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'{name} must be finite, got {value}')
-    return value
-
-
-def _positive(name: str, value: Any) -> float:
-    value = require_number(name, value)
-    if value <= 0:
-        raise ValueError(f'{name} must be > 0, got {value}')
-    return value
-
-
-def _non_negative(name: str, value: Any) -> float:
-    value = require_number(name, value)
-    if value < 0:
-        raise ValueError(f'{name} must be >= 0, got {value}')
-    return value
+def _shape(name: str, default: float, description: str, unit: str, **bounds: float) -> Param:
+    return Param(name, FLOAT, default, description, unit, dynamic=True, **bounds)
 
 
 class Trajectory(ABC):
     """Common interface: `sample(t)` for 0 ≤ t ≤ `duration_s` (finite; every run has an end)."""
 
     duration_s: float
+    PARAMETERS: ClassVar[tuple[Param, ...]] = ()
+    """The shape's keyword arguments: meaning, unit, range (the trajectory_publisher declares them)."""
 
     def sample(self, t: float) -> ReferenceSample:
         """The reference at t; t outside [0, duration_s] is an error, not extrapolated."""
@@ -117,11 +104,8 @@ class _AnalyticTrajectory(Trajectory):
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         """x, y, ẋ, ẏ, ẍ, ÿ at t."""
 
-    def _validate(self, positive: Sequence[str], finite: Sequence[str]) -> None:
-        for name in positive:
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in finite:
-            object.__setattr__(self, name, require_number(name, getattr(self, name)))
+    def __post_init__(self) -> None:
+        check_fields(self, self.PARAMETERS + (DURATION,))
 
 
 @dataclass(frozen=True)
@@ -137,8 +121,9 @@ class Circle(_AnalyticTrajectory):
     centre_y_m: float = 0.0
     duration_s: float = 60.0
 
-    def __post_init__(self) -> None:
-        self._validate(('radius_m', 'period_s', 'duration_s'), ('centre_x_m', 'centre_y_m'))
+    PARAMETERS = (_shape('radius_m', 5.0, 'circle radius', 'm', gt=0),
+                  _shape('period_s', 30.0, 'time of one lap', 's', gt=0),
+                  _shape('centre_x_m', 0.0, 'centre x', 'm'), _shape('centre_y_m', 0.0, 'centre y', 'm'))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         w = math.tau / self.period_s
@@ -159,8 +144,9 @@ class Line(_AnalyticTrajectory):
     speed_m_s: float = 1.0
     duration_s: float = 30.0
 
-    def __post_init__(self) -> None:
-        self._validate(('speed_m_s', 'duration_s'), ('start_x_m', 'start_y_m', 'heading_rad'))
+    PARAMETERS = (_shape('start_x_m', 0.0, 'start x', 'm'), _shape('start_y_m', 1.0, 'start y', 'm'),
+                  _shape('heading_rad', math.atan2(5.0, 3.0), 'direction of travel', 'rad'),
+                  _shape('speed_m_s', 1.0, 'constant speed', 'm/s', gt=0, le=MAX_SPEED_M_S))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         vx = self.speed_m_s * math.cos(self.heading_rad)
@@ -183,9 +169,10 @@ class Lemniscate(_AnalyticTrajectory):
     centre_y_m: float = 0.0
     duration_s: float = 40.0
 
-    def __post_init__(self) -> None:
-        self._validate(('amplitude_x_m', 'amplitude_y_m', 'period_s', 'duration_s'),
-                       ('centre_x_m', 'centre_y_m'))
+    PARAMETERS = (_shape('amplitude_x_m', 4.0, 'half-width in x', 'm', gt=0),
+                  _shape('amplitude_y_m', 2.0, 'half-height in y', 'm', gt=0),
+                  _shape('period_s', 20.0, 'time of one figure', 's', gt=0),
+                  _shape('centre_x_m', 0.0, 'centre x', 'm'), _shape('centre_y_m', 0.0, 'centre y', 'm'))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         w = math.tau / self.period_s
@@ -247,17 +234,24 @@ class WaypointPath(Trajectory):
     means for the LOS law).
     """
 
+    PARAMETERS = (
+        _shape('corner_radius_m', 0.5, 'radius of the arc fillet at each waypoint', 'm', gt=0),
+        _shape('max_speed_m_s', 1.0, 'speed limit', 'm/s', gt=0, le=MAX_SPEED_M_S),
+        _shape('max_accel_m_s2', 0.5, 'longitudinal acceleration limit', 'm/s²', gt=0, le=MAX_ACCEL_M_S2),
+        _shape('max_lateral_accel_m_s2', 0.8, 'limit of v² · curvature', 'm/s²', gt=0, le=MAX_ACCEL_M_S2),
+        _shape('start_speed_m_s', 0.0, 'speed at the first waypoint', 'm/s', ge=0, le=MAX_SPEED_M_S),
+        _shape('end_speed_m_s', 0.0, 'speed at the last waypoint', 'm/s', ge=0, le=MAX_SPEED_M_S))
+
     def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float = 0.5,
                  max_speed_m_s: float = 1.0, max_accel_m_s2: float = 0.5,
                  max_lateral_accel_m_s2: float = 0.8, start_speed_m_s: float = 0.0,
                  end_speed_m_s: float = 0.0) -> None:
         self.waypoints = _checked_waypoints(waypoints)
-        self.corner_radius_m = _positive('corner_radius_m', corner_radius_m)
-        self.max_speed_m_s = _positive('max_speed_m_s', max_speed_m_s)
-        self.max_accel_m_s2 = _positive('max_accel_m_s2', max_accel_m_s2)
-        self.max_lateral_accel_m_s2 = _positive('max_lateral_accel_m_s2', max_lateral_accel_m_s2)
-        self.start_speed_m_s = _non_negative('start_speed_m_s', start_speed_m_s)
-        self.end_speed_m_s = _non_negative('end_speed_m_s', end_speed_m_s)
+        values = {'corner_radius_m': corner_radius_m, 'max_speed_m_s': max_speed_m_s, 'max_accel_m_s2': max_accel_m_s2,
+                  'max_lateral_accel_m_s2': max_lateral_accel_m_s2, 'start_speed_m_s': start_speed_m_s,
+                  'end_speed_m_s': end_speed_m_s}
+        for param in self.PARAMETERS:
+            setattr(self, param.name, param.check(values[param.name]))
         self.segments = self._build_segments()
         self.length_m = self.segments[-1].s0 + self.segments[-1].length
         self._phases = self._build_phases()
@@ -445,7 +439,7 @@ def sample_many(trajectory: Trajectory, times: Sequence[float]) -> DensePoints:
 
 def discretise(trajectory: Trajectory, rate_hz: float) -> DensePoints:
     """Evenly spaced samples from 0 to duration_s inclusive, at least rate_hz per second."""
-    rate_hz = _positive('rate_hz', rate_hz)
+    rate_hz = require_number('rate_hz', rate_hz, gt=0)
     count = math.ceil(trajectory.duration_s * rate_hz - 1e-9) + 1
     return sample_many(trajectory, np.linspace(0.0, trajectory.duration_s, max(count, 2)))
 

@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, NamedTuple
 
 from wmr_common.health import Level
+from wmr_common.parameters import FLOAT, INT, STR, Param, by_name, check_fields, require_number
+from wmr_control.model import ROBOT_PARAMETERS
 
 from .framing import PROTOCOL_VERSION
 from .messages import (
@@ -63,17 +65,25 @@ REQUIRED_CAPABILITY = {ControlMode.TORQUE: Capability.TORQUE_MODE, ControlMode.D
 US_PER_S = 1_000_000
 
 
-def _positive_finite(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-    return float(value)
-
-
-def _integer_in(name: str, value, bounds: tuple[int, int]) -> int:
-    low, high = bounds
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ValueError(f'{name} must be an integer in [{low}, {high}], got {value!r}')
-    return value
+MAX_COMMAND_TIMEOUT_S = 0.5
+"""Upper bound of command_timeout_s: an older command must never drive the wheels (issue 10.3)."""
+BRIDGE_PARAMETERS = (
+    Param('control_mode', STR, 'torque', 'torque (board current loop) | duty (motor model, config/motor.yaml)',
+          choices=tuple(CONTROL_MODES)),
+    Param('command_timeout_s', FLOAT, 0.1, 'a command older than this (since it arrived, or by its stamp when '
+          'it arrived) gives zero torque', 's', gt=0, le=MAX_COMMAND_TIMEOUT_S, dynamic=True),
+    Param('heartbeat_hz', FLOAT, 50.0, 'HEARTBEAT rate, at least two per watchdog period', 'Hz',
+          ge=MIN_HEARTBEAT_HZ, le=1000.0),
+    Param('watchdog_ms', INT, 200, "the board's watchdog, sent in CONFIGURE", 'ms',
+          ge=WATCHDOG_MS_RANGE[0], le=WATCHDOG_MS_RANGE[1]),
+    Param('telemetry_hz', INT, 500, 'TELEMETRY rate asked of the board; the link is polled at max(this, 200 Hz)',
+          'Hz', ge=TELEMETRY_HZ_RANGE[0], le=TELEMETRY_HZ_RANGE[1]),
+)
+"""The bridge's own parameters (docs/hw_bridge.md); BridgeConfig checks its fields with them."""
+_CONFIG_CHECKS = BRIDGE_PARAMETERS[1:] + (
+    replace(by_name(ROBOT_PARAMETERS)['robot.torque_limit_nm'], name='torque_limit_nm'),
+    Param('handshake_retry_s', FLOAT, 0.25, 'repeat of an unanswered handshake request', 's', gt=0, le=5.0),
+)
 
 
 def control_mode_from_name(name: str) -> ControlMode:
@@ -98,13 +108,7 @@ class BridgeConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'control_mode', ControlMode(self.control_mode))
-        for name in ('command_timeout_s', 'heartbeat_hz', 'torque_limit_nm', 'handshake_retry_s'):
-            object.__setattr__(self, name, _positive_finite(name, getattr(self, name)))
-        _integer_in('watchdog_ms', self.watchdog_ms, WATCHDOG_MS_RANGE)
-        _integer_in('telemetry_hz', self.telemetry_hz, TELEMETRY_HZ_RANGE)
-        if self.heartbeat_hz < MIN_HEARTBEAT_HZ:
-            raise ValueError(f'heartbeat_hz must be >= {MIN_HEARTBEAT_HZ:g} (the board expects heartbeats at '
-                             f'most 50 ms apart), got {self.heartbeat_hz:g}')
+        check_fields(self, _CONFIG_CHECKS)
         if 2 / self.heartbeat_hz > self.watchdog_ms / 1000:
             raise ValueError(f'heartbeat_hz {self.heartbeat_hz:g} gives fewer than two heartbeats per watchdog '
                              f'period of {self.watchdog_ms} ms: one late heartbeat would trip the board')
@@ -131,7 +135,7 @@ class BoardClock:
     """
 
     def __init__(self, max_drift: float = 2e-4) -> None:
-        self.max_drift = _positive_finite('max_drift', max_drift)
+        self.max_drift = require_number('max_drift', max_drift, gt=0)
         self.reset()
 
     def reset(self) -> None:

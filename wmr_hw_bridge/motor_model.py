@@ -20,6 +20,16 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from wmr_common.config import config_file, ros_parameters
+from wmr_common.parameters import FLOAT, Param, check_fields
+
+
+MOTOR_PARAMETERS = tuple(p.prefixed('motor.') for p in (
+    Param('resistance_ohm', FLOAT, 0.9, 'R, armature resistance', 'Ω', gt=0),
+    Param('torque_constant_nm_per_a', FLOAT, 0.035, 'k_t at the motor shaft', 'N·m/A', gt=0),
+    Param('back_emf_v_s_per_rad', FLOAT, 0.035, 'k_e at the motor shaft', 'V·s/rad', gt=0),
+    Param('gear_ratio', FLOAT, 30.0, 'G, motor revolutions per wheel revolution', gt=0),
+))
+"""The drive's constants (docs/protocol.md §7.1); config/motor.yaml holds the same values (a test checks)."""
 
 
 @dataclass(frozen=True)
@@ -32,13 +42,7 @@ class MotorParams:
     gear_ratio: float                # G, motor revolutions per wheel revolution
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'motor.{f.name} must be a number, got {value!r}')
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f'motor.{f.name} must be finite and > 0, got {value!r}')
-            object.__setattr__(self, f.name, float(value))
+        check_fields(self, MOTOR_PARAMETERS, 'motor.')
 
 
 MOTOR_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(MotorParams))

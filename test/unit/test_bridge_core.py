@@ -117,8 +117,10 @@ class Harness:
     ({'heartbeat_hz': 20.0, 'watchdog_ms': 50}, 'fewer than two heartbeats per watchdog'),
     ({'watchdog_ms': 5}, r'watchdog_ms must be an integer in \[10, 1000\]'),
     ({'telemetry_hz': 500.0}, 'telemetry_hz must be an integer'),
-    ({'command_timeout_s': 0.0}, 'command_timeout_s must be a finite number > 0'),
+    ({'command_timeout_s': 0.0}, 'command_timeout_s must be > 0'),
     ({'command_timeout_s': math.nan}, 'command_timeout_s must be'),
+    ({'command_timeout_s': 1e9}, r'command_timeout_s must be > 0 and <= 0\.5'),   # issue 10.3: an upper bound
+    ({'command_timeout_s': [0.1]}, 'command_timeout_s must be a number'),        # issue 10.4: no TypeError
 ])
 def test_bad_configuration_is_refused_with_the_reason(changes, reason):
     with pytest.raises(ValueError, match=reason):

@@ -141,7 +141,7 @@ def test_load_rejects_bad_files(tmp_path):
         load_robot_params(write({**robot, 'wheel_radius': 0.08}))
     with pytest.raises(ValueError, match='missing'):
         load_robot_params(write({k: v for k, v in robot.items() if k != 'mass_kg'}))
-    with pytest.raises(ValueError, match='3 values'):
+    with pytest.raises(ValueError, match='3 finite numbers'):
         load_robot_params(write({**robot, 'viscous_friction': [1.0, 2.0]}))
     (tmp_path / 'bare.yaml').write_text('robot: {}\n')
     with pytest.raises(ValueError, match='ros__parameters'):

@@ -324,7 +324,7 @@ def test_gain_sets_overrides_and_validation():
     robust = gain_set('robust', c2=(10, 12))
     assert robust.c2 == (10.0, 12.0) and robust.boundary_layer == (1.0, 1.0) and robust.filter_time_constant_s == 0.05
     assert gain_set('paper').boundary_layer == (0.05, 0.05) and gain_set('paper').surface_gain == (10.0, 10.0)
-    for kwargs, message in [(dict(c1=(1, 2)), 'needs 3'), (dict(boundary_layer=(0.0, 1.0)), '> 0'),
+    for kwargs, message in [(dict(c1=(1, 2)), '3 finite numbers'), (dict(boundary_layer=(0.0, 1.0)), '> 0'),
                             (dict(cos_min=1.2), 'cos_min'), (dict(bogus=1), 'unknown gain override')]:
         with pytest.raises(ValueError, match=message):
             gain_set('robust', **kwargs)
