@@ -17,50 +17,47 @@ it keeps up with only about 3,000 msg/s (docs/recording.md, bench/bench_recorder
 from __future__ import annotations
 
 import importlib
-import math
 import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from type_description_interfaces.srv import GetTypeDescription
 
-from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile
+from wmr_bringup.bag_writer import COMPRESSIONS, BagWriter, parse_custom_data, qos_profile
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, on_parameter_change
+from wmr_common.parameters import FLOAT, INT, STR, STR_LIST, Param, Schema
+from wmr_common.ros_params import NodeParameters
 
 # interfaces.md, "Topics": recorded when `topics` is empty (relative: they follow the namespace)
 CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_truth/odom', 'joint_states',
                    'cmd_wheel_effort', 'cmd_vel', 'controller/reference', 'controller/tracking_error',
                    'controller/state', 'estop', 'diagnostics', '/clock')
 TYPE_DESCRIPTION_TIMEOUT_S = 5.0   # wall wait for a publisher's ~/get_type_description before asking again
-PARAMETERS = (   # name, default, description
-    ('output', '', 'bag folder to create (must not exist, or be an empty folder)'),
-    ('topics', Parameter.Type.STRING_ARRAY, 'topics to record, relative to the namespace; empty: every contract topic'),
-    ('custom_data', Parameter.Type.STRING_ARRAY, 'run description as "key=value" strings: the bag\'s custom_data'),
-    ('compression', 'zstd', 'MCAP chunk compression: none | zstd | lz4'),
-    ('max_file_size_bytes', 0, 'start a new file at this size; 0: never'),
-    ('max_file_duration_s', 0.0, 'start a new file after this much log time [s]; 0: never'),
-    ('subscription_depth', 1000, 'queue depth of each subscription (absorbs stalls)'),
-    ('discovery_period_s', 0.5, 'wall period of looking for topics with new publishers [s]'),
-    ('flush_period_s', 1.0, 'wall period of checkpoints, bounding what a SIGKILL loses [s]'),
-    ('diagnostics_period_s', 1.0, 'wall period of the diagnostics status [s]'),
-)
+PARAMETERS = Schema('recorder', (
+    Param('output', STR, '', 'bag folder to create (must not exist, or be an empty folder)'),
+    Param('topics', STR_LIST, (), 'topics to record, relative to the namespace; empty: every contract topic'),
+    Param('custom_data', STR_LIST, (), 'run description as "key=value" strings: the bag\'s custom_data'),
+    Param('compression', STR, 'zstd', 'MCAP chunk compression', choices=tuple(COMPRESSIONS)),
+    Param('max_file_size_bytes', INT, 0, 'start a new file at this size; 0: never', 'B', ge=0, le=2**63 - 1),
+    Param('max_file_duration_s', FLOAT, 0.0, 'start a new file after this much log time; 0: never', 's', ge=0),
+    Param('subscription_depth', INT, 1000, 'queue depth of each subscription (absorbs stalls)', ge=1, le=1_000_000),
+    Param('discovery_period_s', FLOAT, 0.5, 'wall period of looking for topics with new publishers', 's', gt=0,
+          le=60.0),
+    Param('flush_period_s', FLOAT, 1.0, 'wall period of checkpoints, bounding what a SIGKILL loses', 's', gt=0,
+          le=60.0),
+    Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of the diagnostics status', 's', gt=0, le=60.0),
+), checks=(lambda values: parse_custom_data(values['custom_data']),))
+"""The recorder's parameters (docs/recording.md): all fixed while it records."""
 
 
-def _check_number(name: str, value, minimum: float, integer: bool = False, strict: bool = False) -> None:
-    kinds = (int,) if integer else (int, float)
-    ok = isinstance(value, kinds) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < minimum or (strict and value == minimum):
-        bound = f'> {minimum}' if strict else f'>= {minimum}'
-        raise ValueError(f'{name} must be {"an integer" if integer else "a finite number"} {bound}, got {value!r}')
+def _refuse_change(changes: dict, starting: bool) -> None:
+    if not starting:
+        raise ValueError(f'{", ".join(changes)}: the recorder\'s parameters are fixed while it records')
 
 
 def offered_qos(profile: QoSProfile) -> dict:
@@ -112,21 +109,12 @@ class RecorderNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('recorder', **node_kwargs)
-        try:
-            p = self._declare_parameters()
-        except ParameterException as error:   # e.g. `-p topics:=odom`: a string, not a string array
-            raise ValueError(str(error)) from None
+        p = NodeParameters(self, PARAMETERS, others=_refuse_change).values
         if not p['output']:
             raise ValueError('output: give the bag folder to create (-p output:=PATH)')
-        _check_number('subscription_depth', p['subscription_depth'], minimum=1, integer=True)
-        _check_number('max_file_size_bytes', p['max_file_size_bytes'], minimum=0, integer=True)
-        _check_number('max_file_duration_s', p['max_file_duration_s'], minimum=0)
-        for name in ('discovery_period_s', 'flush_period_s', 'diagnostics_period_s'):
-            _check_number(name, p[name], minimum=0, strict=True)
         self.wanted = self._resolve_topics(p['topics'] or list(CONTRACT_TOPICS))
         run_description = parse_custom_data(p['custom_data'])
         self.subscription_depth = p['subscription_depth']
-        on_parameter_change(self, self._refuse_change)
 
         self.bag = BagWriter(p['output'], compression=p['compression'], max_file_size_bytes=p['max_file_size_bytes'],
                              max_file_duration_ns=round(p['max_file_duration_s'] * 1e9), custom_data=run_description)
@@ -143,17 +131,6 @@ class RecorderNode(Node):
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> dict:
-        """Every parameter, read-only (docs/recording.md); string arrays default to empty."""
-        values = {}
-        for name, default, description in PARAMETERS:
-            if isinstance(default, Parameter.Type):   # typed without a default: an empty list is untyped
-                descriptor = ParameterDescriptor(description=description, read_only=True)
-                values[name] = self.declare_parameter(name, default, descriptor).value or []
-            else:
-                values[name] = declare(self, name, default, description, read_only=True)
-        return values
-
     def _resolve_topics(self, names: list[str]) -> list[str]:
         resolved = []
         for name in names:
@@ -162,10 +139,6 @@ class RecorderNode(Node):
             except RuntimeError as error:   # rclpy's RCLError, with rcl's reason
                 raise ValueError(f'topics: {name!r} is not a valid topic name ({error})') from None
         return list(dict.fromkeys(resolved))
-
-    @staticmethod
-    def _refuse_change(changes: dict) -> None:
-        raise ValueError(f'{", ".join(changes)}: the recorder\'s parameters are fixed while it records')
 
     # --- discovery ----------------------------------------------------------------------------
 

@@ -308,3 +308,8 @@ def check_config(schema: Schema, values: Mapping[str, Any]) -> dict[str, Any]:
 def require_number(name: str, value: Any, **bounds: float) -> float:
     """value as a finite float (bools refused) within `bounds` (gt, ge, lt, le); ParameterError."""
     return Param(name, FLOAT, None, '', **bounds).check(value)
+
+
+def group_values(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """{name without prefix: value} of the values named `<prefix>...` (e.g. the `robot.` group)."""
+    return {name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)}

@@ -32,9 +32,9 @@ def _ros_default(param: Param) -> Any:
     return default
 
 
-def refuse_sim_time(reason: str) -> Callable[[Mapping[str, Any]], None]:
+def refuse_sim_time(reason: str) -> Callable[[Mapping[str, Any], bool], None]:
     """An `others` check for a node that stamps with the host clock: use_sim_time must stay false."""
-    def check(values: Mapping[str, Any]) -> None:
+    def check(values: Mapping[str, Any], starting: bool) -> None:  # noqa: ARG001 (the same at start and on change)
         if values.get('use_sim_time'):
             raise ParameterError(f'{reason}: use_sim_time must be false')
     return check
@@ -43,12 +43,13 @@ def refuse_sim_time(reason: str) -> Callable[[Mapping[str, Any]], None]:
 class NodeParameters:
     """A Schema declared on a node; `values` holds the validated, normalised values in use.
 
-    `others` judges the node's parameters outside the table (use_sim_time) at start-up and on change;
+    `others(values, starting)` judges the node's parameters outside the table (use_sim_time), at start-up
+    (starting True) and on change;
     `apply(values, changed)` is called after an accepted change with the new values.
     """
 
     def __init__(self, node: Node, schema: Schema, apply: Callable[[dict, set], None] | None = None,
-                 others: Callable[[Mapping[str, Any]], None] | None = None) -> None:
+                 others: Callable[[Mapping[str, Any], bool], None] | None = None) -> None:
         self.schema, self._apply, self._others = schema, apply, others
         raw = {}
         for param in schema.params:
@@ -57,7 +58,7 @@ class NodeParameters:
                 raw[param.name] = value
         if others is not None:
             try:
-                others({'use_sim_time': node.get_parameter('use_sim_time').value})
+                others({'use_sim_time': node.get_parameter('use_sim_time').value}, True)
             except Exception as error:   # noqa: BLE001 (refused with the reason, whatever it raised)
                 raise ParameterError(str(error)) from None
         self.values: dict[str, Any] = schema.validate(raw)
@@ -75,7 +76,7 @@ class NodeParameters:
         others = {name: value for name, value in changes.items() if name not in table}
         try:
             if others and self._others is not None:
-                self._others(others)
+                self._others(others, False)
             self._pending = self.schema.update(self.values, ours) if ours else None
         except Exception as error:   # noqa: BLE001 (no value of any type may crash the node)
             self._pending = None

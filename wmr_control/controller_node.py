@@ -9,14 +9,13 @@ simulator resending a step) is answered with the same command without stepping a
 """
 from __future__ import annotations
 
-import dataclasses
 import sys
+from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -27,41 +26,73 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.parameters import BOOL, FLOAT, STR, Param, Schema, group_values
+from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
-from wmr_control.gains import GainSet, gain_set
+from wmr_control.gains import GAIN_PARAMETERS, PRESETS, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
-from wmr_control.model import robot_params_from_mapping
-from wmr_control.rbf import RbfConfig
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
+from wmr_control.model import ROBOT_PARAMETERS, RobotParams
+from wmr_control.rbf import RBF_PARAMETERS, RbfConfig
+from wmr_control.supervisor import (
+    NO_TRAJECTORY,
+    SUPERVISOR_PARAMETERS,
+    ControlSupervisor,
+    ImuSample,
+    Odometry,
+    SupervisorConfig,
+)
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import msg_to_points
 
-TRIGGERS = ('odom', 'timer')
-GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
-RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
+TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
-# Which parameter names make up which part of the configuration.
-SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end')
-CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
-    + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
+MAX_RATE_HZ = 5000.0
+
+
+def _gain_override(param: Param) -> Param:
+    return replace(param, default=None, optional=True, dynamic=True,
+                   description=f"override of the gain set's {param.description} (unset: the gain set's value)")
 
 
 def controller_config(values: dict) -> ControllerConfig:
     """ControllerConfig from parameter values; `gains.<field>` left unset keeps the gain set's value."""
-    overrides = {f: _as_tuple(values[f'gains.{f}']) for f in GAIN_FIELDS if values.get(f'gains.{f}') is not None}
-    rate_hz = values['rate_hz']
-    if not (isinstance(rate_hz, (int, float)) and rate_hz > 0):
-        raise ValueError(f'rate_hz must be > 0, got {rate_hz!r}')
-    rbf = RbfConfig(**{f: values[f'rbf.{f}'] for f in RBF_FIELDS})
-    return ControllerConfig(algorithm=values['algorithm'], gains=gain_set(values['gain_set'], **overrides), rbf=rbf,
+    overrides = {name: value for name, value in group_values(values, 'gains.').items() if value is not None}
+    return ControllerConfig(algorithm=values['algorithm'], gains=gain_set(values['gain_set'], **overrides),
+                            rbf=RbfConfig(**group_values(values, 'rbf.')),
                             slip_compensation=values['slip_compensation'] and values['slip_source'] != 'none',
-                            control_period_s=1.0 / rate_hz)
+                            control_period_s=1.0 / values['rate_hz'])
 
 
-def _as_tuple(value):
-    return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+def supervisor_config(values: dict) -> SupervisorConfig:
+    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS})
+
+
+def robot_params(values: dict) -> RobotParams:
+    return RobotParams(**group_values(values, 'robot.'))
+
+
+def _check(values: dict) -> None:
+    TrackingController(robot_params(values), controller_config(values))
+    supervisor_config(values)
+
+
+PARAMETERS = Schema('controller', (
+    Param('algorithm', STR, 'afnndsc', 'tracking controller', choices=ALGORITHMS, dynamic=True),
+    Param('gain_set', STR, 'robust', 'gain preset (control.md §9)', choices=tuple(PRESETS), dynamic=True),
+    Param('trigger', STR, 'auto', 'odom: step on each odometry message; timer: at rate_hz; auto: odom under sim '
+          'time, else timer', choices=TRIGGERS),
+    Param('rate_hz', FLOAT, 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger); also the '
+          "loop-gain guard's period", 'Hz', gt=0, le=MAX_RATE_HZ, dynamic=True),
+    SUPERVISOR_PARAMETERS[0],
+    Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
+          'none)', dynamic=True),
+    *SUPERVISOR_PARAMETERS[1:],
+    *(_gain_override(p) for p in GAIN_PARAMETERS),
+    *(replace(p, dynamic=True) for p in RBF_PARAMETERS),
+    *ROBOT_PARAMETERS,
+), checks=(_check,))
+"""The controller's parameters (docs/controller.md)."""
 
 
 class ControllerNode(Node):
@@ -69,31 +100,14 @@ class ControllerNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('controller', **node_kwargs)
-        self.robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
-        sim_time = self.get_parameter('use_sim_time').value
-        declare(self, 'algorithm', 'afnndsc', f'tracking controller: {" | ".join(ALGORITHMS)}')
-        declare(self, 'gain_set', 'robust', 'paper | robust (control.md §9)')
-        declare(self, 'trigger', 'odom' if sim_time else 'timer', 'odom: step on each odometry message; timer: at rate_hz')
-        declare(self, 'rate_hz', 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger) [Hz]')
-        declare(self, 'slip_source', 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none')
-        declare(self, 'slip_compensation', True, 'compensate the slip angle in the kinematic layer')
-        declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
-        declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
-        declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
-        for f in GAIN_FIELDS:
-            self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
-                description=f'override of the gain set\'s {f} (unset: the gain set\'s value)', dynamic_typing=True))
-        defaults = RbfConfig()
-        for f in RBF_FIELDS:
-            declare(self, f'rbf.{f}', getattr(defaults, f), f'AFNNDSC network: {f} (control.md §7)')
-        values = self._values()
-        if values['trigger'] not in TRIGGERS:
-            raise ValueError(f'trigger must be one of {TRIGGERS}, got {values["trigger"]!r}')
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._apply_change)
+        values = self.parameters.values
+        self.robot = robot_params(values)
         self.trigger = values['trigger']
+        if self.trigger == 'auto':
+            self.trigger = 'odom' if self.get_parameter('use_sim_time').value else 'timer'
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
-                                            SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS}))
-        on_parameter_change(self, self._validate_change)
-        self.add_post_set_parameters_callback(self._apply_change)
+                                            supervisor_config(values))
 
         self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
         self._answered_ns = None     # stamp of the last published command
@@ -120,25 +134,10 @@ class ControllerNode(Node):
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _values(self, changes: dict | None = None) -> dict:
-        names = ('trigger',) + SUPERVISOR_PARAMETERS + CONTROLLER_PARAMETERS
-        values = {name: self.get_parameter(name).value for name in names}
-        values.update(changes or {})
-        return values
-
-    def _validate_change(self, changes: dict) -> None:
-        if 'trigger' in changes:
-            raise ValueError('trigger is fixed at start-up; restart the controller to change it')
-        values = self._values(changes)
-        controller_config(values)
-        SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
-
-    def _apply_change(self, parameters) -> None:
-        names = {p.name for p in parameters}
-        values = self._values()
-        if names & set(SUPERVISOR_PARAMETERS):
-            self.supervisor.config = SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
-        if names & set(CONTROLLER_PARAMETERS):
+    def _apply_change(self, values: dict, changed: set) -> None:
+        if changed & {p.name for p in SUPERVISOR_PARAMETERS}:
+            self.supervisor.config = supervisor_config(values)
+        if changed - {p.name for p in SUPERVISOR_PARAMETERS}:
             self.supervisor.controller = TrackingController(self.robot, controller_config(values))
             self.supervisor.reset()
             self.get_logger().info(f'controller reconfigured: {values["algorithm"]}, gains {values["gain_set"]}')
@@ -251,7 +250,7 @@ class ControllerNode(Node):
             level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
         else:
             level, message = result.health, result.reason or 'tracking'
-        values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
+        values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)

@@ -14,7 +14,6 @@ moves the stamps with it and never bends the mapping.
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 import time
 
@@ -30,51 +29,58 @@ from std_srvs.srv import Trigger
 from wmr_common import diagnostics
 from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_config_group, declare_number, on_parameter_change
+from wmr_common.parameters import FLOAT_LIST, INT, STR, Param, Schema, group_values
+from wmr_common.ros_params import NodeParameters, refuse_sim_time
 from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import yaw_to_quaternion
-from wmr_control.model import robot_params_from_mapping
+from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 
-from .bridge_core import BridgeConfig, BridgeCore, WheelSample, control_mode_from_name
+from .bridge_core import BRIDGE_PARAMETERS, BridgeConfig, BridgeCore, WheelSample, control_mode_from_name
 from .link import DEFAULT_BAUD, LinkManager
-from .motor_model import MOTOR_PARAM_NAMES, load_motor_params, motor_params_from_mapping
+from .motor_model import MOTOR_PARAMETERS, MotorParams
 from .wheel_odometry import WheelOdometry
 
-DEFAULT_DEVICE = '/dev/serial/by-id/usb-wmr_motor_board-if00'
 MIN_POLL_HZ = 200.0
 DIAGNOSTICS_PERIOD_S = 1.0
 ESTOP_RESET_TIMEOUT_S = 0.5
-DEFAULT_POSE_COVARIANCE = [1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2]    # x, y, z, roll, pitch, yaw
-DEFAULT_TWIST_COVARIANCE = [1e-3, 1e6, 1e6, 1e6, 1e6, 1e-3]    # linear.y: lateral slip, unseen by encoders
-RUNTIME_PARAMETERS = ('command_timeout_s', 'pose_covariance_diagonal', 'twist_covariance_diagonal')
 COVARIANCE_DIAGONAL = (0, 7, 14, 21, 28, 35)
 
 
-def covariance_from_diagonal(name: str, values) -> list[float]:
-    """The 6×6 row-major covariance of a 6-value diagonal (ROS order x, y, z, roll, pitch, yaw)."""
-    values = list(values) if values is not None else []
-    if len(values) != 6 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                               or v < 0 for v in values):
-        raise ValueError(f'{name} must be 6 finite numbers >= 0, got {values!r}')
+def covariance_from_diagonal(values) -> list[float]:
+    """The 6×6 row-major covariance of a (validated) 6-value diagonal (ROS order x, y, z, roll, pitch, yaw)."""
     matrix = [0.0] * 36
     for index, value in zip(COVARIANCE_DIAGONAL, values):
-        matrix[index] = float(value)
+        matrix[index] = value
     return matrix
 
 
-def _pose(values) -> tuple[float, float, float]:
-    values = list(values) if values is not None else []
-    if len(values) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                               for v in values):
-        raise ValueError(f'initial_pose must be 3 finite numbers [x m, y m, yaw rad], got {values!r}')
-    return float(values[0]), float(values[1]), float(values[2])
+def _bridge_config(values: dict) -> BridgeConfig:
+    return BridgeConfig(control_mode_from_name(values['control_mode']), values['command_timeout_s'],
+                        values['heartbeat_hz'], values['watchdog_ms'], values['telemetry_hz'],
+                        values['robot.torque_limit_nm'])
 
 
-def _frame_id(name: str, value) -> str:
-    if not isinstance(value, str) or not value:
-        raise ValueError(f'{name} must be a non-empty string, got {value!r}')
-    return value
+def _check(values: dict) -> None:
+    _bridge_config(values)
+    RobotParams(**group_values(values, 'robot.'))
+
+
+PARAMETERS = Schema('hw_bridge', (
+    Param('device', STR, '/dev/serial/by-id/usb-wmr_motor_board-if00', 'serial device (a stable by-id / by-path link)'),
+    Param('baud', INT, DEFAULT_BAUD, 'line rate (USB CDC ignores it)', 'baud', ge=1, le=10_000_000),
+    *BRIDGE_PARAMETERS,
+    Param('odom_frame_id', STR, 'odom', 'world frame of odom', non_empty=True),
+    Param('base_frame_id', STR, 'base_link', 'body frame of odom', non_empty=True),
+    Param('initial_pose', FLOAT_LIST, (0.0, 0.0, 0.0), 'pose of base_link in odom at start [x m, y m, yaw rad]', length=3),
+    Param('pose_covariance_diagonal', FLOAT_LIST, (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2),
+          'odom pose variances x, y, z, roll, pitch, yaw', length=6, ge=0, dynamic=True),
+    Param('twist_covariance_diagonal', FLOAT_LIST, (1e-3, 1e6, 1e6, 1e6, 1e6, 1e-3),
+          'the same for the twist; linear.y (lateral slip) is unobserved', length=6, ge=0, dynamic=True),
+    *MOTOR_PARAMETERS,
+    *ROBOT_PARAMETERS,
+), checks=(_check,))
+"""The hw_bridge's parameters (docs/hw_bridge.md)."""
 
 
 class HwBridgeNode(Node):
@@ -82,39 +88,20 @@ class HwBridgeNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('hw_bridge', **node_kwargs)
-        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
-        device = declare(self, 'device', DEFAULT_DEVICE, 'serial device; a stable /dev/serial/by-id/... path')
-        baud = declare_number(self, 'baud', DEFAULT_BAUD, 'line rate (USB CDC ignores it)')
-        mode = declare(self, 'control_mode', 'torque', 'torque (board current loop) | duty (motor model)')
-        command_timeout_s = declare_number(self, 'command_timeout_s', 0.1, 'older commands give zero torque [s]')
-        heartbeat_hz = declare_number(self, 'heartbeat_hz', 50.0, 'HEARTBEAT rate, >= 20 [Hz]')
-        watchdog_ms = declare_number(self, 'watchdog_ms', 200, 'board watchdog, 10 ... 1000 [ms]')
-        telemetry_hz = declare_number(self, 'telemetry_hz', 500, 'TELEMETRY rate asked of the board, 1 ... 1000 [Hz]')
-        odom_frame = _frame_id('odom_frame_id', declare(self, 'odom_frame_id', 'odom', 'world frame of odom'))
-        base_frame = _frame_id('base_frame_id', declare(self, 'base_frame_id', 'base_link', 'body frame of odom'))
-        pose = _pose(declare_number(self, 'initial_pose', [0.0, 0.0, 0.0], 'pose of base_link in odom at start [x, y, yaw]'))
-        pose_covariance = covariance_from_diagonal('pose_covariance_diagonal', declare_number(
-            self, 'pose_covariance_diagonal', DEFAULT_POSE_COVARIANCE, 'odom pose variances (x, y, z, roll, pitch, yaw)'))
-        twist_covariance = covariance_from_diagonal('twist_covariance_diagonal', declare_number(
-            self, 'twist_covariance_diagonal', DEFAULT_TWIST_COVARIANCE, 'odom twist variances; linear.y is unobserved slip'))
-        motor_defaults = load_motor_params()
-        motor = motor_params_from_mapping({name: declare_number(
-            self, f'motor.{name}', getattr(motor_defaults, name), f'drive constant {name} (config/motor.yaml)')
-            for name in MOTOR_PARAM_NAMES})
-        if self.get_parameter('use_sim_time').value:
-            raise ValueError('hw_bridge stamps with the board clock mapped to the host clock: use_sim_time must be false')
-        config = BridgeConfig(control_mode_from_name(mode), command_timeout_s, heartbeat_hz, watchdog_ms,
-                              telemetry_hz, robot.torque_limit_nm)
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._apply_change, others=refuse_sim_time(
+            'hw_bridge stamps with the board clock mapped to the host clock'))
+        values = self.parameters.values
+        robot = RobotParams(**group_values(values, 'robot.'))
+        motor = MotorParams(**group_values(values, 'motor.'))
         odometry = WheelOdometry.from_robot_params(robot)
-        odometry.reset_pose(*pose)
-        self.link = LinkManager(device, baud)
-        self.core = BridgeCore(config, odometry, motor, self.link.send)
-        on_parameter_change(self, self._validate_change)
-        self.add_post_set_parameters_callback(self._apply_change)
+        odometry.reset_pose(*values['initial_pose'])
+        self.link = LinkManager(values['device'], values['baud'])
+        self.core = BridgeCore(_bridge_config(values), odometry, motor, self.link.send)
 
         self.odom_msg = Odometry()
-        self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = odom_frame, base_frame
-        self.odom_msg.pose.covariance, self.odom_msg.twist.covariance = pose_covariance, twist_covariance
+        self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = values['odom_frame_id'], values['base_frame_id']
+        self.odom_msg.pose.covariance = covariance_from_diagonal(values['pose_covariance_diagonal'])
+        self.odom_msg.twist.covariance = covariance_from_diagonal(values['twist_covariance_diagonal'])
         self.joints_msg = JointState(name=list(WHEEL_JOINTS))
         self._estop_published: bool | None = None
         self._connects = 0   # the link's successful opens the core has been told about
@@ -127,31 +114,16 @@ class HwBridgeNode(Node):
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
         self.create_service(Trigger, 'reset_estop', self._on_reset_estop)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0 / max(MIN_POLL_HZ, config.telemetry_hz), self._poll, clock=steady)
+        self.create_timer(1.0 / max(MIN_POLL_HZ, self.core.config.telemetry_hz), self._poll, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _validate_change(self, changes: dict) -> None:
-        for name, value in changes.items():
-            if name == 'command_timeout_s':
-                dataclasses.replace(self.core.config, command_timeout_s=value)
-            elif name in RUNTIME_PARAMETERS:
-                covariance_from_diagonal(name, value)
-            elif name == 'use_sim_time':
-                if value:
-                    raise ValueError('hw_bridge must not use sim time: it stamps with the board clock')
-            else:
-                raise ValueError(f'{name} is fixed at start-up; restart hw_bridge to change it')
-
-    def _apply_change(self, parameters) -> None:
-        for parameter in parameters:
-            if parameter.name == 'command_timeout_s':
-                self.core.config = dataclasses.replace(self.core.config, command_timeout_s=float(parameter.value))
-            elif parameter.name == 'pose_covariance_diagonal':
-                self.odom_msg.pose.covariance = covariance_from_diagonal(parameter.name, parameter.value)
-            elif parameter.name == 'twist_covariance_diagonal':
-                self.odom_msg.twist.covariance = covariance_from_diagonal(parameter.name, parameter.value)
+    def _apply_change(self, values: dict, changed: set) -> None:
+        if 'command_timeout_s' in changed:
+            self.core.config = dataclasses.replace(self.core.config, command_timeout_s=values['command_timeout_s'])
+        self.odom_msg.pose.covariance = covariance_from_diagonal(values['pose_covariance_diagonal'])
+        self.odom_msg.twist.covariance = covariance_from_diagonal(values['twist_covariance_diagonal'])
 
     # --- the link -----------------------------------------------------------------------------
 

@@ -13,23 +13,20 @@ of its last frame, within one poll period); samples completed by the same poll s
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from wmr_common import diagnostics
-from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_number, on_parameter_change
+from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, INT_LIST, STR, STR_LIST, Param, Schema
+from wmr_common.ros_params import NodeParameters, refuse_sim_time
 
 from .imu_mounting import Mounting
 from .link import SerialPort
@@ -37,42 +34,68 @@ from .wit_commands import BAUD_CODES, DeviceConfiguration
 from .wit_driver import DriverSettings, LinkPhase, OrientationSource, WitImuDriver
 from .wit_protocol import ALL_CONTENT, OutputContent, content_from_names, content_names
 
-COVARIANCE_DESCRIPTIONS = {
-    'orientation_covariance_diagonal': 'variances, rad², roll pitch yaw (when publish_orientation)',
-    'angular_velocity_covariance_diagonal': 'variances, (rad/s)², x y z',
-    'linear_acceleration_covariance_diagonal': 'variances, (m/s²)², x y z',
-}
 MIN_POLL_HZ = 50.0
 DIAGNOSTICS_PERIOD_S = 1.0
 NO_ORIENTATION = [-1.0] + [0.0] * 8   # sensor_msgs/Imu: element 0 = -1 means "no orientation estimate"
+AXES = ('+x', '-x', '+y', '-y', '+z', '-z')
+COVARIANCES = ('orientation_covariance_diagonal', 'angular_velocity_covariance_diagonal',
+               'linear_acceleration_covariance_diagonal')
 
 
-def covariance_from_variances(name: str, values) -> list[float]:
-    """The 3×3 row-major covariance of a 3-value diagonal (x, y, z or roll, pitch, yaw)."""
-    values = list(values) if values is not None else []
-    if len(values) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                               or v < 0 for v in values):
-        raise ValueError(f'{name} must be 3 finite numbers >= 0, got {values!r}')
-    return [float(values[0]), 0.0, 0.0, 0.0, float(values[1]), 0.0, 0.0, 0.0, float(values[2])]
+def covariance_from_variances(values) -> list[float]:
+    """The 3×3 row-major covariance of a (validated) 3-value diagonal (x, y, z or roll, pitch, yaw)."""
+    return [values[0], 0.0, 0.0, 0.0, values[1], 0.0, 0.0, 0.0, values[2]]
 
 
-def _number(name: str, value, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or (positive and value <= 0):
-        raise ValueError(f'{name} must be a finite number{" > 0" if positive else ""}, got {value!r}')
-    return float(value)
+def driver_settings(values: dict) -> DriverSettings:
+    """The driver's settings from the parameter values; ValueError with the reason."""
+    content = content_from_names(values['output_content'])
+    rate_hz, scan_timeout_s = values['output_rate_hz'], values['scan_timeout_s']
+    if scan_timeout_s < 2.0 / rate_hz:
+        raise ValueError(f'scan_timeout_s {scan_timeout_s} s is shorter than two output periods at '
+                         f'{rate_hz} Hz: the lock would drop between cycles')
+    source = values['orientation_source']
+    settings = DriverSettings(
+        baud=values['baud'], scan_bauds=values['scan_bauds'], scan_timeout_s=scan_timeout_s,
+        orientation_source=OrientationSource[source.upper()] if values['publish_orientation'] else None,
+        quaternion_scalar_first=values['quaternion_order'] == 'wxyz',
+        mounting=Mounting(values['mounting_axes'], values['yaw_offset_rad']),
+        configuration=DeviceConfiguration(rate_hz, content, values['baud']) if values['configure_on_start'] else None)
+    missing = OutputContent(int(settings.required_content) & ~int(content))
+    if missing:
+        raise ValueError(f'output_content {content_names(content)} lacks {content_names(missing)}, '
+                         'which every imu/data sample needs')
+    return settings
 
 
-def _choice(name: str, value, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ValueError(f'{name} must be one of {", ".join(choices)}, got {value!r}')
-    return value
-
-
-def _frame_id(value) -> str:
-    if not isinstance(value, str) or not value:
-        raise ValueError(f'frame_id must be a non-empty string, got {value!r}')
-    return value
+PARAMETERS = Schema('imu_driver', (
+    Param('device', STR, '/dev/serial/by-id/usb-1a86_USB_Serial-if00-port0', 'serial device (stable path)'),
+    Param('baud', INT, 115200, f'line rate tried first; with configure_on_start, the rate the device is moved to: '
+          f'one of {", ".join(map(str, sorted(BAUD_CODES)))}', 'baud', ge=1),
+    Param('scan_bauds', INT_LIST, (9600, 115200, 230400, 460800, 921600, 57600, 38400, 19200, 4800),
+          'tried in turn after baud when no valid frame comes; [<baud>] turns the scan off', 'baud', ge=1),
+    Param('scan_timeout_s', FLOAT, 1.0, 'wait at each baud tried; while streaming, a silence this long drops the '
+          'lock (at least two output periods)', 's', gt=0, le=10.0),
+    Param('frame_id', STR, 'imu_link', 'header.frame_id of imu/data', non_empty=True),
+    Param('mounting_axes', STR_LIST, ('+x', '+y', '+z'), 'the sensor axis along imu_link x, y, z (a rotation)',
+          length=3, choices=AXES),
+    Param('publish_orientation', BOOL, False, "publish the device's orientation (motors and steel spoil its yaw)"),
+    Param('orientation_source', STR, 'angle', 'angle (frame 0x53) or quaternion (frame 0x59)',
+          choices=('angle', 'quaternion')),
+    Param('quaternion_order', STR, 'wxyz', 'the meaning of the words Q0..Q3', choices=('wxyz', 'xyzw')),
+    Param('yaw_offset_rad', FLOAT, 0.0, "ENU heading (CCW from east) of the device's yaw zero", 'rad'),
+    Param('configure_on_start', BOOL, False, 'write output_rate_hz, output_content and baud to the device once'),
+    Param('output_rate_hz', FLOAT, 100.0, "the device's output rate (written when configuring)", 'Hz', gt=0, le=200.0),
+    Param('output_content', STR_LIST, ('acceleration', 'angular_velocity', 'angle'),
+          'frames per cycle (written when configuring)', choices=tuple(content_names(ALL_CONTENT))),
+    Param('orientation_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 3.0e-4),
+          'variances roll, pitch, yaw (when publish_orientation)', 'rad²', length=3, ge=0, dynamic=True),
+    Param('angular_velocity_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 7.6e-7), 'variances x, y, z',
+          '(rad/s)²', length=3, ge=0, dynamic=True),
+    Param('linear_acceleration_covariance_diagonal', FLOAT_LIST, (9.6e-3, 9.6e-3, 9.6e-3), 'variances x, y, z',
+          '(m/s²)²', length=3, ge=0, dynamic=True),
+), checks=(driver_settings,))
+"""The imu_driver's parameters (docs/imu.md)."""
 
 
 class ImuDriverNode(Node):
@@ -80,98 +103,38 @@ class ImuDriverNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('imu_driver', **node_kwargs)
-        defaults = ros_parameters(config_file('imu.yaml'))   # the one place the defaults live
-        device = declare(self, 'device', defaults['device'], 'serial device; a stable /dev/serial/by-id/... path')
-        baud = declare(self, 'baud', defaults['baud'],
-                       f'line rate tried first, and set on the device when configuring: {sorted(BAUD_CODES)}')
-        scan_bauds = self.declare_parameter('scan_bauds', defaults['scan_bauds'], ParameterDescriptor(
-            description='tried in turn when `baud` gives no valid frame; [<baud>] turns the scan off')).value
-        scan_timeout_s = _number('scan_timeout_s', declare_number(
-            self, 'scan_timeout_s', defaults['scan_timeout_s'], 'wait per baud tried; a silence this long drops the lock [s]'),
-            positive=True)
-        frame_id = _frame_id(declare(self, 'frame_id', defaults['frame_id'], 'header.frame_id of imu/data'))
-        publish_orientation = declare(self, 'publish_orientation', defaults['publish_orientation'],
-                                      'publish the device orientation (magnetic interference spoils its yaw)')
-        source = _choice('orientation_source', declare(
-            self, 'orientation_source', defaults['orientation_source'],
-            'from the angle frame (0x53) or the quaternion frame (0x59)'), ('angle', 'quaternion'))
-        order = _choice('quaternion_order', declare(
-            self, 'quaternion_order', defaults['quaternion_order'], 'meaning of the words Q0..Q3: wxyz | xyzw'),
-            ('wxyz', 'xyzw'))
-        axes = self.declare_parameter('mounting_axes', defaults['mounting_axes'], ParameterDescriptor(
-            description='sensor axis along imu_link x, y, z (e.g. [+x, -y, -z]: upside down)')).value
-        yaw_offset_rad = _number('yaw_offset_rad', declare_number(
-            self, 'yaw_offset_rad', defaults['yaw_offset_rad'], "ENU heading of the device's yaw zero [rad]"))
-        configure = declare(self, 'configure_on_start', defaults['configure_on_start'],
-                            'write output_rate_hz, output_content and baud to the device (unlock/save) once')
-        output_rate_hz = _number('output_rate_hz', declare_number(
-            self, 'output_rate_hz', defaults['output_rate_hz'], "the device's output rate [Hz] (written when configuring)"),
-            positive=True)
-        content_description = f'frames per cycle (written when configuring): {content_names(ALL_CONTENT)}'
-        content = content_from_names(self.declare_parameter(
-            'output_content', defaults['output_content'], ParameterDescriptor(description=content_description)).value)
-        covariances = {name: covariance_from_variances(name, declare_number(self, name, defaults[name], description))
-                       for name, description in COVARIANCE_DESCRIPTIONS.items()}
-        if self.get_parameter('use_sim_time').value:
-            raise ValueError('imu_driver stamps samples with their arrival on the host clock: '
-                             'use_sim_time must be false')
-        if scan_timeout_s < 2.0 / output_rate_hz:
-            raise ValueError(f'scan_timeout_s {scan_timeout_s} s is shorter than two output periods at '
-                             f'{output_rate_hz} Hz: the lock would drop between cycles')
-        settings = DriverSettings(
-            baud=baud, scan_bauds=tuple(scan_bauds), scan_timeout_s=scan_timeout_s,
-            orientation_source=OrientationSource[source.upper()] if publish_orientation else None,
-            quaternion_scalar_first=order == 'wxyz', mounting=Mounting(axes, yaw_offset_rad),
-            configuration=DeviceConfiguration(output_rate_hz, content, baud) if configure else None)
-        missing = OutputContent(int(settings.required_content) & ~int(content))
-        if missing:
-            raise ValueError(f'output_content {content_names(content)} lacks {content_names(missing)}, '
-                             'which every imu/data sample needs')
-        self.port = SerialPort(device, settings.baud)
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._apply_change, others=refuse_sim_time(
+            'imu_driver stamps samples with their arrival on the host clock'))
+        values = self.parameters.values
+        settings = driver_settings(values)
+        self.port = SerialPort(values['device'], settings.baud)
         self.driver = WitImuDriver(self.port, settings)
-        on_parameter_change(self, self._validate_change)
-        self.add_post_set_parameters_callback(self._apply_change)
 
         self.imu_msg = Imu()
-        self.imu_msg.header.frame_id = frame_id
-        self.publish_orientation = publish_orientation
-        self._set_covariances(covariances)
+        self.imu_msg.header.frame_id = values['frame_id']
+        self.publish_orientation = values['publish_orientation']
+        self._set_covariances(values)
         self._reported: tuple[Level, LinkPhase] | None = None
         self._rate_base: tuple[float, int, int] | None = None   # (time, samples, frames) of the last report
         self._rates = (0.0, 0.0)
         self.imu_pub = self.create_publisher(Imu, 'imu/data', qos_profile_sensor_data)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0 / max(MIN_POLL_HZ, 2.0 * output_rate_hz), self._poll, clock=steady)
+        self.create_timer(1.0 / max(MIN_POLL_HZ, 2.0 * values['output_rate_hz']), self._poll, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _validate_change(self, changes: dict) -> None:
-        for name, value in changes.items():
-            if name in COVARIANCE_DESCRIPTIONS:
-                covariance_from_variances(name, value)
-            elif name == 'use_sim_time':
-                if value:
-                    raise ValueError('imu_driver must not use sim time: it stamps samples on the host clock')
-            else:
-                raise ValueError(f'{name} is fixed at start-up; restart imu_driver to change it')
+    def _apply_change(self, values: dict, changed: set) -> None:
+        self._set_covariances(values)
 
-    def _apply_change(self, parameters: list[Parameter]) -> None:
-        changed = {p.name: covariance_from_variances(p.name, p.value)
-                   for p in parameters if p.name in COVARIANCE_DESCRIPTIONS}
-        if changed:
-            self._set_covariances(changed)
-
-    def _set_covariances(self, covariances: dict[str, list[float]]) -> None:
+    def _set_covariances(self, values: dict) -> None:
         msg = self.imu_msg
-        if 'orientation_covariance_diagonal' in covariances:
-            msg.orientation_covariance = (covariances['orientation_covariance_diagonal'] if self.publish_orientation
-                                          else NO_ORIENTATION)
-        if 'angular_velocity_covariance_diagonal' in covariances:
-            msg.angular_velocity_covariance = covariances['angular_velocity_covariance_diagonal']
-        if 'linear_acceleration_covariance_diagonal' in covariances:
-            msg.linear_acceleration_covariance = covariances['linear_acceleration_covariance_diagonal']
+        msg.orientation_covariance = (covariance_from_variances(values['orientation_covariance_diagonal'])
+                                      if self.publish_orientation else NO_ORIENTATION)
+        msg.angular_velocity_covariance = covariance_from_variances(values['angular_velocity_covariance_diagonal'])
+        msg.linear_acceleration_covariance = covariance_from_variances(
+            values['linear_acceleration_covariance_diagonal'])
 
     # --- the device ---------------------------------------------------------------------------
 

@@ -14,6 +14,7 @@ from typing import NamedTuple, Tuple
 
 import numpy as np
 
+from wmr_common.parameters import FLOAT, Param, check_fields
 from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.model import RobotParams, body_acceleration, make_body_acceleration
 
@@ -78,6 +79,13 @@ def scenario_by_name(name: str) -> Scenario:
         raise ValueError(f'unknown scenario {name!r}; known: {", ".join(SCENARIOS)}') from None
 
 
+NOISE_UNITS = {'position_m': 'm', 'yaw_rad': 'rad', 'speed_m_s': 'm/s', 'yaw_rate_rad_s': 'rad/s',
+               'lateral_speed_m_s': 'm/s', 'gyro_rad_s': 'rad/s', 'accel_m_s2': 'm/s²'}
+NOISE_PARAMETERS = tuple(Param(f'noise.{f}', FLOAT, 0.0, f'sensor noise σ of {f}', unit,
+                               ge=0) for f, unit in NOISE_UNITS.items())
+"""The sensor noise parameters (σ of each channel; 0: perfect), checked by SensorNoise."""
+
+
 @dataclass(frozen=True)
 class SensorNoise:
     """Standard deviations of additive Gaussian measurement noise (default: perfect sensors)."""
@@ -91,10 +99,7 @@ class SensorNoise:
     accel_m_s2: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f'sensor noise {f.name} must be a finite number >= 0, got {value!r}')
+        check_fields(self, NOISE_PARAMETERS, 'noise.')
 
     @property
     def is_zero(self) -> bool:

@@ -8,39 +8,52 @@ time counts as zero torque. The node never uses its own ROS clock: it is the clo
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, STR, STR_LIST, Param, Schema, group_values
+from wmr_common.ros_params import NodeParameters, refuse_sim_time
 from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
-from wmr_control.model import robot_params_from_mapping
+from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 from wmr_sim_stub.lockstep import LockstepGate
-from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
+from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulator, scenario_by_name
 
-NOISE_FIELDS = ('position_m', 'yaw_rad', 'speed_m_s', 'yaw_rate_rad_s', 'lateral_speed_m_s', 'gyro_rad_s', 'accel_m_s2')
-RUNTIME_PARAMETERS = ('real_time_factor', 'lockstep_timeout_s', 'command_timeout_s')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
 SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
-
-
-def _check_positive(name: str, value) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+PARAMETERS = Schema('sim_stub', (
+    Param('scenario', STR, 'nominal', 'plant preset (control.md §10)', choices=tuple(SCENARIOS)),
+    Param('seed', INT, 0, 'seed of the torque disturbance (and of sensor noise, + 1000)', ge=0, le=2**32 - 1),
+    Param('control_period_s', FLOAT, 0.005, 'sim time per step', 's', gt=0, le=1.0),
+    Param('max_substep_s', FLOAT, 0.001, 'largest RK4 substep', 's', gt=0, le=0.1),
+    Param('initial_pose', FLOAT_LIST, None, "start pose [x m, y m, yaw rad]; unset: the scenario's", length=3,
+          optional=True),
+    Param('lockstep', BOOL, True, 'step only on the command stamped t_k'),
+    Param('lockstep_timeout_s', FLOAT, 1.0, 'wall wait for a command before a missed step', 's', gt=0, le=60.0,
+          dynamic=True),
+    Param('real_time_factor', FLOAT, 1.0, 'free-running speed-up over wall time', gt=0, le=1000.0, dynamic=True),
+    Param('command_timeout_s', FLOAT, 0.1, 'free-running: older commands count as zero', 's of sim time', gt=0,
+          le=0.5, dynamic=True),
+    Param('start_timeout_s', FLOAT, 10.0, 'lockstep: longest wait for a controller before stepping', 's', gt=0,
+          le=3600.0),
+    Param('wait_for_subscribers', STR_LIST, (), "lockstep: topics that must have a subscriber before step 0 (e.g. a "
+          "recorder's)"),
+    Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
+    *NOISE_PARAMETERS,
+    *ROBOT_PARAMETERS,
+), checks=(lambda values: RobotParams(**group_values(values, 'robot.')),))
+"""The simulator node's parameters (docs/simulator.md)."""
 
 
 class SimStubNode(Node):
@@ -48,33 +61,21 @@ class SimStubNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('sim_stub', **node_kwargs)
-        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
-        scenario = scenario_by_name(declare(self, 'scenario', 'nominal', 'nominal | noise_lo | noise_hi | friction | mismatch'))
-        seed = declare(self, 'seed', 0, 'seed of the torque disturbance (and of sensor noise, + 1000)')
-        period = declare(self, 'control_period_s', 0.005, 'sim time per step [s]')
-        substep = declare(self, 'max_substep_s', 0.001, 'largest RK4 substep [s]')
-        pose = declare(self, 'initial_pose', list(scenario.initial_pose), 'start pose [x m, y m, yaw rad]')
-        self.lockstep = declare(self, 'lockstep', True, 'step only on the command stamped t_k')
-        self.lockstep_timeout_s = declare(self, 'lockstep_timeout_s', 1.0, 'wall wait for a command before a missed step [s]')
-        self.real_time_factor = declare(self, 'real_time_factor', 1.0, 'free-running speed-up over wall time')
-        self.command_timeout_s = declare(self, 'command_timeout_s', 0.1, 'free-running: older commands count as zero [s of sim time]')
-        start_timeout_s = declare(self, 'start_timeout_s', 10.0, 'lockstep: longest wait for a controller before stepping [s]')
-        self.wait_for_subscribers = self.declare_parameter('wait_for_subscribers', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            description='lockstep: topics that must have a subscriber before step 0 (e.g. a recorder\'s)',
-            read_only=True)).value or []
-        diagnostics_period_s = declare(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
-        noise = SensorNoise(**{name: float(declare(self, f'noise.{name}', 0.0, f'sensor noise σ, {name}'))
-                               for name in NOISE_FIELDS})
-        if not isinstance(seed, int) or seed < 0:
-            raise ValueError(f'seed must be an integer >= 0, got {seed!r}')
-        for name, value in (('control_period_s', period), ('max_substep_s', substep),
-                            ('start_timeout_s', start_timeout_s), ('diagnostics_period_s', diagnostics_period_s)):
-            _check_positive(name, value)
-        self._validate_runtime({name: getattr(self, name) for name in RUNTIME_PARAMETERS})
-        self.sim = Simulator(robot, scenario, seed=seed, control_period_s=period, max_substep_s=substep,
-                             sensor_noise=noise, initial_pose=tuple(pose))
-        on_parameter_change(self, self._validate_runtime)
-        self.add_post_set_parameters_callback(self._apply_runtime)
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._apply_runtime, others=refuse_sim_time(
+            'sim_stub publishes /clock itself and must not use sim time'))
+        values = self.parameters.values
+        scenario = scenario_by_name(values['scenario'])
+        period = values['control_period_s']
+        self.lockstep = values['lockstep']
+        self.lockstep_timeout_s = values['lockstep_timeout_s']
+        self.real_time_factor = values['real_time_factor']
+        self.command_timeout_s = values['command_timeout_s']
+        self.wait_for_subscribers = list(values['wait_for_subscribers'])
+        noise = SensorNoise(**group_values(values, 'noise.'))
+        pose = values['initial_pose'] if values['initial_pose'] is not None else scenario.initial_pose
+        self.sim = Simulator(RobotParams(**group_values(values, 'robot.')), scenario, seed=values['seed'],
+                             control_period_s=period, max_substep_s=values['max_substep_s'], sensor_noise=noise,
+                             initial_pose=tuple(pose))
 
         self.period_ns = round(period * 1e9)
         self.gate = LockstepGate(self.lockstep_timeout_s)
@@ -99,24 +100,14 @@ class SimStubNode(Node):
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
-        self.create_timer(diagnostics_period_s, self._publish_diagnostics, clock=steady)
+        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics, clock=steady)
         self._free_timer = None
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _validate_runtime(self, changes: dict) -> None:
-        for name, value in changes.items():
-            if name in RUNTIME_PARAMETERS:
-                _check_positive(name, value)
-            elif name != 'use_sim_time':
-                raise ValueError(f'{name} is fixed at start-up; restart sim_stub to change it')
-        if changes.get('use_sim_time'):
-            raise ValueError('sim_stub publishes /clock itself and must not use sim time')
-
-    def _apply_runtime(self, parameters) -> None:
-        for parameter in parameters:
-            if parameter.name in RUNTIME_PARAMETERS:
-                setattr(self, parameter.name, parameter.value)
+    def _apply_runtime(self, values: dict, changed: set) -> None:
+        for name in changed:
+            setattr(self, name, values[name])
         self.gate.timeout_s = self.lockstep_timeout_s
         self.gate.resend_period_s = self.lockstep_timeout_s / 4
         if self._free_timer is not None:
@@ -144,7 +135,7 @@ class SimStubNode(Node):
         if self.lockstep:
             seen = (self.count_publishers('cmd_wheel_effort') > 0 and self.count_subscribers('odom') > 0
                     and all(self.count_subscribers(topic) > 0 for topic in self.wait_for_subscribers))
-            if not seen and now - self._created_at < self.get_parameter('start_timeout_s').value:
+            if not seen and now - self._created_at < self.parameters['start_timeout_s']:
                 return
             if self._ready_at is None:
                 self._ready_at = now
@@ -241,7 +232,7 @@ class SimStubNode(Node):
         if self.lockstep and not resend:
             now = self._wall()
             # step 0 waits up to start_timeout_s for its answer: a controller answers once it is ready
-            patience = self._wall_start + self.get_parameter('start_timeout_s').value if self.sim.steps == 0 else None
+            patience = self._wall_start + self.parameters['start_timeout_s'] if self.sim.steps == 0 else None
             self.gate.published(stamp_ns, now, patience)
 
     def diagnostics_status(self) -> DiagnosticStatus:

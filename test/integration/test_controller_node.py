@@ -174,9 +174,11 @@ def test_a_bad_gain_is_refused_over_the_parameter_service_with_its_reason():
         client = AsyncParameterClient(robot, 'controller')
         assert client.wait_for_services(timeout_sec=10)
         cases = [(Parameter('gain_set', value='paper'), 'loop gain'),
-                 (Parameter('algorithm', value='pid'), 'unknown algorithm'),
+                 (Parameter('algorithm', value='pid'), 'algorithm must be one of'),
                  (Parameter('gains.c1', value=[11.0, 11.0]), 'c1'),
-                 (Parameter('odom_timeout_s', value=-1.0), 'odom_timeout_s')]
+                 (Parameter('gains.max_speed_m_s', value=[1.0, 2.0]), 'gains.max_speed_m_s must be'),  # issue 10.4
+                 (Parameter('odom_timeout_s', value=-1.0), 'odom_timeout_s'),
+                 (Parameter('odom_timeout_s', value=1e9), 'odom_timeout_s must be > 0 and <= 0.5')]   # issue 10.3
         for parameter, reason in cases:
             future = client.set_parameters([parameter])
             assert spin_until(executor, future.done, timeout_s=10)

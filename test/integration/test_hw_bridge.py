@@ -296,7 +296,8 @@ def test_parameters_are_validated_at_start_and_on_change(tmp_path):
                                ({'heartbeat_hz': 10}, 'heartbeat_hz must be >= 20'),
                                ({'telemetry_hz': 2000}, 'telemetry_hz must be an integer in'),
                                ({'pose_covariance_diagonal': [1.0, 2.0]}, 'pose_covariance_diagonal must be 6'),
-                               ({'motor.gear_ratio': -30.0}, 'motor.gear_ratio must be finite and > 0'),
+                               ({'motor.gear_ratio': -30.0}, 'motor.gear_ratio must be > 0'),
+                               ({'pose_covariance_diagonal': 1.0}, 'pose_covariance_diagonal must be 6'),  # issue 10.4
                                ({'device': ''}, 'device path is empty')):
             with pytest.raises(ValueError, match=reason):
                 make(**params)
@@ -306,6 +307,9 @@ def test_parameters_are_validated_at_start_and_on_change(tmp_path):
         assert bridge.core.config.command_timeout_s == 0.25
         result = bridge.set_parameters([Parameter('command_timeout_s', value=-1.0)])[0]
         assert not result.successful and 'command_timeout_s must be' in result.reason
+        result = bridge.set_parameters([Parameter('command_timeout_s', value=1e9)])[0]   # issue 10.3: bounded
+        assert not result.successful and 'command_timeout_s must be > 0 and <= 0.5' in result.reason
+        assert bridge.core.config.command_timeout_s == 0.25
         result = bridge.set_parameters([Parameter('device', value='/dev/ttyACM1')])[0]
         assert not result.successful and 'fixed at start-up' in result.reason
         assert bridge.set_parameters([Parameter('twist_covariance_diagonal', value=[1e-2, 1e6, 1e6, 1e6, 1e6, 1e-2])])[0].successful

@@ -119,7 +119,7 @@ def test_the_whole_graph_moves_under_a_namespace():
 
 def test_bad_parameters_are_refused_with_the_reason():
     with ros_executor() as executor:
-        with pytest.raises(ValueError, match='unknown scenario'):
+        with pytest.raises(ValueError, match='scenario must be one of nominal'):
             make_sim(executor.context, scenario='ice')
         with pytest.raises(ValueError, match='control_period_s must be'):
             make_sim(executor.context, control_period_s=-0.01)
@@ -175,4 +175,4 @@ def test_invalid_parameter_in_a_process_exits_with_the_reason():
     result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.sim_node', '--ros-args', '-p', 'scenario:=ice'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
-    assert 'error: unknown scenario' in result.stderr and 'Traceback' not in result.stderr
+    assert 'error: scenario must be one of nominal' in result.stderr and 'Traceback' not in result.stderr

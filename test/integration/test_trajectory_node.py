@@ -128,11 +128,11 @@ def test_waypoint_paths_and_their_parameter_rules():
 
 def test_invalid_start_up_parameters_raise_with_the_reason():
     with ros_executor() as executor:
-        with pytest.raises(ValueError, match='circle: radius_m must be > 0'):
+        with pytest.raises(ValueError, match='circle.radius_m must be > 0'):
             make_publisher(executor, **{'circle.radius_m': -5.0})
         with pytest.raises(ValueError, match='rate_hz must be >= 50'):
             make_publisher(executor, rate_hz=10.0)
-        with pytest.raises(ValueError, match="duration_s must be a number, got 'long'"):
+        with pytest.raises(ValueError, match="duration_s must be a number >= 0, got 'long'"):
             make_publisher(executor, duration_s='long')
 
 
