@@ -1,6 +1,7 @@
 # hw_bridge: serial bridge to the STM32F407 motor board (docs/hw_bridge.md, docs/protocol.md).
 # Use with config/robot.yaml and config/motor.yaml. SI units; covariances in the ROS order
-# (x, y, z, roll, pitch, yaw); 1.0e6 marks what wheel odometry cannot observe.
+# (x, y, z, roll, pitch, yaw); 1.0e+6 marks what wheel odometry cannot observe. Exponents carry a
+# sign and mantissas a dot (1.0e+6, not 1.0e6): YAML 1.1 readers such as PyYAML take 1.0e6 for a string.
 /**:
   ros__parameters:
     device: /dev/serial/by-id/usb-wmr_motor_board-if00   # stable path (by-id / by-path), not ttyACM0
@@ -13,5 +14,5 @@
     odom_frame_id: odom
     base_frame_id: base_link
     initial_pose: [0.0, 0.0, 0.0] # pose of base_link in odom at start-up [x m, y m, yaw rad]
-    pose_covariance_diagonal: [1.0e-3, 1.0e-3, 1.0e6, 1.0e6, 1.0e6, 1.0e-2]
-    twist_covariance_diagonal: [1.0e-3, 1.0e6, 1.0e6, 1.0e6, 1.0e6, 1.0e-3]   # linear.y: lateral slip, unseen
+    pose_covariance_diagonal: [1.0e-3, 1.0e-3, 1.0e+6, 1.0e+6, 1.0e+6, 1.0e-2]
+    twist_covariance_diagonal: [1.0e-3, 1.0e+6, 1.0e+6, 1.0e+6, 1.0e+6, 1.0e-3]   # linear.y: lateral slip, unseen

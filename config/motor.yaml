@@ -1,6 +1,7 @@
 # DC gearmotor constants of the drive (docs/protocol.md §7.1): a BTS7960 driving a 24 V brushed motor
 # with a 30:1 gearbox. Read by hw_bridge (duty mode: torque -> duty; both modes: measured current ->
 # wheel torque) and by mock_board (current from torque, duty -> torque). SI units at the motor shaft.
+# The values of the `motor.*` table in wmr_hw_bridge/motor_model.py; a test checks they agree.
 /**:
   ros__parameters:
     motor:

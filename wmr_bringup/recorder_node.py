@@ -39,13 +39,16 @@ CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_tru
                    'controller/state', 'estop', 'diagnostics', '/clock')
 TYPE_DESCRIPTION_TIMEOUT_S = 5.0   # wall wait for a publisher's ~/get_type_description before asking again
 PARAMETERS = Schema('recorder', (
-    Param('output', STR, '', 'bag folder to create (must not exist, or be an empty folder)'),
-    Param('topics', STR_LIST, (), 'topics to record, relative to the namespace; empty: every contract topic'),
-    Param('custom_data', STR_LIST, (), 'run description as "key=value" strings: the bag\'s custom_data'),
+    Param('output', STR, '', 'bag folder to create (required; must not exist, or be an empty folder)'),
+    Param('topics', STR_LIST, (), "topics to record, relative names resolved in the node's namespace; empty: every "
+          'contract topic that has a publisher'),
+    Param('custom_data', STR_LIST, (), 'the run description, "key=value" strings (the value may contain =), stored '
+          "as the bag's custom_data"),
     Param('compression', STR, 'zstd', 'MCAP chunk compression', choices=tuple(COMPRESSIONS)),
     Param('max_file_size_bytes', INT, 0, 'start a new file at this size; 0: never', 'B', ge=0, le=2**63 - 1),
-    Param('max_file_duration_s', FLOAT, 0.0, 'start a new file after this much log time; 0: never', 's', ge=0),
-    Param('subscription_depth', INT, 1000, 'queue depth of each subscription (absorbs stalls)', ge=1, le=1_000_000),
+    Param('max_file_duration_s', FLOAT, 0.0, "start a new file once a message's log time is this far past the file's first; 0: never", 's', ge=0,
+          le=7 * 24 * 3600.0),
+    Param('subscription_depth', INT, 1000, "queue depth of each subscription: absorbs the VM's stalls (toolchain.md §4)", ge=1, le=1_000_000),
     Param('discovery_period_s', FLOAT, 0.5, 'wall period of looking for topics with new publishers', 's', gt=0,
           le=60.0),
     Param('flush_period_s', FLOAT, 1.0, 'wall period of checkpoints, bounding what a SIGKILL loses', 's', gt=0,
@@ -109,7 +112,8 @@ class RecorderNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('recorder', **node_kwargs)
-        p = NodeParameters(self, PARAMETERS, others=_refuse_change).values
+        self.parameters = NodeParameters(self, PARAMETERS, others=_refuse_change)
+        p = self.parameters.values
         if not p['output']:
             raise ValueError('output: give the bag folder to create (-p output:=PATH)')
         self.wanted = self._resolve_topics(p['topics'] or list(CONTRACT_TOPICS))

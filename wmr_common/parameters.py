@@ -100,9 +100,10 @@ class Param:
         """What a valid value is, in words (the error text and the docs' "accepts" column)."""
         if self.type in _LISTS:
             element = self._element_text(_LISTS[self.type], plural=True)
+            if element.startswith('each'):
+                element = f'strings, {element}'
             if self.length is not None:
-                text = f'{self.length} {element}' if not element.startswith('each') else \
-                    f'a list of {self.length} strings, {element}'
+                text = f'{self.length} {element}'
             elif self.non_empty and self.type != STR_LIST:
                 text = f'a non-empty list of {element}'
             else:
@@ -270,11 +271,21 @@ def _doc_value(value: Any) -> str:
     return str(value)
 
 
-def render_markdown(schema: Schema) -> str:
-    """The schema as a Markdown table (docs/*.md hold it between `<!-- parameters ... -->` markers)."""
+def render_markdown(schema: Schema, elsewhere: Mapping[str, str] | None = None) -> str:
+    """The schema as a Markdown table (docs/*.md hold it between `<!-- parameters: ... -->` markers).
+
+    `elsewhere` maps a group prefix (`robot.`) to where its table is: one row links there instead.
+    """
+    elsewhere = dict(elsewhere or {})
     lines = ['| parameter | type | default | unit | accepts | run time | meaning |',
              '|---|---|---|---|---|---|---|']
     for p in schema.params:
+        prefix = next((g for g in elsewhere if p.name.startswith(g)), None)
+        if prefix is not None:
+            link = elsewhere.pop(prefix)
+            if link:
+                lines.append(f'| `{prefix}*` | | | | | no | {link} |')
+            continue
         accepts = p.requirement().replace('|', '\\|')
         description = p.description.replace('|', '\\|')
         lines.append(f'| `{p.name}` | {p.type} | {_doc_value(p.default)} | {p.unit} | {accepts} | '

@@ -84,7 +84,8 @@ PARAMETERS = Schema(NODE_NAME, (
           'waypoint path, whose speed profile fixes it', 's', ge=0, dynamic=True),
     Param('start_time_s', FLOAT, 0.0, 'header.stamp of the reference; 0: start when received', 's', ge=0,
           dynamic=True),
-    Param('rate_hz', FLOAT, 100.0, 'points per second of the published reference', 'Hz', ge=MIN_RATE_HZ,
+    Param('rate_hz', FLOAT, 100.0, f'points per second of the published reference; at most {MAX_POINTS:,} points '
+          'per reference', 'Hz', ge=MIN_RATE_HZ,
           le=MAX_RATE_HZ, dynamic=True),
     Param('frame_id', STR, 'odom', 'world frame of the reference', non_empty=True, dynamic=True),
     Param('waypoints', FLOAT_LIST, (), "[x0, y0, x1, y1, ...] replacing the waypoint file; empty: the file's", 'm',

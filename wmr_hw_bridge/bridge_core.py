@@ -68,7 +68,7 @@ US_PER_S = 1_000_000
 MAX_COMMAND_TIMEOUT_S = 0.5
 """Upper bound of command_timeout_s: an older command must never drive the wheels (issue 10.3)."""
 BRIDGE_PARAMETERS = (
-    Param('control_mode', STR, 'torque', 'torque (board current loop) | duty (motor model, config/motor.yaml)',
+    Param('control_mode', STR, 'torque', 'torque (board current loop, WHEEL_TORQUE) | duty (motor model, WHEEL_DUTY)',
           choices=tuple(CONTROL_MODES)),
     Param('command_timeout_s', FLOAT, 0.1, 'a command older than this (since it arrived, or by its stamp when '
           'it arrived) gives zero torque', 's', gt=0, le=MAX_COMMAND_TIMEOUT_S, dynamic=True),

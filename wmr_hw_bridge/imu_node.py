@@ -79,15 +79,18 @@ PARAMETERS = Schema('imu_driver', (
     Param('frame_id', STR, 'imu_link', 'header.frame_id of imu/data', non_empty=True),
     Param('mounting_axes', STR_LIST, ('+x', '+y', '+z'), 'the sensor axis along imu_link x, y, z (a rotation)',
           length=3, choices=AXES),
-    Param('publish_orientation', BOOL, False, "publish the device's orientation (motors and steel spoil its yaw)"),
+    Param('publish_orientation', BOOL, False, "publish the device's orientation (motors and steel spoil its yaw); "
+          'when false, orientation_covariance[0] = -1, the sensor_msgs convention for "no estimate"'),
     Param('orientation_source', STR, 'angle', 'angle (frame 0x53) or quaternion (frame 0x59)',
           choices=('angle', 'quaternion')),
     Param('quaternion_order', STR, 'wxyz', 'the meaning of the words Q0..Q3', choices=('wxyz', 'xyzw')),
     Param('yaw_offset_rad', FLOAT, 0.0, "ENU heading (CCW from east) of the device's yaw zero", 'rad'),
     Param('configure_on_start', BOOL, False, 'write output_rate_hz, output_content and baud to the device once'),
-    Param('output_rate_hz', FLOAT, 100.0, "the device's output rate (written when configuring)", 'Hz', gt=0, le=200.0),
+    Param('output_rate_hz', FLOAT, 100.0, "the device's output rate (written when configuring): 0.2, 0.5, 1, 2, 5, 10, "
+          '20, 50, 100, 125 or 200; the port is polled at twice this, at least 50 Hz', 'Hz', gt=0, le=200.0),
     Param('output_content', STR_LIST, ('acceleration', 'angular_velocity', 'angle'),
-          'frames per cycle (written when configuring)', choices=tuple(content_names(ALL_CONTENT))),
+          'frames per cycle (written when configuring); must include what a sample needs: acceleration, '
+          'angular_velocity, and the orientation source when publishing orientation', choices=tuple(content_names(ALL_CONTENT))),
     Param('orientation_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 3.0e-4),
           'variances roll, pitch, yaw (when publish_orientation)', 'rad²', length=3, ge=0, dynamic=True),
     Param('angular_velocity_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 7.6e-7), 'variances x, y, z',

@@ -1,0 +1,124 @@
+"""Issue 10.4: no parameter value of any type, at start-up or at run time, takes a node down.
+
+A property test over random values for every parameter of every node: at start-up the node is built
+or refused with a ParameterError (a ValueError: run_nodes prints `error: <reason>`, exit 2); at run
+time set_parameters succeeds or fails with a reason, and the node's values stay valid and agree with
+its ROS parameters. One real process per node shows the exit code and the message.
+"""
+import itertools
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from rclpy.parameter import Parameter
+
+from support import ros_executor
+from wmr_bringup.recorder_node import RecorderNode
+from wmr_common.parameters import ParameterError
+from wmr_control.controller_node import ControllerNode
+from wmr_control.trajectory_node import TrajectoryPublisher
+from wmr_hw_bridge.bridge_node import HwBridgeNode
+from wmr_hw_bridge.imu_node import ImuDriverNode
+from wmr_sim_stub.sim_node import SimStubNode
+
+REPO = Path(__file__).resolve().parents[2]
+_serial = itertools.count()
+
+# (node class, the overrides it needs to start here: no serial device, a fresh bag folder)
+NODES = {
+    'controller': (ControllerNode, lambda tmp: {}),
+    'trajectory_publisher': (TrajectoryPublisher, lambda tmp: {}),
+    'sim_stub': (SimStubNode, lambda tmp: {}),
+    'hw_bridge': (HwBridgeNode, lambda tmp: {'device': str(tmp / 'no_board')}),
+    'imu_driver': (ImuDriverNode, lambda tmp: {'device': str(tmp / 'no_imu')}),
+    'recorder': (RecorderNode, lambda tmp: {'output': str(tmp / f'bag{next(_serial)}')}),
+}
+
+INT64 = st.integers(-2**63, 2**63 - 1)
+FLOATS = st.floats(allow_nan=True, allow_infinity=True)
+EDGES = st.sampled_from([0, -1, 1, 2, 1e9, -1e9, 0.0, 0.5, 1e-9, float('nan'), float('inf'), '', 'x', 'odom', True,
+                         False, [1.0, 2.0, 3.0], [0.0] * 6, [1, 2, 3], ['+x', '+y', '+z'], ['a=b'], [True]])
+ROS_VALUES = st.one_of(EDGES, st.booleans(), INT64, FLOATS, st.text(max_size=12),
+                       st.lists(st.booleans(), min_size=1, max_size=7), st.lists(INT64, min_size=1, max_size=7),
+                       st.lists(FLOATS, min_size=1, max_size=7), st.lists(st.text(max_size=6), min_size=1, max_size=4))
+FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                         HealthCheck.too_slow])
+
+
+def build(cls, context, overrides):
+    return cls(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+
+
+def assert_consistent(node):
+    """The node's values are valid, and its ROS parameters say the same."""
+    schema, values = node.parameters.schema, node.parameters.values
+    assert schema.validate(values) == values
+    for param in schema.params:
+        ros_value = node.get_parameter(param.name).value
+        if ros_value is not None:
+            assert param.check(ros_value) == values[param.name], param.name
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+def test_any_start_up_value_starts_the_node_or_is_refused_with_the_reason(name, tmp_path):
+    cls, required = NODES[name]
+    names = [p.name for p in sys.modules[cls.__module__].PARAMETERS.params]
+    with ros_executor() as executor:
+        @FUZZ
+        @given(parameter=st.sampled_from(names), value=ROS_VALUES)
+        def start(parameter, value):
+            try:
+                node = build(cls, executor.context, {**required(tmp_path), parameter: value})
+            except ValueError as error:   # ParameterError, or a refusal of the node's own (a device path)
+                assert str(error), (parameter, value)
+                return
+            try:
+                assert_consistent(node)
+            finally:
+                node.destroy_node()
+        start()
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+def test_any_run_time_change_is_applied_or_refused_with_the_reason_and_the_node_stays_up(name, tmp_path):
+    cls, required = NODES[name]
+    with ros_executor() as executor:
+        node = build(cls, executor.context, required(tmp_path))
+        executor.add_node(node)
+        names = [p.name for p in node.parameters.schema.params] + ['use_sim_time']
+
+        @FUZZ
+        @given(changes=st.lists(st.tuples(st.sampled_from(names), ROS_VALUES), min_size=1, max_size=3),
+               atomically=st.booleans())
+        def change(changes, atomically):
+            parameters = [Parameter(k, value=v) for k, v in changes]
+            results = [node.set_parameters_atomically(parameters)] if atomically else node.set_parameters(parameters)
+            for result in results:
+                assert result.successful or result.reason
+            assert_consistent(node)
+        change()
+        executor.spin_once(timeout_sec=0.05)   # callbacks still run
+        assert_consistent(node)
+
+
+BAD_START = {   # one wrong type per node: each crashed a node before (issue 10.4) or names a bound (10.3)
+    'wmr_control.controller_node': ['gains.max_speed_m_s:=[1.0, 2.0]', 'gains.max_speed_m_s must be'],
+    'wmr_control.trajectory_node': ['rate_hz:=fast', 'rate_hz must be a number'],
+    'wmr_sim_stub.sim_node': ['seed:=1.5', 'seed must be an integer'],
+    'wmr_hw_bridge.bridge_node': ['command_timeout_s:=1000000000.0', 'command_timeout_s must be > 0 and <= 0.5'],
+    'wmr_hw_bridge.imu_node': ['orientation_covariance_diagonal:=1.0', 'orientation_covariance_diagonal must be 3'],
+    'wmr_bringup.recorder_node': ['topics:=odom', 'topics must be a list of strings'],
+}
+
+
+@pytest.mark.parametrize('module', sorted(BAD_START))
+def test_a_bad_value_on_the_command_line_exits_2_with_the_reason(module, tmp_path):
+    setting, reason = BAD_START[module]
+    result = subprocess.run([sys.executable, '-m', module, '--ros-args', '-p', setting,
+                             '-p', f'output:={tmp_path / "bag"}'], cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert f'error: {reason}' in result.stderr and 'Traceback' not in result.stderr, result.stderr
