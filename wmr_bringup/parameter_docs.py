@@ -15,11 +15,8 @@ from wmr_common.parameters import Schema, render_markdown
 
 REPO = Path(__file__).resolve().parent.parent
 GROUP_LINKS = {'robot.': "the robot's constants, fixed: [parameters.md](parameters.md#robot), config/robot.yaml",
-               'motor.': "the drive's constants, fixed: [parameters.md](parameters.md#motor), config/motor.yaml"}
-
-
-def _group(name: str, module: str, attribute: str) -> Schema:
-    return Schema(name, getattr(importlib.import_module(module), attribute))
+               'motor.': "the drive's constants, fixed: [parameters.md](parameters.md#motor), config/motor.yaml",
+               'drive_limits.': 'plausible TELEMETRY, fixed: [parameters.md](parameters.md#motor), config/motor.yaml'}
 
 
 def schemas() -> dict[str, Schema]:
@@ -28,21 +25,25 @@ def schemas() -> dict[str, Schema]:
         ('controller', 'wmr_control.controller_node'), ('trajectory_publisher', 'wmr_control.trajectory_node'),
         ('sim_stub', 'wmr_sim_stub.sim_node'), ('hw_bridge', 'wmr_hw_bridge.bridge_node'),
         ('imu_driver', 'wmr_hw_bridge.imu_node'), ('recorder', 'wmr_bringup.recorder_node'))}
-    tables['robot'] = _group('robot', 'wmr_control.model', 'ROBOT_PARAMETERS')
-    tables['motor'] = _group('motor', 'wmr_hw_bridge.motor_model', 'MOTOR_PARAMETERS')
+    tables['robot'] = Schema('robot', importlib.import_module('wmr_control.model').ROBOT_PARAMETERS)
+    motor = importlib.import_module('wmr_hw_bridge.motor_model')
+    tables['motor'] = Schema('motor', motor.MOTOR_PARAMETERS + motor.DRIVE_LIMIT_PARAMETERS)
     return tables
 
 
 CONFIG_FILES = {'controller.yaml': 'controller', 'trajectory.yaml': 'trajectory_publisher',
                 'hw_bridge.yaml': 'hw_bridge', 'imu.yaml': 'imu_driver', 'robot.yaml': 'robot', 'motor.yaml': 'motor'}
 """config/<file>: the table its keys belong to."""
+FOREIGN_CONFIG_FILES = {'nav2_planner.yaml': "Nav2's map_server and planner_server (docs/trajectories.md)"}
+"""config/<file> of nodes that are not the package's: checked only for PyYAML and rcl reading alike."""
 
 _BLOCK = re.compile(r'(<!-- parameters: (\w+) -->\n)(.*?)(<!-- end parameters -->)', re.S)
 
 
 def render(name: str, tables: dict[str, Schema]) -> str:
     """The table `name` as the docs show it (the robot and motor groups by a link, except in their own)."""
-    links = {prefix: link for prefix, link in GROUP_LINKS.items() if prefix.rstrip('.') != name}
+    own = {'robot': ('robot.',), 'motor': ('motor.', 'drive_limits.')}.get(name, ())
+    links = {prefix: link for prefix, link in GROUP_LINKS.items() if prefix not in own}
     return render_markdown(tables[name], links)
 
 

@@ -147,8 +147,13 @@ class ControllerNode(Node):
     def _on_odom(self, msg: OdometryMsg) -> None:
         stamp_ns = ns_from_stamp(msg.header.stamp)
         p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
-            p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y))
+        try:
+            self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
+                p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y),
+                received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
         if self.trigger != 'odom':
             return
         if stamp_ns == self._answered_ns:
@@ -171,8 +176,14 @@ class ControllerNode(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
-        self._imu_ns = ns_from_stamp(msg.header.stamp)
-        self.supervisor.set_imu(self._imu_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y))
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        try:
+            self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y),
+                                    received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
+        self._imu_ns = stamp_ns
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
@@ -197,6 +208,9 @@ class ControllerNode(Node):
         self.supervisor.reset()
         response.success, response.message = True, 'filters and adaptive weights cleared'
         return response
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds / NS_PER_S
 
     def _on_timer(self) -> None:
         self._step(self.get_clock().now().nanoseconds)
@@ -251,7 +265,9 @@ class ControllerNode(Node):
         else:
             level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
-                  'trigger': self.trigger, 'steps': self.steps}
+                  'trigger': self.trigger, 'steps': self.steps,
+                  'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 

@@ -7,6 +7,10 @@ older than its timeout, a non-finite value, e-stop). The controller's state is b
 says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
 the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
 compensation off).
+
+Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived (node clock) is
+refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so
+neither a stamp from the future nor a stamp from the past hides that the source went silent.
 """
 from __future__ import annotations
 
@@ -16,12 +20,15 @@ from typing import NamedTuple
 
 from wmr_common.health import Level
 from wmr_common.parameters import FLOAT, STR, Param, check_fields
-from wmr_control.geometry import PoseTwist
+from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, interpolate
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
+CONTINUATION_TOLERANCE = (1e-3, 1e-3, 1e-3)
+"""Position [m], heading [rad] and speed [m/s] within which a new reference passes through the current
+one at the step time, for it to count as a continuation (docs/interfaces.md "Continuation")."""
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
 
@@ -48,7 +55,8 @@ class StepResult(NamedTuple):
 
 
 MAX_TIMEOUT_S = 0.5
-"""Upper bound of the staleness limits: older inputs than this must never drive the wheels."""
+"""Upper bound of every staleness limit and of the future-stamp tolerance: older inputs than this must
+never drive the wheels (issue 10.3)."""
 SUPERVISOR_PARAMETERS = (
     Param('slip_source', STR, 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none',
           choices=SLIP_SOURCES, dynamic=True),
@@ -56,6 +64,8 @@ SUPERVISOR_PARAMETERS = (
           dynamic=True),
     Param('imu_timeout_s', FLOAT, 0.1, 'older IMU data (once an IMU was seen) commands zero torque', 's', gt=0,
           le=MAX_TIMEOUT_S, dynamic=True),
+    Param('future_stamp_tolerance_s', FLOAT, 0.05, 'odometry or IMU stamped further than this ahead of the node clock '
+          'at arrival is refused (logged, counted in diagnostics refused_future_stamps)', 's', gt=0, le=MAX_TIMEOUT_S, dynamic=True),
     Param('on_trajectory_end', STR, 'stop', 'stop: zero torque after the last point | hold: hold the last point',
           choices=TRAJECTORY_END_ACTIONS, dynamic=True),
 )
@@ -67,6 +77,7 @@ class SupervisorConfig:
     odom_timeout_s: float = 0.1
     imu_timeout_s: float = 0.1
     on_trajectory_end: str = 'stop'
+    future_stamp_tolerance_s: float = 0.05
 
     def __post_init__(self) -> None:
         check_fields(self, SUPERVISOR_PARAMETERS)
@@ -80,12 +91,16 @@ class ControlSupervisor:
         self.config = config if config is not None else SupervisorConfig()
         self.slip_observer = SlipObserver(controller.robot)
         self._points: DensePoints | None = None
+        self._incoming: tuple[DensePoints, float | None] | None = None   # taken at the next step
+        self.continuations = 0   # references taken without a reset (docs/interfaces.md "Continuation")
+        self.new_runs = 0
         self._requested_start_s: float | None = None
         self.start_s: float | None = None
         self._odom: Odometry | None = None
-        self._odom_t = -math.inf
+        self._odom_t = self._odom_arrival = -math.inf
         self._imu: ImuSample | None = None
-        self._imu_t = -math.inf
+        self._imu_t = self._imu_arrival = -math.inf
+        self.refused_future_stamps = 0   # odometry and IMU messages stamped too far ahead
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
         self._observer_t = -math.inf
         self.estop = False
@@ -93,14 +108,57 @@ class ControlSupervisor:
     # --- inputs -------------------------------------------------------------------------------
 
     def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
-        """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
+        """A new reference, taken at the next step; start_s None = it starts then (a zero header stamp).
+
+        At that step it is a continuation of the reference being tracked if it started in the past and
+        passes through the current reference at the step time (CONTINUATION_TOLERANCE): the controller
+        keeps its filters and adaptive weights. Anything else is a new run, which starts afresh.
+        """
+        self._incoming = (points, start_s)
+
+    def _continues(self, points: DensePoints, start_s: float | None, now_s: float) -> bool:
+        """Whether (points, start_s) continues the reference being tracked at now_s."""
+        if self._last_step_s is None or self._points is None or self.start_s is None or start_s is None:
+            return False   # nothing being tracked, or a zero stamp (start when received): a new run
+        old_points, t_old, t_new = self._points, now_s - self.start_s, now_s - start_s
+        if not (old_points.t[0] <= t_old <= old_points.t[-1] and points.t[0] <= t_new <= points.t[-1]):
+            return False
+        old, new = interpolate(old_points, t_old), interpolate(points, t_new)
+        position_tol, yaw_tol, speed_tol = CONTINUATION_TOLERANCE
+        return (math.hypot(new.x - old.x, new.y - old.y) <= position_tol
+                and abs(wrap_angle(new.yaw - old.yaw)) <= yaw_tol and abs(new.speed - old.speed) <= speed_tol)
+
+    def _take_incoming(self, now_s: float) -> None:
+        points, start_s = self._incoming
+        self._incoming = None
+        if self._continues(points, start_s, now_s):
+            self.continuations += 1
+        else:
+            self.new_runs += 1
+            if self._last_step_s is not None:
+                self.controller.reset()
+                self._last_step_s = None
         self._points, self._requested_start_s, self.start_s = points, start_s, start_s
 
-    def set_odometry(self, t_s: float, odometry: Odometry) -> None:
-        self._odom, self._odom_t = odometry, t_s
+    def _check_stamp(self, what: str, t_s: float, received_s: float) -> None:
+        ahead = t_s - received_s
+        if not ahead <= self.config.future_stamp_tolerance_s:   # also NaN
+            self.refused_future_stamps += 1
+            raise ValueError(f'{what} stamped {ahead:.3f} s ahead of the clock (tolerance '
+                             f'{self.config.future_stamp_tolerance_s:g} s): refused')
 
-    def set_imu(self, t_s: float, imu: ImuSample) -> None:
-        self._imu, self._imu_t = imu, t_s
+    def set_odometry(self, t_s: float, odometry: Odometry, received_s: float | None = None) -> None:
+        """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
+        lockstep loop). Raises ValueError, keeping the previous odometry, if it is stamped too far ahead."""
+        received_s = t_s if received_s is None else received_s
+        self._check_stamp('odometry', t_s, received_s)
+        self._odom, self._odom_t, self._odom_arrival = odometry, t_s, received_s
+
+    def set_imu(self, t_s: float, imu: ImuSample, received_s: float | None = None) -> None:
+        """An IMU sample; like set_odometry."""
+        received_s = t_s if received_s is None else received_s
+        self._check_stamp('IMU', t_s, received_s)
+        self._imu, self._imu_t, self._imu_arrival = imu, t_s, received_s
 
     def _update_slip_observer(self) -> None:
         """Advance the IMU slip observer with the latest IMU sample and odometry speed, once per sample."""
@@ -136,11 +194,13 @@ class ControlSupervisor:
         cfg, odom = self.config, self._odom
         if odom is None:
             return 'no odometry received yet'
-        if now_s - self._odom_t > cfg.odom_timeout_s:
-            return f'odometry is {now_s - self._odom_t:.3f} s old (timeout {cfg.odom_timeout_s} s)'
+        odom_age = now_s - min(self._odom_t, self._odom_arrival)
+        if not odom_age <= cfg.odom_timeout_s:
+            return f'odometry is {odom_age:.3f} s old (timeout {cfg.odom_timeout_s} s)'
         imu_present = self._imu is not None
-        if (imu_present or cfg.slip_source == 'imu') and now_s - self._imu_t > cfg.imu_timeout_s:
-            age = 'never received' if not imu_present else f'{now_s - self._imu_t:.3f} s old'
+        imu_age = now_s - min(self._imu_t, self._imu_arrival)
+        if (imu_present or cfg.slip_source == 'imu') and not imu_age <= cfg.imu_timeout_s:
+            age = 'never received' if not imu_present else f'{imu_age:.3f} s old'
             return f'IMU is {age} (timeout {cfg.imu_timeout_s} s)'
         omega = self._imu.gyro_z if imu_present else odom.omega
         if cfg.slip_source == 'odom':
@@ -172,6 +232,8 @@ class ControlSupervisor:
 
     def step(self, now_s: float) -> StepResult:
         """One control step at time now_s (sim time or the node clock)."""
+        if self._incoming is not None:
+            self._take_incoming(now_s)
         if self.estop:
             return self._zero('e-stop active')
         if self._points is None:

@@ -5,23 +5,33 @@ sampled at `rate_hz` and published once on `trajectory` (MultiDOFJointTrajectory
 (nav_msgs/Path), both reliable + transient_local + depth 1, so a subscriber that joins later still gets
 the reference. Every parameter change is validated as a whole (a refused change keeps the old value and
 the old reference and returns the reason) and an accepted one republishes.
+
+A planner's path on `plan` (nav_msgs/Path in `frame_id`) replaces the reference: `path_smoothing`
+smooths and times it from the robot's state (`odometry/filtered`, else `odom`), or splices it into the
+reference being tracked at now + `plan.lead_time_s` (docs/trajectories.md "Planned paths"). A bad plan
+is refused with the reason (log and diagnostics) and the previous reference stays.
 """
 from __future__ import annotations
 
 import sys
 from typing import Any
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp
+from wmr_control.geometry import quaternion_to_yaw
+from wmr_control.path_smoothing import PLAN_PARAMETERS, PlanLimits, Reference, StartState, active_at, plan_time, plan_trajectory, splice
 from wmr_control.trajectories import (
     ANALYTIC_TRAJECTORIES,
     TRAJECTORY_NAMES,
@@ -32,7 +42,7 @@ from wmr_control.trajectories import (
     trajectory_class,
     waypoints_from_flat,
 )
-from wmr_control.trajectory_msgs_codec import trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import plan_to_xy, stamp_to_seconds, trajectory_to_msg, trajectory_to_path
 
 NODE_NAME = 'trajectory_publisher'
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -40,15 +50,23 @@ REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability
 MIN_RATE_HZ = 50.0  # interfaces.md: at least 50 points per second
 MAX_RATE_HZ = 10_000.0
 MAX_POINTS = 100_000  # about 18 MB of message: a longer reference is surely a mistake
+PLANS_ONLY = 'none'   # `trajectory: none`: publish nothing until a plan arrives
+PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)   # matches Nav2's planner_server `plan` publisher
+ODOMETRY_TOPICS = ('odometry/filtered', 'odom')   # the robot's state: the first one fresh enough
+ODOMETRY_TIMEOUT_S = 0.5
 
 # Shape parameters, declared as `<group>.<keyword>` from the classes' tables: group `circle`, `line`,
 # `lemniscate` for the analytic shapes, `path` for the waypoint paths (room, corridor, a file).
 SHAPE_GROUPS: dict[str, type] = {**ANALYTIC_TRAJECTORIES, 'path': WaypointPath}
 
 
-def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory:
-    """The trajectory the node's (validated) parameter values describe; ValueError with the reason."""
+def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory | None:
+    """The trajectory the node's (validated) parameter values describe (None for `none`: plans only);
+    ValueError with the reason."""
     name, duration_s = values['trajectory'], values['duration_s']
+    if name == PLANS_ONLY:
+        return None
     waypoints = waypoints_from_flat(values['waypoints'])
     cls = trajectory_class(name)
     group = 'path' if cls is WaypointPath else name
@@ -67,10 +85,19 @@ def trajectory_from_parameters(values: dict[str, Any]) -> Trajectory:
         raise ValueError(f'{name}: {error}') from None
 
 
-def check_parameters(values: dict[str, Any]) -> Trajectory:
-    """The trajectory the values describe, refused when it would have too many points."""
+def plan_limits(values: dict[str, Any]) -> PlanLimits:
+    """The limits of planned trajectories: the waypoint paths' speed limits and the `plan.*` tolerances."""
+    plan = group_values(values, 'plan.')
+    del plan['lead_time_s']
+    return PlanLimits(**{name: values[f'path.{name}'] for name in
+                         ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2')}, **plan)
+
+
+def check_parameters(values: dict[str, Any]) -> Trajectory | None:
+    """The trajectory the values describe (None: plans only), refused when it would have too many points."""
+    plan_limits(values)
     trajectory = trajectory_from_parameters(values)
-    points = trajectory.duration_s * values['rate_hz'] + 1
+    points = 0 if trajectory is None else trajectory.duration_s * values['rate_hz'] + 1
     if points > MAX_POINTS:
         raise ValueError(f'{trajectory.duration_s:g} s at {values["rate_hz"]:g} Hz makes {points:.0f} points, '
                          f'more than {MAX_POINTS}')
@@ -78,19 +105,22 @@ def check_parameters(values: dict[str, Any]) -> Trajectory:
 
 
 PARAMETERS = Schema(NODE_NAME, (
-    Param('trajectory', STR, 'circle', f'one of {", ".join(TRAJECTORY_NAMES)}, or the path of a waypoint .yaml file',
-          non_empty=True, dynamic=True),
+    Param('trajectory', STR, 'circle', f'one of {", ".join(TRAJECTORY_NAMES)}, the path of a waypoint .yaml file, or '
+          f'{PLANS_ONLY} (only plans received on `plan`)', non_empty=True, dynamic=True),
     Param('duration_s', FLOAT, 0.0, "0: the trajectory's own (circle 60, line 30, lemniscate 40); must be 0 for a "
           'waypoint path, whose speed profile fixes it', 's', ge=0, dynamic=True),
     Param('start_time_s', FLOAT, 0.0, 'header.stamp of the reference; 0: start when received', 's', ge=0,
           dynamic=True),
     Param('rate_hz', FLOAT, 100.0, f'points per second of the published reference; at most {MAX_POINTS:,} points '
-          'per reference', 'Hz', ge=MIN_RATE_HZ,
-          le=MAX_RATE_HZ, dynamic=True),
-    Param('frame_id', STR, 'odom', 'world frame of the reference', non_empty=True, dynamic=True),
+          'per reference', 'Hz', ge=MIN_RATE_HZ, le=MAX_RATE_HZ, dynamic=True),
+    Param('frame_id', STR, 'odom', 'world frame of the reference (and of the plans it takes)', non_empty=True,
+          dynamic=True),
     Param('waypoints', FLOAT_LIST, (), "[x0, y0, x1, y1, ...] replacing the waypoint file; empty: the file's", 'm',
           dynamic=True),
     *(p.prefixed(f'{group}.') for group, cls in SHAPE_GROUPS.items() for p in cls.PARAMETERS),
+    Param('plan.lead_time_s', FLOAT, 0.5, 'a new plan is spliced into the reference being tracked this long after it '
+          'arrives', 's', ge=0, le=10.0, dynamic=True),
+    *PLAN_PARAMETERS,
 ), checks=(check_parameters,))
 """The trajectory_publisher's parameters (docs/trajectories.md)."""
 
@@ -103,28 +133,91 @@ class TrajectoryPublisher(Node):
 
     def __init__(self, **node_options: Any) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.parameters = NodeParameters(self, PARAMETERS, apply=lambda values, changed: self.publish_reference())
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._republish_on_change)
         self._trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
         self._path_pub = self.create_publisher(Path, 'planned_path', REFERENCE_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
+        self._current: Reference | None = None   # what was last published, for splicing a plan into it
+        self._last_plan = None                   # positions of the last accepted plan
+        self._odometry: dict[str, Odometry] = {}
+        self.plans_accepted = self.plans_refused = 0
+        self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
+        for topic in ODOMETRY_TOPICS:
+            self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
+                                     qos_profile_sensor_data)
         self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, 'starting', HARDWARE_ID, {})
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_reference()
 
+    def _republish_on_change(self, values: dict, changed: set) -> None:
+        if any(not name.startswith('plan.') for name in changed):
+            self.publish_reference()
+
     def publish_reference(self) -> None:
-        """Sample the current trajectory and publish it on both topics."""
+        """Sample the configured trajectory and publish it on both topics (nothing for `none`)."""
         values = self.parameters.values
         trajectory = check_parameters(values)
+        if trajectory is None:
+            self._status = diagnostics.status(DiagnosticStatus.OK, NODE_NAME, 'waiting for a plan', HARDWARE_ID, {
+                'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
+            self._publish_diagnostics()
+            return
         points = discretise(trajectory, values['rate_hz'])
-        frame_id, start_time_s = values['frame_id'], float(values['start_time_s'])
-        self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_time_s))
-        self._path_pub.publish(trajectory_to_path(points, frame_id, start_time_s))
-        summary = (f'published {values["trajectory"]}: {len(points.t)} points over '
-                   f'{trajectory.duration_s:.3f} s, start {start_time_s:g} s, frame {frame_id}')
+        start_time_s = float(values['start_time_s'])
+        self._last_plan = None   # the shape replaces any plan: the same plan again is a new one
+        self._publish(Reference(points, start_time_s), values['trajectory'])
+
+    def _publish(self, reference: Reference, what: str, detail: str = '') -> None:
+        points, start_s, frame_id = reference.points, reference.start_s, self.parameters['frame_id']
+        self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_s))
+        self._path_pub.publish(trajectory_to_path(points, frame_id, start_s))
+        self._current = reference
+        duration_s = float(points.t[-1])
+        summary = (f'published {what}: {len(points.t)} points over {duration_s:.3f} s, start {start_s:g} s, '
+                   f'frame {frame_id}{detail}')
         self.get_logger().info(summary)
         self._status = diagnostics.status(DiagnosticStatus.OK, NODE_NAME, summary, HARDWARE_ID, {
-            'trajectory': values['trajectory'], 'points': len(points.t), 'duration_s': f'{trajectory.duration_s:.3f}'})
+            'trajectory': what, 'points': len(points.t), 'duration_s': f'{duration_s:.3f}',
+            'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
         self._publish_diagnostics()
+
+    def _robot_state(self, now_s: float) -> StartState | None:
+        """The robot's pose and forward speed from the freshest odometry (`odometry/filtered` first)."""
+        frame_id = self.parameters['frame_id']
+        for topic in ODOMETRY_TOPICS:
+            msg = self._odometry.get(topic)
+            if msg is None or msg.header.frame_id != frame_id or now_s - ns_from_stamp(msg.header.stamp) / NS_PER_S > ODOMETRY_TIMEOUT_S:
+                continue
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            return StartState(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), max(msg.twist.twist.linear.x, 0.0))
+        return None
+
+    def _on_plan(self, msg: Path) -> None:
+        values = self.parameters.values
+        try:
+            xy = plan_to_xy(msg, values['frame_id'])
+            if self._last_plan is not None and np.array_equal(xy, self._last_plan):
+                return   # the same plan again (a planner republishing it): the reference stays as it is
+            now_s = self.get_clock().now().nanoseconds / NS_PER_S
+            lead_time_s = float(values['plan.lead_time_s'])
+            made_s = plan_time(stamp_to_seconds(msg.header.stamp), now_s, lead_time_s)
+            limits = plan_limits(values)
+            spliced = active_at(self._current, made_s)
+            reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
+                               lambda start: plan_trajectory(xy, start, limits), self._robot_state(now_s))
+            if len(reference.points.t) > MAX_POINTS:
+                raise ValueError(f'the trajectory would have {len(reference.points.t)} points, more than {MAX_POINTS}')
+        except (ValueError, ArithmeticError) as error:   # arithmetic: a plan no check foresaw, refused all the same
+            self.plans_refused += 1
+            reason = f'plan refused ({len(msg.poses)} poses): {error}; the previous reference stays'
+            self.get_logger().error(reason)
+            self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, reason, HARDWARE_ID, {
+                'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})
+            self._publish_diagnostics()
+            return
+        self.plans_accepted += 1
+        self._last_plan = xy
+        self._publish(reference, 'plan', f' ({len(xy)} poses, {"spliced at now + lead time" if spliced else "from the robot"})')
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self._diagnostics_pub, self.get_clock().now().to_msg(), self._status)

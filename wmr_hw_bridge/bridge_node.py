@@ -38,7 +38,7 @@ from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 
 from .bridge_core import BRIDGE_PARAMETERS, BridgeConfig, BridgeCore, WheelSample, control_mode_from_name
 from .link import DEFAULT_BAUD, LinkManager
-from .motor_model import MOTOR_PARAMETERS, MotorParams
+from .motor_model import DRIVE_LIMIT_PARAMETERS, MOTOR_PARAMETERS, DriveLimits, MotorParams
 from .wheel_odometry import WheelOdometry
 
 MIN_POLL_HZ = 200.0
@@ -58,7 +58,9 @@ def covariance_from_diagonal(values) -> list[float]:
 def _bridge_config(values: dict) -> BridgeConfig:
     return BridgeConfig(control_mode_from_name(values['control_mode']), values['command_timeout_s'],
                         values['heartbeat_hz'], values['watchdog_ms'], values['telemetry_hz'],
-                        values['robot.torque_limit_nm'])
+                        values['robot.torque_limit_nm'], telemetry_timeout_s=values['telemetry_timeout_s'],
+                        duty_feedforward_full_nm=values['duty_feedforward_full_nm'],
+                        drive_limits=DriveLimits(**group_values(values, 'drive_limits.')))
 
 
 def _check(values: dict) -> None:
@@ -78,6 +80,7 @@ PARAMETERS = Schema('hw_bridge', (
     Param('twist_covariance_diagonal', FLOAT_LIST, (1e-3, 1e6, 1e6, 1e6, 1e6, 1e-3),
           'the same for the twist; linear.y (lateral slip) is unobserved', length=6, ge=0, dynamic=True),
     *MOTOR_PARAMETERS,
+    *DRIVE_LIMIT_PARAMETERS,
     *ROBOT_PARAMETERS,
 ), checks=(_check,))
 """The hw_bridge's parameters (docs/hw_bridge.md)."""
@@ -93,10 +96,11 @@ class HwBridgeNode(Node):
         values = self.parameters.values
         robot = RobotParams(**group_values(values, 'robot.'))
         motor = MotorParams(**group_values(values, 'motor.'))
-        odometry = WheelOdometry.from_robot_params(robot)
+        config = _bridge_config(values)
+        odometry = WheelOdometry.from_robot_params(robot, config.drive_limits.max_wheel_rate_rad_s)
         odometry.reset_pose(*values['initial_pose'])
         self.link = LinkManager(values['device'], values['baud'])
-        self.core = BridgeCore(_bridge_config(values), odometry, motor, self.link.send)
+        self.core = BridgeCore(config, odometry, motor, self.link.send)
 
         self.odom_msg = Odometry()
         self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = values['odom_frame_id'], values['base_frame_id']
@@ -149,8 +153,8 @@ class HwBridgeNode(Node):
             core.on_connected(now)
             self.get_logger().info(f'connected to {link.device}')
         sample = None
-        for message in messages:
-            result = core.on_message(message, now)
+        for message, seq in messages:
+            result = core.on_message(message, now, seq)
             if result is not None:
                 sample = result
         if not state.connected and core.connected:

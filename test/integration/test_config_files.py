@@ -3,24 +3,38 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from rclpy.context import Context
 from rclpy.node import Node
 
-from wmr_common.config import ros_parameters
 from wmr_common.parameters import flatten
 
 REPO = Path(__file__).resolve().parents[2]
 FILES = sorted((REPO / 'config').glob('*.yaml'))
 
 
-def rcl_values(path: Path) -> dict:
-    """The parameters rcl's own YAML parser reads from a --params-file."""
+def sections(document: dict, namespace: str = '') -> dict[tuple[str, str], dict]:
+    """{(namespace, node): flattened parameters} of a parameter file (`/**` read by a node `config_reader`)."""
+    found = {}
+    for key, section in document.items():
+        if 'ros__parameters' in section:
+            name = 'config_reader' if key == '/**' else key.lstrip('/')
+            found[(namespace or '/', name)] = flatten(section['ros__parameters'])
+        else:   # a namespace holding nodes
+            found.update(sections(section, f'{namespace}/{key}'))
+    return found
+
+
+def rcl_values(path: Path, nodes: list[tuple[str, str]]) -> dict[tuple[str, str], dict]:
+    """{(namespace, node): parameters} as rcl's own YAML parser reads them from a --params-file."""
     context = Context()
     rclpy.init(context=context, args=['--ros-args', '--params-file', str(path)])
     try:
-        node = Node('config_reader', context=context)
-        values = {name: p.value for name, p in node._parameter_overrides.items() if p.value is not None}
-        node.destroy_node()
+        values = {}
+        for namespace, name in nodes:
+            node = Node(name, namespace=namespace, context=context)
+            values[(namespace, name)] = {key: p.value for key, p in node._parameter_overrides.items() if p.value is not None}
+            node.destroy_node()
         return values
     finally:
         rclpy.shutdown(context=context)
@@ -36,9 +50,10 @@ def _typed(value):
 
 @pytest.mark.parametrize('path', FILES, ids=lambda p: p.name)
 def test_pyyaml_and_rcl_read_the_same_types_and_values(path):
-    python = flatten(ros_parameters(path))
-    rcl = rcl_values(path)
-    empty = {name for name, value in python.items() if value == []}   # rcl has no type for []: not set
-    assert set(rcl) == set(python) - empty
-    for name, value in rcl.items():
-        assert _typed(value) == _typed(python[name]), name
+    python_values = sections(yaml.safe_load(path.read_text(encoding='utf-8')))
+    rcl = rcl_values(path, list(python_values))
+    for node, python in python_values.items():
+        empty = {name for name, value in python.items() if value == []}   # rcl has no type for []: not set
+        assert set(rcl[node]) == set(python) - empty, node
+        for name, value in rcl[node].items():
+            assert _typed(value) == _typed(python[name]), (node, name)

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from wmr_bringup.parameter_docs import CONFIG_FILES, docs_blocks, rendered_docs, schemas
+from wmr_bringup.parameter_docs import CONFIG_FILES, FOREIGN_CONFIG_FILES, docs_blocks, rendered_docs, schemas
 from wmr_common.config import ros_parameters
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, INT_LIST, STR, STR_LIST, check_config, flatten
 
@@ -29,7 +29,7 @@ def test_every_table_is_in_the_docs():
 
 def test_every_config_file_has_a_table():
     files = {p.name for p in (REPO / 'config').glob('*.yaml') if not p.name.startswith('waypoints_')}
-    assert files == set(CONFIG_FILES)
+    assert files == set(CONFIG_FILES) | set(FOREIGN_CONFIG_FILES)
 
 
 @pytest.mark.parametrize('file_name', sorted(CONFIG_FILES))
