@@ -1,6 +1,7 @@
-"""Message layer: golden byte vectors (identical to docs/protocol.md §8), round trips, validation."""
+"""Message layer: golden byte vectors (docs/protocol_vectors.json, shown in docs/protocol.md §8), round trips, validation."""
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -39,41 +40,28 @@ from wmr_hw_bridge.messages import (
 PROTOCOL_DOC = Path(__file__).resolve().parents[2] / 'docs' / 'protocol.md'
 CCITT_FALSE = crc.Calculator(crc.Crc16.IBM_3740)  # = CRC-16/CCITT-FALSE (0x1021, init 0xFFFF, no reflection)
 
-# (message, seq, payload hex, wire hex): the table of docs/protocol.md §8, row for row.
-GOLDEN = [
-    (Heartbeat(arm=True), 1, '01', '04 01 01 01 04 01 f8 ea 00'),
-    (WheelTorqueCommand(left_nm=1.25, right_nm=-0.5), 2, '00 00 a0 3f 00 00 00 bf',
-     '04 01 02 02 01 01 03 a0 3f 01 01 04 bf be 27 00'),
-    (WheelDutyCommand(left=0.25, right=-0.75), 3, '00 00 80 3e 00 00 40 bf',
-     '04 01 03 03 01 01 03 80 3e 01 05 40 bf 27 02 00'),
-    (EStop(), 4, '', '04 01 04 04 03 70 e2 00'),
-    (EStopReset(), 5, '', '04 01 05 05 03 71 e6 00'),
-    (Configure(ControlMode.DUTY, watchdog_ms=200, telemetry_hz=500), 6, '01 c8 00 f4 01',
-     '04 01 06 06 03 01 c8 05 f4 01 ad 81 00'),
-    (Ping(), 7, '', '04 01 07 07 03 73 ee 00'),
-    (Hello(1, (0, 3, 2), 0x1234ABCD, Capability.TORQUE_MODE | Capability.DUTY_MODE), 0,
-     '01 00 03 02 cd ab 34 12 03', '03 01 80 01 02 01 0a 03 02 cd ab 34 12 03 93 d5 00'),
-    (Telemetry(123456789, 2400, -1200, 6.25, -3.125, 1.5, -0.75, 24.0, StatusFlag.ARMED, FaultFlag(0)), 256,
-     '15 cd 5b 07 60 09 00 00 50 fb ff ff 00 00 c8 40 00 00 48 c0 00 00 c0 3f 00 00 40 bf 00 00 c0 41 04 00 00 00',
-     '03 01 81 08 01 15 cd 5b 07 60 09 01 05 50 fb ff ff 01 03 c8 40 01 03 48 c0 01 03 c0 3f 01 03 40 bf '
-     '01 04 c0 41 04 01 01 03 d6 a1 00'),
-    (Status(1_000_000, ControlMode.TORQUE, 200, 200, StatusFlag.ESTOP_LATCHED | StatusFlag.WATCHDOG_TRIPPED,
-            FaultFlag.UNDERVOLTAGE, 1000, 2, 3, 4, 5, 6, 7), 65535,
-     '40 42 0f 00 00 c8 00 c8 00 0a 00 10 00 e8 03 00 00 02 00 00 00 03 00 00 00 04 00 00 00 05 00 00 00 '
-     '06 00 00 00 07 00 00 00',
-     '08 01 82 ff ff 40 42 0f 01 02 c8 02 c8 02 0a 02 10 03 e8 03 01 02 02 01 01 02 03 01 01 02 04 01 01 02 '
-     '05 01 01 02 06 01 01 02 07 01 01 03 0e fb 00'),
-    (Ack(6, Configure.TYPE_ID, AckResult.OK), 9, '06 00 06 00', '04 01 83 09 02 06 02 06 03 4b c0 00'),
-    (Ack(42, EStopReset.TYPE_ID, AckResult.ESTOP_BUTTON_PRESSED), 10, '2a 00 05 06',
-     '04 01 83 0a 02 2a 05 05 06 42 43 00'),
-]
+VECTORS_FILE = PROTOCOL_DOC.with_name('protocol_vectors.json')
+
+
+def message_from_vector(vector: dict):
+    """The message a golden vector describes: its fields by the names of docs/protocol.md §4."""
+    cls, fields = MESSAGE_TYPES[vector['type_id']], dict(vector['fields'])
+    if cls is Hello:
+        firmware = tuple(fields.pop(name) for name in ('fw_major', 'fw_minor', 'fw_patch'))
+        return Hello(fields['protocol_version'], firmware, fields['board_id'], Capability(fields['capabilities']))
+    return cls(**fields)
+
+
+# (message, seq, payload hex, wire hex): docs/protocol_vectors.json, the one copy the C tests read too
+GOLDEN = [(message_from_vector(v), v['seq'], v['payload'], v['wire'])
+          for v in json.loads(VECTORS_FILE.read_text(encoding='utf-8'))['vectors']]
 
 
 def doc_golden_rows() -> list[tuple[int, str, str]]:
-    """(seq, payload hex, wire hex) of every row of the golden-vector table in docs/protocol.md."""
+    """(message, seq, payload hex, wire hex) of every row of the golden-vector table in docs/protocol.md."""
     section = PROTOCOL_DOC.read_text(encoding='utf-8').split('## 8. Golden vectors', 1)[1]
-    row = re.compile(r'^\| [^|]+ \| (\d+) \| (?:`([0-9a-f ]+)`|\(none\)) \| `([0-9a-f ]+)` \|$', re.M)
-    return [(int(seq), payload or '', wire) for seq, payload, wire in row.findall(section)]
+    row = re.compile(r'^\| ([^|]+) \| (\d+) \| (?:`([0-9a-f ]+)`|\(none\)) \| `([0-9a-f ]+)` \|$', re.M)
+    return [(text, int(seq), payload or '', wire) for text, seq, payload, wire in row.findall(section)]
 
 
 def test_every_message_type_has_a_golden_vector():
@@ -81,7 +69,8 @@ def test_every_message_type_has_a_golden_vector():
 
 
 def test_golden_vectors_are_identical_in_the_protocol_doc():
-    assert doc_golden_rows() == [(seq, payload, wire) for _, seq, payload, wire in GOLDEN]
+    vectors = json.loads(VECTORS_FILE.read_text(encoding='utf-8'))['vectors']
+    assert doc_golden_rows() == [(v['description'], v['seq'], v['payload'], v['wire']) for v in vectors]
 
 
 @pytest.mark.parametrize('message, seq, payload_hex, wire_hex', GOLDEN, ids=lambda v: type(v).__name__)
