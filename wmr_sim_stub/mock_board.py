@@ -335,7 +335,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f'error: {error}', flush=True)
         return 2
+    return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands)
 
+
+def serve(board: MockBoard, *, unplug_s: float, log_commands: bool) -> int:
+    """The board process's loop (mock_board, and firmware/run_emulated with the firmware image):
+    print the device path, then the board events; SIGUSR1 unplugs for unplug_s, SIGUSR2 toggles the
+    e-stop button, SIGINT/SIGTERM end it with a last line of counters."""
     def print_event(event: BoardEvent) -> None:
         print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
 
@@ -344,7 +350,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for event in board.firmware.events:   # the boot, logged before the path could be printed
         print_event(event)
     board.firmware.on_event = print_event
-    if args.log_commands:
+    if log_commands:
         def print_command(message: Message, board_s: float) -> None:
             if isinstance(message, (WheelTorqueCommand, WheelDutyCommand)):
                 print(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}', flush=True)
@@ -357,7 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGUSR1, lambda *_: requests.append(lambda: board.unplug_for(args.unplug_s)))
+    signal.signal(signal.SIGUSR1, lambda *_: requests.append(lambda: board.unplug_for(unplug_s)))
     signal.signal(signal.SIGUSR2, lambda *_: requests.append(toggle_button))
     try:
         while not stop.is_set():
