@@ -27,6 +27,7 @@ import argparse
 import math
 import struct
 import zlib
+from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -167,7 +168,7 @@ class EmulatedBoardFirmware:
         self._board_frames = FrameDecoder()  # board -> host frames sent
         self.tx_frames = 0
         self._tx = bytearray()
-        self.last_valid_command_s = -math.inf
+        self._commands: deque[tuple[int, float]] = deque(maxlen=256)   # (seq, board time) not NACKed
         self.motor_torque_nm = (0.0, 0.0)    # left, right: what the drives made in the last plant step
         self.duty = (0.0, 0.0)               # left, right: forward-positive, from the PWM registers
         self.virtual_us = 0
@@ -414,7 +415,7 @@ class EmulatedBoardFirmware:
                 continue
             message = decode_message(frame)
             if isinstance(message, (Heartbeat, WheelTorqueCommand, WheelDutyCommand)):
-                self.last_valid_command_s = self.now_s
+                self._commands.append((frame.seq, self.now_s))
             if message is not None and self.on_message is not None:
                 self.on_message(message, self.now_s)
 
@@ -435,6 +436,8 @@ class EmulatedBoardFirmware:
         elif isinstance(message, Ack):
             self.acks.append(message)
             if message.result:
+                self._commands = deque(((seq, t) for seq, t in self._commands if seq != message.acked_seq),
+                                       maxlen=self._commands.maxlen)
                 self.record_event('nack', f'type 0x{message.acked_type:02x} seq {message.acked_seq}: '
                                           f'{message.result.name}')
         elif isinstance(message, Hello):
@@ -448,8 +451,9 @@ class EmulatedBoardFirmware:
         if previous is None:
             return
         if status.watchdog_trips > previous.watchdog_trips:
-            self.watchdog_trips.append(WatchdogTrip(t_s, self.last_valid_command_s))
-            self.record_event('watchdog_trip', f'last valid command at {self.last_valid_command_s:.6f} s', t_s)
+            last_s = self.last_valid_command_s(t_s)
+            self.watchdog_trips.append(WatchdogTrip(t_s, last_s))
+            self.record_event('watchdog_trip', f'last valid command at {last_s:.6f} s', t_s)
         latched = StatusFlag.ESTOP_LATCHED
         if status.flags & latched and not previous.flags & latched:
             self.record_event('estop_latched', '', t_s)
@@ -459,6 +463,11 @@ class EmulatedBoardFirmware:
         if configuration != (previous.control_mode, previous.watchdog_ms, previous.telemetry_hz):
             self.record_event('configured', f'{ControlMode(status.control_mode).name}, watchdog {status.watchdog_ms} '
                                             f'ms, telemetry {status.telemetry_hz} Hz', t_s)
+
+    def last_valid_command_s(self, before_s: float = math.inf) -> float:
+        """Board time of the last HEARTBEAT or wheel command delivered before before_s that the firmware
+        did not NACK (a wheel command ignored while disarmed is not told apart: it cannot trip anything)."""
+        return max((t for _, t in self._commands if t <= before_s), default=-math.inf)
 
     @property
     def control_mode(self) -> ControlMode | None:

@@ -23,7 +23,7 @@ static const wmr_board_params PARAMS = {
         .torque_constant_nm_per_a = WMR_MOTOR_TORQUE_CONSTANT_NM_PER_A,
         .back_emf_v_s_per_rad = WMR_MOTOR_BACK_EMF_V_S_PER_RAD,
         .gear_ratio = WMR_MOTOR_GEAR_RATIO,
-        .rate_bandwidth_hz = 15.0f,
+        .rate_bandwidth_hz = 10.0f,
     },
 };
 

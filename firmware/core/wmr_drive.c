@@ -12,12 +12,15 @@ void wmr_wheel_sample(wmr_wheel *w, const wmr_drive_params *p, uint32_t raw, flo
     /* modulo-2^32 difference: right across the counter's wrap (unsigned arithmetic, no overflow UB) */
     w->count += raw - w->last_raw;
     w->last_raw = raw;
-    /* type-2 tracking observer (a PLL on the count): tracks a constant rate without lag and
+    /* type-3 tracking observer (position, rate, acceleration; triple pole at 2π·bandwidth): tracks a
+     * constant acceleration without a rate lag, which matters because the torque feedforward's
+     * back-EMF term turns 0.1 rad/s of rate error into 0.12 N·m (docs/firmware.md "Drive"), and it
      * smooths the one-tick quantisation that a plain difference per 1 ms would turn into 5 rad/s steps */
-    float omega_n = TWO_PI * p->rate_bandwidth_hz;
+    float pole = TWO_PI * p->rate_bandwidth_hz;
     float error = (float)(int32_t)(w->count - w->estimate_base) - w->estimate_frac;
-    w->estimate_frac += (w->rate_ticks_s + 2.0f * omega_n * error) * dt_s;
-    w->rate_ticks_s += omega_n * omega_n * error * dt_s;
+    w->estimate_frac += (w->rate_ticks_s + 3.0f * pole * error) * dt_s;
+    w->rate_ticks_s += (w->acceleration_ticks_s2 + 3.0f * pole * pole * error) * dt_s;
+    w->acceleration_ticks_s2 += pole * pole * pole * error * dt_s;
     int32_t whole = (int32_t)w->estimate_frac;
     if ((float)whole > w->estimate_frac)
         whole--;

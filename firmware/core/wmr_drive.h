@@ -14,7 +14,7 @@ typedef struct {
     float torque_constant_nm_per_a;
     float back_emf_v_s_per_rad;
     float gear_ratio;
-    float rate_bandwidth_hz;          /* natural frequency of the rate observer */
+    float rate_bandwidth_hz;          /* the rate observer's triple pole, Hz */
 } wmr_drive_params;
 
 typedef struct {
@@ -24,6 +24,7 @@ typedef struct {
     uint32_t estimate_base;           /* observer position = estimate_base + estimate_frac ticks */
     float estimate_frac;
     float rate_ticks_s;               /* observer rate */
+    float acceleration_ticks_s2;      /* observer acceleration */
 } wmr_wheel;
 
 /* Take one encoder sample (the raw 32-bit counter, forward-positive) dt_s after the previous one. */

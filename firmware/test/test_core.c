@@ -307,7 +307,7 @@ static void test_decoder_rules(void)
 
 /* --- drive --------------------------------------------------------------------------------------- */
 
-static const wmr_drive_params DRIVE = {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 15.0f};
+static const wmr_drive_params DRIVE = {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f};
 
 static void test_encoder_wraps_and_rate_observer(void)
 {
@@ -326,6 +326,17 @@ static void test_encoder_wraps_and_rate_observer(void)
     for (int k = 0; k < 500; k++)                                        /* stopped: the rate decays to 0 */
         wmr_wheel_sample(&w, &DRIVE, raw + (uint32_t)floor(exact), 1e-3f);
     CHECK(fabs(wmr_wheel_rate_rad_s(&w, &DRIVE)) < 0.01);
+    /* a constant acceleration (10 rad/s², as the robot's hardest start) is tracked without a lag */
+    wmr_wheel accelerating = {0};
+    wmr_wheel_sample(&accelerating, &DRIVE, 0, 0.0f);
+    double worst = 0.0;
+    for (int k = 1; k <= 2000; k++) {
+        double t = k * 1e-3, angle_ticks = 0.5 * 10.0 * t * t * 1200.0 / (2.0 * 3.14159265358979323846);
+        wmr_wheel_sample(&accelerating, &DRIVE, (uint32_t)floor(angle_ticks), 1e-3f);
+        if (t > 1.0 && fabs(wmr_wheel_rate_rad_s(&accelerating, &DRIVE) - 10.0 * t) > worst)
+            worst = fabs(wmr_wheel_rate_rad_s(&accelerating, &DRIVE) - 10.0 * t);
+    }
+    CHECK(worst < 0.2);
     /* backwards across the unsigned wrap */
     wmr_wheel back = {0};
     wmr_wheel_sample(&back, &DRIVE, 5, 0.0f);
@@ -355,7 +366,7 @@ static void test_motor_model(void)
 /* --- the board contract -------------------------------------------------------------------------- */
 
 static const wmr_board_params PARAMS = {0, 1, 0, 0x1234ABCDu, WMR_CAP_TORQUE | WMR_CAP_DUTY, 100,
-                                        18.0f, 30.0f, 0.5f, {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 15.0f}};
+                                        18.0f, 30.0f, 0.5f, {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f}};
 
 typedef struct {
     wmr_board board;
