@@ -65,6 +65,8 @@ REPO = Path(__file__).resolve().parent.parent
 DEFAULT_ELF = REPO / 'firmware' / 'build' / 'wmr_board.elf'
 PLANT_PERIOD_US = 1000            # the plant steps once per millisecond of board time (as mock_board)
 DEFAULT_LOOP_QUANTUM_US = 50      # board time per pass of the firmware's superloop (per clock read)
+SLICE_INSTRUCTIONS = 200_000      # the CPU runs in slices of at most this many instructions ...
+CORE_HZ = 168_000_000             # ... which take this long when the firmware stops reading its clock
 DEFAULT_UID = bytes.fromhex('574d52205354493230373031')   # 'WMR STM32 0701' style, 96 bits
 VBUS_DIVIDER = 11.0               # the board's 47 kΩ / 4.7 kΩ divider (docs/firmware.md "Pin map")
 ADC_FULL_SCALE_V = 3.3
@@ -219,6 +221,14 @@ class EmulatedBoardFirmware:
         self._last_status: Status | None = None
         self._was_armed = False
 
+    def poke(self, address: int, data: bytes) -> None:
+        """Write the board's memory as a debug probe would (e.g. patch the image to make it hang)."""
+        self._uc.mem_write(address, bytes(data))
+        self._uc.ctl_remove_cache(address, address + len(data))
+
+    def peek(self, address: int, size: int) -> bytes:
+        return bytes(self._uc.mem_read(address, size))
+
     # --- time ---------------------------------------------------------------------------------
 
     @property
@@ -233,9 +243,12 @@ class EmulatedBoardFirmware:
                 self._tick(min(target_us - self.virtual_us, PLANT_PERIOD_US))
             else:
                 self._target_us = target_us
+                started_us = self.virtual_us
                 try:
-                    self._uc.emu_start(self._pc, 0xFFFFFFFE)
+                    self._uc.emu_start(self._pc, 0xFFFFFFFE, count=SLICE_INSTRUCTIONS)
                     self._pc = self._uc.reg_read(UC_ARM_REG_PC) | 1
+                    if self.virtual_us == started_us:   # busy without reading the clock (a hang): time
+                        self._tick(SLICE_INSTRUCTIONS * 1_000_000 // CORE_HZ)   # still passes, at ~1 IPC
                 except UcError as error:
                     self._halted = True
                     self.record_event('cpu_fault', f'{error} at 0x{self._uc.reg_read(UC_ARM_REG_PC):08x}')
