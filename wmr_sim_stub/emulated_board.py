@@ -31,7 +31,8 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
 
-from unicorn import UC_ARCH_ARM, UC_MODE_MCLASS, UC_MODE_THUMB, Uc, UcError
+from unicorn import UC_ARCH_ARM, UC_ERR_OK, UC_MODE_MCLASS, UC_MODE_THUMB, Uc, UcError
+from unicorn.unicorn_py3 import unicorn as unicorn_binding
 from unicorn.arm_const import UC_ARM_REG_PC, UC_ARM_REG_SP, UC_CPU_ARM_CORTEX_M4
 
 from wmr_control.model import RobotParams, load_robot_params
@@ -64,9 +65,10 @@ from wmr_sim_stub.plant import SCENARIOS, Scenario, Simulator, scenario_by_name
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_ELF = REPO / 'firmware' / 'build' / 'wmr_board.elf'
 PLANT_PERIOD_US = 1000            # the plant steps once per millisecond of board time (as mock_board)
-DEFAULT_LOOP_QUANTUM_US = 50      # board time per pass of the firmware's superloop (per clock read)
+DEFAULT_LOOP_QUANTUM_US = 100     # board time per pass of the firmware's superloop (per clock read)
 SLICE_INSTRUCTIONS = 200_000      # the CPU runs in slices of at most this many instructions ...
 CORE_HZ = 168_000_000             # ... which take this long when the firmware stops reading its clock
+MAX_CATCH_UP_S = 0.02             # on a pty in real time: a late emulator replays at most this much
 DEFAULT_UID = bytes.fromhex('574d52205354493230373031')   # 'WMR STM32 0701' style, 96 bits
 VBUS_DIVIDER = 11.0               # the board's 47 kΩ / 4.7 kΩ divider (docs/firmware.md "Pin map")
 ADC_FULL_SCALE_V = 3.3
@@ -158,6 +160,7 @@ class EmulatedBoardFirmware:
         self.on_event = on_event
         self.on_message = on_message
         self._tick_rad = 2 * math.pi / self.robot.encoder_ticks_per_rev
+        self._ticks: tuple[int, int] | None = None
         self.estop_button = False
         # records, as a host sees them
         self.events: list[BoardEvent] = []
@@ -175,6 +178,7 @@ class EmulatedBoardFirmware:
         self.duty = (0.0, 0.0)               # left, right: forward-positive, from the PWM registers
         self.virtual_us = 0
         self._target_us = 0
+        self._hook_error: BaseException | None = None
         self._segments, _ = load_elf_segments(self.elf)
         self._uc = self._make_cpu()
         self._power_on()
@@ -187,7 +191,14 @@ class EmulatedBoardFirmware:
         uc.mem_map(FLASH_BASE, FLASH_SIZE)
         uc.mem_map(SRAM_BASE, SRAM_SIZE)
         uc.mem_map(SYSTEM_PAGE, 0x1000)
-        uc.mmio_map(PERIPHERAL_BASE, PERIPHERAL_SIZE, self._mmio_read, None, self._mmio_write, None)
+        # the peripherals' accessors straight on unicorn's C API: the binding's mmio_map wraps each
+        # access in two more Python frames, a third of the emulator's time (unicorn 2.1, pinned)
+        self._accessors = (unicorn_binding.MMIO_READ_CFUNC(self._raw_read),
+                           unicorn_binding.MMIO_WRITE_CFUNC(self._raw_write))
+        status = unicorn_binding.uclib.uc_mmio_map(uc._uch, PERIPHERAL_BASE, PERIPHERAL_SIZE, self._accessors[0],
+                                                   None, self._accessors[1], None)
+        if status != UC_ERR_OK:
+            raise UcError(status)
         uc.mmio_map(SCS_BASE, SCS_SIZE, lambda uc_, offset, size, data: self._scs.get(offset, 0), None,
                     self._scs_write, None)
         for address, data in self._segments:
@@ -215,6 +226,7 @@ class EmulatedBoardFirmware:
         self._update_iwdg_timeout()
         self._halted = False
         self._reset_pending = False
+        self._clock_read_stopped = False
         stack, reset = struct.unpack('<II', bytes(self._uc.mem_read(FLASH_BASE, 8)))
         self._uc.reg_write(UC_ARM_REG_SP, stack)
         self._pc = reset | 1
@@ -235,6 +247,7 @@ class EmulatedBoardFirmware:
     def now_s(self) -> float:
         return self.virtual_us * 1e-6
 
+
     def advance(self, now_s: float) -> None:
         """Run the firmware (and the plant, the DMA, the IWDG) until board time now_s."""
         target_us = round(now_s * 1e6)
@@ -246,6 +259,9 @@ class EmulatedBoardFirmware:
                 started_us = self.virtual_us
                 try:
                     self._uc.emu_start(self._pc, 0xFFFFFFFE, count=SLICE_INSTRUCTIONS)
+                    if self._hook_error is not None:
+                        error, self._hook_error = self._hook_error, None
+                        raise error
                     self._pc = self._uc.reg_read(UC_ARM_REG_PC) | 1
                     if self.virtual_us == started_us:   # busy without reading the clock (a hang): time
                         self._tick(SLICE_INSTRUCTIONS * 1_000_000 // CORE_HZ)   # still passes, at ~1 IPC
@@ -299,11 +315,14 @@ class EmulatedBoardFirmware:
             torques.append(wheel_torque_nm(self.motor, duty * self.bus_voltage_v, rate) if on else 0.0)
         self.motor_torque_nm = (torques[0], torques[1])
         self.sim.step(torques[0], torques[1])
+        self._ticks = None
 
     def _wheel_ticks(self) -> tuple[int, int]:
-        wheels = self.sim.wheels()
-        return tuple(round(angle / self._tick_rad) + self.count_offset
-                     for angle in (wheels.angle_left_rad, wheels.angle_right_rad))
+        if self._ticks is None:   # once per plant step: both encoder reads of a control step use it
+            wheels = self.sim.wheels()
+            self._ticks = tuple(round(angle / self._tick_rad) + self.count_offset
+                                for angle in (wheels.angle_left_rad, wheels.angle_right_rad))
+        return self._ticks
 
     def _encoder_count(self, timer: int) -> int:
         left, right = self._wheel_ticks()
@@ -321,14 +340,34 @@ class EmulatedBoardFirmware:
 
     # --- peripherals --------------------------------------------------------------------------
 
-    def _mmio_read(self, uc, offset: int, size: int, data) -> int:
+    def _raw_read(self, handle, offset: int, size: int, data) -> int:
+        try:
+            return self._mmio_read(self._uc, offset)
+        except BaseException as error:   # an exception cannot cross the C frames: stop and re-raise
+            self._hook_error = self._hook_error or error
+            self._uc.emu_stop()
+            return 0
+
+    def _raw_write(self, handle, offset: int, size: int, value: int, data) -> None:
+        try:
+            self._mmio_write(self._uc, offset, value)
+        except BaseException as error:
+            self._hook_error = self._hook_error or error
+            self._uc.emu_stop()
+
+    def _mmio_read(self, uc, offset: int) -> int:
         address = PERIPHERAL_BASE + offset
         value = self._registers.get(address, 0)
         if address == TIM7 + TIM_CNT:
-            # the microsecond clock: one superloop pass per read
-            self._tick(self.loop_quantum_us)
-            if self.virtual_us >= self._target_us or self._halted:
-                uc.emu_stop()
+            # the microsecond clock: one superloop pass per read. A read that stops the CPU may be
+            # executed again when it resumes, so the read after a stop does not advance the time.
+            if self._clock_read_stopped:
+                self._clock_read_stopped = False
+            else:
+                self._tick(self.loop_quantum_us)
+                if self.virtual_us >= self._target_us or self._halted:
+                    self._clock_read_stopped = True
+                    uc.emu_stop()
             return self.virtual_us & 0xFFFF
         if address in (TIM2 + TIM_CNT, TIM5 + TIM_CNT):
             return self._encoder_count(address - TIM_CNT)
@@ -355,7 +394,7 @@ class EmulatedBoardFirmware:
             return 0
         return value
 
-    def _mmio_write(self, uc, offset: int, size: int, value: int, data) -> None:
+    def _mmio_write(self, uc, offset: int, value: int) -> None:
         address = PERIPHERAL_BASE + offset
         if address == GPIOE_BSRR:
             odr = self._registers.get(GPIOE_ODR, 0)
@@ -399,7 +438,8 @@ class EmulatedBoardFirmware:
         self._tx += chunk
         for frame in self._board_frames.feed(chunk):
             self.tx_frames += 1
-            self._observe(decode_message(frame))
+            if frame.msg_type != Telemetry.TYPE_ID or self.telemetry_log is not None:   # 9 in 10: decode only if kept
+                self._observe(decode_message(frame))
 
     @property
     def tx_overflows(self) -> int:
@@ -487,6 +527,33 @@ class EmulatedBoardFirmware:
         return ControlMode(self._last_status.control_mode) if self._last_status else None
 
 
+class RealTimeBoard(MockBoard):
+    """MockBoard for the emulated firmware. MockBoard replays a late interval in full before it reads the
+    host's bytes again, which the Python model does in microseconds; the emulator needs about a third of
+    the interval itself, so on an overloaded machine a replay could outlast the firmware's watchdog
+    without a heartbeat delivered. Here a backlog beyond MAX_CATCH_UP_S is dropped instead: the board's
+    clock loses it (it runs slow, counted in `lost_s`), and host bytes are never held back longer."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.lost_s = 0.0
+
+    def service(self, now_s: float | None = None) -> None:
+        with self.lock:
+            now_s = self._clock() if now_s is None else now_s
+            excess = now_s - self._last_service_s - MAX_CATCH_UP_S
+            if excess > 0:
+                self._boot_s += excess
+                self._last_service_s += excess
+                self.lost_s += excess
+            super().service(now_s)
+
+    def stop(self) -> None:
+        super().stop()
+        if self.lost_s > 0:
+            self.firmware.record_event('slow_clock', f'{self.lost_s:.3f} s of real time not emulated (machine overloaded)')
+
+
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='run_emulated', description=(
         'Run the motor-board firmware image on an emulated STM32F407 behind a pseudo-terminal, a drop-in '
@@ -515,7 +582,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                          initial_pose=tuple(args.initial_pose) if args.initial_pose else None,
                                          bus_voltage_v=args.bus_voltage, count_offset=args.count_offset,
                                          baud=args.baud)
-        board = MockBoard(args.link, baud=args.baud, firmware=firmware)
+        board = RealTimeBoard(args.link, baud=args.baud, firmware=firmware)
     except (ValueError, OSError) as error:
         print(f'error: {error}', flush=True)
         return 2

@@ -264,6 +264,6 @@ void bsp_drive(bool enable, float duty_left, float duty_right)
     TIM_CCR(TIM1_BASE, 2) = duty_left < 0.0f ? pwm_ticks(duty_left) : 0u;
     TIM_CCR(TIM1_BASE, 3) = duty_right < 0.0f ? pwm_ticks(duty_right) : 0u;   /* mirrored */
     TIM_CCR(TIM1_BASE, 4) = duty_right > 0.0f ? pwm_ticks(duty_right) : 0u;
-    pin_write(PORT_E, PIN_EN_LEFT, enable);
-    pin_write(PORT_E, PIN_EN_RIGHT, enable);
+    uint32_t enables = 1u << PIN_EN_LEFT | 1u << PIN_EN_RIGHT;
+    GPIO_BSRR(PORT_E) = enable ? enables : enables << 16;   /* both bridges in one write */
 }

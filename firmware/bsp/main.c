@@ -60,7 +60,7 @@ int main(void)
             if (time_reached(now, next_step))   /* fell a whole period behind: skip, do not burst */
                 next_step = now + WMR_CONTROL_PERIOD_US;
         }
-        if (bsp_tx_idle()) {
+        if ((in_flight > 0 || wmr_board_tx_peek(&board, &data) > 0) && bsp_tx_idle()) {
             wmr_board_tx_consume(&board, in_flight);
             in_flight = wmr_board_tx_peek(&board, &data);
             if (in_flight > 0)
