@@ -15,7 +15,11 @@ export ROS_DOMAIN_ID
 export ROS_LOG_DIR := $(CURDIR)/$(BUILD)/ros_log
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 
-.PHONY: demo test bench venv clean
+# The firmware (firmware/, docs/firmware.md) needs the Arm cross compiler and a host C compiler.
+# As root (CI) `make test` installs what is missing; otherwise it stops with the command to run.
+FIRMWARE_PACKAGES := gcc-arm-none-eabi binutils-arm-none-eabi gcc libc6-dev make
+
+.PHONY: demo test bench venv clean toolchain firmware
 
 venv: $(STAMP)
 
@@ -31,7 +35,25 @@ $(STAMP): requirements.txt requirements.lock setup.py
 demo: $(STAMP)
 	$(BIN)/python -m wmr_bringup.cli demo
 
-test: $(STAMP)
+toolchain:
+	@missing=""; for tool in arm-none-eabi-gcc arm-none-eabi-objcopy gcc; do \
+	    command -v $$tool >/dev/null 2>&1 || missing="$$missing $$tool"; done; \
+	if [ -n "$$missing" ]; then \
+	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	        echo "installing the firmware toolchain (missing:$$missing)"; \
+	        apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $(FIRMWARE_PACKAGES); \
+	    else \
+	        echo "error: the firmware toolchain is missing:$$missing"; \
+	        echo "run:   sudo apt-get update && sudo apt-get install -y $(FIRMWARE_PACKAGES)"; \
+	        exit 1; \
+	    fi; \
+	fi
+
+# the robot image (with its size report) and the core's host unit tests (sanitizers)
+firmware: toolchain $(STAMP)
+	$(MAKE) -C firmware PYTHON=$(CURDIR)/$(BIN)/python all test host-lib
+
+test: $(STAMP) firmware
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m pytest
 
@@ -41,3 +63,4 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(BUILD) *.egg-info
+	$(MAKE) -C firmware clean

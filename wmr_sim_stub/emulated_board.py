@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import struct
 import zlib
 from collections import deque
@@ -65,7 +66,7 @@ from wmr_sim_stub.plant import SCENARIOS, Scenario, Simulator, scenario_by_name
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_ELF = REPO / 'firmware' / 'build' / 'wmr_board.elf'
 PLANT_PERIOD_US = 1000            # the plant steps once per millisecond of board time (as mock_board)
-DEFAULT_LOOP_QUANTUM_US = 100     # board time per pass of the firmware's superloop (per clock read)
+DEFAULT_LOOP_QUANTUM_US = 200     # board time per pass of the firmware's superloop (per clock read)
 SLICE_INSTRUCTIONS = 200_000      # the CPU runs in slices of at most this many instructions ...
 CORE_HZ = 168_000_000             # ... which take this long when the firmware stops reading its clock
 MAX_CATCH_UP_S = 0.02             # on a pty in real time: a late emulator replays at most this much
@@ -271,14 +272,24 @@ class EmulatedBoardFirmware:
             if self._reset_pending:
                 self._power_on(watchdog_reset=True)
 
-    def _tick(self, elapsed_us: int) -> None:
+    def skip(self, duration_s: float) -> None:
+        """Let duration_s of board time pass without running the CPU (the plant runs on the held PWM):
+        what an emulator too slow for real time does instead of falling behind. Not a hang: the IWDG
+        does not count it."""
+        skip_us = round(duration_s * 1e6)
+        end_us = self.virtual_us + skip_us
+        while self.virtual_us < end_us:
+            self._tick(min(end_us - self.virtual_us, PLANT_PERIOD_US), watchdog=False)
+        self._iwdg_refreshed_us += skip_us
+
+    def _tick(self, elapsed_us: int, watchdog: bool = True) -> None:
         """Board time moves on: plant steps at each millisecond crossed, IWDG check."""
         before = self.virtual_us
         self.virtual_us += elapsed_us
         while before // PLANT_PERIOD_US < self.virtual_us // PLANT_PERIOD_US:
             self._step_plant()
             before += PLANT_PERIOD_US
-        if (self._iwdg_running and not self._reset_pending
+        if (watchdog and self._iwdg_running and not self._reset_pending
                 and self.virtual_us - self._iwdg_refreshed_us > self._iwdg_timeout_us):
             self.resets += 1
             self.record_event('iwdg_reset', f'not refreshed for {(self.virtual_us - self._iwdg_refreshed_us) / 1e3:.1f} ms')
@@ -529,29 +540,31 @@ class EmulatedBoardFirmware:
 
 class RealTimeBoard(MockBoard):
     """MockBoard for the emulated firmware. MockBoard replays a late interval in full before it reads the
-    host's bytes again, which the Python model does in microseconds; the emulator needs about a third of
-    the interval itself, so on an overloaded machine a replay could outlast the firmware's watchdog
-    without a heartbeat delivered. Here a backlog beyond MAX_CATCH_UP_S is dropped instead: the board's
-    clock loses it (it runs slow, counted in `lost_s`), and host bytes are never held back longer."""
+    host's bytes again, which the Python model does in microseconds; the emulator needs a fifth to a
+    third of the interval itself, so on an overloaded machine a replay could outlast the firmware's
+    watchdog without a heartbeat delivered. Here a backlog beyond MAX_CATCH_UP_S is skipped instead
+    (EmulatedBoardFirmware.skip: the plant moves on, the CPU does not, as in a stall of the firmware),
+    so board time stays real time and host bytes are never held back longer. Counted in `skipped_s`."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.lost_s = 0.0
+        self.skipped_s = 0.0
 
     def service(self, now_s: float | None = None) -> None:
         with self.lock:
             now_s = self._clock() if now_s is None else now_s
             excess = now_s - self._last_service_s - MAX_CATCH_UP_S
             if excess > 0:
-                self._boot_s += excess
+                self.firmware.skip(excess)
                 self._last_service_s += excess
-                self.lost_s += excess
+                self.skipped_s += excess
             super().service(now_s)
 
     def stop(self) -> None:
         super().stop()
-        if self.lost_s > 0:
-            self.firmware.record_event('slow_clock', f'{self.lost_s:.3f} s of real time not emulated (machine overloaded)')
+        if self.skipped_s > 0:
+            self.firmware.record_event('cpu_skipped', f'{self.skipped_s:.3f} s of firmware execution skipped '
+                                                      '(the emulator fell behind real time)')
 
 
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -586,6 +599,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f'error: {error}', flush=True)
         return 2
+    try:
+        os.nice(-5)   # the board is the real-time part of a test rig: ahead of the host's processes (root only)
+    except PermissionError:
+        pass
     return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands)
 
 

@@ -216,13 +216,15 @@ void bsp_watchdog_refresh(void) { IWDG_KR = IWDG_KEY_REFRESH; }
 
 size_t bsp_rx_take(const uint8_t **data, bool *overflowed, uint32_t now_us)
 {
-    /* the ring fills in 5.5 ms at the full line rate: a longer gap between polls may have lost bytes */
-    *overflowed = rx_polled && now_us - rx_last_poll_us > WMR_RX_RING_BYTES * 10u * 1000000u / WMR_HOST_BAUD;
-    rx_polled = true;
-    rx_last_poll_us = now_us;
     size_t write = WMR_RX_RING_BYTES - DMA2_S_NDTR(DMA_STREAM_RX);
     if (write >= WMR_RX_RING_BYTES)
         write = 0;
+    /* the ring fills in 5.5 ms at the full line rate: bytes that arrived over a longer gap between
+     * polls may have overrun it (a whole number of laps would go unseen: the IWDG bounds such stalls) */
+    *overflowed = rx_polled && write != rx_read
+                  && now_us - rx_last_poll_us > WMR_RX_RING_BYTES * 10u * 1000000u / WMR_HOST_BAUD;
+    rx_polled = true;
+    rx_last_poll_us = now_us;
     size_t end = write >= rx_read ? write : WMR_RX_RING_BYTES;
     *data = rx_ring + rx_read;
     size_t n = end - rx_read;
