@@ -41,7 +41,6 @@ from wmr_hw_bridge.framing import PROTOCOL_VERSION, FrameDecoder
 from wmr_hw_bridge.link import DEFAULT_BAUD
 from wmr_hw_bridge.messages import (
     Ack,
-    Configure,
     ControlMode,
     Heartbeat,
     Hello,

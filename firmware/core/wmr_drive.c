@@ -12,6 +12,16 @@ void wmr_wheel_sample(wmr_wheel *w, const wmr_drive_params *p, uint32_t raw, flo
     /* modulo-2^32 difference: right across the counter's wrap (unsigned arithmetic, no overflow UB) */
     w->count += raw - w->last_raw;
     w->last_raw = raw;
+    if (!(dt_s <= WMR_OBSERVER_MAX_DT_S)) {
+        /* a long step (the loop stalled): the discrete observer would be unstable at this step
+         * (3·pole·dt > 2), so it restarts from the mean rate over the gap */
+        uint32_t moved = w->count - w->estimate_base;
+        w->rate_ticks_s = dt_s > 0.0f ? ((float)(int32_t)moved - w->estimate_frac) / dt_s : 0.0f;
+        w->acceleration_ticks_s2 = 0.0f;
+        w->estimate_base = w->count;
+        w->estimate_frac = 0.0f;
+        return;
+    }
     /* type-3 tracking observer (position, rate, acceleration; triple pole at 2π·bandwidth): tracks a
      * constant acceleration without a rate lag, which matters because the torque feedforward's
      * back-EMF term turns 0.1 rad/s of rate error into 0.12 N·m (docs/firmware.md "Drive"), and it

@@ -27,6 +27,10 @@ typedef struct {
     float acceleration_ticks_s2;      /* observer acceleration */
 } wmr_wheel;
 
+/* Samples further apart than this restart the rate observer (at 10 Hz its discrete form is stable
+ * up to about 5 ms steps; the control step is 1 ms). */
+#define WMR_OBSERVER_MAX_DT_S 0.004f
+
 /* Take one encoder sample (the raw 32-bit counter, forward-positive) dt_s after the previous one. */
 void wmr_wheel_sample(wmr_wheel *wheel, const wmr_drive_params *params, uint32_t raw, float dt_s);
 float wmr_wheel_rate_rad_s(const wmr_wheel *wheel, const wmr_drive_params *params);

@@ -337,6 +337,17 @@ static void test_encoder_wraps_and_rate_observer(void)
             worst = fabs(wmr_wheel_rate_rad_s(&accelerating, &DRIVE) - 10.0 * t);
     }
     CHECK(worst < 0.2);
+    /* a stall: one 50 ms step at 2 rad/s; the observer restarts from the mean rate and stays accurate */
+    wmr_wheel stalled = {0};
+    double position = 0.0;
+    wmr_wheel_sample(&stalled, &DRIVE, 0, 0.0f);
+    for (int k = 1; k <= 1500; k++) {
+        double dt = k == 1000 ? 0.05 : 1e-3;
+        position += ticks_per_s * dt;
+        wmr_wheel_sample(&stalled, &DRIVE, (uint32_t)floor(position), (float)dt);
+        if (k >= 1000)
+            CHECK(fabs(wmr_wheel_rate_rad_s(&stalled, &DRIVE) - 2.0) < (k < 1050 ? 0.2 : 0.05));
+    }
     /* backwards across the unsigned wrap */
     wmr_wheel back = {0};
     wmr_wheel_sample(&back, &DRIVE, 5, 0.0f);

@@ -25,7 +25,6 @@ from wmr_hw_bridge.messages import (
     Hello,
     Ping,
     Status,
-    Telemetry,
     WheelDutyCommand,
     WheelTorqueCommand,
     decode_message,
