@@ -56,6 +56,7 @@ from wmr_hw_bridge.motor_model import MotorParams, load_motor_params, wheel_torq
 from wmr_sim_stub.board_firmware import (
     BITS_PER_BYTE,
     DEFAULT_BUS_VOLTAGE_V,
+    MAX_BURST_S,
     BoardEvent,
     WatchdogTrip,
 )
@@ -173,7 +174,9 @@ class EmulatedBoardFirmware:
         self._board_frames = FrameDecoder()  # board -> host frames sent
         self.tx_frames = 0
         self._tx = bytearray()
-        self._commands: deque[tuple[int, float]] = deque(maxlen=256)   # (seq, board time) not NACKed
+        self._commands: deque[tuple[int, float]] = deque(maxlen=256)   # (seq, board time taken) not NACKed
+        self._in_ring: list[int] = []        # seqs of commands delivered, not yet taken by the firmware
+        self._clock_us = 0                   # the firmware's clock at its last read
         self.motor_torque_nm = (0.0, 0.0)    # left, right: what the drives made in the last plant step
         self.duty = (0.0, 0.0)               # left, right: forward-positive, from the PWM registers
         self.virtual_us = 0
@@ -378,10 +381,14 @@ class EmulatedBoardFirmware:
                 if self.virtual_us >= self._target_us or self._halted:
                     self._clock_read_stopped = True
                     uc.emu_stop()
+            self._clock_us = self.virtual_us
             return self.virtual_us & 0xFFFF
         if address in (TIM2 + TIM_CNT, TIM5 + TIM_CNT):
             return self._encoder_count(address - TIM_CNT)
         if address == DMA_RX_NDTR:
+            # the firmware takes the bytes in the ring now: its commands count from this pass's clock
+            self._commands.extend((seq, self._clock_us * 1e-6) for seq in self._in_ring)
+            self._in_ring.clear()
             size_bytes = self._rx_ring[1] if self._rx_ring else value
             return size_bytes - self._rx_position
         if address == DMA_TX_CR:
@@ -478,7 +485,7 @@ class EmulatedBoardFirmware:
                 continue
             message = decode_message(frame)
             if isinstance(message, (Heartbeat, WheelTorqueCommand, WheelDutyCommand)):
-                self._commands.append((frame.seq, self.now_s))
+                self._in_ring.append(frame.seq)
             if message is not None and self.on_message is not None:
                 self.on_message(message, self.now_s)
 
@@ -528,8 +535,9 @@ class EmulatedBoardFirmware:
                                             f'ms, telemetry {status.telemetry_hz} Hz', t_s)
 
     def last_valid_command_s(self, before_s: float = math.inf) -> float:
-        """Board time of the last HEARTBEAT or wheel command delivered before before_s that the firmware
-        did not NACK (a wheel command ignored while disarmed is not told apart: it cannot trip anything)."""
+        """Board time (the firmware's clock when it took the bytes from its ring) of the last HEARTBEAT
+        or wheel command before before_s that it did not NACK (a wheel command ignored while disarmed is
+        not told apart: it cannot trip anything)."""
         return max((t for _, t in self._commands if t <= before_s), default=-math.inf)
 
     @property
@@ -554,6 +562,11 @@ class RealTimeBoard(MockBoard):
             now_s = self._clock() if now_s is None else now_s
             excess = now_s - self._last_service_s - MAX_CATCH_UP_S
             if excess > 0:
+                # the host's bytes of the gap first (into the DMA ring, which runs while the CPU stalls),
+                # so the firmware handles them when it resumes instead of missing them for the gap
+                if self.plugged and now_s >= self._stall_until_s:
+                    self._rx_budget = self._bytes_per_s * MAX_BURST_S
+                    self._read(self.board_time(self._last_service_s))
                 self.firmware.skip(excess)
                 self._last_service_s += excess
                 self.skipped_s += excess

@@ -15,7 +15,7 @@ static const wmr_board_params PARAMS = {
     .fw_major = FIRMWARE_MAJOR, .fw_minor = FIRMWARE_MINOR, .fw_patch = FIRMWARE_PATCH,
     .capabilities = WMR_CAP_TORQUE | WMR_CAP_DUTY,
     .telemetry_hz = WMR_DEFAULT_TELEMETRY_HZ,
-    .undervoltage_v = 18.0f, .overvoltage_v = 30.0f, .voltage_hysteresis_v = 0.5f,   /* 24 V bus */
+    .undervoltage_v = WMR_BUS_VOLTAGE_MIN_V, .overvoltage_v = WMR_BUS_VOLTAGE_MAX_V, .voltage_hysteresis_v = 0.5f,
     .drive = {
         .ticks_per_rev = WMR_ENCODER_TICKS_PER_REV,
         .torque_limit_nm = WMR_TORQUE_LIMIT_NM,

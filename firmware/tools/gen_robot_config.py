@@ -17,6 +17,8 @@ CONSTANTS = {
     'WMR_MOTOR_TORQUE_CONSTANT_NM_PER_A': (1, 'motor', 'torque_constant_nm_per_a'),
     'WMR_MOTOR_BACK_EMF_V_S_PER_RAD': (1, 'motor', 'back_emf_v_s_per_rad'),
     'WMR_MOTOR_GEAR_RATIO': (1, 'motor', 'gear_ratio'),
+    'WMR_BUS_VOLTAGE_MIN_V': (1, 'drive_limits', 'bus_voltage_min_v'),   # the UNDERVOLTAGE fault
+    'WMR_BUS_VOLTAGE_MAX_V': (1, 'drive_limits', 'bus_voltage_max_v'),   # the OVERVOLTAGE fault
 }
 
 
