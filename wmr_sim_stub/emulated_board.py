@@ -69,7 +69,8 @@ PLANT_PERIOD_US = 1000            # the plant steps once per millisecond of boar
 DEFAULT_LOOP_QUANTUM_US = 200     # board time per pass of the firmware's superloop (per clock read)
 SLICE_INSTRUCTIONS = 200_000      # the CPU runs in slices of at most this many instructions ...
 CORE_HZ = 168_000_000             # ... which take this long when the firmware stops reading its clock
-MAX_CATCH_UP_S = 0.02             # on a pty in real time: a late emulator replays at most this much
+SKIP_PASS_US = 40_000             # when skipping, one pass per this (the 16-bit timer laps in 65.5 ms)
+MAX_CATCH_UP_S = 0.1              # on a pty in real time: a late emulator replays at most this much (half the watchdog)
 DEFAULT_UID = bytes.fromhex('574d52205354493230373031')   # 'WMR STM32 0701' style, 96 bits
 VBUS_DIVIDER = 11.0               # the board's 47 kΩ / 4.7 kΩ divider (docs/firmware.md "Pin map")
 ADC_FULL_SCALE_V = 3.3
@@ -180,6 +181,7 @@ class EmulatedBoardFirmware:
         self.motor_torque_nm = (0.0, 0.0)    # left, right: what the drives made in the last plant step
         self.duty = (0.0, 0.0)               # left, right: forward-positive, from the PWM registers
         self.virtual_us = 0
+        self._jump_us = 0                    # the next clock read's step when skipping (else the quantum)
         self._target_us = 0
         self._hook_error: BaseException | None = None
         self._segments, _ = load_elf_segments(self.elf)
@@ -275,23 +277,26 @@ class EmulatedBoardFirmware:
                 self._power_on(watchdog_reset=True)
 
     def skip(self, duration_s: float) -> None:
-        """Let duration_s of board time pass without running the CPU (the plant runs on the held PWM):
-        what an emulator too slow for real time does instead of falling behind. Not a hang: the IWDG
-        does not count it."""
-        skip_us = round(duration_s * 1e6)
-        end_us = self.virtual_us + skip_us
+        """Let duration_s of board time pass with the firmware running one superloop pass per
+        SKIP_PASS_US instead of one per loop quantum: what an emulator too slow for real time does
+        instead of falling behind. To the firmware it is a loop that stalls between passes (it sees the
+        gaps); its 16-bit microsecond timer never laps unseen and its control step still refreshes the
+        IWDG. The plant runs every millisecond. The first pass takes the bytes delivered before."""
+        end_us = self.virtual_us + round(duration_s * 1e6)
+        self.advance(min(end_us, self.virtual_us + self.loop_quantum_us) * 1e-6)
         while self.virtual_us < end_us:
-            self._tick(min(end_us - self.virtual_us, PLANT_PERIOD_US), watchdog=False)
-        self._iwdg_refreshed_us += skip_us
+            self._jump_us = min(SKIP_PASS_US, end_us - self.virtual_us)
+            self.advance((self.virtual_us + self._jump_us) * 1e-6)
+        self._jump_us = 0
 
-    def _tick(self, elapsed_us: int, watchdog: bool = True) -> None:
+    def _tick(self, elapsed_us: int) -> None:
         """Board time moves on: plant steps at each millisecond crossed, IWDG check."""
         before = self.virtual_us
         self.virtual_us += elapsed_us
         while before // PLANT_PERIOD_US < self.virtual_us // PLANT_PERIOD_US:
             self._step_plant()
             before += PLANT_PERIOD_US
-        if (watchdog and self._iwdg_running and not self._reset_pending
+        if (self._iwdg_running and not self._reset_pending
                 and self.virtual_us - self._iwdg_refreshed_us > self._iwdg_timeout_us):
             self.resets += 1
             self.record_event('iwdg_reset', f'not refreshed for {(self.virtual_us - self._iwdg_refreshed_us) / 1e3:.1f} ms')
@@ -377,7 +382,8 @@ class EmulatedBoardFirmware:
             if self._clock_read_stopped:
                 self._clock_read_stopped = False
             else:
-                self._tick(self.loop_quantum_us)
+                self._tick(self._jump_us or self.loop_quantum_us)
+                self._jump_us = 0
                 if self.virtual_us >= self._target_us or self._halted:
                     self._clock_read_stopped = True
                     uc.emu_stop()
@@ -550,7 +556,8 @@ class RealTimeBoard(MockBoard):
     host's bytes again, which the Python model does in microseconds; the emulator needs a fifth to a
     third of the interval itself, so on an overloaded machine a replay could outlast the firmware's
     watchdog without a heartbeat delivered. Here a backlog beyond MAX_CATCH_UP_S is skipped instead
-    (EmulatedBoardFirmware.skip: the plant moves on, the CPU does not, as in a stall of the firmware),
+    (EmulatedBoardFirmware.skip: the plant moves on, the firmware runs a pass every 40 ms, as a
+    stalling loop would),
     so board time stays real time and host bytes are never held back longer. Counted in `skipped_s`."""
 
     def __init__(self, *args, **kwargs) -> None:

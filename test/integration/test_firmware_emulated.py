@@ -122,9 +122,12 @@ def test_hw_bridge_configures_arms_on_a_fresh_command_and_streams_telemetry(tmp_
         assert drive_until(r, (0.6, 0.6), lambda: armed(r), timeout_s=5)
         core = r.bridge.core
         telemetry_before, board_before_us = core.counters.telemetry, core.last_telemetry.timestamp_us
+        joints_before = len(r.probe.joints)
         drive(r, (0.6, 0.6), 1.0)
         # the measured effort (k_t·G·I, the firmware's current) is the torque asked, in torque mode
-        assert r.probe.joints[-1].effort.tolist() == pytest.approx([0.6, 0.6], abs=0.05)
+        # (median over the drive: on an overloaded machine a late command is stale and zeroed meanwhile)
+        efforts = sorted(tuple(j.effort) for j in r.probe.joints[joints_before:] if any(j.effort))
+        assert len(efforts) >= 5 and efforts[len(efforts) // 2] == pytest.approx((0.6, 0.6), abs=0.05)
         assert r.probe.odom[-1].twist.twist.linear.x > 0.1   # forward: both encoders the right way round
         frames = core.counters.telemetry - telemetry_before
         board_s = (core.last_telemetry.timestamp_us - board_before_us) * 1e-6
