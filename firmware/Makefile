@@ -19,9 +19,9 @@ TARGET_LDFLAGS := $(MCU) -nostdlib -T bsp/stm32f407.ld -Wl,--gc-sections -Wl,-Ma
     -Wl,--print-memory-usage
 HOST_CFLAGS := $(WARNINGS) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -Icore
 
-.PHONY: all test host-lib clean
+.PHONY: all size test host-lib clean
 
-all: $(BUILD)/wmr_board.bin
+all: $(BUILD)/wmr_board.bin size
 
 $(BUILD)/wmr_robot_config.h: tools/gen_robot_config.py $(CONFIG)
 	mkdir -p $(BUILD)
@@ -32,8 +32,10 @@ $(BUILD)/wmr_board.elf: $(CORE) $(BSP) core/*.h bsp/*.h bsp/stm32f407.ld $(BUILD
 
 $(BUILD)/wmr_board.bin: $(BUILD)/wmr_board.elf
 	$(CROSS)objcopy -O binary $< $@
-	@echo "size report (text + data = flash, data + bss = RAM; 1024 KB flash, 128 KB RAM):"
-	$(CROSS)size $<
+
+size: $(BUILD)/wmr_board.elf
+	@echo "size report of $< (flash = text + data of 1024 KB, RAM = data + bss of 128 KB, the rest is stack):"
+	@$(CROSS)size $< | awk 'NR == 2 {printf "  flash %d B (%.2f %%), RAM %d B (%.2f %%)\n", $$1 + $$2, ($$1 + $$2) / 10485.76, $$2 + $$3, ($$2 + $$3) / 1310.72}'
 
 $(BUILD)/host/test_core: $(CORE) core/*.h test/test_core.c
 	mkdir -p $(BUILD)/host

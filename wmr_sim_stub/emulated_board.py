@@ -85,7 +85,7 @@ PERIPHERAL_BASE, PERIPHERAL_SIZE = 0x40000000, 0x80000
 SCS_BASE, SCS_SIZE = 0xE000E000, 0x1000
 
 # registers the model gives behaviour to (firmware/bsp/stm32f407.h, RM0090)
-RCC_CR, RCC_CFGR, RCC_CSR = 0x40023800, 0x40023808, 0x40023874
+RCC_CR, RCC_CFGR = 0x40023800, 0x40023808
 TIM1, TIM2, TIM5, TIM7 = 0x40010000, 0x40000000, 0x40000C00, 0x40001400
 TIM_CCER, TIM_CNT, TIM_ARR, TIM_CCR1 = 0x20, 0x24, 0x2C, 0x34
 GPIOC_IDR = 0x40020800 + 0x10
@@ -216,12 +216,10 @@ class EmulatedBoardFirmware:
     def _scs_write(self, uc, offset, size, value, data) -> None:
         self._scs[offset] = value
 
-    def _power_on(self, watchdog_reset: bool = False) -> None:
+    def _power_on(self) -> None:
         """Reset: peripherals to their reset values, the core from the vector table (PM0214 §2.3.4)."""
         self._registers: dict[int, int] = {}
         self._scs: dict[int, int] = {}
-        if watchdog_reset:
-            self._registers[RCC_CSR] = 1 << 29   # IWDGRSTF
         self._encoder_base = {TIM2: 0, TIM5: 0}  # counter = base + sign · ticks
         self._rx_ring: tuple[int, int] | None = None   # (address, size) once the firmware armed the DMA
         self._rx_position = 0
@@ -274,7 +272,7 @@ class EmulatedBoardFirmware:
                     self._halted = True
                     self.record_event('cpu_fault', f'{error} at 0x{self._uc.reg_read(UC_ARM_REG_PC):08x}')
             if self._reset_pending:
-                self._power_on(watchdog_reset=True)
+                self._power_on()
 
     def skip(self, duration_s: float) -> None:
         """Let duration_s of board time pass with the firmware running one superloop pass per
@@ -440,8 +438,6 @@ class EmulatedBoardFirmware:
             self._rx_position = 0
         if address == DMA_TX_CR and value & DMA_CR_EN:
             self._start_transmission()
-        if address == RCC_CSR and value & (1 << 24):   # RMVF
-            value &= ~(0xFF << 24)
         self._registers[address] = value
         if address in (IWDG_PR, IWDG_RLR):
             self._update_iwdg_timeout()

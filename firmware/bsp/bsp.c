@@ -193,13 +193,6 @@ void bsp_init(void)
     watchdog_init();
 }
 
-bool bsp_reset_by_watchdog(void)
-{
-    bool by_watchdog = (RCC_CSR & RCC_CSR_IWDGRSTF) != 0;
-    RCC_CSR |= RCC_CSR_RMVF;
-    return by_watchdog;
-}
-
 uint32_t bsp_board_id(void)
 {
     const volatile uint8_t *uid = (const volatile uint8_t *)UID_BASE;

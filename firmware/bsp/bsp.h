@@ -13,7 +13,6 @@
 #define WMR_RX_RING_BYTES 512u        /* 5.5 ms of a full line at 921600 baud */
 
 void bsp_init(void);
-bool bsp_reset_by_watchdog(void);     /* the last reset was the IWDG's */
 uint32_t bsp_board_id(void);          /* CRC-32 of the 96-bit unique ID */
 uint32_t bsp_clock_us(void);          /* free-running, wraps every 2^32 µs; call at least every 65 ms */
 void bsp_watchdog_refresh(void);

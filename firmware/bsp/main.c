@@ -32,7 +32,6 @@ static bool time_reached(uint32_t now, uint32_t deadline) { return (int32_t)(now
 int main(void)
 {
     bsp_init();
-    bsp_reset_by_watchdog();
     wmr_board_params params = PARAMS;
     params.board_id = bsp_board_id();
     uint32_t now = bsp_clock_us();

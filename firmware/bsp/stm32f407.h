@@ -16,7 +16,6 @@
 #define RCC_AHB1ENR REG32(RCC_BASE + 0x30)
 #define RCC_APB1ENR REG32(RCC_BASE + 0x40)
 #define RCC_APB2ENR REG32(RCC_BASE + 0x44)
-#define RCC_CSR REG32(RCC_BASE + 0x74)
 #define RCC_CR_HSEON (1u << 16)
 #define RCC_CR_HSERDY (1u << 17)
 #define RCC_CR_PLLON (1u << 24)
@@ -36,8 +35,6 @@
 #define RCC_APB2ENR_TIM1EN (1u << 0)
 #define RCC_APB2ENR_USART1EN (1u << 4)
 #define RCC_APB2ENR_ADC1EN (1u << 8)
-#define RCC_CSR_IWDGRSTF (1u << 29)
-#define RCC_CSR_RMVF (1u << 24)
 
 /* FLASH interface, RM0090 §3.9 (base 0x4002 3C00) */
 #define FLASH_ACR REG32(0x40023C00u)
