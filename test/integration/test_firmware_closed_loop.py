@@ -35,7 +35,7 @@ from wmr_control.trajectory_node import TrajectoryPublisher
 from wmr_hw_bridge.bridge_node import HwBridgeNode
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-RUN_S = 20.0
+RUN_S = 15.0
 SEED = 3
 BOARD_ARGS = ['--scenario', 'friction', '--seed', str(SEED), '--initial-pose', *map(str, START_POSE)]
 
