@@ -233,31 +233,35 @@ COLLINEAR_TURN_RAD = 1e-9  # a smaller turn at a waypoint is rounding of colline
 class WaypointPath(Trajectory):
     """Straight segments through the waypoints, each corner rounded by a circular-arc fillet.
 
-    Geometry: at waypoint i the path turns by δ_i (|δ_i| < π) along an arc of radius corner_radius_m,
-    tangent to both segments at distance r·tan(|δ_i|/2) from the waypoint, so it passes the waypoint at
+    Geometry: at waypoint i the path turns by δ_i (|δ_i| < π) along an arc of radius r_i =
+    corner_radius_m (one number for every corner, or one per interior waypoint, as the plan smoother of
+    path_smoothing.py gives), tangent to both segments at distance r·tan(|δ_i|/2) from the waypoint, so it passes the waypoint at
     r(1/cos(δ_i/2) − 1) (0.41 r at 90°) with continuous heading; curvature steps between 0 and ±1/r
     (no clothoids), so ω_d = v κ steps at the fillet ends. The path starts at the first and ends at
     the last waypoint.
 
     Timing: the fastest speed profile v(s) with v ≤ max_speed_m_s, v² |κ| ≤ max_lateral_accel_m_s2,
-    |dv/dt| ≤ max_accel_m_s2, v(0) = start_speed_m_s, v(end) = end_speed_m_s. The limit is constant
+    |dv/dt| ≤ max_accel_m_s2, v(0) = start_speed_m_s, v(end) = end_speed_m_s, and, where the curvature
+    steps (the fillet ends), v |Δκ| ≤ max_yaw_rate_step_rad_s (off by default; the planned paths use it). The limit is constant
     on each segment, so the exact solution of the usual forward/backward pass is v² piecewise linear
     in s (slopes ±2a or 0): each phase has constant acceleration and is timed in closed form.
     With the default zero end speeds v_d → 0 at both ends (see docs/trajectories.md for what that
     means for the LOS law).
     """
 
-    def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float = 0.5,
+    def __init__(self, waypoints: Sequence[Sequence[float]], corner_radius_m: float | Sequence[float] = 0.5,
                  max_speed_m_s: float = 1.0, max_accel_m_s2: float = 0.5,
                  max_lateral_accel_m_s2: float = 0.8, start_speed_m_s: float = 0.0,
-                 end_speed_m_s: float = 0.0) -> None:
+                 end_speed_m_s: float = 0.0, max_yaw_rate_step_rad_s: float = math.inf) -> None:
         self.waypoints = _checked_waypoints(waypoints)
-        self.corner_radius_m = _positive('corner_radius_m', corner_radius_m)
+        self.corner_radius_m = _corner_radii(corner_radius_m, len(self.waypoints))
         self.max_speed_m_s = _positive('max_speed_m_s', max_speed_m_s)
         self.max_accel_m_s2 = _positive('max_accel_m_s2', max_accel_m_s2)
         self.max_lateral_accel_m_s2 = _positive('max_lateral_accel_m_s2', max_lateral_accel_m_s2)
         self.start_speed_m_s = _non_negative('start_speed_m_s', start_speed_m_s)
         self.end_speed_m_s = _non_negative('end_speed_m_s', end_speed_m_s)
+        self.max_yaw_rate_step_rad_s = math.inf if max_yaw_rate_step_rad_s == math.inf \
+            else _positive('max_yaw_rate_step_rad_s', max_yaw_rate_step_rad_s)
         self.segments = self._build_segments()
         self.length_m = self.segments[-1].s0 + self.segments[-1].length
         self._phases = self._build_phases()
@@ -267,7 +271,9 @@ class WaypointPath(Trajectory):
 
     def _build_segments(self) -> list[_Segment]:
         points = self.waypoints
-        r = self.corner_radius_m
+        radii = self.corner_radius_m if isinstance(self.corner_radius_m, tuple) \
+            else (self.corner_radius_m,) * (len(points) - 2)
+        radii = (0.0, *radii, 0.0)  # per waypoint; none at the two ends
         legs = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:])]
         lengths = [math.hypot(dx, dy) for dx, dy in legs]
         headings = [math.atan2(dy, dx) for dx, dy in legs]
@@ -280,13 +286,13 @@ class WaypointPath(Trajectory):
                 raise ValueError(f'waypoint {i} {points[i]} reverses the direction of travel (turn of 180°)')
             turns.append(turn)
         turns.append(0.0)
-        tangent = [r * math.tan(abs(turn) / 2) for turn in turns]
-        arc_limit = min(self.max_speed_m_s, math.sqrt(self.max_lateral_accel_m_s2 * r))
+        tangent = [r * math.tan(abs(turn) / 2) for r, turn in zip(radii, turns)]
         segments: list[_Segment] = []
         s = 0.0
         for i, (length, heading) in enumerate(zip(lengths, headings)):
             straight = length - tangent[i] - tangent[i + 1]
             if straight < -1e-9 * length:
+                r = max(radii[i], radii[i + 1])
                 raise ValueError(
                     f'corner_radius_m = {r} m is too big for the segment from waypoint {i} {points[i]} to '
                     f'{i + 1} {points[i + 1]}: its fillets need {tangent[i] + tangent[i + 1]:.4g} m of its '
@@ -298,6 +304,8 @@ class WaypointPath(Trajectory):
                 s += straight
             turn = turns[i + 1]
             if turn != 0.0:
+                r = radii[i + 1]
+                arc_limit = min(self.max_speed_m_s, math.sqrt(self.max_lateral_accel_m_s2 * r))
                 x0, y0 = points[i + 1][0] - tangent[i + 1] * c, points[i + 1][1] - tangent[i + 1] * sn
                 segments.append(_Segment(s, r * abs(turn), x0, y0, heading, math.copysign(1 / r, turn), arc_limit))
                 s += r * abs(turn)
@@ -314,7 +322,8 @@ class WaypointPath(Trajectory):
         # v² at the segment junctions: forward pass (accelerate at most a), then backward (brake at most a).
         junction = [v0**2]
         for k, seg in enumerate(segs):
-            cap = min(limit2[k], limit2[k + 1]) if k + 1 < len(segs) else limit2[k]
+            cap = min(limit2[k], limit2[k + 1], self._yaw_rate_step_cap2(seg, segs[k + 1])) \
+                if k + 1 < len(segs) else limit2[k]
             junction.append(min(cap, junction[-1] + 2 * a * seg.length))
         if v1**2 > junction[-1] * (1 + 1e-12):
             raise ValueError(f'end_speed_m_s = {v1} cannot be reached: at most {math.sqrt(junction[-1]):.4g} m/s '
@@ -350,6 +359,11 @@ class WaypointPath(Trajectory):
                 speed = end_speed
         return phases
 
+    def _yaw_rate_step_cap2(self, before: _Segment, after: _Segment) -> float:
+        """v² at which the step of ω_d = vκ between two segments is max_yaw_rate_step_rad_s."""
+        jump = abs(after.curvature - before.curvature)
+        return math.inf if jump == 0 else (self.max_yaw_rate_step_rad_s / jump)**2
+
     def _sample(self, t: float) -> ReferenceSample:
         phase = self._phases[max(bisect_right(self._phase_starts, t) - 1, 0)]
         tau = min(t - phase.t0, phase.duration)
@@ -377,6 +391,16 @@ def _checked_waypoints(waypoints: Sequence[Sequence[float]]) -> tuple[tuple[floa
         if points[i] == points[i + 1]:
             raise ValueError(f'waypoints {i} and {i + 1} are the same point {points[i]}')
     return tuple(points)
+
+
+def _corner_radii(value: Any, waypoint_count: int) -> float | tuple[float, ...]:
+    """corner_radius_m: one radius for every corner, or one per interior waypoint."""
+    if isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes)):
+        if len(value) != waypoint_count - 2:
+            raise ValueError(f'corner_radius_m needs one radius per interior waypoint ({waypoint_count - 2}), '
+                             f'got {len(value)}')
+        return tuple(_positive(f'corner_radius_m[{i}]', r) for i, r in enumerate(value))
+    return _positive('corner_radius_m', value)
 
 
 def waypoints_from_flat(values: Sequence[float]) -> list[tuple[float, float]]:
