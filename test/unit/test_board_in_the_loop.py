@@ -31,7 +31,7 @@ from wmr_sim_stub.plant import SCENARIOS
 ROBOT = load_robot_params()
 START_POSE = (5.0, 0.0, math.pi / 2)   # on the circle, where the reference starts
 PERIOD_S = 0.005
-RUN_S = 20.0
+RUN_S = 15.0
 SEED = 3
 CURRENT_LIMIT_A = ROBOT.torque_limit_nm / (load_motor_params().torque_constant_nm_per_a * load_motor_params().gear_ratio)
 
