@@ -3,10 +3,9 @@ the `friction` scenario in real time, once with `mock_board` and once with `firm
 (the robot image on the emulated board; its encoders and PWM are the same simulator plant), both as
 child processes started with the same seed and pose: the two boards are drop-ins for each other.
 
-The difference between the runs is the firmware's drive (docs/firmware.md "Conformance"): the mock
-applies the commanded torque exactly; the firmware turns it into a PWM duty through the motor model at
-its observer's wheel rate (a little noise and lag in the back-EMF term) and reports a filtered rate
-instead of the plant's true one. Real time on a shared machine: the figures printed vary from run to
+The difference between the runs (docs/firmware.md "Closed loop"): the mock applies the commanded torque
+exactly and reports the plant's true wheel rates; the firmware makes the torque through the motor model
+and reports its observer's rates, and the controller's velocity loop through those rates chatters. Real time on a shared machine: the figures printed vary from run to
 run; the bound asserted is the mock-hardware loop's."""
 import math
 import os
@@ -80,9 +79,9 @@ def track_the_circle(tmp_path, board_command: list[str]) -> dict:
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    'open point (docs/firmware.md "Closed loop"): TORQUE mode\'s torque chatters at the current limit in '
-    'this loop, and on an overloaded machine the emulator cannot keep real time; the deterministic '
-    'comparison that passes is test/unit/test_board_in_the_loop.py'))
+    'open point (docs/firmware.md "Closed loop"): the torque chatters at the current limit in this loop '
+    '(the controller\'s velocity loop through the board\'s estimated rates), and on an overloaded machine '
+    'the emulator cannot keep real time; the deterministic comparison is test/unit/test_board_in_the_loop.py'))
 def test_the_firmware_tracks_the_friction_circle_like_the_mock_board(tmp_path):
     build_firmware()
     mock = track_the_circle(tmp_path, [sys.executable, '-m', 'wmr_sim_stub.mock_board'])

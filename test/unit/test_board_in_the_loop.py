@@ -7,8 +7,8 @@ board's wheel rates into the twist. The same seed and start pose: the two runs d
 
 Why they differ (docs/firmware.md "Closed loop"): the mock applies the torque asked exactly and reports
 the plant's true wheel rates; the firmware makes the torque through the motor model at its rate
-observer's estimate (a torque error of 1.2 N·m per rad/s of estimation error) and reports the observer's
-rates, which the controller's velocity loop sees. The real-time version with ROS and the hw_bridge node
+observer's estimate and reports the observer's rates. A third run, the firmware with the plant's true
+rates given to the controller, shows which of the two makes the firmware's torque chatter: the rates. The real-time version with ROS and the hw_bridge node
 is test/integration/test_firmware_closed_loop.py."""
 import math
 
@@ -36,7 +36,9 @@ SEED = 3
 CURRENT_LIMIT_A = ROBOT.torque_limit_nm / (load_motor_params().torque_constant_nm_per_a * load_motor_params().gear_ratio)
 
 
-def track(board) -> dict:
+def track(board, true_rates: bool = False) -> dict:
+    """One run; with true_rates the twist is made from the plant's wheel rates instead of the board's
+    (the diagnosis of docs/firmware.md "Closed loop")."""
     guard = ControlSupervisor(TrackingController(ROBOT, ControllerConfig()), SupervisorConfig(slip_source='none'))
     points = discretise(make_trajectory('circle'), 100)
     guard.set_trajectory(points, 0.0)
@@ -56,9 +58,11 @@ def track(board) -> dict:
             estimate = odometry.update(message.left_count, message.right_count,
                                        stamp_s - last_stamp_s if last_stamp_s is not None else PERIOD_S)
             last_stamp_s = stamp_s
-            v, omega = odometry.twist_from_wheel_rates(message.left_rate_rad_s, message.right_rate_rad_s)
-            guard.set_odometry(stamp_s, PoseTwist(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, 0.0))
             wheels = board.sim.wheels()
+            left_rate, right_rate = ((wheels.rate_left_rad_s, wheels.rate_right_rad_s) if true_rates
+                                     else (message.left_rate_rad_s, message.right_rate_rad_s))
+            v, omega = odometry.twist_from_wheel_rates(left_rate, right_rate)
+            guard.set_odometry(stamp_s, PoseTwist(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, 0.0))
             rates.append(abs(message.left_rate_rad_s - wheels.rate_left_rad_s))
             if stamp_s > RUN_S - 5.0:
                 currents.append(message.left_current_a)
@@ -81,7 +85,9 @@ def track(board) -> dict:
 def runs():
     options = dict(scenario=SCENARIOS['friction'], seed=SEED, initial_pose=START_POSE)
     return {'mock_board': track(BoardFirmware(telemetry_hz=200, **options)),
-            'firmware': track(EmulatedBoardFirmware(build_firmware(), **options))}
+            'firmware': track(EmulatedBoardFirmware(build_firmware(), **options)),
+            'firmware, true rates to the controller': track(EmulatedBoardFirmware(build_firmware(), **options),
+                                                            true_rates=True)}
 
 
 def test_both_boards_track_the_friction_circle(runs):
@@ -95,5 +101,15 @@ def test_both_boards_track_the_friction_circle(runs):
           f'(docs/firmware.md "Closed loop": the open point)')
     for name, run in runs.items():
         assert run['watchdog_trips'] == 0, name
+        print(f'  {name}: current at its limit {run["at_current_limit"]:.0%}, last 5 s {run["last_5_s"]:.4f} m')
         assert run['last_5_s'] < 0.05 and run['truth_last_5_s'] < 0.1, (name, run)
     assert mock['rate_error'] < 1e-5 < firmware['rate_error']   # the mock reports the plant's true rates (float32)
+
+
+def test_the_torque_chatter_through_the_firmware_comes_from_its_reported_rates(runs):
+    """The same firmware and drive, only the controller's twist made from the plant's true rates: no
+    chatter. So the drive's feed-forward at the observer's rate is not the cause; the controller's
+    velocity loop (robust gains) through the observer's rates is."""
+    assert runs['mock_board']['at_current_limit'] == 0.0
+    assert runs['firmware, true rates to the controller']['at_current_limit'] < 0.02
+    assert runs['firmware']['at_current_limit'] > 0.2   # the open point, measured: when this fails, it is fixed
