@@ -11,6 +11,7 @@ motor currents τ / (k_t·G). No rclpy, no I/O: wmr_sim_stub.mock_board puts it 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Callable, NamedTuple
 
 from wmr_control.model import RobotParams, load_robot_params
@@ -48,6 +49,10 @@ TX_BUFFER_BYTES = 4096             # the firmware's transmit buffer; a frame tha
 BITS_PER_BYTE = 10                 # 8N1: start + 8 data + stop
 MAX_BURST_S = 0.05                 # a late pass may move what the line carried meanwhile, up to this long
 CATCH_UP_SLICE_S = 0.005           # ... replayed in slices this long (see MockBoard.service)
+EVENT_LOG_LENGTH = 1000            # events and watchdog trips kept for tests and the process (the oldest go)
+NACK_RATE_PER_S = 100.0            # refusals answered at most this often (a token bucket) ...
+NACK_BURST = 20                    # ... with this burst: a flood of bad frames cannot crowd out TELEMETRY
+ALWAYS_ANSWERED = (EStop.TYPE_ID, EStopReset.TYPE_ID, Configure.TYPE_ID)   # requests: exactly one ACK each
 FIRMWARE_VERSION = (0, 1, 0)
 MOCK_BOARD_ID = 0x4D4F434B         # 'MOCK'
 BOTH_MODES = Capability.TORQUE_MODE | Capability.DUTY_MODE
@@ -133,13 +138,17 @@ class BoardFirmware:
         self.motor_torque_nm = (0.0, 0.0)   # what the drives applied in the last step (before disturbance)
         self.last_valid_command_s = -math.inf
         # records for tests and the process's output
-        self.events: list[BoardEvent] = []
-        self.watchdog_trips: list[WatchdogTrip] = []
+        self.events: deque[BoardEvent] = deque(maxlen=EVENT_LOG_LENGTH)
+        self.watchdog_trips: deque[WatchdogTrip] = deque(maxlen=EVENT_LOG_LENGTH)
+        self.watchdog_trip_count = 0
         self.telemetry_log: list[Telemetry] | None = None   # set to [] to keep every TELEMETRY sent
         # link
         self.decoder = FrameDecoder()
         self.rx_unknown_types = self.rx_rejected = 0
         self.tx_frames = self.tx_overflows = 0
+        self.nacks_suppressed = 0      # refusals not answered (rate limit), still counted in rx_rejected
+        self._nack_tokens = float(NACK_BURST)
+        self._nack_refill_s = 0.0
         self._tx = bytearray()
         self._seq = 0
         self._next_telemetry_s = 1.0 / telemetry_hz
@@ -231,7 +240,7 @@ class BoardFirmware:
         self._queue(Status(round(self.now_s * 1e6) % _INT32_RANGE, self.control_mode, self.watchdog_ms,
                            self.telemetry_hz, key[0], key[1], counters.frames, counters.crc_errors,
                            counters.framing_errors, counters.sequence_gaps, self.rx_unknown_types,
-                           self.rx_rejected, len(self.watchdog_trips)))
+                           self.rx_rejected, self.watchdog_trip_count))
 
     # --- time ---------------------------------------------------------------------------------
 
@@ -252,6 +261,7 @@ class BoardFirmware:
 
     def _trip_watchdog(self, t_s: float) -> None:
         self.watchdog_trips.append(WatchdogTrip(t_s, self.last_valid_command_s))
+        self.watchdog_trip_count += 1
         self.watchdog_tripped = True
         self.targets = (0.0, 0.0)
         self.armed = False
@@ -317,16 +327,27 @@ class BoardFirmware:
             self._handle(frame)
             self._status_now()
 
-    def _answer(self, frame: Frame, result: AckResult) -> None:
+    def _answer(self, frame: Frame, result: AckResult) -> bool:
+        """ACK a request; a NACK of anything else only while the rate limit allows (docs/protocol.md §6.4)."""
+        if result != AckResult.OK and frame.msg_type not in ALWAYS_ANSWERED:
+            self._nack_tokens = min(float(NACK_BURST), self._nack_tokens
+                                    + (self.now_s - self._nack_refill_s) * NACK_RATE_PER_S)
+            self._nack_refill_s = self.now_s
+            if self._nack_tokens < 1.0:
+                self.nacks_suppressed += 1
+                return False
+            self._nack_tokens -= 1.0
         self._queue(Ack(frame.seq, frame.msg_type, result))
+        return True
 
     def _refuse(self, frame: Frame, result: AckResult) -> None:
         """NACK a frame (counted in rx_rejected); a refused wheel command also zeroes the targets."""
         self.rx_rejected += 1
-        self._answer(frame, result)
+        answered = self._answer(frame, result)
         if frame.msg_type in WHEEL_COMMANDS:
             self.targets = (0.0, 0.0)
-        self.record_event('nack', f'type 0x{frame.msg_type:02x} seq {frame.seq}: {result.name}')
+        if answered:   # a suppressed NACK is only counted: a flood must not flood the event log either
+            self.record_event('nack', f'type 0x{frame.msg_type:02x} seq {frame.seq}: {result.name}')
 
     def _handle(self, frame: Frame) -> None:
         cls = HOST_MESSAGES.get(frame.msg_type)

@@ -246,7 +246,7 @@ def test_a_stale_command_becomes_zero_torque_on_the_board_then_disarms_it(tmp_pa
         assert spin_until(r.executor, lambda: not r.board.firmware.armed, timeout_s=5)   # heartbeat arm=0
         assert r.bridge.core.counters.command_timeouts == 1
         spin_for(r.executor, 0.3)   # disarmed by the host, not by the watchdog; it stays so
-        assert not r.board.firmware.armed and r.board.firmware.watchdog_trips == []
+        assert not r.board.firmware.armed and r.board.firmware.watchdog_trip_count == 0
         assert r.probe.joints[-1].effort.tolist() == [0.0, 0.0]
         r.probe.command(1.0, 1.0)
         assert spin_until(r.executor, lambda: r.board.firmware.targets == (1.0, 1.0), timeout_s=5)

@@ -37,7 +37,7 @@ from wmr_hw_bridge.messages import (
     encode_message,
 )
 from wmr_hw_bridge.motor_model import load_motor_params, wheel_torque_nm
-from wmr_sim_stub.board_firmware import BoardFirmware
+from wmr_sim_stub.board_firmware import BITS_PER_BYTE, EVENT_LOG_LENGTH, NACK_RATE_PER_S, BoardFirmware
 from wmr_sim_stub.mock_board import MockBoard
 
 ROBOT = load_robot_params()
@@ -185,7 +185,7 @@ def test_watchdog_zeroes_and_disarms_200_ms_after_the_last_valid_command():
 def test_heartbeats_feed_the_watchdog_and_configure_changes_its_period():
     host = armed_host()
     host.run(2.0, heartbeat_every_s=0.15)
-    assert host.board.armed and host.board.watchdog_trips == []
+    assert host.board.armed and host.board.watchdog_trip_count == 0
     host.send(Heartbeat(arm=False), Configure(ControlMode.TORQUE, 50, 500), Heartbeat(arm=True))
     start = host.t
     host.run(start + 0.2)
@@ -511,3 +511,24 @@ def test_the_process_refuses_bad_arguments():
     result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--telemetry-hz', '5000'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
+
+
+def test_a_flood_of_refused_frames_neither_grows_memory_nor_starves_telemetry():
+    """Issue 10 item 12: 85,000 bad heartbeats grew the event log by 16.5 MB and their NACKs filled the
+    transmit buffer, so telemetry fell from 500 to 10 Hz."""
+    host = Host(telemetry_hz=500)
+    host.board.take_output(1 << 20)
+    bad_heartbeat = encode_frame(Heartbeat.TYPE_ID, 0, b'\x02')   # arm=2: NACK BAD_VALUE
+    decoder, telemetry, nacks = FrameDecoder(), 0, 0
+    line_bytes_per_ms = 921600 // BITS_PER_BYTE // 1000            # what the line carries to the host
+    for ms in range(1, 1001):                                      # 1 s, 85 bad heartbeats per ms
+        host.t = ms / 1000
+        host.board.advance(host.t)
+        host.board.receive(bad_heartbeat * 85, host.t)
+        for frame in decoder.feed(host.board.take_output(line_bytes_per_ms)):
+            telemetry += frame.msg_type == Telemetry.TYPE_ID
+            nacks += frame.msg_type == Ack.TYPE_ID
+    assert host.board.rx_rejected == 85_000
+    assert telemetry >= 490                                        # the stream keeps its rate
+    assert len(host.board.events) <= EVENT_LOG_LENGTH
+    assert nacks <= 2 * NACK_RATE_PER_S and host.board.nacks_suppressed >= 85_000 - 2 * NACK_RATE_PER_S
