@@ -281,6 +281,11 @@ def test_a_file_cut_inside_a_chunk_yields_exactly_the_complete_chunks(tmp_path):
         for _ in NonSeekingReader(stream).iter_messages(log_time_order=False):
             streamed += 1
     assert streamed == in_complete_chunks
+    sorted_first = 0   # docs/recording.md: the default log_time_order=True sorts first, so it yields nothing
+    with open(path, 'rb') as stream, pytest.raises((McapError, struct.error)):
+        for _ in NonSeekingReader(stream).iter_messages():
+            sorted_first += 1
+    assert sorted_first == 0
 
     report = inspect_bag(bag)
     file, = report.files
