@@ -18,3 +18,9 @@
     orientation_covariance_diagonal: [7.6e-7, 7.6e-7, 3.0e-4]        # rad²: 0.05° roll/pitch, 1° yaw
     angular_velocity_covariance_diagonal: [7.6e-7, 7.6e-7, 7.6e-7]   # (rad/s)²: 0.05 °/s
     linear_acceleration_covariance_diagonal: [9.6e-3, 9.6e-3, 9.6e-3]  # (m/s²)²: 0.01 g
+    # plausibility: a sample beyond these is dropped and counted (rejected_samples); one SUM byte lets
+    # about 1 in 256 damaged frames through (docs/imu.md, Plausibility)
+    max_angular_rate_rad_s: 10.0              # the robot spins at 6 rad/s at most; gyro full scale is 34.9
+    max_acceleration_m_s2: 39.2               # 4 g; full scale is 16 g
+    max_angular_acceleration_rad_s2: 300.0    # plus 0.5 rad/s of noise between two samples
+    max_acceleration_step_m_s2: 20.0          # between two samples (bumps included)

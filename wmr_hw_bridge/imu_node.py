@@ -34,13 +34,19 @@ from wmr_common.ros_params import declare, declare_number, on_parameter_change
 from .imu_mounting import Mounting
 from .link import SerialPort
 from .wit_commands import BAUD_CODES, DeviceConfiguration
-from .wit_driver import DriverSettings, LinkPhase, OrientationSource, WitImuDriver
+from .wit_driver import DriverSettings, LinkPhase, OrientationSource, PlausibilityLimits, WitImuDriver
 from .wit_protocol import ALL_CONTENT, OutputContent, content_from_names, content_names
 
 COVARIANCE_DESCRIPTIONS = {
     'orientation_covariance_diagonal': 'variances, rad², roll pitch yaw (when publish_orientation)',
     'angular_velocity_covariance_diagonal': 'variances, (rad/s)², x y z',
     'linear_acceleration_covariance_diagonal': 'variances, (m/s²)², x y z',
+}
+PLAUSIBILITY_DESCRIPTIONS = {   # a sample beyond these is dropped and counted (docs/imu.md, Plausibility)
+    'max_angular_rate_rad_s': 'largest plausible |angular rate| per axis [rad/s]',
+    'max_acceleration_m_s2': 'largest plausible |specific force| per axis [m/s²]',
+    'max_angular_acceleration_rad_s2': 'largest plausible change of the angular rate [rad/s²]',
+    'max_acceleration_step_m_s2': 'largest plausible change of the acceleration between samples [m/s²]',
 }
 MIN_POLL_HZ = 50.0
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -110,6 +116,9 @@ class ImuDriverNode(Node):
         content_description = f'frames per cycle (written when configuring): {content_names(ALL_CONTENT)}'
         content = content_from_names(self.declare_parameter(
             'output_content', defaults['output_content'], ParameterDescriptor(description=content_description)).value)
+        plausibility = PlausibilityLimits(**{name: _number(name, declare_number(self, name, defaults[name], description),
+                                                           positive=True)
+                                             for name, description in PLAUSIBILITY_DESCRIPTIONS.items()})
         covariances = {name: covariance_from_variances(name, declare_number(self, name, defaults[name], description))
                        for name, description in COVARIANCE_DESCRIPTIONS.items()}
         if self.get_parameter('use_sim_time').value:
@@ -122,7 +131,8 @@ class ImuDriverNode(Node):
             baud=baud, scan_bauds=tuple(scan_bauds), scan_timeout_s=scan_timeout_s,
             orientation_source=OrientationSource[source.upper()] if publish_orientation else None,
             quaternion_scalar_first=order == 'wxyz', mounting=Mounting(axes, yaw_offset_rad),
-            configuration=DeviceConfiguration(output_rate_hz, content, baud) if configure else None)
+            configuration=DeviceConfiguration(output_rate_hz, content, baud) if configure else None,
+            plausibility=plausibility)
         missing = OutputContent(int(settings.required_content) & ~int(content))
         if missing:
             raise ValueError(f'output_content {content_names(content)} lacks {content_names(missing)}, '
@@ -235,7 +245,8 @@ class ImuDriverNode(Node):
                   'detected_baud': status.detected_baud if status.detected_baud is not None else 'none',
                   'baud_switches': status.baud_switches, 'lock_losses': status.lock_losses,
                   'sample_rate_hz': f'{self._rates[0]:.1f}', 'frame_rate_hz': f'{self._rates[1]:.1f}',
-                  'samples': status.samples, 'incomplete_cycles': status.incomplete_cycles}
+                  'samples': status.samples, 'incomplete_cycles': status.incomplete_cycles,
+                  'rejected_samples': status.rejected_samples, 'last_rejection': status.last_rejection}
         values.update({f'rx_{name}': value for name, value in dataclasses.asdict(counters).items()})
         values.update({
             'observed_content': ' '.join(content_names(observed)) if observed is not None else 'none',

@@ -1,10 +1,12 @@
 """The HWT901B driver core (docs/imu.md): ``CycleAssembler`` groups one output cycle's frames into
-one IMU sample; ``WitImuDriver`` runs a non-blocking byte port (link.SerialPort): baud scan, lock,
+one IMU sample; ``SampleGate`` refuses samples no robot can produce (a one-byte SUM lets about 1 in
+256 damaged frames through); ``WitImuDriver`` runs a non-blocking byte port (link.SerialPort): baud scan, lock,
 reconnect, the unlock/write/save configuration sequence spread over time, health. Pure: no rclpy, no
 I/O of its own.
 """
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -12,6 +14,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Protocol
 
+from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
 
 from .imu_mounting import (
@@ -94,6 +97,106 @@ class CycleAssembler:
         self._clean = whole
 
 
+# --- plausibility ---------------------------------------------------------------------------------
+
+GYRO_STEP_FLOOR_RAD_S = 0.5     # a rate may always move this much between samples (noise, vibration)
+MAX_TEMPERATURE_STEP_C = 2.0    # the chip's temperature cannot move faster between two cycles
+REBASELINE_AFTER = 5            # this many rate-of-change refusals in a row: the motion was real
+MAX_REFERENCE_AGE_S = 0.5       # an older accepted sample is no reference for the rate of change
+
+
+@dataclass(frozen=True)
+class PlausibilityLimits:
+    """What a sample of a robot-mounted IMU can say; SI units, per axis. The defaults are config/imu.yaml's
+    (load_plausibility_limits)."""
+
+    max_angular_rate_rad_s: float
+    max_acceleration_m_s2: float
+    max_angular_acceleration_rad_s2: float
+    max_acceleration_step_m_s2: float      # between consecutive samples
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f'{f.name} must be a finite number > 0, got {value!r}')
+
+
+PLAUSIBILITY_NAMES = tuple(f.name for f in dataclasses.fields(PlausibilityLimits))
+
+
+def load_plausibility_limits() -> PlausibilityLimits:
+    """The limits of the package's config/imu.yaml."""
+    values = ros_parameters(config_file('imu.yaml'))
+    return PlausibilityLimits(**{name: values[name] for name in PLAUSIBILITY_NAMES})
+
+
+class SampleGate:
+    """Refuses implausible samples: beyond the range, changing faster than the limits against the
+    last accepted sample, or with frames that contradict the ones before (the acceleration frame's
+    temperature, the angle frame's firmware version). A run of REBASELINE_AFTER rate-of-change
+    refusals is taken as real motion: the next sample becomes the reference."""
+
+    def __init__(self, limits: PlausibilityLimits) -> None:
+        self.limits = limits
+        self.rejected = 0
+        self.last_rejection = ''
+        self._reference: tuple[float, Acceleration, AngularVelocity] | None = None
+        self._version: int | None = None
+        self._run = 0
+
+    def reset(self) -> None:
+        self._reference, self._version, self._run = None, None, 0
+
+    def problem(self, readings: Mapping[int, Reading | None], now: float) -> str:
+        """Why this cycle's sample is implausible ('' if it is not); an accepted one becomes the reference."""
+        limits = self.limits
+        accel, rate = readings[FrameType.ACCELERATION], readings[FrameType.ANGULAR_VELOCITY]
+        angle = readings.get(FrameType.ANGLE)
+        rates = (rate.x_rad_s, rate.y_rad_s, rate.z_rad_s)
+        accels = (accel.x_m_s2, accel.y_m_s2, accel.z_m_s2)
+        problem = ''
+        if max(map(abs, rates)) > limits.max_angular_rate_rad_s:
+            problem = f'angular rate {rates} beyond {limits.max_angular_rate_rad_s:g} rad/s'
+        elif max(map(abs, accels)) > limits.max_acceleration_m_s2:
+            problem = f'acceleration {accels} beyond {limits.max_acceleration_m_s2:g} m/s²'
+        elif isinstance(angle, Angle) and self._version is not None and angle.version != self._version:
+            problem = f'angle frame version word {angle.version} after {self._version}'
+        elif self._reference is not None and now - self._reference[0] <= MAX_REFERENCE_AGE_S:
+            problem = self._change_problem(now, accel, rate)
+        if problem:
+            self.rejected += 1
+            self.last_rejection = problem
+            return problem
+        self._reference, self._run = (now, accel, rate), 0
+        if isinstance(angle, Angle):
+            self._version = angle.version
+        return ''
+
+    def _change_problem(self, now: float, accel: Acceleration, rate: AngularVelocity) -> str:
+        limits = self.limits
+        then, previous_accel, previous_rate = self._reference
+        dt = now - then
+        allowed_rate_step = limits.max_angular_acceleration_rad_s2 * dt + GYRO_STEP_FLOOR_RAD_S
+        rate_step = max(abs(rate.x_rad_s - previous_rate.x_rad_s), abs(rate.y_rad_s - previous_rate.y_rad_s),
+                        abs(rate.z_rad_s - previous_rate.z_rad_s))
+        accel_step = max(abs(accel.x_m_s2 - previous_accel.x_m_s2), abs(accel.y_m_s2 - previous_accel.y_m_s2),
+                         abs(accel.z_m_s2 - previous_accel.z_m_s2))
+        problem = ''
+        if abs(accel.temperature_c - previous_accel.temperature_c) > MAX_TEMPERATURE_STEP_C:
+            problem = (f'temperature {accel.temperature_c:g} °C after {previous_accel.temperature_c:g} °C: '
+                       'a damaged acceleration frame')
+        elif rate_step > allowed_rate_step:
+            problem = f'angular rate changed by {rate_step:.3g} rad/s in {dt:.3f} s (allowed {allowed_rate_step:.3g})'
+        elif accel_step > limits.max_acceleration_step_m_s2:
+            problem = f'acceleration changed by {accel_step:.3g} m/s² (allowed {limits.max_acceleration_step_m_s2:g})'
+        if problem:
+            self._run += 1
+            if self._run >= REBASELINE_AFTER:
+                self._reference, self._run = None, 0   # a lasting change: the next sample is the new reference
+        return problem
+
+
 # --- the driver core ------------------------------------------------------------------------------
 
 class BytePort(Protocol):
@@ -146,6 +249,7 @@ class DriverSettings:
     quaternion_scalar_first: bool = True        # Q0 is w (WIT's naming); False: Q0..Q3 = x, y, z, w
     mounting: Mounting = field(default_factory=Mounting)
     configuration: DeviceConfiguration | None = None       # written once, when the device first streams
+    plausibility: PlausibilityLimits = field(default_factory=load_plausibility_limits)
 
     def __post_init__(self) -> None:
         for baud in (self.baud, *self.scan_bauds):
@@ -200,6 +304,8 @@ class DriverStatus:
     magnetic_field: MagneticField | None
     chip_time: ChipTime | None
     orientation_disagreement_rad: float | None   # angle frame vs quaternion frame of one cycle, when both come
+    rejected_samples: int = 0                    # implausible samples dropped (SampleGate)
+    last_rejection: str = ''
 
 
 class WitImuDriver:
@@ -219,6 +325,7 @@ class WitImuDriver:
         self._clock = clock
         self._parser = WitParser()
         self._assembler = CycleAssembler(settings.required_types)
+        self._gate = SampleGate(settings.plausibility)
         self._phase = LinkPhase.DISCONNECTED
         self._connection = 0
         self._search_since_s = self._last_frame_s = -math.inf
@@ -245,7 +352,7 @@ class WitImuDriver:
                             ParserCounters(**vars(self._parser.counters)), self._samples,
                             self._assembler.incomplete_cycles, self._assembler.observed_content, self._configuration,
                             self._firmware_version, self._temperature_c, self._magnetic_field, self._chip_time,
-                            self._disagreement_rad)
+                            self._disagreement_rad, self._gate.rejected, self._gate.last_rejection)
 
     def poll(self) -> list[ImuSample]:
         """Service the port: read, lock or scan, configure; the samples completed by what arrived."""
@@ -293,6 +400,7 @@ class WitImuDriver:
         self._contiguous = 0
         self._parser.reset()
         self._assembler.reset()
+        self._gate.reset()
 
     def _consume(self, data: bytes, now: float) -> list[ImuSample]:
         samples = []
@@ -312,7 +420,7 @@ class WitImuDriver:
             if frame.type == FrameType.QUATERNION and FrameType.ANGLE in cycle:
                 self._disagreement_rad = rotation_angle_between(self._angle_quaternion(cycle[FrameType.ANGLE]),
                                                                 self._device_quaternion(reading))
-            if readings is not None:
+            if readings is not None and not self._gate.problem(readings, now):
                 samples.append(self._sample(readings))
         if samples:
             self._samples += len(samples)

@@ -31,6 +31,7 @@ from wmr_hw_bridge.wit_driver import (
     DriverSettings,
     LinkPhase,
     OrientationSource,
+    PlausibilityLimits,
     WitImuDriver,
 )
 from wmr_hw_bridge.wit_protocol import (
@@ -579,3 +580,31 @@ def test_a_device_that_ignores_the_configuration_is_reported():
 def test_invalid_settings_are_refused(kwargs):
     with pytest.raises(ValueError):
         DriverSettings(**kwargs)
+
+
+# --- plausibility (issue 10 item 11) --------------------------------------------------------------
+
+def test_bit_flipped_samples_that_pass_the_checksum_are_dropped_and_counted():
+    limits = PlausibilityLimits(max_angular_rate_rad_s=10.0, max_acceleration_m_s2=39.2,
+                                max_angular_acceleration_rad_s2=300.0, max_acceleration_step_m_s2=20.0)
+    driver, port, clock = make_driver(plausibility=limits)
+    assert len(run(driver, clock, 0.1)) >= 9                      # locked, samples flow
+    bad_cycles = {
+        'gyro z 18.2 rad/s': encode_reading(AngularVelocity(0.0, 0.0, 18.2)),
+        'gyro x jump': encode_reading(AngularVelocity(6.0, 0.0, 0.75)),
+        'acceleration 12 g': encode_reading(Acceleration(0.5, -0.25, 12 * G, 31.5)),
+        'acceleration step': encode_reading(Acceleration(0.5, 24.0, G, 31.5)),
+        'temperature step': encode_reading(Acceleration(0.5, -0.25, G, 45.0)),
+    }
+    for name, replaced in bad_cycles.items():
+        kind = replaced[1]
+        frames = [CYCLE[i:i + 11] for i in range(0, len(CYCLE), 11)]
+        port.cycle = b''.join(replaced if f[1] == kind else f for f in frames)
+        clock.now += 0.01
+        assert driver.poll() == [], name
+        port.cycle = CYCLE
+        clock.now += 0.01
+        (sample,) = driver.poll()
+        assert sample.angular_velocity_rad_s == pytest.approx((0.0, 0.0, 0.75), abs=1e-3), name
+    assert driver.status().rejected_samples == len(bad_cycles)
+    assert driver.status().last_rejection.startswith('temperature')
