@@ -10,9 +10,10 @@ simulator resending a step) is answered with the same command without stepping a
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import sys
+from concurrent.futures import Future, ThreadPoolExecutor
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -34,17 +35,27 @@ from wmr_control.gains import GainSet, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
 from wmr_control.model import robot_params_from_mapping
 from wmr_control.rbf import RbfConfig
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
+from wmr_control.supervisor import (
+    NO_TRAJECTORY,
+    ControlSupervisor,
+    ImuSample,
+    Odometry,
+    SupervisorConfig,
+    robot_reference_limits,
+)
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 TRIGGERS = ('odom', 'timer')
+MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
+INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
 RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 # Which parameter names make up which part of the configuration.
 SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end',
-                         'future_stamp_tolerance_s')
+                         'future_stamp_tolerance_s', 'max_tracking_error_m', 'reference_max_speed_m_s',
+                         'reference_max_acceleration_m_s2')
 CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
     + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
 
@@ -81,6 +92,18 @@ class ControllerNode(Node):
         declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
         declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
         declare(self, 'future_stamp_tolerance_s', 0.05, 'odometry or IMU stamped further ahead of the clock is refused [s]')
+        max_speed, max_acceleration = robot_reference_limits(self.robot)
+        declare(self, 'max_tracking_error_m', 1.0, 'a larger position error stops the robot (ERROR) [m], <= 10')
+        declare(self, 'reference_max_speed_m_s', max_speed,
+                'a reference faster than this (or jumping) is refused [m/s]; default: config/motor.yaml, robot.yaml')
+        declare(self, 'reference_max_acceleration_m_s2', max_acceleration,
+                'a reference accelerating harder is refused [m/s²]; default 2 torque_limit / (r m)')
+        self.max_trajectory_points = declare(self, 'max_trajectory_points', 500_000,
+                                             f'larger references are refused (fixed at start-up), <= {MAX_TRAJECTORY_POINTS_LIMIT}')
+        if (isinstance(self.max_trajectory_points, bool) or not isinstance(self.max_trajectory_points, int)
+                or not 2 <= self.max_trajectory_points <= MAX_TRAJECTORY_POINTS_LIMIT):
+            raise ValueError(f'max_trajectory_points must be an integer in [2, {MAX_TRAJECTORY_POINTS_LIMIT}], '
+                             f'got {self.max_trajectory_points!r}')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
         for f in GAIN_FIELDS:
             self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
@@ -101,7 +124,10 @@ class ControllerNode(Node):
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
-        self._reference_key = None   # (start stamp, points bytes) of the reference in use
+        self._reference_key = None   # digest of the serialized reference in use
+        self._intake: Future | None = None   # the reference being decoded off the executor thread
+        self._decoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix='trajectory_decode')
+        self.refused_trajectories = 0
         self._last_result = None
         self.steps = 0
         reliable = QoSProfile(depth=10)
@@ -113,12 +139,14 @@ class ControllerNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
         self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
-        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
         if self.trigger == 'timer':
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
@@ -129,8 +157,9 @@ class ControllerNode(Node):
         return values
 
     def _validate_change(self, changes: dict) -> None:
-        if 'trigger' in changes:
-            raise ValueError('trigger is fixed at start-up; restart the controller to change it')
+        for name in ('trigger', 'max_trajectory_points'):
+            if name in changes:
+                raise ValueError(f'{name} is fixed at start-up; restart the controller to change it')
         values = self._values(changes)
         controller_config(values)
         SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
@@ -190,18 +219,28 @@ class ControllerNode(Node):
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
-    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+    def _on_trajectory(self, serialized: bytes) -> None:
+        """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
+        so the executor goes on answering, with zero torque, until it is taken in (_finish_intake)."""
+        self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
+        self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
+
+    def _finish_intake(self) -> None:
+        intake = self._intake
+        if intake is None or not intake.done():
+            return
+        self._intake = None
+        self.supervisor.intake = ''
         try:
-            points = msg_to_points(msg)
+            key, start_ns, points = intake.result()
+            if key == self._reference_key:
+                return   # the same reference again (a duplicate delivery): do not restart it
+            self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         except ValueError as error:
+            self.refused_trajectories += 1
             self.get_logger().error(f'trajectory refused: {error}')
             return
-        start_ns = ns_from_stamp(msg.header.stamp)
-        key = (start_ns, np.stack(points).tobytes())
-        if key == self._reference_key:
-            return   # the same reference again (a duplicate delivery): do not restart it
         self._reference_key = key
-        self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
 
     def _on_estop(self, msg: Bool) -> None:
@@ -221,8 +260,10 @@ class ControllerNode(Node):
     # --- outputs ------------------------------------------------------------------------------
 
     def _step(self, stamp_ns: int) -> None:
+        self._finish_intake()
         result = self.supervisor.step(stamp_ns / NS_PER_S)
-        if result.reason == NO_TRAJECTORY and self.trigger == 'odom':
+        if self.trigger == 'odom' and (result.reason == NO_TRAJECTORY
+                                       or (self.supervisor.intake and not self.supervisor.has_reference)):
             # Not ready: in lockstep the simulator holds step 0 until the first answer, so every run
             # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command).
             self._report(result)
@@ -269,9 +310,21 @@ class ControllerNode(Node):
             level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
                   'trigger': self.trigger, 'steps': self.steps,
-                  'refused_future_stamps': self.supervisor.refused_future_stamps}
+                  'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'refused_trajectories': self.refused_trajectories}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
+
+
+    def destroy_node(self) -> None:
+        self._decoder.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def _decode_reference(serialized: bytes, max_points: int):
+    """(digest, start stamp ns, points) of a serialized reference; runs on the decoder thread."""
+    start_ns, points = points_from_cdr(serialized, max_points=max_points)
+    return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points
 
 
 def main(args=None) -> None:

@@ -11,6 +11,11 @@ compensation off).
 Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived (node clock) is
 refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so
 neither a stamp from the future nor a stamp from the past hides that the source went silent.
+
+The reference is checked at reception (set_trajectory): a speed, acceleration or jump between points
+beyond the robot's limits refuses it with the reason. A tracking error beyond `max_tracking_error_m`
+(beyond the starting error plus that limit while capturing a reference the robot started away from)
+stops the robot with ERROR until a new reference or a reset.
 """
 from __future__ import annotations
 
@@ -18,16 +23,18 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
 from wmr_control.geometry import PoseTwist
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
-from wmr_control.trajectories import DensePoints, interpolate
+from wmr_control.trajectories import DensePoints, interpolate, reference_problem
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
 MAX_TIMEOUT_S = 1.0   # upper bound of every staleness limit and of the future-stamp tolerance
+MAX_TRACKING_ERROR_M = 10.0
 
 
 Odometry = PoseTwist
@@ -58,6 +65,9 @@ class SupervisorConfig:
     imu_timeout_s: float = 0.1
     on_trajectory_end: str = 'stop'
     future_stamp_tolerance_s: float = 0.05
+    max_tracking_error_m: float = 1.0
+    reference_max_speed_m_s: float = math.inf          # the robot's limits (controller_node: config/*.yaml)
+    reference_max_acceleration_m_s2: float = math.inf
 
     def __post_init__(self) -> None:
         if self.slip_source not in SLIP_SOURCES:
@@ -71,6 +81,21 @@ class SupervisorConfig:
             if value > MAX_TIMEOUT_S:
                 raise ValueError(f'{name} must be <= {MAX_TIMEOUT_S:g} s (older data must stop the robot), '
                                  f'got {value!r}')
+        for name in ('max_tracking_error_m', 'reference_max_speed_m_s', 'reference_max_acceleration_m_s2'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ValueError(f'{name} must be a number > 0, got {value!r}')
+        if not self.max_tracking_error_m <= MAX_TRACKING_ERROR_M:
+            raise ValueError(f'max_tracking_error_m must be <= {MAX_TRACKING_ERROR_M:g} m, got {self.max_tracking_error_m!r}')
+
+
+def robot_reference_limits(robot) -> tuple[float, float]:
+    """(max speed [m/s], max acceleration [m/s²]) a reference may ask of the robot: the drive's fastest
+    plausible wheel (config/motor.yaml `drive_limits.max_wheel_rate_rad_s`) times the wheel radius, and
+    both wheels' torque limit over r·m (config/robot.yaml)."""
+    max_wheel_rate = ros_parameters(config_file('motor.yaml'))['drive_limits']['max_wheel_rate_rad_s']
+    return (max_wheel_rate * robot.wheel_radius_m,
+            2 * robot.torque_limit_nm / (robot.wheel_radius_m * robot.mass_kg))
 
 
 class ControlSupervisor:
@@ -88,6 +113,10 @@ class ControlSupervisor:
         self._imu: ImuSample | None = None
         self._imu_t = self._imu_arrival = -math.inf
         self.refused_future_stamps = 0   # odometry and IMU messages stamped too far ahead
+        self._error_bound_m = math.inf   # the tracking error allowed now (see _check_tracking_error)
+        self._captured = False           # the error has been within max_tracking_error_m since the start
+        self._tracking_lost = ''         # latched reason, until a new reference or a reset
+        self.intake = ''                 # a new reference is being decoded: zero torque meanwhile
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
         self._observer_t = -math.inf
         self.estop = False
@@ -95,8 +124,16 @@ class ControlSupervisor:
     # --- inputs -------------------------------------------------------------------------------
 
     def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
-        """A new reference; start_s None = it starts at the next step (a zero header stamp)."""
+        """A new reference; start_s None = it starts at the next step (a zero header stamp).
+        Raises ValueError with the reason, keeping the previous reference, if it is implausible."""
+        cfg = self.config
+        problem = reference_problem(points, cfg.reference_max_speed_m_s, cfg.reference_max_acceleration_m_s2)
+        if problem:
+            raise ValueError(f'reference refused: {problem}')
         self._points, self._requested_start_s, self.start_s = points, start_s, start_s
+        self.intake = ''
+        self._tracking_lost = ''
+        self._error_bound_m = math.inf
 
     def _check_stamp(self, what: str, t_s: float, received_s: float) -> None:
         ahead = t_s - received_s
@@ -104,6 +141,10 @@ class ControlSupervisor:
             self.refused_future_stamps += 1
             raise ValueError(f'{what} stamped {ahead:.3f} s ahead of the clock (tolerance '
                              f'{self.config.future_stamp_tolerance_s:g} s): refused')
+
+    @property
+    def has_reference(self) -> bool:
+        return self._points is not None
 
     def set_odometry(self, t_s: float, odometry: Odometry, received_s: float | None = None) -> None:
         """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
@@ -136,6 +177,8 @@ class ControlSupervisor:
         self._observer_t = -math.inf
         self.start_s = self._requested_start_s
         self._last_step_s = None
+        self._tracking_lost = ''
+        self._error_bound_m = math.inf
 
     # --- the step -----------------------------------------------------------------------------
 
@@ -188,12 +231,31 @@ class ControlSupervisor:
         sample = interpolate(points, t)
         return ReferenceSample(sample.x, sample.y, sample.yaw, sample.speed, sample.yaw_rate)
 
+    def _check_tracking_error(self, output: ControlOutput) -> str:
+        """'' while the position error is within the bound: max_tracking_error_m once the robot has been
+        within it, and until then (capturing a reference it started away from) its starting error plus
+        that limit, so a capture may close the gap but the error may never grow by the limit."""
+        limit = self.config.max_tracking_error_m
+        error = math.hypot(output.signals.e_x_m, output.signals.e_y_m)
+        if self._error_bound_m == math.inf:
+            self._error_bound_m, self._captured = error + limit, False
+        if error <= limit:
+            self._captured = True
+        bound = limit if self._captured else self._error_bound_m
+        if error > bound:
+            return f'tracking error {error:.3f} m beyond {bound:.3f} m: stopped until a new reference or a reset'
+        return ''
+
     def step(self, now_s: float) -> StepResult:
         """One control step at time now_s (sim time or the node clock)."""
         if self.estop:
             return self._zero('e-stop active')
+        if self.intake:
+            return self._zero(self.intake, Level.WARN)
         if self._points is None:
             return self._zero(NO_TRAJECTORY)
+        if self._tracking_lost:
+            return self._zero(self._tracking_lost)
         measured = self._measured_state(now_s)
         if isinstance(measured, str):
             return self._zero(measured)
@@ -205,5 +267,9 @@ class ControlSupervisor:
         output = self.controller.step(measured, reference, dt_s)
         if output.fault_reason:
             return self._zero(output.fault_reason, reference=reference, output=output)
+        lost = self._check_tracking_error(output)
+        if lost:
+            self._tracking_lost = lost
+            return self._zero(lost, reference=reference, output=output)
         self._last_step_s = now_s
         return StepResult(output.torque_left_nm, output.torque_right_nm, Level.OK, '', reference, output)

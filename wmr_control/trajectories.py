@@ -400,6 +400,31 @@ def load_waypoints(path: Path | str) -> list[tuple[float, float]]:
 
 ANALYTIC_TRAJECTORIES = {'circle': Circle, 'line': Line, 'lemniscate': Lemniscate}
 WAYPOINT_FILES = {'room': 'waypoints_room.yaml', 'corridor': 'waypoints_corridor.yaml'}  # in the package's config/
+JUMP_SLACK_M = 0.01   # rounding of stored points: a step may exceed max_speed · Δt by this much
+
+
+def reference_problem(points: DensePoints, max_speed_m_s: float, max_acceleration_m_s2: float) -> str:
+    """Why no robot with these limits can follow the reference ('' if it can): a point's speed or
+    acceleration beyond them, or a step between points longer than max_speed · Δt (a jump)."""
+    speed = np.hypot(points.vx, points.vy)
+    if speed.max() > max_speed_m_s:
+        i = int(speed.argmax())
+        return f'speed {speed[i]:.3g} m/s at t = {points.t[i]:.3f} s beyond {max_speed_m_s:g} m/s'
+    acceleration = np.hypot(points.ax, points.ay)
+    if acceleration.max() > max_acceleration_m_s2:
+        i = int(acceleration.argmax())
+        return (f'acceleration {acceleration[i]:.3g} m/s² at t = {points.t[i]:.3f} s beyond '
+                f'{max_acceleration_m_s2:g} m/s²')
+    if np.isfinite(max_speed_m_s):
+        step = np.hypot(np.diff(points.x), np.diff(points.y))
+        excess = step - (max_speed_m_s * np.diff(points.t) + JUMP_SLACK_M)
+        if excess.max() > 0:
+            i = int(excess.argmax())
+            return (f'position jumps {step[i]:.3g} m between t = {points.t[i]:.3f} s and {points.t[i + 1]:.3f} s '
+                    f'(at most {max_speed_m_s:g} m/s)')
+    return ''
+
+
 TRAJECTORY_NAMES = tuple(ANALYTIC_TRAJECTORIES) + tuple(WAYPOINT_FILES)
 
 

@@ -4,13 +4,16 @@ Message layout (interfaces.md "The trajectory message", docs/trajectories.md): h
 header.stamp = start time (zero: start when received), joint_names = ["base_link"]; per point one
 transform (x, y, yaw as a quaternion about z), one velocity (linear.x = ẋ, linear.y = ẏ,
 angular.z = θ̇, world frame) and one acceleration (linear.x = ẍ, linear.y = ÿ), and time_from_start.
-The trajectory publisher encodes with `trajectory_to_msg`; the controller decodes a received message
-with `msg_to_points` and samples it with `trajectories.interpolate`. Imports message types only, no
-rclpy, so it is unit-tested directly.
+The trajectory publisher encodes with `trajectory_to_msg`; the controller takes the message as its
+serialized bytes (a raw subscription: rclpy's own deserialization builds a Python object per point,
+62 s for 300,001 points) and decodes them with `points_from_cdr`, numpy views of the CDR buffer
+(docs/trajectories.md gives the figures), then samples it with `trajectories.interpolate`. Imports
+message types only, no rclpy, so it is unit-tested directly.
 """
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -24,6 +27,15 @@ from wmr_control.trajectories import DensePoints
 
 JOINT_NAME = 'base_link'
 NANOSECONDS = 1_000_000_000
+CDR_LITTLE_ENDIAN = b'\x00\x01'   # the encapsulation header's representation id (XCDR1, little-endian)
+# One point with one transform, one velocity, one acceleration, starting 8-byte aligned (every point
+# after the first: each ends on an 8-byte boundary): each sequence length (u32) is padded to 8 before
+# its float64 members.
+POINT_DTYPE = np.dtype([
+    ('transforms', '<u4'), ('_pad0', '<u4'), ('translation', '<f8', 3), ('rotation', '<f8', 4),
+    ('velocities', '<u4'), ('_pad1', '<u4'), ('linear_velocity', '<f8', 3), ('angular_velocity', '<f8', 3),
+    ('accelerations', '<u4'), ('_pad2', '<u4'), ('linear_acceleration', '<f8', 3), ('angular_acceleration', '<f8', 3),
+    ('sec', '<i4'), ('nanosec', '<u4')])
 
 
 def _split_seconds(seconds: float) -> tuple[int, int]:
@@ -75,34 +87,106 @@ def trajectory_to_path(points: DensePoints, frame_id: str = 'odom', start_time_s
     return path
 
 
-def msg_to_points(msg: MultiDOFJointTrajectory, frame_id: str = 'odom') -> DensePoints:
-    """Decode a reference message, checking the layout above; ValueError says what is wrong.
+class _CdrReader:
+    """Sequential reads of the header fields of a little-endian CDR buffer (offsets from the data start)."""
 
+    def __init__(self, data: memoryview) -> None:
+        self.data, self.offset = data, 0
+
+    def align(self, size: int) -> None:
+        self.offset += -self.offset % size
+
+    def unpack(self, fmt: str, size: int) -> tuple:
+        self.align(size)
+        end = self.offset + struct.calcsize(fmt)
+        if end > len(self.data):
+            raise ValueError('trajectory message is truncated')
+        values = struct.unpack_from(fmt, self.data, self.offset)
+        self.offset = end
+        return values
+
+    def string(self) -> str:
+        (length,) = self.unpack('<I', 4)
+        end = self.offset + length
+        if length == 0 or end > len(self.data) or self.data[end - 1] != 0:
+            raise ValueError('trajectory message has a malformed string')
+        text = bytes(self.data[self.offset:end - 1]).decode('utf-8', errors='replace')
+        self.offset = end
+        return text
+
+
+def points_from_cdr(serialized: bytes, frame_id: str = 'odom', max_points: int | None = None
+                    ) -> tuple[int, DensePoints]:
+    """Decode a serialized MultiDOFJointTrajectory (a raw subscription's bytes): (header stamp in ns,
+    the points), checking the layout above; ValueError says what is wrong. Refused above max_points.
+
+    The points are numpy views of the buffer (a structured dtype of the fixed per-point layout), so the
+    decode runs at memory speed (bench/bench_trajectory_decode.py: millions of points per second).
     speed = |(ẋ, ẏ)| and curvature = θ̇/speed, 0 where the reference is at rest (θ̇/v is undefined
     there; the waypoint paths stop on straight segments unless a fillet takes a whole end leg).
     """
-    if msg.header.frame_id != frame_id:
-        raise ValueError(f'trajectory frame is {msg.header.frame_id!r}, expected {frame_id!r}')
-    if list(msg.joint_names) != [JOINT_NAME]:
-        raise ValueError(f'trajectory joint_names must be [{JOINT_NAME!r}], got {list(msg.joint_names)}')
-    if len(msg.points) < 2:
-        raise ValueError(f'trajectory needs at least 2 points, got {len(msg.points)}')
-    rows = []
-    for i, point in enumerate(msg.points):
-        if not len(point.transforms) == len(point.velocities) == len(point.accelerations) == 1:
-            raise ValueError(f'trajectory point {i} must have one transform, one velocity and one '
-                             'acceleration')
-        p, q = point.transforms[0].translation, point.transforms[0].rotation
-        v, a = point.velocities[0], point.accelerations[0]
-        yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
-        rows.append((stamp_to_seconds(point.time_from_start), p.x, p.y, yaw, v.linear.x, v.linear.y,
-                     v.angular.z, a.linear.x, a.linear.y))
-    table = np.array(rows, dtype=float)
-    if not np.all(np.isfinite(table)):
+    buffer = memoryview(serialized).cast('B')
+    if len(buffer) < 4 or bytes(buffer[:2]) != CDR_LITTLE_ENDIAN:
+        raise ValueError('trajectory message is not little-endian CDR')
+    reader = _CdrReader(buffer[4:])
+    sec, nanosec = reader.unpack('<iI', 4)
+    header_frame = reader.string()
+    if header_frame != frame_id:
+        raise ValueError(f'trajectory frame is {header_frame!r}, expected {frame_id!r}')
+    (name_count,) = reader.unpack('<I', 4)
+    names = [reader.string() for _ in range(min(name_count, 2))]
+    if name_count != 1 or names != [JOINT_NAME]:
+        raise ValueError(f'trajectory joint_names must be [{JOINT_NAME!r}], got {names}'
+                         + (' ...' if name_count > 2 else ''))
+    (count,) = reader.unpack('<I', 4)
+    if count < 2:
+        raise ValueError(f'trajectory needs at least 2 points, got {count}')
+    if max_points is not None and count > max_points:
+        raise ValueError(f'trajectory has {count} points, more than max_trajectory_points {max_points}')
+    reader.align(4)
+    first = reader.offset
+    # the first point may start 4 bytes off an 8-byte boundary (no padding before its first float64)
+    shift = 0 if first % 8 == 0 else 4
+    head = np.zeros(1, POINT_DTYPE)
+    head_bytes = head.view(np.uint8)
+    first_size = POINT_DTYPE.itemsize - shift
+    if first + first_size > len(reader.data):
+        raise ValueError('trajectory message is truncated')
+    if shift:   # re-pack it without the pads the unaligned start does not have
+        raw = np.frombuffer(reader.data, np.uint8, first_size, first)
+        head_bytes[0:4] = raw[0:4]
+        head_bytes[8:64] = raw[4:60]
+        head_bytes[64:120] = raw[60:116]   # from the velocities' length on, the layouts agree again
+        head_bytes[120:184] = raw[116:180]
+    else:
+        head_bytes[:] = np.frombuffer(reader.data, np.uint8, POINT_DTYPE.itemsize, first)
+    rest_start = first + first_size
+    fitting = min(count - 1, (len(reader.data) - rest_start) // POINT_DTYPE.itemsize)
+    rest = np.frombuffer(reader.data, POINT_DTYPE, fitting, rest_start)   # a view: nothing is copied
+    for index, table in ((0, head), (1, rest)):
+        shape_ok = (table['transforms'] == 1) & (table['velocities'] == 1) & (table['accelerations'] == 1)
+        if not shape_ok.all():   # the first point of another shape: the views after it are misaligned
+            raise ValueError(f'trajectory point {index + int(np.argmin(shape_ok))} must have one transform, '
+                             'one velocity and one acceleration')
+    if fitting < count - 1:
+        raise ValueError(f'trajectory message is truncated: {fitting + 1} of {count} points')
+
+    def column(field: str, index: int | None = None) -> np.ndarray:
+        values = np.empty(count)
+        values[0] = head[field][0] if index is None else head[field][0, index]
+        values[1:] = rest[field] if index is None else rest[field][:, index]
+        return values
+
+    t = column('sec') + column('nanosec') / NANOSECONDS
+    qx, qy, qz, qw = (column('rotation', i) for i in range(4))
+    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))   # geometry.quaternion_to_yaw
+    columns = [t, column('translation', 0), column('translation', 1), yaw, column('linear_velocity', 0),
+               column('linear_velocity', 1), column('angular_velocity', 2), column('linear_acceleration', 0),
+               column('linear_acceleration', 1)]
+    if not all(np.isfinite(c).all() for c in columns):
         raise ValueError('trajectory has non-finite values')
-    if np.any(np.diff(table[:, 0]) <= 0):
+    if np.any(np.diff(columns[0]) <= 0):
         raise ValueError('trajectory time_from_start must be strictly increasing')
-    t, x, y, yaw, vx, vy, yaw_rate, ax, ay = table.T
-    speed = np.hypot(vx, vy)
-    curvature = np.divide(yaw_rate, speed, out=np.zeros_like(speed), where=speed > 0)
-    return DensePoints(t, x, y, yaw, vx, vy, yaw_rate, ax, ay, speed, curvature)
+    speed = np.hypot(columns[4], columns[5])
+    curvature = np.divide(columns[6], speed, out=np.zeros_like(speed), where=speed > 0)
+    return sec * NANOSECONDS + nanosec, DensePoints(*columns, speed, curvature)

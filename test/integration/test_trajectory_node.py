@@ -12,11 +12,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
+from rclpy.serialization import serialize_message
 from support import ros_executor, spin_until
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control.trajectories import discretise, make_trajectory
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 from wmr_control.trajectory_node import REFERENCE_QOS, TrajectoryPublisher
 
 pytestmark = pytest.mark.integration
@@ -50,7 +51,7 @@ def add_listener(executor, prefix=''):
 def assert_is_reference(msg, trajectory, rate_hz=100.0):
     """The message decodes to exactly the library's samples of `trajectory`."""
     expected = discretise(trajectory, rate_hz)
-    got = msg_to_points(msg)
+    got = points_from_cdr(serialize_message(msg))[1]
     np.testing.assert_allclose(got.t, expected.t, atol=1e-9)
     for field in ('x', 'y', 'vx', 'vy', 'yaw_rate', 'ax', 'ay'):
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)

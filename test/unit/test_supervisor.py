@@ -1,6 +1,8 @@
 """The controller's per-step decisions (supervisor.py): safety conditions, reference timing, state sources."""
 import math
 
+import numpy as np
+
 import pytest
 
 from wmr_common.health import Level
@@ -152,7 +154,8 @@ def test_a_message_stamped_beyond_the_tolerance_ahead_is_refused_and_silence_sti
 
 
 def test_staleness_counts_from_arrival_as_well_as_from_the_stamp():
-    sup = supervisor_with_reference(odom_timeout_s=0.1, imu_timeout_s=0.1, future_stamp_tolerance_s=0.05)
+    sup = supervisor_with_reference(odom_timeout_s=0.1, imu_timeout_s=0.1, future_stamp_tolerance_s=0.05,
+                                    max_tracking_error_m=5.0)   # the robot stands still while the reference moves
     assert tracking(sup, 0.0).health == Level.OK
     sup.set_odometry(1.04, ON_START, received_s=1.0)   # 40 ms ahead: within the tolerance, accepted
     assert sup.step(1.0).health == Level.OK
@@ -164,3 +167,51 @@ def test_staleness_counts_from_arrival_as_well_as_from_the_stamp():
     sup.set_odometry(1.31, ON_START, received_s=1.31)
     result = sup.step(1.31)
     assert result.health == Level.ERROR and result.reason.startswith('IMU is 0.110 s old')
+
+
+# --- reference plausibility and the tracking-error limit (issue 10 item 10) -----------------------
+
+LIMITS = {'reference_max_speed_m_s': 3.2, 'reference_max_acceleration_m_s2': 4.8}
+
+
+def _with(points, **arrays):
+    return points._replace(**{name: np.asarray(value, dtype=float) for name, value in arrays.items()})
+
+
+@pytest.mark.parametrize('change, reason', [
+    (lambda p: _with(p, x=np.where(p.t >= 5.0, p.x + 1000.0, p.x)), 'jumps'),
+    (lambda p: _with(p, vx=p.vx * 5), 'speed'),
+    (lambda p: _with(p, ax=p.ax + 10.0), 'acceleration'),
+])
+def test_an_implausible_reference_is_refused_at_reception_with_the_reason(change, reason):
+    sup = supervisor_with_reference(**LIMITS)
+    with pytest.raises(ValueError, match=reason):
+        sup.set_trajectory(change(CIRCLE), 0.0)
+    assert tracking(sup, 0.0).health == Level.OK          # the previous reference stays in use
+
+
+def test_every_built_in_trajectory_is_plausible():
+    from wmr_control.trajectories import TRAJECTORY_NAMES
+    sup = supervisor(**LIMITS)
+    for name in TRAJECTORY_NAMES:
+        sup.set_trajectory(discretise(make_trajectory(name), 100), 0.0)
+
+
+def test_a_tracking_error_beyond_the_limit_stops_with_an_error_until_a_new_reference():
+    sup = supervisor_with_reference(max_tracking_error_m=1.0)
+    assert tracking(sup, 0.0, steps=10).health == Level.OK
+    away = ON_START._replace(x=ON_START.x + 1.5)            # the robot is 1.5 m off (slip, a stuck wheel)
+    result = tracking(sup, 0.05, odometry=away)
+    assert (result.torque_left_nm, result.torque_right_nm, result.health) == (0.0, 0.0, Level.ERROR)
+    assert result.reason.startswith('tracking error 1.5')
+    assert tracking(sup, 0.1, odometry=ON_START).reason.startswith('tracking error')   # latched
+    sup.set_trajectory(CIRCLE, None)
+    assert tracking(sup, 0.2, odometry=ON_START).health == Level.OK
+
+
+def test_a_capture_from_afar_is_allowed_while_the_error_does_not_grow():
+    sup = supervisor_with_reference(max_tracking_error_m=1.0)
+    far = ON_START._replace(x=0.0, y=0.0, yaw=0.0)           # the paper's start: 5 m from the reference
+    assert tracking(sup, 0.0, steps=5, odometry=far).health == Level.OK
+    farther = far._replace(x=-1.5)
+    assert tracking(sup, 0.03, odometry=farther).reason.startswith('tracking error')

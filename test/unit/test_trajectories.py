@@ -12,7 +12,12 @@ from wmr_control import trajectories as tr
 from wmr_control.trajectories import (Circle, Lemniscate, Line, WaypointPath, discretise, interpolate,
                                       load_waypoints, make_trajectory, sample_many, waypoints_from_flat,
                                       wrap_angle)
-from wmr_control.trajectory_msgs_codec import msg_to_points, trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import points_from_cdr, trajectory_to_msg, trajectory_to_path
+
+
+def decode(msg):
+    """The controller's decode of a message: from its serialized bytes."""
+    return points_from_cdr(serialize_message(msg))[1]
 
 ANALYTIC = [Circle(), Line(), Lemniscate(), Circle(radius_m=2.0, period_s=10.0, centre_x_m=1.0),
             Lemniscate(amplitude_x_m=1.5, amplitude_y_m=3.0, period_s=13.0, centre_y_m=-2.0)]
@@ -367,7 +372,7 @@ def test_message_round_trip_keeps_every_point(name):
     assert velocity.angular.z == points.yaw_rate[k]
     assert (acceleration.linear.x, acceleration.linear.y) == (points.ax[k], points.ay[k])
     assert point.time_from_start.sec + point.time_from_start.nanosec * 1e-9 == pytest.approx(points.t[k], abs=1e-9)
-    decoded = msg_to_points(deserialize_message(serialize_message(msg), MultiDOFJointTrajectory))
+    decoded = decode(deserialize_message(serialize_message(msg), MultiDOFJointTrajectory))
     np.testing.assert_allclose(decoded.t, points.t, atol=1e-9)
     for field in ('x', 'y', 'vx', 'vy', 'yaw_rate', 'ax', 'ay'):
         np.testing.assert_array_equal(getattr(decoded, field), getattr(points, field), err_msg=field)
@@ -385,22 +390,49 @@ def test_message_with_a_bad_layout_is_refused():
     good = trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0))
     assert good.header.stamp.sec == 0 and good.header.stamp.nanosec == 0
     with pytest.raises(ValueError, match="frame is 'map'"):
-        msg_to_points(trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0), frame_id='map'))
+        decode(trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0), frame_id='map'))
     msg = trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0))
     msg.joint_names = ['base_footprint']
     with pytest.raises(ValueError, match='joint_names'):
-        msg_to_points(msg)
+        decode(msg)
     msg = trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0))
     msg.points[3].accelerations = []
     with pytest.raises(ValueError, match='point 3 must have one transform'):
-        msg_to_points(msg)
+        decode(msg)
     msg = trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0))
     msg.points[5].time_from_start = msg.points[4].time_from_start
     with pytest.raises(ValueError, match='strictly increasing'):
-        msg_to_points(msg)
+        decode(msg)
     msg = trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0))
     msg.points = msg.points[:1]
     with pytest.raises(ValueError, match='at least 2 points'):
-        msg_to_points(msg)
+        decode(msg)
     with pytest.raises(ValueError, match='finite and >= 0'):
         trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0), start_time_s=-1.0)
+
+
+# --- decoding from the serialized bytes (issue 10 item 9) -----------------------------------------
+
+@pytest.mark.parametrize('frame_id', ['odom', 'map_frame'])   # the points start 4 or 0 bytes off 8-byte alignment
+def test_the_cdr_decode_equals_the_encoded_points_at_either_alignment(frame_id):
+    points = discretise(Circle(duration_s=2.0), 100.0)
+    msg = trajectory_to_msg(points, frame_id=frame_id, start_time_s=12.5)
+    stamp_ns, decoded = points_from_cdr(serialize_message(msg), frame_id=frame_id)
+    assert stamp_ns == 12_500_000_000
+    np.testing.assert_allclose(decoded.t, points.t, atol=1e-9)
+    for field in ('x', 'y', 'vx', 'vy', 'yaw_rate', 'ax', 'ay'):
+        np.testing.assert_array_equal(getattr(decoded, field), getattr(points, field), err_msg=field)
+    np.testing.assert_allclose(wrapped_diff(decoded.yaw, points.yaw), 0, atol=1e-14)
+
+
+def test_the_cdr_decode_refuses_too_many_points_and_truncated_or_foreign_bytes():
+    raw = serialize_message(trajectory_to_msg(discretise(Line(duration_s=1.0), 50.0)))
+    with pytest.raises(ValueError, match='51 points, more than max_trajectory_points 50'):
+        points_from_cdr(raw, max_points=50)
+    with pytest.raises(ValueError, match='truncated'):
+        points_from_cdr(raw[:-100])
+    with pytest.raises(ValueError, match='little-endian CDR'):
+        points_from_cdr(b'\x00\x00\x00\x00' + raw[4:])
+    for cut in range(4, 60):   # every cut through the header is a clear refusal, never a crash
+        with pytest.raises(ValueError):
+            points_from_cdr(raw[:cut])
