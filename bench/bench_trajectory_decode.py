@@ -9,29 +9,17 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control.trajectories import discretise, make_trajectory
-from wmr_control.trajectory_msgs_codec import POINT_DTYPE, points_from_cdr, trajectory_to_msg
+from wmr_control.trajectory_msgs_codec import points_from_cdr, points_to_cdr
 
 
 def serialized(count: int) -> bytes:
-    """A valid serialized reference of `count` points on a circle (points built with numpy: the
-    message classes take about as long to build as to deserialize)."""
-    two = serialize_message(trajectory_to_msg(discretise(make_trajectory('circle', duration_s=0.01), 100.0),
-                                              frame_id='map_frame'))   # points start 8-byte aligned
-    header_end = 4 + 44   # encapsulation, stamp, frame_id, joint_names; then the point count
-    points = np.zeros(count, POINT_DTYPE)
-    t = np.arange(count) * 0.01
-    points['transforms'] = points['velocities'] = points['accelerations'] = 1
-    points['translation'][:, 0], points['translation'][:, 1] = 5 * np.cos(t / 5), 5 * np.sin(t / 5)
-    points['rotation'][:, 2], points['rotation'][:, 3] = np.sin((t / 5 + np.pi / 2) / 2), np.cos((t / 5 + np.pi / 2) / 2)
-    points['linear_velocity'][:, 0], points['linear_velocity'][:, 1] = -np.sin(t / 5), np.cos(t / 5)
-    points['angular_velocity'][:, 2] = 0.2
-    points['sec'], points['nanosec'] = np.divmod(np.arange(count) * 10_000_000, 1_000_000_000)
-    return two[:header_end] + np.uint32(count).tobytes() + points.tobytes()
+    """A serialized reference of `count` points on the paper's circle (points_to_cdr: the message
+    classes take about as long to build as to deserialize)."""
+    return points_to_cdr(discretise(make_trajectory('circle', duration_s=(count - 1) / 100), 100.0))
 
 
 def best_of(function, repeat: int = 3) -> float:
@@ -48,12 +36,12 @@ def _timed(function, clock=time.process_time) -> float:
 def main() -> None:
     small = serialized(20_001)
     baseline_s = _timed(lambda: deserialize_message(small, MultiDOFJointTrajectory))
-    numpy_s = best_of(lambda: points_from_cdr(small, frame_id='map_frame'))
+    numpy_s = best_of(lambda: points_from_cdr(small, frame_id='odom'))
     print(f'20,001 points: rclpy deserialize {20_001 / baseline_s:,.0f} points/s, points_from_cdr '
           f'{20_001 / numpy_s:,.0f} points/s ({baseline_s / numpy_s:,.0f}x)')
     for count in (300_001, 1_000_001):
         raw = serialized(count)
-        seconds = best_of(lambda: points_from_cdr(raw, frame_id='map_frame'))
+        seconds = best_of(lambda: points_from_cdr(raw, frame_id='odom'))
         print(f'{count:,} points ({len(raw) / 1e6:.0f} MB): points_from_cdr {seconds * 1e3:.0f} ms, '
               f'{count / seconds:,.0f} points/s')
 

@@ -87,6 +87,38 @@ def trajectory_to_path(points: DensePoints, frame_id: str = 'odom', start_time_s
     return path
 
 
+def _cdr_string(offset: int, text: str) -> bytes:
+    """A CDR string at data offset `offset` (4-aligned): length with the NUL, the bytes, the NUL."""
+    data = text.encode() + b'\x00'
+    return struct.pack('<I', len(data)) + data + b'\x00' * (-(offset + 4 + len(data)) % 4)
+
+
+def points_to_cdr(points: DensePoints, frame_id: str = 'odom', start_time_s: float = 0.0) -> bytes:
+    """The serialized MultiDOFJointTrajectory of trajectory_to_msg, built with numpy (the message
+    classes take about a minute for 300,000 points); the bytes rclpy publishes as they are."""
+    sec, nanosec = _split_seconds(start_time_s)
+    head = struct.pack('<iI', sec, nanosec)
+    head += _cdr_string(len(head), frame_id)
+    head += struct.pack('<I', 1)
+    head += _cdr_string(len(head), JOINT_NAME)
+    head += struct.pack('<I', len(points.t))
+    table = np.zeros(len(points.t), POINT_DTYPE)
+    table['transforms'] = table['velocities'] = table['accelerations'] = 1
+    table['translation'][:, 0], table['translation'][:, 1] = points.x, points.y
+    table['rotation'][:, 2], table['rotation'][:, 3] = np.sin(points.yaw / 2), np.cos(points.yaw / 2)
+    table['linear_velocity'][:, 0], table['linear_velocity'][:, 1] = points.vx, points.vy
+    table['angular_velocity'][:, 2] = points.yaw_rate
+    table['linear_acceleration'][:, 0], table['linear_acceleration'][:, 1] = points.ax, points.ay
+    if not (np.all(np.isfinite(points.t)) and np.all(points.t >= 0)):
+        raise ValueError('trajectory times must be finite and >= 0 s')
+    table['sec'], table['nanosec'] = np.divmod(np.round(points.t * NANOSECONDS).astype(np.int64), NANOSECONDS)
+    body = table.tobytes()
+    if len(head) % 8:   # the first point starts 4 bytes off: its first float64 needs no padding
+        first = body[:POINT_DTYPE.itemsize]
+        body = first[0:4] + first[8:] + body[POINT_DTYPE.itemsize:]
+    return CDR_LITTLE_ENDIAN + b'\x00\x00' + head + body
+
+
 class _CdrReader:
     """Sequential reads of the header fields of a little-endian CDR buffer (offsets from the data start)."""
 

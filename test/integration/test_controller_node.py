@@ -3,6 +3,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
@@ -13,6 +14,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 from support import ros_executor, spin_until
 
 from wmr_bringup.metrics import compute_metrics
@@ -23,6 +25,7 @@ from wmr_control.controller_node import ControllerNode
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import SIGNAL_NAMES, ControllerConfig
 from wmr_control.trajectories import discretise, make_trajectory
+from wmr_control.trajectory_msgs_codec import points_to_cdr
 from wmr_control.trajectory_node import REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.plant import SCENARIOS
 from wmr_sim_stub.sim_node import SimStubNode
@@ -170,6 +173,41 @@ def test_one_odometry_stamped_an_hour_ahead_then_silence_gives_zero_torque():
         assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
         assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
         assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+
+def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_is_refused():
+    """Issue 10 items 9 and 10: 300,001 points used to stop the controller for 19 s; a 1 km step in the
+    reference used to give saturated torque with "tracking"."""
+    with ros_executor() as executor:
+        context = executor.context
+        robot = FakeRobot(context)
+        controller = ControllerNode(context=context, parameter_overrides=[
+            Parameter('trigger', value='timer'), Parameter('rate_hz', value=200.0),
+            Parameter('max_trajectory_points', value=400_000)])
+        publisher = robot.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
+        for node in (robot, controller):
+            executor.add_node(node)
+        circle = discretise(make_trajectory('circle'), 100.0)
+        publisher.publish(points_to_cdr(circle))
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        big = points_to_cdr(discretise(make_trajectory('circle', duration_s=3000.0), 100.0))   # 300,001 points
+        during = []
+        robot.commands.clear()
+        publisher.publish(big)
+        assert spin_until(executor, lambda: controller._intake is not None or controller.supervisor.intake, timeout_s=30)
+        while controller._intake is not None:
+            executor.spin_once(timeout_sec=0.01)
+            during.extend(robot.commands)
+            robot.commands.clear()
+        assert len(controller.supervisor._points.t) == 300_001 and controller.refused_trajectories == 0
+        assert during and all(list(c.effort) == [0.0, 0.0] for c in during)   # answered, zero torque meanwhile
+        jumped = circle._replace(x=np.where(circle.t >= 5.0, circle.x + 1000.0, circle.x))
+        publisher.publish(points_to_cdr(jumped))
+        assert spin_until(executor, lambda: controller.refused_trajectories == 1, timeout_s=30)
+        assert len(controller.supervisor._points.t) == 300_001     # the previous reference stays
+        too_many = points_to_cdr(discretise(make_trajectory('circle', duration_s=4500.0), 100.0))
+        publisher.publish(too_many)
+        assert spin_until(executor, lambda: controller.refused_trajectories == 2, timeout_s=60)
 
 
 def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():

@@ -12,7 +12,7 @@ from wmr_control import trajectories as tr
 from wmr_control.trajectories import (Circle, Lemniscate, Line, WaypointPath, discretise, interpolate,
                                       load_waypoints, make_trajectory, sample_many, waypoints_from_flat,
                                       wrap_angle)
-from wmr_control.trajectory_msgs_codec import points_from_cdr, trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import points_from_cdr, points_to_cdr, trajectory_to_msg, trajectory_to_path
 
 
 def decode(msg):
@@ -436,3 +436,11 @@ def test_the_cdr_decode_refuses_too_many_points_and_truncated_or_foreign_bytes()
     for cut in range(4, 60):   # every cut through the header is a clear refusal, never a crash
         with pytest.raises(ValueError):
             points_from_cdr(raw[:cut])
+
+
+@pytest.mark.parametrize('frame_id', ['odom', 'map_frame'])
+def test_the_numpy_encoder_gives_rclpys_bytes(frame_id):
+    points = discretise(Circle(duration_s=1.0), 100.0)
+    encoded = points_to_cdr(points, frame_id, 3.25)   # rclpy reads it back as trajectory_to_msg's message
+    assert deserialize_message(encoded, MultiDOFJointTrajectory) == trajectory_to_msg(points, frame_id, 3.25)
+    assert len(encoded) == len(serialize_message(trajectory_to_msg(points, frame_id, 3.25)))
