@@ -7,8 +7,9 @@ angular.z = θ̇, world frame) and one acceleration (linear.x = ẍ, linear.y = 
 The trajectory publisher encodes with `trajectory_to_msg`; the controller takes the message as its
 serialized bytes (a raw subscription: rclpy's own deserialization builds a Python object per point,
 62 s for 300,001 points) and decodes them with `points_from_cdr`, numpy views of the CDR buffer
-(docs/trajectories.md gives the figures), then samples it with `trajectories.interpolate`. Imports
-message types only, no rclpy, so it is unit-tested directly.
+(docs/trajectories.md gives the figures), then samples it with `trajectories.interpolate`. A planner's
+nav_msgs/Path (`plan`) is decoded by `plan_to_xy` for path_smoothing. Imports message types only, no
+rclpy, so it is unit-tested directly.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectories import DensePoints
 
 JOINT_NAME = 'base_link'
@@ -222,3 +224,24 @@ def points_from_cdr(serialized: bytes, frame_id: str = 'odom', max_points: int |
     speed = np.hypot(columns[4], columns[5])
     curvature = np.divide(columns[6], speed, out=np.zeros_like(speed), where=speed > 0)
     return sec * NANOSECONDS + nanosec, DensePoints(*columns, speed, curvature)
+
+
+def plan_to_xy(msg: Path, frame_id: str = 'odom') -> np.ndarray:
+    """The (n, 2) positions of a planner's path, checking the frame (the path's and every pose's, empty
+    allowed for a pose) and the pose count before touching the poses, so decoding time is bounded by
+    MAX_PLAN_POSES; orientations are not used (the path's tangent sets the heading) but must be finite.
+    ValueError says what is wrong; the geometry is checked by path_smoothing.check_plan."""
+    if msg.header.frame_id != frame_id:
+        raise ValueError(f'plan frame is {msg.header.frame_id!r}, expected the world frame {frame_id!r}')
+    poses = msg.poses
+    if len(poses) > MAX_PLAN_POSES:
+        raise ValueError(f'plan has {len(poses)} poses, more than the maximum {MAX_PLAN_POSES}')
+    frames = {pose.header.frame_id for pose in poses} - {'', frame_id}
+    if frames:
+        raise ValueError(f'plan poses are in frame(s) {sorted(frames)}, expected {frame_id!r}')
+    table = np.array([(p.pose.position.x, p.pose.position.y, p.pose.orientation.x, p.pose.orientation.y,
+                       p.pose.orientation.z, p.pose.orientation.w) for p in poses], dtype=float).reshape(-1, 6)
+    bad = np.flatnonzero(~np.all(np.isfinite(table), axis=1))
+    if len(bad):
+        raise ValueError(f'plan pose {bad[0]} is not finite: {tuple(table[bad[0]])}')
+    return table[:, :2].copy()
