@@ -62,8 +62,28 @@ static void send_hello(wmr_board *b)
     queue(b, WMR_HELLO, payload, wmr_pack_hello(&hello, payload));
 }
 
+/* NACKs of streamed or unknown frames are rate-limited (protocol.md §6.4: a token bucket of
+ * WMR_NACK_RATE_PER_S, burst WMR_NACK_BURST), so a flood of bad frames cannot crowd TELEMETRY out of
+ * the transmit buffer; ESTOP, ESTOP_RESET and CONFIGURE are always answered. */
+static bool nack_allowed(wmr_board *b, uint8_t type)
+{
+    if (type == WMR_ESTOP || type == WMR_ESTOP_RESET || type == WMR_CONFIGURE)
+        return true;
+    float refill = (float)(b->now_us - b->nack_refill_us) * 1e-6f * WMR_NACK_RATE_PER_S;
+    b->nack_refill_us = b->now_us;
+    b->nack_tokens = b->nack_tokens + refill < WMR_NACK_BURST ? b->nack_tokens + refill : WMR_NACK_BURST;
+    if (b->nack_tokens < 1.0f) {
+        b->nacks_suppressed++;
+        return false;
+    }
+    b->nack_tokens -= 1.0f;
+    return true;
+}
+
 static void answer(wmr_board *b, const wmr_frame *frame, enum wmr_result result)
 {
+    if (result != WMR_OK && !nack_allowed(b, frame->type))
+        return;   /* still counted (rx_rejected or rx_unknown_types) */
     wmr_ack ack = {frame->seq, frame->type, (uint8_t)result};
     uint8_t payload[WMR_ACK_LEN];
     queue(b, WMR_ACK, payload, wmr_pack_ack(&ack, payload));
@@ -145,7 +165,8 @@ static void latch_estop(wmr_board *b)
 void wmr_board_init(wmr_board *b, const wmr_board_params *params, uint32_t now_us)
 {
     *b = (wmr_board){.params = *params, .watchdog_ms = WMR_DEFAULT_WATCHDOG_MS, .now_us = now_us,
-                     .last_step_us = now_us, .bus_voltage_v = 0.0f};
+                     .last_step_us = now_us, .bus_voltage_v = 0.0f, .nack_tokens = WMR_NACK_BURST,
+                     .nack_refill_us = now_us};
     b->control_mode = (params->capabilities & WMR_CAP_TORQUE) ? WMR_MODE_TORQUE : WMR_MODE_DUTY;
     b->telemetry_hz = params->telemetry_hz;
     if (b->telemetry_hz < WMR_TELEMETRY_HZ_MIN || b->telemetry_hz > WMR_TELEMETRY_HZ_MAX)

@@ -18,6 +18,8 @@ enum {
     WMR_DEFAULT_WATCHDOG_MS = 200,
     WMR_DEFAULT_TELEMETRY_HZ = 100,
 };
+#define WMR_NACK_RATE_PER_S 100.0f    /* NACKs answered at most this often ... */
+#define WMR_NACK_BURST 20.0f          /* ... with this burst (protocol.md §6.4) */
 
 typedef struct {
     uint8_t fw_major, fw_minor, fw_patch;
@@ -58,7 +60,9 @@ typedef struct {
     /* link */
     wmr_decoder decoder;
     uint32_t rx_unknown_types, rx_rejected, watchdog_trips;
-    uint32_t tx_frames, tx_overflows;
+    uint32_t tx_frames, tx_overflows, nacks_suppressed;
+    float nack_tokens;
+    uint32_t nack_refill_us;
     uint16_t tx_seq;
     uint8_t tx[WMR_TX_BUFFER_BYTES];
     size_t tx_head, tx_tail, tx_used;

@@ -386,7 +386,8 @@ typedef struct {
     wmr_board_outputs outputs;
     uint32_t now_us;
     uint16_t host_seq;
-    int acks[16], ack_count;    /* results of the ACKs received, in order */
+    int acks[16], ack_count;    /* results of the first ACKs received, in order */
+    int last_result;            /* of the last ACK */
     int telemetry, statuses, hellos;
     wmr_status status;          /* the last one */
     wmr_telemetry last_telemetry;
@@ -404,8 +405,10 @@ static void drain(rig *r)
             if (f.type == WMR_ACK) {
                 wmr_ack ack;
                 wmr_unpack_ack(f.payload, f.payload_len, &ack);
+                r->last_result = ack.result;
                 if (r->ack_count < 16)
-                    r->acks[r->ack_count++] = ack.result;
+                    r->acks[r->ack_count] = ack.result;
+                r->ack_count++;
             } else if (f.type == WMR_STATUS) {
                 wmr_unpack_status(f.payload, f.payload_len, &r->status);
                 r->statuses++;
@@ -459,7 +462,7 @@ static void configure(rig *r, uint8_t mode, uint16_t watchdog_ms, uint16_t hz)
     wmr_pack_configure(&(wmr_configure){mode, watchdog_ms, hz}, p);
     send_frame(r, 1, WMR_CONFIGURE, p, sizeof p);
 }
-static int last_ack(const rig *r) { return r->ack_count ? r->acks[r->ack_count - 1] : -1; }
+static int last_ack(const rig *r) { return r->ack_count ? r->last_result : -1; }
 
 static void test_boot_and_arming(void)
 {
@@ -648,6 +651,22 @@ static void test_transmit_overflow_is_a_sequence_gap(void)
     CHECK(r.out.counters.sequence_gaps == gaps + 1);
 }
 
+static void test_nacks_are_rate_limited_but_requests_always_answered(void)
+{
+    rig r;
+    rig_init(&r);
+    for (int i = 0; i < 60; i++)     /* 60 bad heartbeats at once: the burst of 20 is answered */
+        send_frame(&r, 1, WMR_HEARTBEAT, (const uint8_t *)"\x07", 1);
+    CHECK(r.ack_count == 20 && r.board.nacks_suppressed == 40 && r.board.rx_rejected == 60);
+    send_frame(&r, 1, WMR_ESTOP, NULL, 0);                               /* a request: always answered */
+    CHECK(r.ack_count == 21 && last_ack(&r) == WMR_OK && r.board.nacks_suppressed == 40);
+    uint32_t suppressed = r.board.nacks_suppressed;
+    run_ms(&r, 100);                                                     /* 100 ms refill 10 tokens */
+    for (int i = 0; i < 15; i++)
+        send_frame(&r, 1, 0x7E, NULL, 0);
+    CHECK(r.board.nacks_suppressed == suppressed + 5 && r.ack_count == 31 && r.board.rx_unknown_types == 15);
+}
+
 static void test_garbage_never_arms(void)
 {
     rig r;
@@ -684,6 +703,7 @@ int main(int argc, char **argv)
     test_refusals();
     test_faults();
     test_transmit_overflow_is_a_sequence_gap();
+    test_nacks_are_rate_limited_but_requests_always_answered();
     test_garbage_never_arms();
     printf("test_core: %d checks, %d failed\n", checks, failures);
     return failures ? 1 : 0;

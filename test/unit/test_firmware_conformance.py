@@ -73,6 +73,7 @@ SCRIPT = [
     (1.650, Heartbeat(False)),                        # soft stop
     (1.700, Configure(ControlMode.DUTY, 100, 500)),
     *drive(1.800, 2.200, WheelDutyCommand(0.06, -0.03), period_s=0.04),
+    *((2.250, raw(0x01, b'\x07')) for _ in range(30)),   # a flood of bad frames: 20 NACKs (the burst), 10 only counted
     (2.300, EStop()),                                 # (the duty stream ended at 2.2: a second watchdog trip)
                                                       # a STATUS at once: the counters are compared there
 ]
@@ -120,7 +121,7 @@ def test_the_same_answers(runs):
     assert acks['firmware'] == acks['model']
     assert [a.result.name for a in acks['model']] == [
         'OK', 'WRONG_MODE', 'BAD_VALUE', 'BAD_VALUE', 'REFUSED_WHILE_ARMED', 'BAD_LENGTH', 'VERSION_MISMATCH',
-        'UNKNOWN_TYPE', 'BAD_VALUE', 'UNKNOWN_TYPE', 'OK', 'ESTOP_BUTTON_PRESSED', 'OK', 'OK', 'OK']
+        'UNKNOWN_TYPE', 'BAD_VALUE', 'UNKNOWN_TYPE', 'OK', 'ESTOP_BUTTON_PRESSED', 'OK', 'OK', *['BAD_VALUE'] * 20, 'OK']
 
 
 def test_the_same_identity_apart_from_the_board_and_its_version(runs):
@@ -145,7 +146,7 @@ def test_the_same_state_changes_and_counters(runs):
     counters = lambda s: (s.rx_frames, s.rx_crc_errors, s.rx_framing_errors, s.rx_sequence_gaps,
                           s.rx_unknown_types, s.rx_rejected, s.watchdog_trips)
     assert counters(last['firmware']) == counters(last['model'])
-    assert last['model'].watchdog_trips == 2 and last['model'].rx_rejected == 9   # the script's refusals
+    assert last['model'].watchdog_trips == 2 and last['model'].rx_rejected == 39   # the script's refusals
 
 
 def test_the_same_watchdog_timing(runs):
