@@ -167,7 +167,7 @@ def test_killing_the_bridge_lets_the_firmware_watchdog_stop_the_motors_after_200
     last_command_s = float(detail.split(' at ')[1].split()[0])
     silence_s = trip_s - last_command_s
     print(f'\nfirmware watchdog stopped the motors {silence_s * 1e3:.2f} ms (board time) after the last command')
-    assert 0.18 <= silence_s <= 0.22, ''.join(board.lines)   # 200 ms ± 10 % (measured: 200.0-200.6)
+    assert 0.18 <= silence_s <= 0.22, ''.join(board.lines)   # 200 ms ± 10 % (measured: 199.8-200.6)
     (disarmed_s, _), = [e for e in board.events('disarmed') if e[0] >= trip_s - 0.001]
     assert disarmed_s - trip_s < 0.001 and not armed(r)   # the enables dropped at the same control step
 
