@@ -9,10 +9,11 @@ simulator resending a step) is answered with the same command without stepping a
 """
 from __future__ import annotations
 
+import hashlib
 import sys
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -26,7 +27,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.parameters import BOOL, FLOAT, STR, Param, Schema, group_values
+from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
@@ -41,13 +42,17 @@ from wmr_control.supervisor import (
     ImuSample,
     Odometry,
     SupervisorConfig,
+    robot_reference_limits,
 )
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 MAX_RATE_HZ = 5000.0
+MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
+INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for
+REFERENCE_LIMITS = ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2')
 
 
 def _gain_override(param: Param) -> Param:
@@ -65,7 +70,10 @@ def controller_config(values: dict) -> ControllerConfig:
 
 
 def supervisor_config(values: dict) -> SupervisorConfig:
-    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS})
+    """SupervisorConfig from parameter values; an unset reference limit is the robot's (robot_reference_limits)."""
+    limits = dict(zip(REFERENCE_LIMITS, robot_reference_limits(robot_params(values))))
+    limits.update({name: values[name] for name in REFERENCE_LIMITS if values[name] is not None})
+    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits)
 
 
 def robot_params(values: dict) -> RobotParams:
@@ -88,6 +96,14 @@ PARAMETERS = Schema('controller', (
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
     *SUPERVISOR_PARAMETERS[1:],
+    Param('reference_max_speed_m_s', FLOAT, None, 'a reference faster than this (or jumping) is refused; unset: '
+          'drive_limits.max_wheel_rate_rad_s × robot.wheel_radius_m (config/motor.yaml, robot.yaml)', 'm/s', gt=0,
+          le=10.0, optional=True, dynamic=True),
+    Param('reference_max_acceleration_m_s2', FLOAT, None, 'a reference accelerating harder is refused; unset: '
+          '2 robot.torque_limit_nm / (r m)', 'm/s²', gt=0, le=100.0, optional=True, dynamic=True),
+    Param('max_trajectory_points', INT, 500_000, 'larger references are refused (decoded with numpy off the '
+          'executor thread: docs/controller.md)', ge=2,
+          le=MAX_TRAJECTORY_POINTS_LIMIT),
     *(_gain_override(p) for p in GAIN_PARAMETERS),
     *(replace(p, dynamic=True) for p in RBF_PARAMETERS),
     *ROBOT_PARAMETERS,
@@ -108,12 +124,16 @@ class ControllerNode(Node):
             self.trigger = 'odom' if self.get_parameter('use_sim_time').value else 'timer'
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
                                             supervisor_config(values))
+        self.max_trajectory_points = values['max_trajectory_points']
 
         self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
-        self._reference_key = None   # (start stamp, points bytes) of the reference in use
+        self._reference_key = None   # digest of the serialized reference in use
+        self._intake: Future | None = None   # the reference being decoded off the executor thread
+        self._decoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix='trajectory_decode')
+        self.refused_trajectories = 0
         self._last_result = None
         self.steps = 0
         reliable = QoSProfile(depth=10)
@@ -125,19 +145,22 @@ class ControllerNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
         self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
-        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
         if self.trigger == 'timer':
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
     def _apply_change(self, values: dict, changed: set) -> None:
-        if changed & {p.name for p in SUPERVISOR_PARAMETERS}:
+        supervisor = {p.name for p in SUPERVISOR_PARAMETERS} | set(REFERENCE_LIMITS)
+        if changed & supervisor:
             self.supervisor.config = supervisor_config(values)
-        if changed - {p.name for p in SUPERVISOR_PARAMETERS}:
+        if changed - supervisor:
             self.supervisor.controller = TrackingController(self.robot, controller_config(values))
             self.supervisor.reset()
             self.get_logger().info(f'controller reconfigured: {values["algorithm"]}, gains {values["gain_set"]}')
@@ -187,18 +210,28 @@ class ControllerNode(Node):
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
-    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+    def _on_trajectory(self, serialized: bytes) -> None:
+        """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
+        so the executor goes on answering, with zero torque, until it is taken in (_finish_intake)."""
+        self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
+        self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
+
+    def _finish_intake(self) -> None:
+        intake = self._intake
+        if intake is None or not intake.done():
+            return
+        self._intake = None
+        self.supervisor.intake = ''
         try:
-            points = msg_to_points(msg)
+            key, start_ns, points = intake.result()
+            if key == self._reference_key:
+                return   # the same reference again (a duplicate delivery): do not restart it
+            self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         except ValueError as error:
+            self.refused_trajectories += 1
             self.get_logger().error(f'trajectory refused: {error}')
             return
-        start_ns = ns_from_stamp(msg.header.stamp)
-        key = (start_ns, np.stack(points).tobytes())
-        if key == self._reference_key:
-            return   # the same reference again (a duplicate delivery): do not restart it
         self._reference_key = key
-        self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
 
     def _on_estop(self, msg: Bool) -> None:
@@ -218,8 +251,10 @@ class ControllerNode(Node):
     # --- outputs ------------------------------------------------------------------------------
 
     def _step(self, stamp_ns: int) -> None:
+        self._finish_intake()
         result = self.supervisor.step(stamp_ns / NS_PER_S)
-        if result.reason == NO_TRAJECTORY and self.trigger == 'odom':
+        if self.trigger == 'odom' and (result.reason == NO_TRAJECTORY
+                                       or (self.supervisor.intake and not self.supervisor.has_reference)):
             # Not ready: in lockstep the simulator holds step 0 until the first answer, so every run
             # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command).
             self._report(result)
@@ -267,9 +302,21 @@ class ControllerNode(Node):
         values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps,
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'refused_trajectories': self.refused_trajectories,
                   'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
+
+
+    def destroy_node(self) -> None:
+        self._decoder.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def _decode_reference(serialized: bytes, max_points: int):
+    """(digest, start stamp ns, points) of a serialized reference; runs on the decoder thread."""
+    start_ns, points = points_from_cdr(serialized, max_points=max_points)
+    return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points
 
 
 def main(args=None) -> None:

@@ -31,7 +31,14 @@ from wmr_common.ros_params import NodeParameters, refuse_sim_time
 from .imu_mounting import Mounting
 from .link import SerialPort
 from .wit_commands import BAUD_CODES, DeviceConfiguration
-from .wit_driver import DriverSettings, LinkPhase, OrientationSource, WitImuDriver
+from .wit_driver import (
+    PLAUSIBILITY_PARAMETERS,
+    DriverSettings,
+    LinkPhase,
+    OrientationSource,
+    PlausibilityLimits,
+    WitImuDriver,
+)
 from .wit_protocol import ALL_CONTENT, OutputContent, content_from_names, content_names
 
 MIN_POLL_HZ = 50.0
@@ -60,7 +67,8 @@ def driver_settings(values: dict) -> DriverSettings:
         orientation_source=OrientationSource[source.upper()] if values['publish_orientation'] else None,
         quaternion_scalar_first=values['quaternion_order'] == 'wxyz',
         mounting=Mounting(values['mounting_axes'], values['yaw_offset_rad']),
-        configuration=DeviceConfiguration(rate_hz, content, values['baud']) if values['configure_on_start'] else None)
+        configuration=DeviceConfiguration(rate_hz, content, values['baud']) if values['configure_on_start'] else None,
+        plausibility=PlausibilityLimits(**{p.name: values[p.name] for p in PLAUSIBILITY_PARAMETERS}))
     missing = OutputContent(int(settings.required_content) & ~int(content))
     if missing:
         raise ValueError(f'output_content {content_names(content)} lacks {content_names(missing)}, '
@@ -91,6 +99,7 @@ PARAMETERS = Schema('imu_driver', (
     Param('output_content', STR_LIST, ('acceleration', 'angular_velocity', 'angle'),
           'frames per cycle (written when configuring); must include what a sample needs: acceleration, '
           'angular_velocity, and the orientation source when publishing orientation', choices=tuple(content_names(ALL_CONTENT))),
+    *PLAUSIBILITY_PARAMETERS,
     Param('orientation_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 3.0e-4),
           'variances roll, pitch, yaw (when publish_orientation)', 'rad²', length=3, ge=0, dynamic=True),
     Param('angular_velocity_covariance_diagonal', FLOAT_LIST, (7.6e-7, 7.6e-7, 7.6e-7), 'variances x, y, z',
@@ -201,7 +210,8 @@ class ImuDriverNode(Node):
                   'detected_baud': status.detected_baud if status.detected_baud is not None else 'none',
                   'baud_switches': status.baud_switches, 'lock_losses': status.lock_losses,
                   'sample_rate_hz': f'{self._rates[0]:.1f}', 'frame_rate_hz': f'{self._rates[1]:.1f}',
-                  'samples': status.samples, 'incomplete_cycles': status.incomplete_cycles}
+                  'samples': status.samples, 'incomplete_cycles': status.incomplete_cycles,
+                  'rejected_samples': status.rejected_samples, 'last_rejection': status.last_rejection}
         values.update({f'rx_{name}': value for name, value in dataclasses.asdict(counters).items()})
         values.update({
             'observed_content': ' '.join(content_names(observed)) if observed is not None else 'none',

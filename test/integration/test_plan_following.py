@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from rclpy.serialization import serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from grid_planner import plan, room_grid
@@ -19,7 +20,7 @@ from wmr_bringup.run_monitor import RunMonitor
 from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
 from wmr_control.path_smoothing import HISTORY_S, MAX_PLAN_POSES
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 from wmr_control.trajectory_node import PLAN_QOS, REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.sim_node import SimStubNode
 
@@ -77,7 +78,7 @@ def test_a_plan_becomes_a_trajectory_from_the_robot_and_bad_plans_are_refused_wi
             listener.plan_pub.publish(path_msg(cells))   # until one finds the odometry in
             return listener.trajectories
         assert spin_until(executor, odometry_then_plan, timeout_s=20)
-        points = msg_to_points(listener.trajectories[-1])
+        points = points_from_cdr(serialize_message(listener.trajectories[-1]))[1]
         assert (points.x[0], points.y[0], points.yaw[0], points.speed[0]) == pytest.approx(robot, abs=1e-9)
         assert (points.x[-1], points.y[-1]) == pytest.approx(tuple(cells[-1]), abs=1e-9)
         assert points.speed[-1] == pytest.approx(0.0, abs=1e-9) and points.speed.max() <= 1.0 + 1e-12

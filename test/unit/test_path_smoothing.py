@@ -5,6 +5,7 @@ import re
 
 import numpy as np
 import pytest
+from rclpy.serialization import serialize_message
 from geometry_msgs.msg import PoseStamped
 from grid_planner import corridor_grid, plan, room_grid
 from nav_msgs.msg import Path
@@ -16,7 +17,7 @@ from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_p
 from wmr_control.supervisor import ControlSupervisor, Odometry
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints, discretise, interpolate
-from wmr_control.trajectory_msgs_codec import msg_to_points, plan_to_xy, trajectory_to_msg
+from wmr_control.trajectory_msgs_codec import plan_to_xy, points_from_cdr, trajectory_to_msg
 
 LIMITS = PlanLimits()
 RATE_HZ = 100.0
@@ -223,7 +224,7 @@ def step_on_reference(sup, points, start_s, t):
 def decoded(reference):
     """The reference as the controller gets it: through the message codec (stamps in nanoseconds)."""
     msg = trajectory_to_msg(reference.points, 'odom', reference.start_s)
-    return msg_to_points(msg), msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    return points_from_cdr(serialize_message(msg))[1], msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 def test_the_controller_keeps_its_adaptive_state_on_a_continuation_and_starts_afresh_on_a_new_run():
