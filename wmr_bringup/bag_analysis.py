@@ -19,7 +19,7 @@ from wmr_bringup.bag_inspection import BagReport, scan_bag
 from wmr_bringup.metrics import (NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row,
                                  rebuilt_reference)
 from wmr_common.wheel_command import wheel_torques_from_command
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
@@ -69,9 +69,10 @@ def _reference(rows: dict, notes: list[str]) -> tuple[dict, int]:
     if recorded and set(commands) <= set(recorded) or not rows[TRAJECTORY_TOPIC]:
         return recorded, min(recorded)
     trajectories = []
-    for _, msg in sorted(rows[TRAJECTORY_TOPIC].items()):
+    for _, serialized in sorted(rows[TRAJECTORY_TOPIC].items()):
         try:
-            trajectories.append((_stamp_ns(msg) or None, msg_to_points(msg)))
+            start_ns, points = points_from_cdr(serialized)
+            trajectories.append((start_ns or None, points))
         except ValueError:
             pass   # the controller refused it too
     if not recorded:
@@ -109,6 +110,9 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
         if entry is None or entry[1] is None:
             return
         name, decode = entry
+        if name == TRAJECTORY_TOPIC:   # decoded later, as the controller decodes it
+            rows[name][message.log_time] = bytes(message.data)
+            return
         msg = decode(message.data)
         if name == STATE_TOPIC:
             if not layout and msg.layout.dim:
@@ -121,8 +125,6 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                 pass   # not a wheel command
         elif name == REFERENCE_TOPIC:
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)[:3]
-        elif name == TRAJECTORY_TOPIC:
-            rows[name][message.log_time] = msg
         else:
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)
 

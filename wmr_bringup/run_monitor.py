@@ -18,7 +18,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row, rebuilt_reference
 from wmr_common.ros_time import ns_from_stamp
 from wmr_common.wheel_command import wheel_torques_from_command
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 
 class RunMonitor(Node):
@@ -37,7 +37,7 @@ class RunMonitor(Node):
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
         self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
-                                 QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+                                 QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
 
     def _on_measured(self, msg: Odometry) -> None:
         self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
@@ -51,9 +51,10 @@ class RunMonitor(Node):
     def _on_marker(self, msg: Odometry) -> None:
         self.markers[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]
 
-    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
-        try:
-            self.trajectories.append((ns_from_stamp(msg.header.stamp) or None, msg_to_points(msg)))
+    def _on_trajectory(self, serialized: bytes) -> None:
+        try:   # decoded as the controller decodes it
+            start_ns, points = points_from_cdr(serialized)
+            self.trajectories.append((start_ns or None, points))
         except ValueError:
             pass   # the controller refuses it too
 

@@ -9,16 +9,15 @@ simulator resending a step) is answered with the same command without stepping a
 """
 from __future__ import annotations
 
-import dataclasses
-import math
+import hashlib
 import sys
 from array import array
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -29,49 +28,95 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
+from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
-from wmr_control.gains import GainSet, gain_set
+from wmr_control.gains import GAIN_PARAMETERS, PRESETS, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
-from wmr_control.model import robot_params_from_mapping
-from wmr_control.rbf import RbfConfig
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
+from wmr_control.model import ROBOT_PARAMETERS, RobotParams
+from wmr_control.rbf import RBF_PARAMETERS, RbfConfig
+from wmr_control.supervisor import (
+    NO_TRAJECTORY,
+    SUPERVISOR_PARAMETERS,
+    ControlSupervisor,
+    ImuSample,
+    Odometry,
+    SupervisorConfig,
+    robot_reference_limits,
+)
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
-from wmr_control.trajectory_msgs_codec import msg_to_points
+from wmr_control.trajectory_msgs_codec import points_from_cdr
 
-TRIGGERS = ('odom', 'timer')
-GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
-RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
+TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
-# Which parameter names make up which part of the configuration.
-SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end',
-                         'future_stamp_tolerance_s')
-CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
-    + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
+MAX_RATE_HZ = 5000.0
+MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
+INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for
+REFERENCE_LIMITS = ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2')
+
+
+def _gain_override(param: Param) -> Param:
+    return replace(param, default=None, optional=True, dynamic=True,
+                   description=f"override of the gain set's {param.description} (unset: the gain set's value)")
 
 
 def controller_config(values: dict) -> ControllerConfig:
     """ControllerConfig from parameter values; `gains.<field>` left unset keeps the gain set's value."""
-    overrides = {f: _as_tuple(values[f'gains.{f}']) for f in GAIN_FIELDS if values.get(f'gains.{f}') is not None}
-    rate_hz = values['rate_hz']
-    if not (isinstance(rate_hz, (int, float)) and rate_hz > 0):
-        raise ValueError(f'rate_hz must be > 0, got {rate_hz!r}')
-    rbf = RbfConfig(**{f: values[f'rbf.{f}'] for f in RBF_FIELDS})
-    return ControllerConfig(algorithm=values['algorithm'], gains=gain_set(values['gain_set'], **overrides), rbf=rbf,
+    overrides = {name: value for name, value in group_values(values, 'gains.').items() if value is not None}
+    return ControllerConfig(algorithm=values['algorithm'], gains=gain_set(values['gain_set'], **overrides),
+                            rbf=RbfConfig(**group_values(values, 'rbf.')),
                             slip_compensation=values['slip_compensation'] and values['slip_source'] != 'none',
-                            control_period_s=1.0 / rate_hz)
+                            control_period_s=1.0 / values['rate_hz'])
 
 
-def debug_period_ns(rate_hz) -> int | None:
+def supervisor_config(values: dict) -> SupervisorConfig:
+    """SupervisorConfig from parameter values; an unset reference limit is the robot's (robot_reference_limits)."""
+    limits = dict(zip(REFERENCE_LIMITS, robot_reference_limits(robot_params(values))))
+    limits.update({name: values[name] for name in REFERENCE_LIMITS if values[name] is not None})
+    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits)
+
+
+def robot_params(values: dict) -> RobotParams:
+    return RobotParams(**group_values(values, 'robot.'))
+
+
+def _check(values: dict) -> None:
+    TrackingController(robot_params(values), controller_config(values))
+    supervisor_config(values)
+
+
+PARAMETERS = Schema('controller', (
+    Param('algorithm', STR, 'afnndsc', 'tracking controller', choices=ALGORITHMS, dynamic=True),
+    Param('gain_set', STR, 'robust', 'gain preset (control.md §9)', choices=tuple(PRESETS), dynamic=True),
+    Param('trigger', STR, 'auto', 'odom: step on each odometry message; timer: at rate_hz; auto: odom under sim '
+          'time, else timer', choices=TRIGGERS),
+    Param('rate_hz', FLOAT, 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger); also the '
+          "loop-gain guard's period", 'Hz', gt=0, le=MAX_RATE_HZ, dynamic=True),
+    SUPERVISOR_PARAMETERS[0],
+    Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
+          'none)', dynamic=True),
+    *SUPERVISOR_PARAMETERS[1:],
+    Param('reference_max_speed_m_s', FLOAT, None, 'a reference faster than this (or jumping) is refused; unset: '
+          'drive_limits.max_wheel_rate_rad_s × robot.wheel_radius_m (config/motor.yaml, robot.yaml)', 'm/s', gt=0,
+          le=10.0, optional=True, dynamic=True),
+    Param('reference_max_acceleration_m_s2', FLOAT, None, 'a reference accelerating harder is refused; unset: '
+          '2 robot.torque_limit_nm / (r m)', 'm/s²', gt=0, le=100.0, optional=True, dynamic=True),
+    Param('debug_rate_hz', FLOAT, 20.0, 'rate of controller/reference, tracking_error and state (0: off; >= rate_hz: '
+          'every step), each only while it has a subscriber', 'Hz', ge=0, le=MAX_RATE_HZ, dynamic=True),
+    Param('max_trajectory_points', INT, 500_000, 'larger references are refused (decoded with numpy off the '
+          'executor thread: docs/controller.md)', ge=2,
+          le=MAX_TRAJECTORY_POINTS_LIMIT),
+    *(_gain_override(p) for p in GAIN_PARAMETERS),
+    *(replace(p, dynamic=True) for p in RBF_PARAMETERS),
+    *ROBOT_PARAMETERS,
+), checks=(_check,))
+"""The controller's parameters (docs/controller.md)."""
+
+
+def debug_period_ns(rate_hz: float) -> int | None:
     """The debug outputs' period for debug_rate_hz (None: off)."""
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not (math.isfinite(rate_hz) and rate_hz >= 0):
-        raise ValueError(f'debug_rate_hz must be a finite number >= 0 (0: off), got {rate_hz!r}')
     return round(NS_PER_S / rate_hz) if rate_hz > 0 else None
-
-
-def _as_tuple(value):
-    return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
 
 
 class ControllerNode(Node):
@@ -79,45 +124,28 @@ class ControllerNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('controller', **node_kwargs)
-        self.robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
-        sim_time = self.get_parameter('use_sim_time').value
-        declare(self, 'algorithm', 'afnndsc', f'tracking controller: {" | ".join(ALGORITHMS)}')
-        declare(self, 'gain_set', 'robust', 'paper | robust (control.md §9)')
-        declare(self, 'trigger', 'odom' if sim_time else 'timer', 'odom: step on each odometry message; timer: at rate_hz')
-        declare(self, 'rate_hz', 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger) [Hz]')
-        declare(self, 'slip_source', 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none')
-        declare(self, 'slip_compensation', True, 'compensate the slip angle in the kinematic layer')
-        declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
-        declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
-        declare(self, 'future_stamp_tolerance_s', 0.05, 'odometry or IMU stamped further ahead of the clock is refused [s]')
-        declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
-        debug_rate_hz = declare(self, 'debug_rate_hz', 20.0, 'rate of controller/reference, tracking_error and state '
-                                '(0: off; >= rate_hz: every step); each only while it has a subscriber [Hz]',
-                                dynamic_typing=True)
-        for f in GAIN_FIELDS:
-            self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
-                description=f'override of the gain set\'s {f} (unset: the gain set\'s value)', dynamic_typing=True))
-        defaults = RbfConfig()
-        for f in RBF_FIELDS:
-            declare(self, f'rbf.{f}', getattr(defaults, f), f'AFNNDSC network: {f} (control.md §7)')
-        values = self._values()
-        if values['trigger'] not in TRIGGERS:
-            raise ValueError(f'trigger must be one of {TRIGGERS}, got {values["trigger"]!r}')
+        self.parameters = NodeParameters(self, PARAMETERS, apply=self._apply_change)
+        values = self.parameters.values
+        self.robot = robot_params(values)
         self.trigger = values['trigger']
-        self.debug_period_ns = debug_period_ns(debug_rate_hz)
+        if self.trigger == 'auto':
+            self.trigger = 'odom' if self.get_parameter('use_sim_time').value else 'timer'
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
-                                            SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS}))
-        on_parameter_change(self, self._validate_change)
-        self.add_post_set_parameters_callback(self._apply_change)
+                                            supervisor_config(values))
+        self.max_trajectory_points = values['max_trajectory_points']
 
         self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
+        self.debug_period_ns = debug_period_ns(values['debug_rate_hz'])
         self._build_debug_messages()
         self._debug_due_ns = None    # stamp from which the next debug outputs are due
         self._debug_start_s = None   # (start, reference count) they were last published for
         self._answered_ns = None     # stamp of the last published command
         self._pending_ns = None      # odometry stamp waiting for its IMU sample (trigger odom)
         self._imu_ns = None          # stamp of the latest IMU sample
-        self._reference_key = None   # (start stamp, points bytes) of the reference in use
+        self._reference_key = None   # digest of the serialized reference in use
+        self._intake: Future | None = None   # the reference being decoded off the executor thread
+        self._decoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix='trajectory_decode')
+        self.refused_trajectories = 0
         self._last_result = None
         self.steps = 0
         reliable = QoSProfile(depth=10)
@@ -129,39 +157,25 @@ class ControllerNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
         self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
-        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
         if self.trigger == 'timer':
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
-    def _values(self, changes: dict | None = None) -> dict:
-        names = ('trigger',) + SUPERVISOR_PARAMETERS + CONTROLLER_PARAMETERS
-        values = {name: self.get_parameter(name).value for name in names}
-        values.update(changes or {})
-        return values
-
-    def _validate_change(self, changes: dict) -> None:
-        if 'trigger' in changes:
-            raise ValueError('trigger is fixed at start-up; restart the controller to change it')
-        if 'debug_rate_hz' in changes:
-            debug_period_ns(changes['debug_rate_hz'])
-        values = self._values(changes)
-        controller_config(values)
-        SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
-
-    def _apply_change(self, parameters) -> None:
-        names = {p.name for p in parameters}
-        values = self._values()
-        if 'debug_rate_hz' in names:
-            self.debug_period_ns = debug_period_ns(self.get_parameter('debug_rate_hz').value)
+    def _apply_change(self, values: dict, changed: set) -> None:
+        supervisor = {p.name for p in SUPERVISOR_PARAMETERS} | set(REFERENCE_LIMITS)
+        if 'debug_rate_hz' in changed:
+            self.debug_period_ns = debug_period_ns(values['debug_rate_hz'])
             self._debug_due_ns = None
-        if names & set(SUPERVISOR_PARAMETERS):
-            self.supervisor.config = SupervisorConfig(**{k: values[k] for k in SUPERVISOR_PARAMETERS})
-        if names & set(CONTROLLER_PARAMETERS):
+        if changed & supervisor:
+            self.supervisor.config = supervisor_config(values)
+        if changed - supervisor - {'debug_rate_hz'}:
             self.supervisor.controller = TrackingController(self.robot, controller_config(values))
             self.supervisor.reset()
             self.get_logger().info(f'controller reconfigured: {values["algorithm"]}, gains {values["gain_set"]}')
@@ -211,18 +225,28 @@ class ControllerNode(Node):
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
-    def _on_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+    def _on_trajectory(self, serialized: bytes) -> None:
+        """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
+        so the executor goes on answering, with zero torque, until it is taken in (_finish_intake)."""
+        self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
+        self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
+
+    def _finish_intake(self) -> None:
+        intake = self._intake
+        if intake is None or not intake.done():
+            return
+        self._intake = None
+        self.supervisor.intake = ''
         try:
-            points = msg_to_points(msg)
+            key, start_ns, points = intake.result()
+            if key == self._reference_key:
+                return   # the same reference again (a duplicate delivery): do not restart it
+            self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         except ValueError as error:
+            self.refused_trajectories += 1
             self.get_logger().error(f'trajectory refused: {error}')
             return
-        start_ns = ns_from_stamp(msg.header.stamp)
-        key = (start_ns, np.stack(points).tobytes())
-        if key == self._reference_key:
-            return   # the same reference again (a duplicate delivery): do not restart it
         self._reference_key = key
-        self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
         self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
 
     def _on_estop(self, msg: Bool) -> None:
@@ -242,8 +266,10 @@ class ControllerNode(Node):
     # --- outputs ------------------------------------------------------------------------------
 
     def _step(self, stamp_ns: int) -> None:
+        self._finish_intake()
         result = self.supervisor.step(stamp_ns / NS_PER_S)
-        if result.reason == NO_TRAJECTORY and self.trigger == 'odom':
+        if self.trigger == 'odom' and (result.reason == NO_TRAJECTORY
+                                       or (self.supervisor.intake and not self.supervisor.has_reference)):
             # Not ready: in lockstep the simulator holds step 0 until the first answer, so every run
             # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command).
             self._report(result)
@@ -318,12 +344,24 @@ class ControllerNode(Node):
             level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
         else:
             level, message = result.health, result.reason or 'tracking'
-        values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
+        values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps,
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'refused_trajectories': self.refused_trajectories,
                   'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
+
+
+    def destroy_node(self) -> None:
+        self._decoder.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def _decode_reference(serialized: bytes, max_points: int):
+    """(digest, start stamp ns, points) of a serialized reference; runs on the decoder thread."""
+    start_ns, points = points_from_cdr(serialized, max_points=max_points)
+    return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points
 
 
 def main(args=None) -> None:

@@ -24,6 +24,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from wmr_common.parameters import FLOAT, Param, check_fields, require_number
 from wmr_control.geometry import wrap_angle
 from wmr_control.trajectories import (
     COLLINEAR_TURN_RAD,
@@ -32,7 +33,6 @@ from wmr_control.trajectories import (
     Trajectory,
     WaypointPath,
     discretise,
-    require_number,
 )
 
 MAX_PLAN_POSES = 10_000
@@ -68,6 +68,23 @@ class StartState(NamedTuple):
     speed: float
 
 
+PLAN_PARAMETERS = tuple(p.prefixed('plan.') for p in (
+    Param('simplify_tolerance_m', FLOAT, 0.05, 'a plan is simplified to a polyline this close to its poses', 'm',
+          gt=0, le=10.0, dynamic=True),
+    Param('corner_deviation_m', FLOAT, 0.2, 'a planned corner is rounded at most this far from its vertex', 'm', gt=0,
+          le=10.0, dynamic=True),
+    Param('min_corner_radius_m', FLOAT, 0.1, 'the smallest corner radius of a planned path (its curvature bound)',
+          'm', gt=0, le=100.0, dynamic=True),
+    Param('turn_rate_rad_s', FLOAT, 1.0, 'peak yaw rate of the turn on the spot that starts a plan from rest',
+          'rad/s', gt=0, le=10.0, dynamic=True),
+    Param('max_yaw_rate_step_rad_s', FLOAT, 0.6, "largest step of the yaw rate where a planned path's curvature "
+          'steps', 'rad/s', gt=0, le=10.0, dynamic=True),
+))
+"""The tolerances of planned paths (the trajectory_publisher's `plan.*` parameters)."""
+_LIMIT_PARAMETERS = tuple(p for p in WaypointPath.PARAMETERS
+                          if p.name in ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2')) + PLAN_PARAMETERS
+
+
 @dataclass(frozen=True)
 class PlanLimits:
     """Limits of a planned trajectory: the waypoint paths' speed limits plus the smoothing tolerances."""
@@ -82,12 +99,7 @@ class PlanLimits:
     max_yaw_rate_step_rad_s: float = 0.6
 
     def __post_init__(self) -> None:
-        for name in ('max_speed_m_s', 'max_accel_m_s2', 'max_lateral_accel_m_s2', 'simplify_tolerance_m',
-                     'corner_deviation_m', 'min_corner_radius_m', 'turn_rate_rad_s', 'max_yaw_rate_step_rad_s'):
-            value = require_number(name, getattr(self, name))
-            if value <= 0:
-                raise ValueError(f'{name} must be > 0, got {value}')
-            object.__setattr__(self, name, value)
+        check_fields(self, _LIMIT_PARAMETERS, 'plan.')
 
     @property
     def distance_bound_m(self) -> float:
