@@ -9,6 +9,9 @@ step from those (metrics.rebuilt_reference) and `run()` joins them on equal stam
 """
 from __future__ import annotations
 
+import math
+import time
+
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -19,6 +22,8 @@ from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row, rebuilt_ref
 from wmr_common.ros_time import ns_from_stamp
 from wmr_common.wheel_command import wheel_torques_from_command
 from wmr_control.trajectory_msgs_codec import points_from_cdr
+
+REBUILD_PERIOD_S = 0.25
 
 
 class RunMonitor(Node):
@@ -31,7 +36,7 @@ class RunMonitor(Node):
         self.markers: dict[int, tuple] = {}          # controller/reference samples by stamp
         self.trajectories: list[tuple[int | None, object]] = []   # (start stamp ns or None, DensePoints)
         self.unexplained_markers = 0
-        self._cache_key, self._reference = None, {}
+        self._cache_key, self._reference, self._rebuilt_at = None, {}, -math.inf
         qos = QoSProfile(depth=1000)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
@@ -58,15 +63,20 @@ class RunMonitor(Node):
         except ValueError:
             pass   # the controller refuses it too
 
+    def rebuild(self) -> dict[int, tuple]:
+        """The reference at each commanded stamp, rebuilt now."""
+        self._reference, self.unexplained_markers = rebuilt_reference(self.trajectories, self.markers, self.command)
+        self._cache_key, self._rebuilt_at = (len(self.command), len(self.markers), len(self.trajectories)), time.monotonic()
+        return self._reference
+
     @property
     def reference(self) -> dict[int, tuple]:
-        """The reference at each commanded stamp (rebuilt when new steps came in)."""
+        """The reference at each commanded stamp, for polling while the run goes on: rebuilt when new
+        steps came in, at most every REBUILD_PERIOD_S (a rebuild goes over the whole run)."""
         key = (len(self.command), len(self.markers), len(self.trajectories))
-        if key != self._cache_key:
-            self._reference, self.unexplained_markers = rebuilt_reference(self.trajectories, self.markers,
-                                                                         self.command)
-            self._cache_key = key
+        if key != self._cache_key and time.monotonic() - self._rebuilt_at >= REBUILD_PERIOD_S:
+            self.rebuild()
         return self._reference
 
     def run(self, start_ns: int | None = None) -> Run:
-        return join_on_stamps(self.measured, self.reference, self.command, start_ns)
+        return join_on_stamps(self.measured, self.rebuild(), self.command, start_ns)
