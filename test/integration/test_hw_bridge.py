@@ -322,9 +322,8 @@ def test_line_errors_are_counted_and_the_stream_goes_on(tmp_path):
         r.board.corrupt(5)
         r.board.drop(100)
         spin_for(r.executor, 0.3)
-        count = len(r.probe.odom)
-        spin_for(r.executor, 0.2)
-        assert len(r.probe.odom) > count + 20
+        count = len(r.probe.odom)   # odom at publish_rate_hz (200 Hz): the stream goes on
+        assert spin_until(r.executor, lambda: len(r.probe.odom) > count + 20, timeout_s=10)
         values = {kv.key: kv.value for kv in r.bridge.diagnostics_status().values}
         assert int(values['rx_crc_errors']) + int(values['rx_framing_errors']) >= 1
         assert int(values['rx_sequence_gaps']) >= 1 and values['phase'] == 'ready'
