@@ -18,7 +18,7 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
-SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
+from wmr_sim_stub.plant import SCENARIOS   # the registry of scenarios (docs/extending.md)
 
 
 def generate_launch_description():
@@ -31,7 +31,7 @@ def generate_launch_description():
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
                               description='path of the symbolic link to the mock board\'s pseudo-terminal'),
-        DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
+        DeclareLaunchArgument('scenario', default_value='friction', choices=list(SCENARIOS),
                               description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
     ]
     board = ExecuteProcess(

@@ -16,7 +16,7 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
+from wmr_sim_stub.plant import SCENARIOS   # the registry of scenarios (docs/extending.md)
 
 
 def generate_launch_description():
@@ -26,7 +26,7 @@ def generate_launch_description():
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'odom'), ('slip_source', 'odom'), ('use_sim_time', 'true')])
     arguments = [
-        DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
+        DeclareLaunchArgument('scenario', default_value='friction', choices=list(SCENARIOS),
                               description='simulated disturbances (docs/simulator.md)'),
         DeclareLaunchArgument('seed', default_value='0',
                               description='disturbance seed (wmr run uses circle 11, line 22, lemniscate 33)'),

@@ -17,6 +17,9 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from wmr_control.gains import PRESETS   # the registries (docs/extending.md)
+from wmr_control.tracking import ALGORITHMS
+
 BOOLEAN = ['true', 'false']
 
 
@@ -31,9 +34,9 @@ def generate_launch_description():
     use_sim_time = LaunchConfiguration('use_sim_time')
     arguments = [
         DeclareLaunchArgument('namespace', default_value='', description='namespace of every node (e.g. robot1)'),
-        DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=['dsc', 'afdsc', 'afnndsc'],
+        DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=list(ALGORITHMS),
                               description='tracking controller'),
-        DeclareLaunchArgument('gain_set', default_value='robust', choices=['paper', 'robust'],
+        DeclareLaunchArgument('gain_set', default_value='robust', choices=list(PRESETS),
                               description='gain set (paper needs >= 1.7 kHz with the fuzzy schedule)'),
         DeclareLaunchArgument('trajectory', default_value='circle',
                               description='circle | line | lemniscate | room | corridor | a waypoint YAML file | '

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from wmr_control.gains import PRESETS
 from wmr_control.tracking import ALGORITHMS
 from wmr_control.trajectories import TRAJECTORY_NAMES
 from wmr_sim_stub.plant import SCENARIOS
@@ -54,7 +55,7 @@ def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
     parser.add_argument('--seed', type=int, default=None, help="disturbance seed (default: control.md §10's per trajectory)")
     parser.add_argument('--duration', type=_positive(float), default=None, help='sim seconds (default: the trajectory)')
     parser.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
-    parser.add_argument('--gains', choices=['paper', 'robust'], default='robust')
+    parser.add_argument('--gains', choices=list(PRESETS), default='robust')
     parser.add_argument('--processes', action='store_true', help='one process per node instead of one for all')
 
 

@@ -30,7 +30,7 @@ from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
-from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory
+from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory, takes_duration
 from wmr_sim_stub.plant import scenario_by_name
 
 # The paper's starts (control.md §10); other references start on their first point.
@@ -77,7 +77,7 @@ class RunOptions:
         return Path(self.trajectory).stem if self.trajectory not in TRAJECTORY_NAMES else self.trajectory
 
     def reference(self):
-        params = {} if self.duration_s is None or self.trajectory not in ('circle', 'line', 'lemniscate') \
+        params = {} if self.duration_s is None or not takes_duration(self.trajectory) \
             else {'duration_s': self.duration_s}
         return make_trajectory(self.trajectory, **params)
 
@@ -131,7 +131,7 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
     sim_time = {'use_sim_time': True}
     trajectory_params = {'trajectory': options.trajectory, **sim_time}
-    if options.trajectory in ('circle', 'line', 'lemniscate'):
+    if takes_duration(options.trajectory):
         trajectory_params['duration_s'] = float(duration_s)
     specs = [
         NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),

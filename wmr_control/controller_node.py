@@ -86,7 +86,7 @@ def _check(values: dict) -> None:
 
 
 PARAMETERS = Schema('controller', (
-    Param('algorithm', STR, 'afnndsc', 'tracking controller', choices=ALGORITHMS, dynamic=True),
+    Param('algorithm', STR, 'afnndsc', 'tracking controller', choices=tuple(ALGORITHMS), dynamic=True),
     Param('gain_set', STR, 'robust', 'gain preset (control.md §9)', choices=tuple(PRESETS), dynamic=True),
     Param('trigger', STR, 'auto', 'odom: step on each odometry message; timer: at rate_hz; auto: odom under sim '
           'time, else timer', choices=TRIGGERS),

@@ -28,7 +28,22 @@ from wmr_control.los import KinematicLayer, measured_slip_angle
 from wmr_control.model import RobotParams, input_gain_inverse, nominal_drift
 from wmr_control.rbf import RbfConfig, RbfNetwork
 
-ALGORITHMS = ('dsc', 'afdsc', 'afnndsc')
+class Algorithm(NamedTuple):
+    """One tracking controller of the registry: what the CLI, launch files, reports and tests offer."""
+
+    name: str
+    label: str               # as tables and plots print it
+    fuzzy_scheduled: bool    # §6: c1 and c2 = c3 from the fuzzy schedule (else the gain set's fixed values)
+    uses_network: bool       # §7: the RBF compensator
+    description: str
+
+
+ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
+    Algorithm('dsc', 'DSC', False, False, 'dynamic surface control with fixed gains (§4, §5)'),
+    Algorithm('afdsc', 'AFDSC', True, False, 'DSC with fuzzy-scheduled gains (§6)'),
+    Algorithm('afnndsc', 'AFNNDSC', True, True, 'AFDSC with the adaptive RBF compensator (§7)'),
+)}
+"""The registry of controllers (docs/extending.md): iterating it gives the names."""
 
 
 MeasuredState = PoseTwist
@@ -133,12 +148,12 @@ class ControllerConfig:
     @property
     def fuzzy_scheduled(self) -> bool:
         """AFDSC and AFNNDSC schedule c1 and c2 = c3 with the §6 fuzzy system."""
-        return self.algorithm != 'dsc'
+        return ALGORITHMS[self.algorithm].fuzzy_scheduled
 
     @property
     def uses_network(self) -> bool:
         """AFNNDSC adds the §7 RBF compensator."""
-        return self.algorithm == 'afnndsc'
+        return ALGORITHMS[self.algorithm].uses_network
 
 
 class TrackingController:

@@ -447,6 +447,12 @@ def reference_problem(points: DensePoints, max_speed_m_s: float, max_acceleratio
 TRAJECTORY_NAMES = tuple(ANALYTIC_TRAJECTORIES) + tuple(WAYPOINT_FILES)
 
 
+def takes_duration(name: str) -> bool:
+    """Whether the trajectory `name` has a free duration_s (the analytic shapes); a waypoint path's speed
+    profile fixes its own."""
+    return 'duration_s' in inspect.signature(trajectory_class(name)).parameters
+
+
 def trajectory_class(name: str) -> type:
     """The class make_trajectory builds for `name` (Circle, Line, Lemniscate or WaypointPath)."""
     if name in ANALYTIC_TRAJECTORIES:

@@ -291,3 +291,22 @@ def test_the_mock_board_process_accepts_its_command_line(launch, tmp_path):
     process.send_signal(signal.SIGINT)
     output = process.communicate(timeout=15)[0]
     assert output.splitlines()[:1] == [str(link)], output   # (a refused argument: argparse's usage, exit 2)
+
+
+def test_the_launch_files_offer_the_registries_choices(launch):
+    """docs/extending.md: a controller, gain set or scenario added to its registry is offered by every launch file."""
+    from wmr_control.gains import PRESETS
+    from wmr_control.supervisor import SLIP_SOURCES
+    from wmr_control.tracking import ALGORITHMS
+    from wmr_sim_stub.plant import SCENARIOS
+
+    registries = {'algorithm': list(ALGORITHMS), 'gain_set': list(PRESETS), 'scenario': list(SCENARIOS)}
+    seen = set()
+    for name in LAUNCH_FILES:
+        for argument in launch(name).declared_arguments.values():
+            if argument.name in registries:
+                assert argument.choices == registries[argument.name], (name, argument.name)
+                seen.add(argument.name)
+            elif argument.name == 'slip_source':
+                assert set(argument.choices) <= set(SLIP_SOURCES), name
+    assert seen == set(registries)
