@@ -5,9 +5,8 @@ wmr_bringup.sweep), so both set a run up the same way.
 """
 from __future__ import annotations
 
-from wmr_control.trajectories import Trajectory, make_trajectory
+from wmr_control.trajectories import Trajectory, make_trajectory, takes_duration
 
-PAPER_TRAJECTORIES = ('circle', 'line', 'lemniscate')
 # The paper's starts (control.md §10); other references start on their first point.
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
 # Disturbance seeds of control.md §10 per trajectory.
@@ -15,8 +14,9 @@ NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
 
 
 def reference(trajectory: str, duration_s: float | None = None) -> Trajectory:
-    """The named trajectory (or waypoint file); duration_s shortens or lengthens the paper's three."""
-    params = {'duration_s': duration_s} if duration_s is not None and trajectory in PAPER_TRAJECTORIES else {}
+    """The named trajectory (or waypoint file); duration_s sets an analytic shape's length (a waypoint
+    path's speed profile fixes its own)."""
+    params = {'duration_s': duration_s} if duration_s is not None and takes_duration(trajectory) else {}
     return make_trajectory(trajectory, **params)
 
 

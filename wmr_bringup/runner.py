@@ -22,7 +22,7 @@ import rclpy
 from rclpy.context import Context
 
 from wmr_bringup.bag_analysis import analyze_bag
-from wmr_bringup.experiment import NOISE_SEEDS, PAPER_TRAJECTORIES, reference, start_pose, steady_window
+from wmr_bringup.experiment import NOISE_SEEDS, reference, start_pose, steady_window
 from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import Metrics, Run, compute_metrics
 from wmr_bringup.run_monitor import RunMonitor
@@ -31,7 +31,7 @@ from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
-from wmr_control.trajectories import TRAJECTORY_NAMES
+from wmr_control.trajectories import TRAJECTORY_NAMES, takes_duration
 from wmr_sim_stub.plant import scenario_by_name
 
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
@@ -123,7 +123,7 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
     sim_time = {'use_sim_time': True}
     trajectory_params = {'trajectory': options.trajectory, **sim_time}
-    if options.trajectory in PAPER_TRAJECTORIES:
+    if takes_duration(options.trajectory):
         trajectory_params['duration_s'] = float(duration_s)
     specs = [
         NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),
