@@ -8,8 +8,8 @@ one core, CPU µs per control step, and the ratio to the floor of the same round
 controller (trigger timer at 200 Hz, AFNNDSC; this process publishes odom at 200 Hz and the circle):
   floor          bare node: the controller's subscriptions, a 200 Hz timer publishing the command
   floor+debug    the same, also publishing reference, tracking_error and state every step (the old messaging)
-  debug 200 Hz   controller, debug outputs every step, subscribed here (the old behaviour)
-  debug 20 Hz    controller, debug_rate_hz 20 (the default), subscribed here (a recorder running)
+  debug 200 Hz   controller, debug outputs every step (the default), subscribed here (a recorder running)
+  debug 20 Hz    controller, debug_rate_hz 20, subscribed here
   debug off      controller, debug_rate_hz 0
 hw_bridge (mock_board streaming TELEMETRY at 500 Hz; this process publishes commands at 200 Hz):
   floor          bare node: the same link (poll, decode), odom at 200 Hz, a frame per command
@@ -230,7 +230,7 @@ def controller_variants() -> dict[str, tuple[list[str], bool]]:
                                           '-p', 'trigger:=timer', '-p', f'rate_hz:={RATE_HZ}']
     return {'floor': (me + ['--bare-controller'], False),
             'floor+debug': (me + ['--bare-controller', '--debug'], True),
-            'debug 200 Hz': (node + ['-p', 'debug_rate_hz:=200.0'], True),
+            'debug 200 Hz': (node, True),
             'debug 20 Hz': (node + ['-p', 'debug_rate_hz:=20.0'], True),
             'debug off': (node + ['-p', 'debug_rate_hz:=0.0'], False)}
 

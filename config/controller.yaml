@@ -9,7 +9,8 @@
     odom_timeout_s: 0.1
     imu_timeout_s: 0.1
     on_trajectory_end: stop     # stop | hold
-    debug_rate_hz: 20.0         # controller/reference, tracking_error, state (0: off); only while subscribed
+    # debug_rate_hz: 20.0       # controller/reference, tracking_error, state; unset: every step, 0: off;
+                                # only while subscribed
     rbf:
       kernel_count: 25
       centres: halton           # halton | grid

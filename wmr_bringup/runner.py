@@ -35,6 +35,7 @@ from wmr_control.trajectories import TRAJECTORY_NAMES, takes_duration
 from wmr_sim_stub.plant import scenario_by_name
 
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
+RUN_DEBUG_RATE_HZ = 20.0     # the controller's debug outputs in a run (docs/controller.md, "Debug outputs")
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
 
 
@@ -128,7 +129,9 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     specs = [
         NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),
         NodeSpec('wmr_control.controller_node', 'ControllerNode', {
-            'algorithm': options.controller, 'gain_set': options.gains, 'rate_hz': float(options.rate_hz), **sim_time}),
+            'algorithm': options.controller, 'gain_set': options.gains, 'rate_hz': float(options.rate_hz),
+            # the run monitor and `wmr analyze` rebuild every step's reference: 20 Hz of debug samples suffice
+            'debug_rate_hz': RUN_DEBUG_RATE_HZ, **sim_time}),
         NodeSpec('wmr_sim_stub.sim_node', 'SimStubNode', {
             'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
             'initial_pose': [float(v) for v in options.start_pose()],

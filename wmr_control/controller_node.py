@@ -47,6 +47,7 @@ from wmr_control.supervisor import (
 )
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import points_from_cdr
+from wmr_control.trajectories import DenseSampler
 
 TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
@@ -102,8 +103,9 @@ PARAMETERS = Schema('controller', (
           le=10.0, optional=True, dynamic=True),
     Param('reference_max_acceleration_m_s2', FLOAT, None, 'a reference accelerating harder is refused; unset: '
           '2 robot.torque_limit_nm / (r m)', 'm/s²', gt=0, le=100.0, optional=True, dynamic=True),
-    Param('debug_rate_hz', FLOAT, 20.0, 'rate of controller/reference, tracking_error and state (0: off; >= rate_hz: '
-          'every step), each only while it has a subscriber', 'Hz', ge=0, le=MAX_RATE_HZ, dynamic=True),
+    Param('debug_rate_hz', FLOAT, None, 'rate of controller/reference, tracking_error and state, each only while it '
+          'has a subscriber; unset: every control step (the contract, docs/interfaces.md); 0: off', 'Hz', ge=0,
+          le=MAX_RATE_HZ, optional=True, dynamic=True),
     Param('max_trajectory_points', INT, 500_000, 'larger references are refused (decoded with numpy off the '
           'executor thread: docs/controller.md)', ge=2,
           le=MAX_TRAJECTORY_POINTS_LIMIT),
@@ -114,8 +116,10 @@ PARAMETERS = Schema('controller', (
 """The controller's parameters (docs/controller.md)."""
 
 
-def debug_period_ns(rate_hz: float) -> int | None:
-    """The debug outputs' period for debug_rate_hz (None: off)."""
+def debug_period_ns(rate_hz: float | None) -> int | None:
+    """The debug outputs' period for debug_rate_hz (0: every control step; None: off)."""
+    if rate_hz is None:
+        return 0
     return round(NS_PER_S / rate_hz) if rate_hz > 0 else None
 
 
@@ -238,10 +242,10 @@ class ControllerNode(Node):
         self._intake = None
         self.supervisor.intake = ''
         try:
-            key, start_ns, points = intake.result()
+            key, start_ns, points, sampler = intake.result()
             if key == self._reference_key:
                 return   # the same reference again (a duplicate delivery): do not restart it
-            self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None)
+            self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None, sampler)
         except ValueError as error:
             self.refused_trajectories += 1
             self.get_logger().error(f'trajectory refused: {error}')
@@ -359,9 +363,10 @@ class ControllerNode(Node):
 
 
 def _decode_reference(serialized: bytes, max_points: int):
-    """(digest, start stamp ns, points) of a serialized reference; runs on the decoder thread."""
+    """(digest, start stamp ns, points, their DenseSampler) of a serialized reference; runs on the
+    decoder thread, so that no O(n) work is left for the executor."""
     start_ns, points = points_from_cdr(serialized, max_points=max_points)
-    return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points
+    return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points, DenseSampler(points)
 
 
 def main(args=None) -> None:

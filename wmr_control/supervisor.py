@@ -29,7 +29,7 @@ from wmr_common.parameters import FLOAT, STR, Param, check_fields, require_numbe
 from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
-from wmr_control.trajectories import DensePoints, DenseSampler, interpolate, reference_problem
+from wmr_control.trajectories import DensePoints, DenseSampler, reference_problem
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
 CONTINUATION_TOLERANCE = (1e-3, 1e-3, 1e-3)
@@ -117,7 +117,7 @@ class ControlSupervisor:
         self.slip_observer = SlipObserver(controller.robot)
         self._points: DensePoints | None = None
         self._sampler: DenseSampler | None = None   # samples self._points
-        self._incoming: tuple[DensePoints, float | None] | None = None   # taken at the next step
+        self._incoming: tuple[DensePoints, float | None, DenseSampler] | None = None   # taken at the next step
         self.continuations = 0   # references taken without a reset (docs/interfaces.md "Continuation")
         self.new_runs = 0
         self._requested_start_s: float | None = None
@@ -137,8 +137,10 @@ class ControlSupervisor:
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def set_trajectory(self, points: DensePoints, start_s: float | None) -> None:
+    def set_trajectory(self, points: DensePoints, start_s: float | None, sampler: DenseSampler | None = None) -> None:
         """A new reference, taken at the next step; start_s None = it starts then (a zero header stamp).
+        `sampler`: DenseSampler(points) built beforehand (its lists cost O(n): the controller node
+        builds it on its decoder thread, off the executor).
 
         At that step it is a continuation of the reference being tracked if it started in the past and
         passes through the current reference at the step time (CONTINUATION_TOLERANCE): the controller
@@ -149,25 +151,25 @@ class ControlSupervisor:
         problem = reference_problem(points, cfg.reference_max_speed_m_s, cfg.reference_max_acceleration_m_s2)
         if problem:
             raise ValueError(f'reference refused: {problem}')
-        self._incoming = (points, start_s)
+        self._incoming = (points, start_s, sampler if sampler is not None else DenseSampler(points))
         self.intake = ''
 
-    def _continues(self, points: DensePoints, start_s: float | None, now_s: float) -> bool:
-        """Whether (points, start_s) continues the reference being tracked at now_s."""
+    def _continues(self, sampler: DenseSampler, start_s: float | None, now_s: float) -> bool:
+        """Whether (the points of sampler, start_s) continue the reference being tracked at now_s."""
         if self._last_step_s is None or self._points is None or self.start_s is None or start_s is None:
             return False   # nothing being tracked, or a zero stamp (start when received): a new run
-        old_points, t_old, t_new = self._points, now_s - self.start_s, now_s - start_s
-        if not (old_points.t[0] <= t_old <= old_points.t[-1] and points.t[0] <= t_new <= points.t[-1]):
+        old_sampler, t_old, t_new = self._sampler, now_s - self.start_s, now_s - start_s
+        if not (old_sampler.start_s <= t_old <= old_sampler.end_s and sampler.start_s <= t_new <= sampler.end_s):
             return False
-        old, new = self._sampler.sample(t_old), interpolate(points, t_new)
+        old, new = old_sampler.sample(t_old), sampler.sample(t_new)
         position_tol, yaw_tol, speed_tol = CONTINUATION_TOLERANCE
         return (math.hypot(new.x - old.x, new.y - old.y) <= position_tol
                 and abs(wrap_angle(new.yaw - old.yaw)) <= yaw_tol and abs(new.speed - old.speed) <= speed_tol)
 
     def _take_incoming(self, now_s: float) -> None:
-        points, start_s = self._incoming
+        points, start_s, sampler = self._incoming
         self._incoming = None
-        if self._continues(points, start_s, now_s):
+        if self._continues(sampler, start_s, now_s):
             self.continuations += 1
         else:
             self.new_runs += 1
@@ -176,7 +178,7 @@ class ControlSupervisor:
                 self.controller.reset()
                 self._last_step_s = None
         self._points, self._requested_start_s, self.start_s = points, start_s, start_s
-        self._sampler = DenseSampler(points)
+        self._sampler = sampler
         self._tracking_lost = ''
 
     def _check_stamp(self, what: str, t_s: float, received_s: float) -> None:

@@ -550,5 +550,15 @@ class DenseSampler:
 
 
 def interpolate(points: DensePoints, t: float) -> ReferenceSample:
-    """The points sampled once at time t (DenseSampler.sample; keep a DenseSampler to sample often)."""
-    return DenseSampler(points).sample(t)
+    """The points sampled once at time t, as DenseSampler.sample does, in O(log n) without copying
+    them into lists (keep a DenseSampler to sample often)."""
+    t = require_number('t', t)
+    times = points.t
+    if not times[0] <= t <= times[-1]:
+        raise ValueError(f't = {t} s is outside the points [{times[0]}, {times[-1]}] s')
+    i = min(int(np.searchsorted(times, t, side='right')) - 1, len(times) - 2)
+    f = (t - times[i]) / (times[i + 1] - times[i])
+    values = [float(a[i] + f * (a[i + 1] - a[i])) for a in points[1:]]
+    yaw0 = float(points.yaw[i])
+    values[2] = wrap_angle(yaw0 + f * wrap_angle(float(points.yaw[i + 1]) - yaw0))
+    return ReferenceSample(t, *values)

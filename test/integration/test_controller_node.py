@@ -56,7 +56,9 @@ def circle_runs():
     runs = {}
     for algorithm in ('dsc', 'afdsc', 'afnndsc'):
         with ros_executor() as executor:
-            sim, _, controller, monitor = lockstep_graph(executor, algorithm)
+            # dsc with the reduced debug rate, the others with the default (every control step)
+            debug = [Parameter('debug_rate_hz', value=20.0)] if algorithm == 'dsc' else []
+            sim, _, controller, monitor = lockstep_graph(executor, algorithm, controller_params=debug)
             states, references = [], []
             controller.create_subscription(Float64MultiArray, 'controller/state', states.append, QoSProfile(depth=100))
             controller.create_subscription(Odometry, 'controller/reference', references.append, QoSProfile(depth=100))
@@ -67,11 +69,13 @@ def circle_runs():
     return runs
 
 
-def test_debug_outputs_come_at_their_rate_and_match_the_rebuilt_reference(circle_runs):
-    # debug_rate_hz 20 (the default): every 50 ms of sim time, from the reference's start at t = 0
-    run, _, _, references = circle_runs['afnndsc']
+@pytest.mark.parametrize(('algorithm', 'period_ns', 'count'), [('afnndsc', 5_000_000, 12001), ('dsc', 50_000_000, 1201)])
+def test_debug_outputs_come_at_their_rate_and_match_the_rebuilt_reference(circle_runs, algorithm, period_ns, count):
+    # debug_rate_hz unset (the default): every control step; 20 Hz: every 50 ms of sim time, from t = 0
+    run, _, _, references = circle_runs[algorithm]
     stamps = [ns_from_stamp(m.header.stamp) for m in references]
-    assert stamps[:3] == [0, 50_000_000, 100_000_000] and len(stamps) >= 1150
+    assert stamps[:3] == [0, period_ns, 2 * period_ns] and len(stamps) >= 0.95 * count
+    assert len(stamps) <= count and all(b - a >= period_ns for a, b in zip(stamps, stamps[1:]))
     rebuilt = dict(zip(np.round(run.t * 1e9).astype(np.int64).tolist(), zip(run.x_d, run.y_d, run.yaw_d)))
     for stamp, msg in zip(stamps, references):
         x_d, y_d, yaw_d = rebuilt[stamp]
@@ -209,8 +213,11 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         robot.commands.clear()
         publisher.publish(big)
         assert spin_until(executor, lambda: controller._intake is not None or controller.supervisor.intake, timeout_s=30)
-        while controller._intake is not None:
+        robot.commands.clear()   # steps before the reference arrived tracked the circle
+        while True:
             executor.spin_once(timeout_sec=0.01)
+            if controller._intake is None:
+                break   # the step that took the reference in may already track it
             during.extend(robot.commands)
             robot.commands.clear()
         assert len(controller.supervisor._points.t) == 300_001 and controller.refused_trajectories == 0
