@@ -3,6 +3,13 @@
 The PyPI rclpy wheel's MultiThreadedExecutor is unusable (docs/interfaces.md, "Executors and middleware here"), so nodes spin on the
 EventsExecutor through a `spin_once(timeout_sec=...)` loop (its `spin()` delivers nothing there),
 or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
+
+Signals (docs/robot.md, "Stopping"): rclpy's own handlers shut the context down from inside the
+signal, under whatever callback is running, and raise KeyboardInterrupt into C++ frames; a second
+SIGINT (a terminal's Ctrl-C reaches every process of the group, then `ros2 launch` sends its own)
+then aborts the process. `run_nodes` installs handlers that only record the request instead: the
+spin loop ends between two callbacks, and the shutdown that follows runs once, whatever number of
+SIGINT/SIGTERM arrives meanwhile.
 """
 from __future__ import annotations
 
@@ -14,6 +21,9 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from wmr_common.stop_signals import StopRequest
 
 
 def make_executor(context=None):
@@ -26,9 +36,10 @@ def make_executor(context=None):
 def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1) -> None:
     """Spin in slices until shutdown or `until()` holds.
 
-    A SIGINT/SIGTERM shuts the context down while a callback may be running; what that callback or
-    the executor raises then (a publisher of an invalid context, the EventsExecutor's conversion error)
-    is the shutdown itself, not a failure, and ends the loop quietly.
+    When something else shuts the context down while a callback runs (rclpy's default signal
+    handler, in a process that kept it), what that callback or the executor raises then (a publisher
+    of an invalid context, the EventsExecutor's conversion error) is the shutdown itself, not a
+    failure, and ends the loop quietly.
     """
     context = executor.context
     while context.ok() and not until():
@@ -41,31 +52,36 @@ def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0
 
 
 def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None) -> int:
-    """Init rclpy with `args` (--ros-args ...), build the nodes, spin until SIGINT/SIGTERM.
+    """Init rclpy with `args` (--ros-args ...), build the nodes, spin until SIGINT/SIGTERM, exit 0.
 
-    A ValueError while building (an invalid parameter) is printed as `error: <reason>` and gives
-    exit code 2 instead of a traceback.
+    A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
+    cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback.
+    A stop requested while the nodes are being built takes effect once they are built. Once the
+    nodes are destroyed, SIGINT/SIGTERM are ignored: the caller is expected to exit with the result.
     """
-    rclpy.init(args=args)
+    stop = StopRequest()
+    stop.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    nodes: list[Node] = []
+    executor = None
     try:
-        nodes = list(make_nodes())
-    except ValueError as error:
-        print(f'error: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    except KeyboardInterrupt:   # Ctrl-C while the nodes were still being built
-        rclpy.try_shutdown()
+        try:
+            nodes = list(make_nodes())
+        except (ValueError, OSError) as error:
+            print(f'error: {error}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        try:
+            spin(executor, until=lambda: bool(stop))
+        except ExternalShutdownException:
+            pass
         return 0
-    executor = make_executor()
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     finally:
         for node in nodes:
             node.destroy_node()
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         rclpy.try_shutdown()
-    return 0
+        stop.ignore_from_now_on()

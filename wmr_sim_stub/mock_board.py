@@ -29,6 +29,7 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
 
+from wmr_common.stop_signals import StopRequest
 from wmr_hw_bridge.link import DEFAULT_BAUD
 from wmr_hw_bridge.messages import (
     Capability,
@@ -350,17 +351,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}', flush=True)
         board.firmware.on_message = print_command
     requests: deque[Callable[[], None]] = deque()
-    stop = threading.Event()
+    stop = StopRequest()
 
     def toggle_button() -> None:
         (board.release_estop_button if board.firmware.estop_button else board.press_estop_button)()
 
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop.install()
     signal.signal(signal.SIGUSR1, lambda *_: requests.append(lambda: board.unplug_for(args.unplug_s)))
     signal.signal(signal.SIGUSR2, lambda *_: requests.append(toggle_button))
     try:
-        while not stop.is_set():
+        while not stop:
             while requests:
                 requests.popleft()()
             board.service()
@@ -370,6 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         firmware = board.firmware
         print(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '
               f'rx_frames {firmware.decoder.counters.frames} watchdog_trips {len(firmware.watchdog_trips)}', flush=True)
+        stop.ignore_from_now_on()
     return 0
 
 
