@@ -7,11 +7,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.wmr-installed
 BUILD := build
 
-# ROS environment for every run: no packets leave the machine, a domain of our own per run,
-# and rclpy's log files inside the build tree instead of ~/.ros/log.
+# ROS environment for every run: no packets leave the machine and rclpy's log files go inside the
+# build tree instead of ~/.ros/log. The ROS domain is taken under a lock by the tests (test/conftest.py)
+# and by `wmr run`/`demo` (wmr_common/ros_domain.py): an explicit ROS_DOMAIN_ID is honoured by the tests.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 100 + 1 )))
-export ROS_DOMAIN_ID
 export ROS_LOG_DIR := $(CURDIR)/$(BUILD)/ros_log
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from wmr_common.ros_domain import claim_domain
+
 REPO = Path(__file__).resolve().parent.parent
 STEADY_RATES_HZ = {'odom': 1000, 'imu/data': 1000, 'cmd_wheel_effort': 200}
 
@@ -200,7 +202,9 @@ def main() -> None:
     parser.add_argument('--publish', choices=('steady', 'burst'), help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 110))   # off the test suite's 1..100
+    if 'ROS_DOMAIN_ID' not in os.environ:   # a free domain, held until the bench ends; children inherit it
+        domain = claim_domain()
+        os.environ['ROS_DOMAIN_ID'] = str(domain.domain_id)
     os.environ.setdefault('ROS_LOG_DIR', str(REPO / 'build' / 'ros_log'))
     if args.publish:
         publish(args.publish, args.duration, args.burst)

@@ -30,6 +30,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from wmr_common.node_runtime import make_executor
+from wmr_common.ros_domain import claim_domain
 from wmr_hw_bridge.link import LinkManager
 from wmr_hw_bridge.messages import Telemetry
 
@@ -37,7 +38,9 @@ TELEMETRY_HZ = 1000
 COMMAND_HZ = 200
 COMMAND_LINE = re.compile(r'WheelTorqueCommand\(left_nm=([^,]+),.* monotonic ([0-9.]+)')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+if 'ROS_DOMAIN_ID' not in os.environ:   # a free domain, held until the bench ends (wmr_common/ros_domain.py)
+    DOMAIN = claim_domain()
+    os.environ['ROS_DOMAIN_ID'] = str(DOMAIN.domain_id)
 
 
 def wait_for_path(path: Path, timeout_s: float = 20.0) -> None:
