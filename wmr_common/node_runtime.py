@@ -56,6 +56,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
 
     A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
     cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback.
+    A node ends the process by setting its `finished` attribute (sim_stub at the end of a run).
     A stop requested while the nodes are being built takes effect once they are built. Once the
     nodes are destroyed, SIGINT/SIGTERM are ignored: the caller is expected to exit with the result.
     """
@@ -74,7 +75,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         for node in nodes:
             executor.add_node(node)
         try:
-            spin(executor, until=lambda: bool(stop))
+            spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes))
         except ExternalShutdownException:
             pass
         return 0

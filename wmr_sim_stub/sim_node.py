@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
@@ -29,11 +30,14 @@ from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_control.model import robot_params_from_mapping
+from wmr_control.trajectory_node import REFERENCE_QOS
+from wmr_control.trajectory_msgs_codec import stamp_to_seconds
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
 
 NOISE_FIELDS = ('position_m', 'yaw_rad', 'speed_m_s', 'yaw_rate_rad_s', 'lateral_speed_m_s', 'gyro_rad_s', 'accel_m_s2')
 RUNTIME_PARAMETERS = ('real_time_factor', 'lockstep_timeout_s', 'command_timeout_s')
+AT_END = ('exit', 'hold')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
 SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
 
@@ -63,6 +67,17 @@ class SimStubNode(Node):
             description='lockstep: topics that must have a subscriber before step 0 (e.g. a recorder\'s)',
             read_only=True)).value or []
         diagnostics_period_s = declare(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
+        end_after_s = declare(self, 'end_after_reference_s', -1.0,
+                              'sim seconds after the reference\'s last point at which the run ends; < 0: never')
+        self.at_end = declare(self, 'at_end', 'exit', 'when the run ends: exit | hold (stay up, idle)')
+        if self.at_end not in AT_END:
+            raise ValueError(f'at_end must be one of {", ".join(AT_END)}, got {self.at_end!r}')
+        if not (isinstance(end_after_s, (int, float)) and math.isfinite(end_after_s)):
+            raise ValueError(f'end_after_reference_s must be a finite number, got {end_after_s!r}')
+        self.end_after_reference_s = float(end_after_s)
+        self.end_ns: int | None = None     # sim time at which the run ends, once the reference is known
+        self.ended = False
+        self.finished = False              # run_nodes ends the process when this is set (at_end: exit)
         noise = SensorNoise(**{name: float(declare(self, f'noise.{name}', 0.0, f'sensor noise σ, {name}'))
                                for name in NOISE_FIELDS})
         if not isinstance(seed, int) or seed < 0:
@@ -96,9 +111,11 @@ class SimStubNode(Node):
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
+        if self.end_after_reference_s >= 0:
+            self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_reference, REFERENCE_QOS)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
+        self._poll_timer = self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
         self.create_timer(diagnostics_period_s, self._publish_diagnostics, clock=steady)
         self._free_timer = None
 
@@ -157,6 +174,29 @@ class SimStubNode(Node):
             self._free_timer = self.create_timer(self.sim.control_period_s / self.real_time_factor,
                                                  self._free_run, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
+        """The run ends end_after_reference_s after the newest reference's last point."""
+        if not msg.points:
+            return
+        try:
+            start_s = stamp_to_seconds(msg.header.stamp) or self.sim.t
+            end_s = start_s + stamp_to_seconds(msg.points[-1].time_from_start) + self.end_after_reference_s
+        except (TypeError, ValueError, OverflowError):
+            return
+        if math.isfinite(end_s):
+            self.end_ns = round(end_s * 1e9)
+            self.get_logger().info(f'the run ends at t = {end_s:.3f} s of sim time ({self.at_end})')
+
+    def _end_run(self) -> None:
+        """Stop stepping for good: exit, or stay up idle (timers off but diagnostics)."""
+        self.ended = True
+        self.get_logger().info(f'run over at t = {self.sim.t:.3f} s of sim time: '
+                               f'{"exiting" if self.at_end == "exit" else "holding (idle) until stopped"}')
+        for timer in (self._poll_timer, self._free_timer):
+            if timer is not None:
+                timer.cancel()
+        self.finished = self.at_end == 'exit'
+
     def _on_command(self, msg: JointState) -> None:
         try:
             torques = wheel_torques_from_command(msg)
@@ -176,9 +216,13 @@ class SimStubNode(Node):
         self._advance(*(self.command if fresh else (0.0, 0.0)))
 
     def _advance(self, torque_left_nm: float, torque_right_nm: float) -> None:
+        if self.ended:
+            return
         self.sim.step(torque_left_nm, torque_right_nm)
         self.gate.counters.steps = self.sim.steps
         self._publish_step()
+        if self.end_ns is not None and self.stamp_ns >= self.end_ns:
+            self._end_run()
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -249,7 +293,9 @@ class SimStubNode(Node):
         c, sim = self.gate.counters, self.sim
         wall = self._wall() - self._wall_start if self._wall_start is not None else 0.0
         level, message = DiagnosticStatus.OK, 'running'
-        if not self.started:
+        if self.ended:
+            message = 'run over: holding' if self.at_end == 'hold' else 'run over'
+        elif not self.started:
             level, message = DiagnosticStatus.WARN, 'waiting for a controller (cmd_wheel_effort publisher, odom subscriber)'
         elif c.missed:
             level, message = DiagnosticStatus.WARN, f'{c.missed} lockstep steps missed (zero torque)'

@@ -1,0 +1,64 @@
+"""A simulation ends when the run is over: sim_stub, as `sim.launch.py` starts it, after the reference's
+last point plus the settle time either exits (which ends the launch) or holds still and idle.
+
+Real processes: trajectory_publisher (a 2 s line), controller and sim_stub as the console scripts run
+them (wmr_bringup.graph.ProcessGraph), in lockstep.
+"""
+import itertools
+
+import pytest
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+from support import ros_executor, spin_until
+
+from wmr_bringup.graph import ProcessGraph
+from wmr_bringup.runner import RunOptions, graph_specs
+
+pytestmark = pytest.mark.integration
+REFERENCE_S, SETTLE_S = 2.0, 0.5
+_names = itertools.count()
+
+
+def start_graph(tmp_path, namespace: str, **end) -> ProcessGraph:
+    *specs, simulator = graph_specs(RunOptions(trajectory='line', duration_s=REFERENCE_S), REFERENCE_S, None)
+    simulator.parameters.update(wait_for_subscribers=[], **end)
+    return ProcessGraph([*specs, simulator], namespace, log_dir=tmp_path)
+
+
+def test_the_simulator_exits_once_the_reference_and_the_settle_time_are_over(tmp_path):
+    graph = start_graph(tmp_path, f'/run_end_{next(_names)}', end_after_reference_s=SETTLE_S, at_end='exit')
+    try:
+        [(_, simulator)] = [(s, c) for s, c in graph.children if s.name == 'sim_node']
+        simulator.wait(timeout=120)
+        log = (tmp_path / 'sim_node.log').read_text()
+        assert simulator.returncode == 0, log
+        [ended] = [line for line in log.splitlines() if 'run over at t = ' in line]
+        t_end = float(ended.split('run over at t = ')[1].split()[0])
+        assert REFERENCE_S + SETTLE_S <= t_end <= REFERENCE_S + SETTLE_S + 0.05, log   # within a few steps
+        assert sorted(graph.alive()) == ['controller_node', 'trajectory_node']   # the launch stops them (on_exit)
+    finally:
+        graph.stop()
+
+
+def test_a_kept_alive_simulator_holds_still_after_the_run(tmp_path):
+    namespace = f'/run_end_{next(_names)}'
+    graph = start_graph(tmp_path, namespace, end_after_reference_s=SETTLE_S, at_end='hold')
+    clock = []
+    try:
+        with ros_executor() as executor:
+            listener = Node('run_end_check', context=executor.context)
+            listener.create_subscription(Clock, '/clock', clock.append, QoSProfile(depth=100))
+            executor.add_node(listener)
+            held = lambda: 'holding' in (tmp_path / 'sim_node.log').read_text()  # noqa: E731
+            assert spin_until(executor, lambda: held() or graph.failed(), timeout_s=120), graph.failed()
+            spin_until(executor, lambda: False, timeout_s=0.5)       # what was in flight arrives
+            seen = len(clock)
+            spin_until(executor, lambda: False, timeout_s=1.5)
+            assert len(clock) == seen and seen > 0, 'the held simulator still steps'
+            last_s = clock[-1].clock.sec + clock[-1].clock.nanosec * 1e-9
+            assert last_s == pytest.approx(REFERENCE_S + SETTLE_S, abs=0.05)
+        assert 'sim_node' in graph.alive()
+    finally:
+        graph.stop()
+    assert not graph.failed() or all(code == 0 for _, code in graph.failed())
