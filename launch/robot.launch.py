@@ -1,22 +1,27 @@
 """The robot: hw_bridge (STM32 motor board) + imu_driver (HWT901B) + trajectory_publisher + controller
 (+ recorder), in real time.
 
-The controller steps on a timer at rate_hz and takes ω from the IMU's gyro while the IMU is there.
-Its lateral slip estimate defaults to none: the IMU observer integrates the lateral acceleration, and
-an uncorrected accelerometer bias or a 1° floor tilt (0.17 m/s²) makes its error several times the
-slip itself (docs/control_notes.md, "Slip observer"); slip_source:=imu turns it on. The default device
-paths are the links of udev/99-wmr.rules. Shared arguments: tracking.launch.py; docs/robot.md.
+The controller steps on a timer at rate_hz (trigger timer, use_sim_time false: fixed here, not
+arguments) and takes ω from the IMU's gyro while the IMU is there. Its lateral slip estimate defaults
+to none: the IMU observer integrates the lateral acceleration, and an uncorrected accelerometer bias
+or a 1° floor tilt (0.17 m/s²) makes its error several times the slip itself
+(docs/control_notes.md, "Slip observer"); slip_source:=imu turns it on. The default device paths are
+the links of udev/99-wmr.rules. Every node is required: when one exits the launch ends (the board's
+watchdog zeroes the motors 200 ms after the last command). Shared arguments: tracking.launch.py;
+docs/robot.md.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription, OpaqueFunction, Shutdown
 from launch.conditions import IfCondition
 from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+
+from wmr_bringup.launch_arguments import reject_unknown_arguments
 
 
 def generate_launch_description():
@@ -38,11 +43,17 @@ def generate_launch_description():
         launch_arguments=[('trigger', 'timer'), ('slip_source', LaunchConfiguration('slip_source')),
                           ('use_sim_time', 'false')])
     bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
+                  on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
                               os.path.join(config, 'hw_bridge.yaml'),
                               {'device': ParameterValue(LaunchConfiguration('board_device'), value_type=str)}])
     imu = Node(package='wmr', executable='imu_driver', namespace=namespace, output='screen',
                condition=IfCondition(LaunchConfiguration('use_imu')),
+               on_exit=Shutdown(reason='imu_driver exited: the controller takes its rate from the IMU'),
                parameters=[os.path.join(config, 'imu.yaml'),
                            {'device': ParameterValue(LaunchConfiguration('imu_device'), value_type=str)}])
-    return LaunchDescription(arguments + [tracking, bridge, imu])
+    description = LaunchDescription()
+    description.add_action(OpaqueFunction(function=reject_unknown_arguments, args=[description]))
+    for entity in arguments + [tracking, bridge, imu]:
+        description.add_action(entity)
+    return description

@@ -2,19 +2,25 @@
 
 The graph `wmr run` starts (wmr_bringup/runner.py), under `ros2 launch`: every node but sim_stub on
 sim time (sim_stub publishes /clock), the controller stepping on each odometry message, its lateral
-slip speed from the simulator's odometry. With record:=true the simulator holds step 0 until the
-recorder subscribes, so the bag starts at t = 0. lockstep:=false lets the simulator free-run at real
-time instead (a live view). Shared arguments: tracking.launch.py; docs/robot.md, docs/simulator.md.
+slip speed from the simulator's odometry (trigger odom, slip_source odom, use_sim_time true: fixed
+here, not arguments). With record:=true the simulator holds step 0 until the recorder subscribes, so
+the bag starts at t = 0. The run ends settle_s of sim time after the reference's last point: with
+at_end:=exit (the default) sim_stub exits and the launch ends; with at_end:=hold it stops stepping and
+everything stays up, idle, until Ctrl-C. lockstep:=false free-runs at real time instead (a live
+view), and ends the same way. Any node that exits ends the launch. Shared arguments:
+tracking.launch.py; docs/robot.md, docs/simulator.md.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription, OpaqueFunction, Shutdown
 from launch.conditions import IfCondition, UnlessCondition
 from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from wmr_bringup.launch_arguments import reject_unknown_arguments
 
 SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
 
@@ -32,18 +38,29 @@ def generate_launch_description():
                               description='disturbance seed (wmr run uses circle 11, line 22, lemniscate 33)'),
         DeclareLaunchArgument('lockstep', default_value='true', choices=['true', 'false'],
                               description="step only on the controller's answer (false: free-run at real time)"),
+        DeclareLaunchArgument('settle_s', default_value='2.0',
+                              description="sim seconds after the reference's last point at which the run ends"),
+        DeclareLaunchArgument('at_end', default_value='exit', choices=['exit', 'hold'],
+                              description='exit: the launch ends with the run; hold: the simulator holds still, '
+                                          'every node stays up (idle) until Ctrl-C'),
     ]
 
     def sim_stub(condition, extra):
         return Node(package='wmr', executable='sim_stub', namespace=LaunchConfiguration('namespace'), output='screen',
-                    condition=condition,
+                    condition=condition, on_exit=Shutdown(reason='sim_stub exited: the run is over or it failed'),
                     parameters=[os.path.join(share, 'config', 'robot.yaml'),
                                 {'scenario': LaunchConfiguration('scenario'), 'seed': LaunchConfiguration('seed'),
-                                 'lockstep': LaunchConfiguration('lockstep'), **extra}])
+                                 'lockstep': LaunchConfiguration('lockstep'),
+                                 'end_after_reference_s': LaunchConfiguration('settle_s'),
+                                 'at_end': LaunchConfiguration('at_end'), **extra}])
 
     simulators = [
         sim_stub(UnlessCondition(record), {}),
         # step 0 waits for a subscriber on joint_states, which only the recorder has
         sim_stub(IfCondition(record), {'wait_for_subscribers': ['joint_states']}),
     ]
-    return LaunchDescription([tracking] + arguments + simulators)
+    description = LaunchDescription()
+    description.add_action(OpaqueFunction(function=reject_unknown_arguments, args=[description]))
+    for entity in [tracking] + arguments + simulators:
+        description.add_action(entity)
+    return description

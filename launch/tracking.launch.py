@@ -1,21 +1,26 @@
 """The tracking half of every graph: trajectory_publisher + controller (+ recorder), and the arguments they share.
 
 Included first by sim.launch.py, mock_hardware.launch.py and robot.launch.py, which set the trigger,
-the slip source and the clock for their robot (an include shares the launch configurations, so the
-arguments declared here serve the including file too); on its own it tracks against whatever
-publishes `odom` in the namespace. Parameters: config/trajectory.yaml, config/robot.yaml and
-config/controller.yaml from the installed share directory, then the arguments (docs/robot.md).
+the slip source and the clock for their robot through the include's launch arguments (`trigger`,
+`slip_source`, `use_sim_time`: not declared, so `--show-args` does not offer what the including file
+fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
+publishes `odom` in the namespace. Every node is required: when one exits (a refused parameter, a
+crash) the whole launch shuts down. An argument nobody declares is refused before anything starts.
+Parameters: config/trajectory.yaml, config/robot.yaml and config/controller.yaml from the installed
+share directory, then the arguments (docs/robot.md).
 """
 import os
 import time
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+
+from wmr_bringup.launch_arguments import reject_unknown_arguments
 
 BOOLEAN = ['true', 'false']
 
@@ -25,44 +30,51 @@ def text(name):
     return ParameterValue(LaunchConfiguration(name), value_type=str)
 
 
+def required(name):
+    """on_exit of a node the graph cannot live without: its exit ends the launch."""
+    return Shutdown(reason=f'{name} exited: the graph cannot run without it')
+
+
 def generate_launch_description():
     config = os.path.join(get_package_share_directory('wmr'), 'config')
     namespace = LaunchConfiguration('namespace')
-    use_sim_time = LaunchConfiguration('use_sim_time')
+    # set by the including file (launch_arguments); these defaults hold when this file runs alone
+    trigger = LaunchConfiguration('trigger', default='timer')
+    slip_source = LaunchConfiguration('slip_source', default='none')
+    use_sim_time = LaunchConfiguration('use_sim_time', default='false')
     arguments = [
         DeclareLaunchArgument('namespace', default_value='', description='namespace of every node (e.g. robot1)'),
         DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=['dsc', 'afdsc', 'afnndsc'],
                               description='tracking controller'),
         DeclareLaunchArgument('gain_set', default_value='robust', choices=['paper', 'robust'],
-                              description='gain set (paper needs >= 1.7 kHz with the fuzzy schedule)'),
+                              description='gain set (paper needs >= 1.7 kHz with the fuzzy schedule: refused at 200 Hz)'),
         DeclareLaunchArgument('trajectory', default_value='circle',
                               description='circle | line | lemniscate | room | corridor | a waypoint YAML file'),
-        DeclareLaunchArgument('trigger', default_value='timer', choices=['odom', 'timer'],
-                              description='controller step: on each odometry message, or at rate_hz'),
-        DeclareLaunchArgument('slip_source', default_value='none', choices=['odom', 'imu', 'none'],
-                              description='lateral slip speed from odometry, the IMU observer, or none'),
-        DeclareLaunchArgument('use_sim_time', default_value='false', choices=BOOLEAN,
-                              description='run on /clock (a simulator)'),
         DeclareLaunchArgument('record', default_value='false', choices=BOOLEAN,
                               description='record the run to an MCAP bag'),
         DeclareLaunchArgument('record_output', default_value=f'runs/wmr-{time.strftime("%Y%m%d-%H%M%S")}',
-                              description='bag folder to create (must not exist or be empty)'),
+                              description='bag folder to create (must not exist or be empty; default: the launch time)'),
     ]
     nodes = [
         Node(package='wmr', executable='trajectory_publisher', namespace=namespace, output='screen',
+             on_exit=required('trajectory_publisher'),
              parameters=[os.path.join(config, 'trajectory.yaml'),
                          {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time}]),
         Node(package='wmr', executable='controller', namespace=namespace, output='screen',
+             on_exit=required('controller'),
              parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
                          {'algorithm': LaunchConfiguration('algorithm'), 'gain_set': LaunchConfiguration('gain_set'),
-                          'trigger': LaunchConfiguration('trigger'), 'slip_source': LaunchConfiguration('slip_source'),
-                          'use_sim_time': use_sim_time}]),
+                          'trigger': trigger, 'slip_source': slip_source, 'use_sim_time': use_sim_time}]),
         Node(package='wmr', executable='recorder', namespace=namespace, output='screen',
-             condition=IfCondition(LaunchConfiguration('record')),
+             condition=IfCondition(LaunchConfiguration('record')), on_exit=required('recorder'),
              parameters=[{'output': text('record_output'), 'discovery_period_s': 0.1, 'use_sim_time': use_sim_time,
                           'custom_data': [['algorithm=', LaunchConfiguration('algorithm')],
                                           ['gain_set=', LaunchConfiguration('gain_set')],
                                           ['trajectory=', LaunchConfiguration('trajectory')],
-                                          ['slip_source=', LaunchConfiguration('slip_source')]]}]),
+                                          ['slip_source=', slip_source]]}]),
     ]
-    return LaunchDescription(arguments + nodes)
+    description = LaunchDescription()
+    description.add_action(OpaqueFunction(function=reject_unknown_arguments, args=[description]))
+    for entity in arguments + nodes:
+        description.add_action(entity)
+    return description

@@ -162,7 +162,8 @@ def test_the_simulation_runs_in_lockstep_under_sim_time(launch):
     for name in TRACKING_NODES:
         assert overrides(nodes[name])['use_sim_time'] is True
     assert 'use_sim_time' not in overrides(nodes['sim_stub'])        # the clock's source runs on wall time
-    assert overrides(nodes['sim_stub']) == {'scenario': 'friction', 'seed': 0, 'lockstep': True}
+    assert overrides(nodes['sim_stub']) == {'scenario': 'friction', 'seed': 0, 'lockstep': True,
+                                            'end_after_reference_s': 2.0, 'at_end': 'exit'}
     controller = overrides(nodes['controller'])
     assert controller['trigger'] == 'odom' and controller['slip_source'] == 'odom'
     assert [p.name for p in nodes['controller'].parameter_files] == ['robot.yaml', 'controller.yaml']
@@ -215,11 +216,56 @@ def test_arguments_reach_the_controller_and_the_reference(launch, name):
     ({'algorithm': 'pid'}, 'Valid options'),
     ({'record': 'yes'}, 'Valid options'),
     ({'scenario': 'ice'}, 'Valid options'),
-    ({'board_device': '/dev/ttyACM0'}, 'declares no argument board_device'),
+    ({'at_end': 'stay'}, 'Valid options'),
+    ({'board_device': '/dev/ttyACM0'}, "unknown launch argument 'board_device'"),
+    ({'algoritm': 'dsc'}, "unknown launch argument 'algoritm' \\(did you mean 'algorithm'\\?\\)"),
+    ({'trigger': 'timer'}, "unknown launch argument 'trigger'"),           # fixed by the graph
+    ({'use_sim_time': 'false'}, "unknown launch argument 'use_sim_time'"),
 ])
-def test_a_bad_argument_is_refused(launch, arguments, reason):
-    with pytest.raises((RuntimeError, ValueError), match=reason):
+def test_a_bad_argument_is_refused_before_anything_starts(launch, arguments, reason):
+    with pytest.raises(RuntimeError, match=reason):
         launch('sim', **arguments)
+
+
+def test_only_the_outermost_file_checks_the_command_line(launch):
+    """tracking.launch.py alone refuses sim's arguments; included by sim.launch.py it lets them through."""
+    with pytest.raises(RuntimeError, match="unknown launch argument 'scenario'"):
+        launch('tracking', scenario='nominal')
+    assert 'sim_stub' in nodes_by_executable(launch('sim', scenario='nominal', sigterm_timeout='10'))
+
+
+TRACKING_ARGUMENTS = {'namespace': '', 'algorithm': 'afnndsc', 'gain_set': 'robust', 'trajectory': 'circle',
+                      'record': 'false', 'record_output': None}
+SHOW_ARGS = {   # exactly what a user may set, with the defaults that really apply
+    'tracking': TRACKING_ARGUMENTS,
+    'sim': {**TRACKING_ARGUMENTS, 'scenario': 'friction', 'seed': '0', 'lockstep': 'true', 'settle_s': '2.0',
+            'at_end': 'exit'},
+    'mock_hardware': {**TRACKING_ARGUMENTS, 'board_device': '/tmp/wmr-board', 'scenario': 'friction'},
+    'robot': {'board_device': '/dev/wmr_board', 'imu_device': '/dev/wmr_imu', 'use_imu': 'true', 'slip_source': 'none',
+              **TRACKING_ARGUMENTS},
+}
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_show_args_lists_exactly_the_arguments_a_user_may_set_with_their_true_defaults(standin, prefix, name):
+    listed = standin.show_args(prefix / 'share' / 'wmr' / 'launch' / f'{name}.launch.py')
+    assert list(listed) == list(SHOW_ARGS[name])
+    for argument, default in SHOW_ARGS[name].items():
+        if default is not None:
+            assert listed[argument] == (default, False), argument
+    assert listed['record_output'][0].startswith('runs/wmr-')
+    for fixed in ('trigger', 'use_sim_time') + (('slip_source',) if name != 'robot' else ()):
+        assert fixed not in listed
+
+
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_every_process_is_required_its_exit_shuts_the_launch_down(launch, name):
+    context = launch(name, record='true', record_output='runs/x')
+    assert context.started
+    for started in context.started:
+        what = getattr(started, 'executable', getattr(started, 'name', '?'))
+        assert [type(action).__name__ for action in started.on_exit] == ['Shutdown'], what
+        assert what in started.on_exit[0].reason
 
 
 def test_mock_hardware_links_the_bridge_to_the_mock_board_in_real_time(launch, prefix):

@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 from launch import Action, LaunchContext, Substitution, perform_substitutions
+from launch.actions import on_exit_actions
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 from rclpy.validate_namespace import validate_namespace
@@ -64,6 +65,7 @@ class StartedNode:
     namespace: str                      # absolute
     parameters: list[Path | dict]       # files and evaluated dictionaries, in order
     output: str
+    on_exit: list                       # actions run when the process exits
 
     @property
     def parameter_files(self) -> list[Path]:
@@ -84,12 +86,13 @@ class StartedNode:
 class Node(Action):
     """A ROS node of a package: its executable with namespace and parameters."""
 
-    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log', **kwargs) -> None:
+    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log', on_exit=None,
+                 **kwargs) -> None:
         super().__init__(**kwargs)
         if output not in ('log', 'screen', 'both'):
             raise ValueError(f'output must be log, screen or both, got {output!r}')
         self.executable, self.package, self.namespace = executable, package, namespace
-        self.parameters, self.output = list(parameters or []), output
+        self.parameters, self.output, self.on_exit = list(parameters or []), output, on_exit_actions(on_exit)
 
     def execute(self, context: LaunchContext):
         namespace = perform_substitutions(context, self.namespace) if self.namespace is not None else ''
@@ -106,5 +109,5 @@ class Node(Action):
             package=perform_substitutions(context, self.package),
             executable=perform_substitutions(context, self.executable),
             executable_path=ExecutableInPackage(self.executable, self.package).perform(context),
-            namespace=namespace, parameters=parameters, output=self.output))
+            namespace=namespace, parameters=parameters, output=self.output, on_exit=self.on_exit))
         return None
