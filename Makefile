@@ -5,6 +5,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.wmr-installed
+# the venv as an ament prefix, so that `ros2 run wmr ...` / `ros2 launch wmr ...` find the package
+# with AMENT_PREFIX_PATH=.venv (docs/robot.md, "In this repository's venv")
+PREFIX_MARK := $(VENV)/share/ament_index/resource_index/packages/wmr
 BUILD := build
 
 # ROS environment for every run: no packets leave the machine and rclpy's log files go inside the
@@ -16,7 +19,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 
 .PHONY: demo test bench venv clean
 
-venv: $(STAMP)
+venv: $(STAMP) $(PREFIX_MARK)
 
 # requirements.lock is a freeze of a Python 3.11 venv: exact versions there; on other Pythons the
 # ranges of requirements.txt resolve (e.g. numpy and crc releases that still support 3.10).
@@ -27,10 +30,20 @@ $(STAMP): requirements.txt requirements.lock setup.py
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
-demo: $(STAMP)
+# the index marker and share/wmr/{package.xml,launch/*,config/*} as links to the checkout's files (what
+# `colcon build --symlink-install` gives: ros2 launch does not look into linked folders); the console
+# scripts are in .venv/lib/wmr already (setup.cfg)
+$(PREFIX_MARK): $(STAMP) package.xml $(wildcard launch/*.py config/*.yaml)
+	rm -rf $(VENV)/share/wmr
+	mkdir -p $(dir $(PREFIX_MARK)) $(VENV)/share/wmr/launch $(VENV)/share/wmr/config
+	ln -s $(CURDIR)/package.xml $(VENV)/share/wmr/package.xml
+	for f in launch/*.py config/*.yaml; do ln -s $(CURDIR)/$$f $(VENV)/share/wmr/$$f; done
+	touch $(PREFIX_MARK)
+
+demo: $(STAMP) $(PREFIX_MARK)
 	$(BIN)/python -m wmr_bringup.cli demo
 
-test: $(STAMP)
+test: $(STAMP) $(PREFIX_MARK)
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m pytest
 

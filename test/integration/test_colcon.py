@@ -81,7 +81,10 @@ def test_the_install_tree_has_the_layout_ros2_run_and_ros2_launch_use(workspace)
     for name in scripts:
         executable = prefix / 'lib' / 'wmr' / name
         assert os.access(executable, os.X_OK), f'{executable} is missing or not executable'
-        assert executable.read_text().splitlines()[0] == f'#!{sys.executable}'   # runs this venv's Python
+        shebang = executable.read_text().splitlines()[0]
+        # runs this venv's Python: colcon may name it python3.12 where sys.executable says python
+        assert shebang.startswith('#!') and Path(shebang[2:]).resolve() == Path(sys.executable).resolve(), shebang
+        assert Path(shebang[2:]).parent == Path(sys.executable).parent, shebang
 
 
 def test_the_installed_package_reads_the_installed_configuration(workspace):
