@@ -49,7 +49,8 @@ def generate_launch_description():
         DeclareLaunchArgument('gain_set', default_value='robust', choices=['paper', 'robust'],
                               description='gain set (paper needs >= 1.7 kHz with the fuzzy schedule: refused at 200 Hz)'),
         DeclareLaunchArgument('trajectory', default_value='circle',
-                              description='circle | line | lemniscate | room | corridor | a waypoint YAML file'),
+                              description='circle | line | lemniscate | room | corridor | a waypoint YAML file | '
+                                          'none (follow plans on `plan`)'),
         DeclareLaunchArgument('record', default_value='false', choices=BOOLEAN,
                               description='record the run to an MCAP bag'),
         DeclareLaunchArgument('record_output', default_value=f'runs/wmr-{time.strftime("%Y%m%d-%H%M%S")}',
