@@ -56,6 +56,22 @@ def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
     parser.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
     parser.add_argument('--gains', choices=['paper', 'robust'], default='robust')
     parser.add_argument('--processes', action='store_true', help='one process per node instead of one for all')
+    _add_domain_argument(parser)
+
+
+def _domain_id(text: str) -> int:
+    from wmr_common.ros_domain import check_domain_id  # noqa: PLC0415
+
+    try:
+        return check_domain_id(int(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error) if text.strip().lstrip('-').isdigit() else
+                                         f'expected an integer, got {text!r}') from None
+
+
+def _add_domain_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--domain-id', type=_domain_id, default=None,
+                        help='ROS domain of the run (default: a free one, taken under a lock; ROS_DOMAIN_ID is not used)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser('demo', help='the paper experiment: compare on the circle with friction variation')
     demo.add_argument('--output', type=Path, default=None, help=f'folder (default: {DEMO_ROOT}/demo-<time>)')
     demo.add_argument('--processes', action='store_true')
+    _add_domain_argument(demo)
     return parser
 
 
@@ -82,7 +99,7 @@ def _options(args, controller: str, record: Path | None):
 
     return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
                       duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,
-                      processes=args.processes)
+                      processes=args.processes, domain_id=args.domain_id)
 
 
 def command_run(args) -> int:
@@ -154,7 +171,7 @@ def command_demo(args) -> int:
     print(f'wmr demo: the paper\'s Table 4 experiment (circle, friction variation) through the ROS graph; '
           f'bags and plots in {output}')
     defaults = build_parser().parse_args(['compare'])
-    defaults.processes = args.processes
+    defaults.processes, defaults.domain_id = args.processes, args.domain_id
     return compare(defaults, output)
 
 

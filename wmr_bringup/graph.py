@@ -74,8 +74,10 @@ class InProcessGraph:
 class ProcessGraph:
     """Each node in its own child process (`python -m <module> --ros-args --params-file ...`)."""
 
-    def __init__(self, specs: list[NodeSpec], namespace: str | None = None, log_dir: Path | None = None) -> None:
+    def __init__(self, specs: list[NodeSpec], namespace: str | None = None, log_dir: Path | None = None,
+                 domain_id: int | None = None) -> None:
         self.namespace, self.log_dir = namespace, log_dir
+        self.env = dict(os.environ, **({'ROS_DOMAIN_ID': str(domain_id)} if domain_id is not None else {}))
         self._params_dir = tempfile.TemporaryDirectory(prefix='wmr-graph-')
         self.children: list[tuple[NodeSpec, subprocess.Popen]] = []
         self._logs = []
@@ -92,7 +94,7 @@ class ProcessGraph:
         log = open(self.log_dir / f'{spec.name}.log', 'w') if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
         self._logs.append(log)
         self.children.append((spec, subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                                     env=dict(os.environ))))
+                                                     env=self.env)))
 
     def alive(self) -> list[str]:
         return [spec.name for spec, child in self.children if child.poll() is None]

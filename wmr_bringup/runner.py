@@ -5,6 +5,11 @@ this process follows it. In one process the monitor sees every step and gives th
 (which `wmr analyze` reproduces from the bag). Across processes an observer that does not pace the
 lockstep can fall behind and lose messages, so there the run is always recorded (into a scratch bag
 when no --record is given) and the metrics come from the bag. Used by `wmr run`, `compare`, `demo`.
+
+Each run takes a ROS domain of its own under a lock (wmr_common.ros_domain; `--domain-id` to choose
+it), never the environment's ROS_DOMAIN_ID, which on a robot computer is the robot's (an automatic
+choice also avoids that id): two runs, or a run and a robot, never share a graph. A run that nevertheless sees a node or a publisher it did not
+start (another graph on a domain given with --domain-id) stops: `another ROS graph is using domain N`.
 """
 from __future__ import annotations
 
@@ -13,6 +18,7 @@ import math
 import subprocess
 import tempfile
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -26,6 +32,7 @@ from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import Metrics, Run, compute_metrics
 from wmr_bringup.run_monitor import RunMonitor
 from wmr_common.node_runtime import make_executor, spin
+from wmr_common.ros_domain import claim_domain, environment_domain_id
 from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
@@ -37,6 +44,9 @@ from wmr_sim_stub.plant import scenario_by_name
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
 # Disturbance seeds of control.md §10 per trajectory.
 NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
+# the node name each module's node takes (its class passes it to rclpy's Node)
+NODE_NAMES = {'wmr_control.trajectory_node': 'trajectory_publisher', 'wmr_control.controller_node': 'controller',
+              'wmr_sim_stub.sim_node': 'sim_stub', 'wmr_bringup.recorder_node': 'recorder'}
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
 
@@ -53,6 +63,7 @@ class RunOptions:
     record: Path | None = None            # bag folder to create
     processes: bool = False
     namespace: str = ''
+    domain_id: int | None = None          # None: a free domain, taken under a lock
 
     def __post_init__(self) -> None:
         if self.controller not in ALGORITHMS:
@@ -152,6 +163,29 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     return specs
 
 
+# topics of the run (relative to its namespace) with the number of publishers the run itself has on each
+OWN_PUBLISHERS = {'trajectory': 1, 'cmd_wheel_effort': 1, 'odom': 1, 'joint_states': 1, 'controller/reference': 1}
+
+
+def foreign_nodes(seen: list[tuple[str, str]], ours: list[tuple[str, str]]) -> list[str]:
+    """Nodes of the graph (name, namespace) beyond the run's own, counting duplicates (another run's
+    controller has the same name as ours)."""
+    remaining = Counter(seen)
+    remaining.subtract(Counter(ours))
+    return sorted(f'{namespace.rstrip("/")}/{name}' for (name, namespace), count in remaining.items()
+                  for _ in range(max(count, 0)))
+
+
+def check_no_foreign_graph(monitor, our_nodes: list[tuple[str, str]], domain_id: int) -> None:
+    """Raise if the domain holds a node or a publisher on the run's topics that the run did not start."""
+    foreign = foreign_nodes(monitor.get_node_names_and_namespaces(), our_nodes)
+    crowded = [topic for topic, count in OWN_PUBLISHERS.items() if monitor.count_publishers(topic) > count]
+    if foreign or crowded:
+        seen = ', '.join(foreign + [f'publishers on {t}' for t in crowded])
+        raise RuntimeError(f'another ROS graph is using domain {domain_id} ({seen}); give a free one with '
+                           f'--domain-id or leave it out')
+
+
 def steady_window(duration_s: float) -> tuple[float, float]:
     """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
     return duration_s / 2, duration_s
@@ -164,8 +198,9 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
     period_ns = round(NS_PER_S / options.rate_hz)
     end_ns -= end_ns % period_ns
     namespace = options.namespace or None
+    domain = claim_domain(options.domain_id, avoid=environment_domain_id())
     context = Context()
-    rclpy.init(context=context, args=[])
+    rclpy.init(context=context, args=[], domain_id=domain.domain_id)
     executor = make_executor(context)
     monitor = RunMonitor(context=context, namespace=namespace)
     executor.add_node(monitor)
@@ -174,9 +209,15 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
     scratch = tempfile.TemporaryDirectory(prefix='wmr-run-') if options.processes and options.record is None else None
     bag = Path(scratch.name) / 'bag' if scratch else options.record
     try:
-        *first, simulator = graph_specs(options, duration_s, bag)
+        specs = graph_specs(options, duration_s, bag)
+        *first, simulator = specs
+        ours = [(monitor.get_name(), monitor.get_namespace())] + [
+            (NODE_NAMES[spec.module], monitor.get_namespace()) for spec in specs]
+        foreign_graph = lambda: check_no_foreign_graph(monitor, ours, domain.domain_id)  # noqa: E731
+        foreign_graph()
         if options.processes:
-            graph = ProcessGraph(first, namespace, log_dir=_log_dir(options) if options.record else None)
+            graph = ProcessGraph(first, namespace, log_dir=_log_dir(options) if options.record else None,
+                                 domain_id=domain.domain_id)
         else:
             graph = InProcessGraph(first, executor, namespace)
         # The simulator comes last, once this monitor (and a recorder) follow the controller's outputs,
@@ -189,6 +230,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         if not following():
             raise RuntimeError(f'the controller did not come up within {STALL_TIMEOUT_S:.0f} s '
                                f'(nodes alive: {", ".join(graph.alive())})')
+        foreign_graph()
         graph.start(simulator)
         next_report, last_step, last_count = time.monotonic() + progress_period_s, time.monotonic(), 0
         if options.processes:   # another process may drop messages to this monitor: any later step ends the run
@@ -207,6 +249,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
                                    f'measurements, {len(monitor.reference)} references, {count} commands)')
             if options.processes and graph.failed():
                 raise RuntimeError(f'a node exited: {graph.failed()}')
+            foreign_graph()
             if now >= next_report:
                 next_report = now + progress_period_s
                 if monitor.command:
@@ -227,6 +270,7 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         monitor.destroy_node()
         executor.shutdown()
         rclpy.shutdown(context=context)
+        domain.release()
         if scratch is not None:
             scratch.cleanup()
     metrics = compute_metrics(run, steady_window(duration_s), load_robot_params().torque_limit_nm)

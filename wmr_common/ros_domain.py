@@ -81,6 +81,12 @@ def _try_lock(domain_id: int) -> DomainLock | None:
     return DomainLock(domain_id, handle)
 
 
+def environment_domain_id() -> tuple[int, ...]:
+    """The environment's ROS_DOMAIN_ID as a tuple for `avoid` (empty when unset or not a number)."""
+    text = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    return (int(text),) if text.isdigit() else ()
+
+
 def holder(domain_id: int) -> str:
     """The pid written by the process holding the domain (best effort, for messages)."""
     try:
@@ -89,8 +95,10 @@ def holder(domain_id: int) -> str:
         return '?'
 
 
-def claim_domain(domain_id: int | None = None, *, wait_s: float = 0.0, poll_s: float = 0.5) -> DomainLock:
-    """Take `domain_id` (waiting up to wait_s for its holder to finish), or the first free automatic one.
+def claim_domain(domain_id: int | None = None, *, wait_s: float = 0.0, poll_s: float = 0.5,
+                 avoid: tuple[int, ...] = ()) -> DomainLock:
+    """Take `domain_id` (waiting up to wait_s for its holder to finish), or the first free automatic
+    one not in `avoid` (e.g. the environment's ROS_DOMAIN_ID: a graph that takes no lock may be there).
 
     Automatic choices start at an offset from the pid, so that runs started together do not all
     contend for the same first ids.
@@ -105,7 +113,7 @@ def claim_domain(domain_id: int | None = None, *, wait_s: float = 0.0, poll_s: f
             if time.monotonic() >= deadline:
                 raise DomainBusyError(f'ROS domain {domain_id} is taken by another run (pid {holder(domain_id)})')
             time.sleep(poll_s)
-    ids = list(AUTOMATIC_DOMAIN_IDS)
+    ids = [i for i in AUTOMATIC_DOMAIN_IDS if i not in avoid]
     start = os.getpid() % len(ids)
     for candidate in ids[start:] + ids[:start]:
         lock = _try_lock(candidate)

@@ -20,6 +20,17 @@ REFERENCE_S, SETTLE_S = 2.0, 0.5
 _names = itertools.count()
 
 
+def logged_time(log: str, prefix: str) -> float:
+    [line] = [line for line in log.splitlines() if prefix in line]
+    return float(line.split(prefix)[1].split()[0])
+
+
+def planned_end_s(log: str) -> float:
+    """When sim_stub said the run would end: the reference's start (its arrival: the stamp is zero;
+    later than t = 0 when the simulator stepped before it came) + its 2 s + the settle time."""
+    return logged_time(log, 'the run ends at t = ')
+
+
 def start_graph(tmp_path, namespace: str, **end) -> ProcessGraph:
     *specs, simulator = graph_specs(RunOptions(trajectory='line', duration_s=REFERENCE_S), REFERENCE_S, None)
     simulator.parameters.update(wait_for_subscribers=[], **end)
@@ -33,9 +44,8 @@ def test_the_simulator_exits_once_the_reference_and_the_settle_time_are_over(tmp
         simulator.wait(timeout=120)
         log = (tmp_path / 'sim_node.log').read_text()
         assert simulator.returncode == 0, log
-        [ended] = [line for line in log.splitlines() if 'run over at t = ' in line]
-        t_end = float(ended.split('run over at t = ')[1].split()[0])
-        assert REFERENCE_S + SETTLE_S <= t_end <= REFERENCE_S + SETTLE_S + 0.05, log   # within a few steps
+        planned, t_end = planned_end_s(log), logged_time(log, 'run over at t = ')
+        assert planned >= REFERENCE_S + SETTLE_S and planned <= t_end <= planned + 0.005, log   # within a step
         assert sorted(graph.alive()) == ['controller_node', 'trajectory_node']   # the launch stops them (on_exit)
     finally:
         graph.stop()
@@ -57,7 +67,7 @@ def test_a_kept_alive_simulator_holds_still_after_the_run(tmp_path):
             spin_until(executor, lambda: False, timeout_s=1.5)
             assert len(clock) == seen and seen > 0, 'the held simulator still steps'
             last_s = clock[-1].clock.sec + clock[-1].clock.nanosec * 1e-9
-            assert last_s == pytest.approx(REFERENCE_S + SETTLE_S, abs=0.05)
+            assert 0 <= last_s - planned_end_s((tmp_path / 'sim_node.log').read_text()) <= 0.005
         assert 'sim_node' in graph.alive()
     finally:
         graph.stop()

@@ -28,7 +28,8 @@ def test_the_index_finds_the_share_directory_with_the_checkouts_files(venv_prefi
     assert (share / 'package.xml').read_text() == (REPO / 'package.xml').read_text()
     for folder, pattern in (('launch', '*.launch.py'), ('config', '*.yaml')):
         installed = sorted((share / folder).glob(pattern))   # files, not a linked folder: ros2 launch walks them
-        assert [p.name for p in installed] == sorted(p.name for p in (REPO / folder).glob(pattern)), folder
+        assert [p.name for p in installed] == sorted(p.name for p in (REPO / folder).glob(pattern)), \
+            f'{folder}: the venv links other files than the checkout has: run `make venv`'
         assert all(p.resolve() == REPO / folder / p.name for p in installed)
 
 

@@ -48,6 +48,13 @@ def test_two_automatic_claims_get_different_domains_and_a_released_one_is_free_a
         process.wait(timeout=30)
 
 
+def test_an_automatic_claim_avoids_the_ids_it_is_told_to():
+    with claim_domain() as first:
+        pass
+    with claim_domain(avoid=(first.domain_id,)) as second:
+        assert second.domain_id != first.domain_id
+
+
 @pytest.mark.parametrize('bad', [-1, 233, 1.5, True, '3'])
 def test_impossible_domain_ids_are_refused(bad):
     with pytest.raises(ValueError, match='0..232'):
