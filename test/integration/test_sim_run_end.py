@@ -7,9 +7,9 @@ them (wmr_bringup.graph.ProcessGraph), in lockstep.
 import itertools
 
 import pytest
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rosgraph_msgs.msg import Clock
 from support import ros_executor, spin_until
 
 from wmr_bringup.graph import ProcessGraph
@@ -31,14 +31,14 @@ def planned_end_s(log: str) -> float:
     return logged_time(log, 'the run ends at t = ')
 
 
-def start_graph(tmp_path, namespace: str, **end) -> ProcessGraph:
+def start_graph(tmp_path, namespace: str, wait_for: list[str], **end) -> ProcessGraph:
     *specs, simulator = graph_specs(RunOptions(trajectory='line', duration_s=REFERENCE_S), REFERENCE_S, None)
-    simulator.parameters.update(wait_for_subscribers=[], **end)
+    simulator.parameters.update(wait_for_subscribers=wait_for, **end)
     return ProcessGraph([*specs, simulator], namespace, log_dir=tmp_path)
 
 
 def test_the_simulator_exits_once_the_reference_and_the_settle_time_are_over(tmp_path):
-    graph = start_graph(tmp_path, f'/run_end_{next(_names)}', end_after_reference_s=SETTLE_S, at_end='exit')
+    graph = start_graph(tmp_path, f'/run_end_{next(_names)}', [], end_after_reference_s=SETTLE_S, at_end='exit')
     try:
         [(_, simulator)] = [(s, c) for s, c in graph.children if s.name == 'sim_node']
         simulator.wait(timeout=120)
@@ -52,23 +52,25 @@ def test_the_simulator_exits_once_the_reference_and_the_settle_time_are_over(tmp
 
 
 def test_a_kept_alive_simulator_holds_still_after_the_run(tmp_path):
+    """The listener follows ground truth, which the simulator waits for before step 0: it sees every step."""
     namespace = f'/run_end_{next(_names)}'
-    graph = start_graph(tmp_path, namespace, end_after_reference_s=SETTLE_S, at_end='hold')
-    clock = []
+    truth, graph = [], None
     try:
         with ros_executor() as executor:
             listener = Node('run_end_check', context=executor.context)
-            listener.create_subscription(Clock, '/clock', clock.append, QoSProfile(depth=100))
+            listener.create_subscription(Odometry, f'{namespace}/ground_truth/odom', truth.append, QoSProfile(depth=1000))
             executor.add_node(listener)
+            graph = start_graph(tmp_path, namespace, ['ground_truth/odom'], end_after_reference_s=SETTLE_S, at_end='hold')
             held = lambda: 'holding' in (tmp_path / 'sim_node.log').read_text()  # noqa: E731
             assert spin_until(executor, lambda: held() or graph.failed(), timeout_s=120), graph.failed()
             spin_until(executor, lambda: False, timeout_s=0.5)       # what was in flight arrives
-            seen = len(clock)
+            seen = len(truth)
             spin_until(executor, lambda: False, timeout_s=1.5)
-            assert len(clock) == seen and seen > 0, 'the held simulator still steps'
-            last_s = clock[-1].clock.sec + clock[-1].clock.nanosec * 1e-9
+            assert len(truth) == seen and seen > 0, 'the held simulator still steps'
+            last_s = truth[-1].header.stamp.sec + truth[-1].header.stamp.nanosec * 1e-9
             assert 0 <= last_s - planned_end_s((tmp_path / 'sim_node.log').read_text()) <= 0.005
         assert 'sim_node' in graph.alive()
     finally:
-        graph.stop()
+        if graph is not None:
+            graph.stop()
     assert not graph.failed() or all(code == 0 for _, code in graph.failed())
