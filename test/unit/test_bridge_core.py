@@ -127,8 +127,10 @@ class Harness:
     ({'heartbeat_hz': 20.0, 'watchdog_ms': 50}, 'fewer than two heartbeats per watchdog'),
     ({'watchdog_ms': 5}, r'watchdog_ms must be an integer in \[10, 1000\]'),
     ({'telemetry_hz': 500.0}, 'telemetry_hz must be an integer'),
-    ({'command_timeout_s': 0.0}, 'command_timeout_s must be a finite number > 0'),
+    ({'command_timeout_s': 0.0}, 'command_timeout_s must be > 0'),
     ({'command_timeout_s': math.nan}, 'command_timeout_s must be'),
+    ({'command_timeout_s': 1e9}, r'command_timeout_s must be > 0 and <= 0\.5'),   # issue 10.3: an upper bound
+    ({'command_timeout_s': [0.1]}, 'command_timeout_s must be a number'),        # issue 10.4: no TypeError
 ])
 def test_bad_configuration_is_refused_with_the_reason(changes, reason):
     with pytest.raises(ValueError, match=reason):
@@ -636,9 +638,9 @@ def test_an_encoder_jump_or_an_absurd_rate_is_dropped_and_odometry_keeps_its_pos
 
 
 @pytest.mark.parametrize('changes, reason', [
-    ({'telemetry_timeout_s': 5.0}, 'telemetry_timeout_s must be <= 0.5'),
+    ({'telemetry_timeout_s': 5.0}, 'telemetry_timeout_s must be > 0 and <= 0.5'),
     ({'duty_feedforward_full_nm': 3.0}, 'duty_feedforward_full_nm must be <= the torque limit'),
-    ({'telemetry_timeout_s': -1.0}, 'telemetry_timeout_s must be a finite number > 0'),
+    ({'telemetry_timeout_s': -1.0}, 'telemetry_timeout_s must be > 0'),
 ])
 def test_new_safety_settings_have_bounds(changes, reason):
     with pytest.raises(ValueError, match=reason):
