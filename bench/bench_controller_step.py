@@ -1,4 +1,4 @@
-"""Time one controller step (control.md §13) inside a closed-loop run on the paper's circle.
+"""Time one controller step (docs/controllers.md §13) inside a closed-loop run on the paper's circle.
 
 For each algorithm (and n = 9 / 25 / 49 kernels for AFNNDSC) the controller tracks the §10 circle
 in the pure simulator at 200 Hz with the `robust` gains (friction scenario); every `step()` call is
@@ -33,7 +33,7 @@ CIRCLE_RATE = math.pi / 15
 
 
 def circle_reference(t: float) -> ReferenceSample:
-    """The paper's circle (control.md §10): radius 5 m, π/3 m/s."""
+    """The paper's circle (docs/controllers.md §10): radius 5 m, π/3 m/s."""
     return ReferenceSample(5 * math.cos(CIRCLE_RATE * t), 5 * math.sin(CIRCLE_RATE * t),
                            wrap_angle(CIRCLE_RATE * t + math.pi / 2), math.pi / 3, CIRCLE_RATE)
 

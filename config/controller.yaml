@@ -2,7 +2,7 @@
 /**:
   ros__parameters:
     algorithm: afnndsc          # dsc | afdsc | afnndsc
-    gain_set: robust            # paper | robust (control.md §9)
+    gain_set: robust            # paper | robust (docs/controllers.md §9)
     rate_hz: 200.0              # timer rate / expected odometry rate [Hz]; also the loop-gain guard's period
     slip_source: odom           # odom | imu | none
     slip_compensation: true

@@ -1,4 +1,4 @@
-# Physical constants of the robot (control.md §2): the values of the `robot.*` table in
+# Physical constants of the robot (docs/model.md §2): the values of the `robot.*` table in
 # wmr_control/model.py (docs/parameters.md); test/unit/test_parameter_tables.py checks they agree.
 # Every node that needs them reads this file (ROS parameters `robot.*`); the pure modules load it
 # with wmr_control.model.load_robot_params(). SI units throughout.

@@ -1,4 +1,4 @@
-# trajectory_publisher defaults: the paper's circle (control.md §10), 100 points per second.
+# trajectory_publisher defaults: the paper's circle (docs/controllers.md §10), 100 points per second.
 # Parameters and message layout: docs/trajectories.md. SI units; angles in rad.
 /**:
   ros__parameters:

@@ -1,7 +1,7 @@
 """rosbag2 bag folders (metadata.yaml version 9 + MCAP files) written and inspected without ROS.
 
 What `ros2 bag info/play`, Foxglove and `rosbags` need, and how rosbag2 (Jazzy) itself writes it
-(toolchain.md §4, prior-art.md §1e):
+(docs/toolchain.md §4, docs/prior-art.md §1):
 
 - each `.mcap` has profile `ros2`, message encoding `cdr`, one `ros2msg` schema per type named
   `pkg/msg/Type` (the complete text of wmr_bringup.message_definitions), one channel per topic with

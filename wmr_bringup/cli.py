@@ -52,7 +52,7 @@ def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
     parser.add_argument('--trajectory', type=_trajectory, default='circle',
                         help=f'{" | ".join(TRAJECTORY_NAMES)} | a waypoint YAML file')
     parser.add_argument('--scenario', choices=list(SCENARIOS), default='friction')
-    parser.add_argument('--seed', type=int, default=None, help="disturbance seed (default: control.md §10's per trajectory)")
+    parser.add_argument('--seed', type=int, default=None, help="disturbance seed (default: docs/controllers.md §10's per trajectory)")
     parser.add_argument('--duration', type=_positive(float), default=None, help='sim seconds (default: the trajectory)')
     parser.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
     parser.add_argument('--gains', choices=list(PRESETS), default='robust')

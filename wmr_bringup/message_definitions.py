@@ -2,7 +2,7 @@
 
 The text is built exactly as rosbag2 (Jazzy) builds it in rosbag2_cpp's
 LocalMessageDefinitionSource, so a bag of ours carries the same schemas as one from `ros2 bag record`
-(toolchain.md §4, prior-art.md §1e):
+(docs/toolchain.md §4, docs/prior-art.md §1):
 
 - the root type's .msg text comes first, with no delimiter;
 - the field types of a text are found with rosbag2's regex, primitives skipped, bare names qualified
@@ -83,7 +83,7 @@ def share_directory(package: str) -> Path:
     """The share directory of an installed package: the ament index (AMENT_PREFIX_PATH), else sys.prefix/share.
 
     The PyPI ROS wheels install every interface package under the venv's share/ and do not set
-    AMENT_PREFIX_PATH (toolchain.md §1), hence the fallback.
+    AMENT_PREFIX_PATH (docs/toolchain.md §1), hence the fallback.
     """
     if os.environ.get('AMENT_PREFIX_PATH'):
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory  # noqa: PLC0415

@@ -1,4 +1,4 @@
-"""Tracking metrics of control.md §11 from time series (pure numpy; the same code for live runs and bags).
+"""Tracking metrics of docs/controllers.md §11 from time series (pure numpy; the same code for live runs and bags).
 
 Errors are in world axes, actual − reference, as the paper's Table 4: e_x = x − x_d, e_y = y − y_d,
 e_θ = wrap(θ − θ_d); e_χ = wrap(θ + atan2(η̇, v) − θ_d) is the course (velocity-direction) error.

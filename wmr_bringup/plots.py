@@ -35,7 +35,7 @@ def _path_axes(ax, analyses: Mapping[str, BagAnalysis]) -> None:
 
 
 def _errors(run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """e_x, e_y, e_θ (actual − reference, control.md §11)."""
+    """e_x, e_y, e_θ (actual − reference, docs/controllers.md §11)."""
     return run.x - run.x_d, run.y - run.y_d, np.remainder(run.yaw - run.yaw_d + np.pi, 2 * np.pi) - np.pi
 
 

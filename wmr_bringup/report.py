@@ -7,7 +7,7 @@ from typing import Mapping
 from wmr_bringup.metrics import Metrics
 from wmr_control.tracking import ALGORITHMS
 
-# The paper's Table 4: circle with friction variation, max |error| after the transient (control.md §12.3).
+# The paper's Table 4: circle with friction variation, max |error| after the transient (docs/controllers.md §12.3).
 PAPER_TABLE_4 = {'dsc': (0.1452, 0.1683, 0.00652), 'afdsc': (0.00136, 0.00415, 0.000452),
                  'afnndsc': (0.000572, 0.000523, 0.000394)}
 LABELS = {name: algorithm.label for name, algorithm in ALGORITHMS.items()}

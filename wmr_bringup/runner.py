@@ -33,9 +33,9 @@ from wmr_control.tracking import ALGORITHMS, ControllerConfig
 from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory, takes_duration
 from wmr_sim_stub.plant import scenario_by_name
 
-# The paper's starts (control.md §10); other references start on their first point.
+# The paper's starts (docs/controllers.md §10); other references start on their first point.
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
-# Disturbance seeds of control.md §10 per trajectory.
+# Disturbance seeds of docs/controllers.md §10 per trajectory.
 NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
@@ -46,7 +46,7 @@ class RunOptions:
     controller: str = 'afnndsc'
     trajectory: str = 'circle'            # a name of TRAJECTORY_NAMES or a waypoint YAML file
     scenario: str = 'friction'
-    seed: int | None = None               # None: control.md §10's seed for the trajectory (else 0)
+    seed: int | None = None               # None: docs/controllers.md §10's seed for the trajectory (else 0)
     duration_s: float | None = None       # None: the trajectory's own duration
     rate_hz: float = 200.0
     gains: str = 'robust'
@@ -67,7 +67,7 @@ class RunOptions:
             raise ValueError(f'duration must be > 0 s, got {self.duration_s!r}')
         if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f'seed must be an integer >= 0, got {self.seed!r}')
-        # the controller refuses gains the rate cannot carry (control.md §15) before anything starts
+        # the controller refuses gains the rate cannot carry (docs/controllers.md §15) before anything starts
         ControllerConfig(algorithm=self.controller, gains=gain_set(self.gains), control_period_s=1.0 / self.rate_hz)
         if self.record is not None and Path(self.record).exists() and any(Path(self.record).iterdir()):
             raise ValueError(f'{self.record} exists and is not empty: give a new folder for the bag')
@@ -153,7 +153,7 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
 
 
 def steady_window(duration_s: float) -> tuple[float, float]:
-    """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
+    """The second half of the run (docs/controllers.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
     return duration_s / 2, duration_s
 
 

@@ -87,7 +87,7 @@ def _check(values: dict) -> None:
 
 PARAMETERS = Schema('controller', (
     Param('algorithm', STR, 'afnndsc', 'tracking controller', choices=tuple(ALGORITHMS), dynamic=True),
-    Param('gain_set', STR, 'robust', 'gain preset (control.md §9)', choices=tuple(PRESETS), dynamic=True),
+    Param('gain_set', STR, 'robust', 'gain preset (controllers.md §9)', choices=tuple(PRESETS), dynamic=True),
     Param('trigger', STR, 'auto', 'odom: step on each odometry message; timer: at rate_hz; auto: odom under sim '
           'time, else timer', choices=TRIGGERS),
     Param('rate_hz', FLOAT, 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger); also the '

@@ -1,4 +1,4 @@
-"""DSC dynamic (inner) loop pieces: first-order filter, sliding variable, reaching law (control.md §5).
+"""DSC dynamic (inner) loop pieces: first-order filter, sliding variable, reaching law (docs/controllers.md §5).
 
 Scalar functions, one channel at a time (v or ω): the controllers call them twice per step, and
 plain `math` on floats is several times faster than numpy on 2-vectors (§13).

@@ -1,4 +1,4 @@
-"""AFDSC fuzzy gain scheduler: 5×5 zero-order Sugeno rule base with SumPROD inference (control.md §6).
+"""AFDSC fuzzy gain scheduler: 5×5 zero-order Sugeno rule base with SumPROD inference (docs/controllers.md §6).
 
 Per axis, the normalised error ē and error rate ē̇ (both clipped to [−1, 1]) are fuzzified by five
 triangles NB, NS, Z, PS, PB (Table 1); each rule (ė row, e column) fires with the product of its two

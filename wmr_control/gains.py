@@ -1,4 +1,4 @@
-"""Controller gain sets `paper` and `robust` (control.md §2, §9) and their validation (§4.7, §5.3, §15).
+"""Controller gain sets `paper` and `robust` (docs/controllers.md §9) and their validation (docs/controllers.md §4.7, §5.3, §15).
 
 A GainSet holds every tuning constant of the kinematic layer (§4), the DSC loop (§5) and the fuzzy
 normalisation (§6); the RBF network has its own settings (rbf.RbfConfig). `gain_set(name, **overrides)`
@@ -22,7 +22,7 @@ from wmr_control.fuzzy import C23_MAX
 from wmr_control.model import RobotParams
 
 LOOP_GAIN_PERIOD_LIMIT = 0.5
-"""Largest allowed (c3 + c2/φ)·T_c (control.md §15 "below about 0.5/T_c")."""
+"""Largest allowed (c3 + c2/φ)·T_c (docs/controllers.md §15 "below about 0.5/T_c")."""
 
 GAIN_PARAMETERS = tuple(p.prefixed('gains.') for p in (
     Param('c1', FLOAT_LIST, (11.0, 11.0, 11.0), '(c1x, c1y, c1θ) kinematic gains', '1/s', length=3, gt=0),
@@ -45,12 +45,12 @@ GAIN_PARAMETERS = tuple(p.prefixed('gains.') for p in (
     Param('fuzzy_error_scale', FLOAT_LIST, (0.5, 0.5, 0.5), 'E (m, m, rad)', length=3, gt=0),
     Param('fuzzy_rate_scale', FLOAT_LIST, (1.0, 1.0, 1.0), 'Ė (m/s, m/s, rad/s)', length=3, gt=0),
 ))
-"""Every GainSet field, its unit and its range (control.md §2, §9); the defaults are the `paper` set's."""
+"""Every GainSet field, its unit and its range (docs/controllers.md §9); the defaults are the `paper` set's."""
 
 
 @dataclass(frozen=True)
 class GainSet:
-    """Tuning constants of control.md §2 / §9 (GAIN_PARAMETERS: meaning, unit, range); vectors are per
+    """Tuning constants of docs/controllers.md §9 (GAIN_PARAMETERS: meaning, unit, range); vectors are per
     axis (x, y, θ) or per channel (v, ω)."""
 
     name: str
@@ -120,7 +120,7 @@ def check_discrete_loop_gain(gains: GainSet, fuzzy_scheduled: bool, control_peri
             raise ValueError(
                 f'gain set {gains.name!r}: the discrete sliding-loop gain c3 + c2/φ reaches {k:.0f} 1/s on the '
                 f'{channel} channel ({source}); at a control period of {control_period_s:g} s it must stay below '
-                f'{LOOP_GAIN_PERIOD_LIMIT:g}/T_c = {limit:.0f} 1/s (control.md §15): use a control rate above '
+                f'{LOOP_GAIN_PERIOD_LIMIT:g}/T_c = {limit:.0f} 1/s (docs/controllers.md §15): use a control rate above '
                 f'{k / LOOP_GAIN_PERIOD_LIMIT:.0f} Hz, a wider boundary layer φ or the "robust" set')
 
 
@@ -128,4 +128,4 @@ def check_for_robot(gains: GainSet, robot: RobotParams) -> None:
     """§4.7: the look-ahead must exceed the CG offset a, or the CG-offset algebraic loop a/Δ ≥ 1 is unstable."""
     if gains.min_lookahead_m <= robot.cg_offset_m:
         raise ValueError(f'gains.min_lookahead_m = {gains.min_lookahead_m:g} m must exceed the CG offset '
-                         f'a = {robot.cg_offset_m:g} m (control.md §4.7; 3a is the design value)')
+                         f'a = {robot.cg_offset_m:g} m (docs/controllers.md §4.7; 3a is the design value)')

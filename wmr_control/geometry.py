@@ -6,7 +6,7 @@ from typing import NamedTuple
 
 
 def wrap_angle(angle: float) -> float:
-    """Map an angle to (−π, π] (the `wrap(·)` of control.md §2)."""
+    """Map an angle to (−π, π] (the `wrap(·)` of docs/model.md §2)."""
     wrapped = math.remainder(angle, 2 * math.pi)
     return math.pi if wrapped == -math.pi else wrapped
 
@@ -23,7 +23,7 @@ def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
 
 class PoseTwist(NamedTuple):
     """Pose of the axle midpoint A in `odom` and its body twist in `base_link`: what odometry or ground
-    truth report and what the controllers consume (control.md §2: x, y, θ, v, ω, η̇)."""
+    truth report and what the controllers consume (docs/model.md §2: x, y, θ, v, ω, η̇)."""
 
     x: float              # [m]
     y: float              # [m]

@@ -1,4 +1,4 @@
-"""Kinematic (outer) layer shared by DSC, AFDSC and AFNNDSC: course frame, path errors, LOS law (control.md §4).
+"""Kinematic (outer) layer shared by DSC, AFDSC and AFNNDSC: course frame, path errors, LOS law (docs/controllers.md §4).
 
 The lateral error cannot be commanded (no input acts sideways), so it is removed through the course
 angle χ = θ + β̄, the actual direction of travel: a line-of-sight course offset ψ_r = −atan(e_n/Δ)

@@ -1,6 +1,6 @@
 """Robot parameters and the reduced dynamics of the slipping differential-drive robot.
 
-Implements control.md §2 (parameters) and §3 (plant): the generalised-coordinate matrices used to
+Implements docs/model.md §2 (parameters) and §3 (plant): the generalised-coordinate matrices used to
 derive the model (§3.1-§3.3), the reduced matrices M̄, C̄, B̄, the generalised forces (§3.4), the
 explicit state equation (§3.5) and the actuated-channel form G, G⁻¹, f, f̂₀ (§3.6) that the
 controllers invert. Pure: no rclpy. Scalar hot-path functions use ``math`` (they run thousands of
@@ -44,12 +44,12 @@ ROBOT_PARAMETERS = tuple(p.prefixed('robot.') for p in (
     Param('encoder_ticks_per_rev', INT, 1200, 'encoder counts per wheel revolution', ge=1),
     Param('imu_offset_m', FLOAT_LIST, (0.0, 0.0, 0.1), 'IMU (imu_link) position in base_link [x, y, z]', 'm', length=3),
 ))
-"""The robot's constants (control.md §2); config/robot.yaml holds the same values (a test checks)."""
+"""The robot's constants (docs/model.md §2); config/robot.yaml holds the same values (a test checks)."""
 
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Physical constants of the robot (config/robot.yaml, control.md §2)."""
+    """Physical constants of the robot (config/robot.yaml, docs/model.md §2)."""
 
     mass_kg: float
     yaw_inertia_kgm2: float
@@ -77,7 +77,7 @@ class RobotParams:
         if self.wheel_mass_kg >= self.mass_kg / 2:
             raise ValueError('robot.wheel_mass_kg must be below half of mass_kg (it is part of it)')
 
-    # Derived quantities (control.md §2, "derived").
+    # Derived quantities (docs/model.md §2, "derived").
     @cached_property
     def half_track_m(self) -> float:
         """L, half of the track width."""
@@ -109,7 +109,7 @@ class RobotParams:
         return self.mass_kg * self.gravity_m_s2 * (1 - self.cg_offset_m / self.castor_offset_m) / 2
 
     def with_mass_and_inertia_scaled(self, mass_scale: float, inertia_scale: float) -> RobotParams:
-        """The same robot with m and J multiplied (the `mismatch` plant of control.md §10)."""
+        """The same robot with m and J multiplied (the `mismatch` plant of docs/controllers.md §10)."""
         return dataclasses.replace(self, mass_kg=self.mass_kg * mass_scale,
                                    yaw_inertia_kgm2=self.yaw_inertia_kgm2 * inertia_scale)
 

@@ -1,4 +1,4 @@
-"""AFNNDSC RBF compensator: Gaussian network Φ̂ = μ̂ᵀγ(z) with projected, e-modified adaptation (control.md §7).
+"""AFNNDSC RBF compensator: Gaussian network Φ̂ = μ̂ᵀγ(z) with projected, e-modified adaptation (docs/controllers.md §7).
 
 Inputs (§7.2): z = clip([x/R_w, y/R_w, cosθ, sinθ, ẋ/V_s, ẏ/V_s, ω/Ω_s, η̇/W_s], −2, 2) with (ẋ, ẏ)
 the world velocity of A. Kernels γ_i = exp(−‖z − d_i‖²/ψ_w²) at Halton or "diagonal grid" centres.
@@ -34,12 +34,12 @@ RBF_PARAMETERS = tuple(p.prefixed('rbf.') for p in (
     Param('yaw_rate_scale_rad_s', FLOAT, 1.0, 'Ω_s, input scale of the yaw rate', 'rad/s', gt=0),
     Param('lateral_speed_scale_m_s', FLOAT, 0.05, 'W_s, input scale of the lateral slip speed', 'm/s', gt=0),
 ))
-"""The network's settings (control.md §2, §7), checked by RbfConfig and declared by the controller node."""
+"""The network's settings (docs/controllers.md §7, §9), checked by RbfConfig and declared by the controller node."""
 
 
 @dataclass(frozen=True)
 class RbfConfig:
-    """Network size, centres, mode and adaptation constants (control.md §2, §7; defaults are the spec's)."""
+    """Network size, centres, mode and adaptation constants (docs/controllers.md §7, §9; defaults as there)."""
 
     kernel_count: int = 25                      # n
     centres: str = 'halton'                     # 'halton' | 'grid' (grid needs n = k², k ≥ 2)

@@ -1,4 +1,4 @@
-"""Lateral slip speed η̇ from the IMU and wheel odometry (control.md §15, §14 risk 1).
+"""Lateral slip speed η̇ from the IMU and wheel odometry (docs/controllers.md §15, §14 risk 1).
 
 An accelerometer at body (d_x, d_y) from the axle midpoint A reads, in the body y axis,
 a_y = η̈ + v ω + d_x ω̇ − d_y ω², so η̈ = a_y − v ω − d_x ω̇ + d_y ω² (gyro ω, v from the wheel

@@ -3,7 +3,7 @@
 The node feeds in what arrives (odometry, IMU, reference, e-stop) with its time; `step(now_s)` then
 either runs the tracking controller or commands zero torque with the reason (interfaces.md, issue
 "Safety": no trajectory yet, trajectory finished with `on_trajectory_end = stop`, odometry or IMU
-older than its timeout, a non-finite value, e-stop). The controller's state is built as control.md §15
+older than its timeout, a non-finite value, e-stop). The controller's state is built as docs/controllers.md §15
 says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
 the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
 compensation off).

@@ -1,4 +1,4 @@
-"""One control step of DSC, AFDSC or AFNNDSC: measured state + reference sample → wheel torques (control.md §8).
+"""One control step of DSC, AFDSC or AFNNDSC: measured state + reference sample → wheel torques (docs/controllers.md §8).
 
 `TrackingController.step(measured, reference, dt_s)` runs §8 with the actual time since the previous
 call: the filter states (β̄, α_f) and the RBF weights are first advanced over dt with the inputs they
@@ -157,7 +157,7 @@ class ControllerConfig:
 
 
 class TrackingController:
-    """DSC / AFDSC / AFNNDSC (control.md §4-§8) for one robot; holds the filter and adaptive state."""
+    """DSC / AFDSC / AFNNDSC (docs/controllers.md §4-§8) for one robot; holds the filter and adaptive state."""
 
     def __init__(self, robot: RobotParams, config: ControllerConfig | None = None) -> None:
         config = config if config is not None else ControllerConfig()

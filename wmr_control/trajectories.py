@@ -1,6 +1,6 @@
-"""Time-parameterised reference trajectories (control.md §10) and their dense sampled form.
+"""Time-parameterised reference trajectories (docs/controllers.md §10) and their dense sampled form.
 
-A trajectory gives, for 0 ≤ t ≤ duration_s, the reference the kinematic layer needs (control.md §4.3:
+A trajectory gives, for 0 ≤ t ≤ duration_s, the reference the kinematic layer needs (docs/controllers.md §4.3:
 p_d, θ_d, v_d, ω_d) plus the world-frame velocity and acceleration the trajectory message carries
 (docs/trajectories.md). Shapes: the paper's circle, the straight line and the Gerono lemniscate of
 §10 (analytic), and waypoint paths (the "room" and "corridor" runs): straight segments joined by
@@ -90,7 +90,7 @@ class Trajectory(ABC):
 class _AnalyticTrajectory(Trajectory):
     """A curve given by closed-form p, ṗ, p̈; yaw, speed, yaw rate and curvature follow from them.
 
-    θ_d = atan2(ẏ, ẋ), v_d = |ṗ|, ω_d = (ẋÿ − ẏẍ)/v_d², κ = ω_d/v_d (control.md §10); the curves
+    θ_d = atan2(ẏ, ẋ), v_d = |ṗ|, ω_d = (ẋÿ − ẏẍ)/v_d², κ = ω_d/v_d (docs/controllers.md §10); the curves
     here never stop (v_d > 0), as the LOS law of §4.4 requires.
     """
 

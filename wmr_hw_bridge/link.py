@@ -4,7 +4,7 @@ Everything here is safe to call from a ROS executor callback: no call waits for 
 ``SerialPort`` is protocol-agnostic: ``poll()`` returns the bytes that have arrived and ``write()``
 queues bytes and writes what the OS accepts. When the device goes away (USB unplug, board reset, a
 pseudo-terminal closing) the read or write raises ``serial.SerialException`` or a plain ``OSError``
-(pyserial's ``in_waiting`` and raw writes raise the latter: toolchain.md §7); both mean
+(pyserial's ``in_waiting`` and raw writes raise the latter: docs/toolchain.md §7); both mean
 "disconnected". The port then drops outgoing writes (counted) and reopens the device from ``poll()``
 with exponential backoff, so it is back within ``max_backoff_s`` of the device reappearing. Use a
 stable path such as ``/dev/serial/by-id/usb-...`` (a ttyACM number can change across a re-enumeration).

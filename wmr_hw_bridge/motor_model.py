@@ -1,6 +1,6 @@
 """Steady-state DC gearmotor model that turns a wheel-torque command into a PWM duty (duty mode).
 
-A board without a current loop (the BTS7960 is a plain PWM H-bridge, control.md §14 risk 3) gets
+A board without a current loop (the BTS7960 is a plain PWM H-bridge, docs/controllers.md §14 risk 3) gets
 duty commands. For armature resistance R, motor torque constant k_t, back-EMF constant k_e and gear
 ratio G (motor turns per wheel turn), a wheel torque τ at wheel rate ω needs the motor current
 I = τ/(k_t·G) and the terminal voltage

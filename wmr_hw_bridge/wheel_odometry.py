@@ -1,4 +1,4 @@
-"""Wheel odometry from the board's cumulative int32 encoder counts (REP-103, control.md §3.1).
+"""Wheel odometry from the board's cumulative int32 encoder counts (REP-103, docs/model.md §3.1).
 
 Over one telemetry interval each wheel rolls a distance d = 2π r Δticks / ticks_per_rev (no
 longitudinal slip). With the right wheel at body y = -L and the left at +L (track 2L) the axle
@@ -9,7 +9,7 @@ interval, the midpoint moves on a circular arc, integrated in closed form:
 
 with sinc(h) = sin(h)/h evaluated by its series near 0, so the straight-line limit needs no
 division. The arc is exact for constant wheel rates and splitting an interval changes nothing.
-Encoders do not see lateral slip (η̇ of control.md §3.1): the pose drifts with it, and the ROS
+Encoders do not see lateral slip (η̇ of docs/model.md §3.1): the pose drifts with it, and the ROS
 layer states that through the covariance.
 
 A step that would need a wheel faster than `max_wheel_rate_rad_s` (plus two ticks of quantisation)
@@ -155,7 +155,7 @@ class WheelOdometry:
 
     def twist_from_wheel_rates(self, left_rad_s: float, right_rad_s: float) -> tuple[float, float]:
         """(v, ω) from wheel rates, e.g. the board's filtered TELEMETRY rates. Differencing counts
-        is coarse: one 1200-tick step in 5 ms is 0.084 m/s at r = 0.08 m (control.md §14 risk 2)."""
+        is coarse: one 1200-tick step in 5 ms is 0.084 m/s at r = 0.08 m (docs/controllers.md §14 risk 2)."""
         v = self.wheel_radius_m * (right_rad_s + left_rad_s) / 2
         omega = self.wheel_radius_m * (right_rad_s - left_rad_s) / self.track_width_m
         return v, omega

@@ -2,7 +2,7 @@
 
 Pure (no rclpy), deterministic: the same scenario, seed and command sequence give bit-identical
 trajectories. The torque is held over the control period (ZOH) and integrated in RK4 substeps of at
-most ``max_substep_s`` (control.md §3.8); the friction and grip schedules are evaluated at the RK4
+most ``max_substep_s`` (docs/model.md §3.8); the friction and grip schedules are evaluated at the RK4
 stage times; the Gaussian torque disturbance is held for ``disturbance_hold_s`` independently of
 the integrator step (§3.4).
 """
@@ -20,14 +20,14 @@ from wmr_control.model import RobotParams, body_acceleration, make_body_accelera
 
 
 FrictionMultipliers = Tuple[float, float, float]
-"""(k_B, k_C, k_g): viscous, Coulomb and grip (μ and C_α) multipliers of control.md §3.4."""
+"""(k_B, k_C, k_g): viscous, Coulomb and grip (μ and C_α) multipliers of docs/model.md §3.4."""
 
 NOMINAL_FRICTION: FrictionMultipliers = (1.0, 1.0, 1.0)
 _TWO_PI = 2 * math.pi
 
 
 def friction_variation(t: float) -> FrictionMultipliers:
-    """The time-varying friction and grip of the `friction` scenario (control.md §10)."""
+    """The time-varying friction and grip of the `friction` scenario (docs/controllers.md §10)."""
     return (1.5 + 0.75 * math.sin(_TWO_PI * t / 8),
             1.5 + 0.75 * math.sin(_TWO_PI * t / 5 + 1),
             0.85 + 0.15 * math.cos(_TWO_PI * t / 12))
@@ -40,7 +40,7 @@ def constant_friction(t: float) -> FrictionMultipliers:  # noqa: ARG001 (same si
 
 @dataclass(frozen=True)
 class Scenario:
-    """How the simulated plant differs from the controller's nominal model (control.md §10)."""
+    """How the simulated plant differs from the controller's nominal model (docs/controllers.md §10)."""
 
     name: str
     torque_noise_std_nm: float = 0.0     # σ of the Gaussian wheel-torque disturbance, per wheel
@@ -107,7 +107,7 @@ class SensorNoise:
 
 
 class PlantState(NamedTuple):
-    """q = [x, y, θ, η, φ_r, φ_l] and ν = [v, ω, η̇] (control.md §3.1)."""
+    """q = [x, y, θ, η, φ_r, φ_l] and ν = [v, ω, η̇] (docs/model.md §3.1)."""
 
     x: float
     y: float
@@ -228,7 +228,7 @@ class Simulator:
         """τ_d (right, left), redrawn every disturbance_hold_s of sim time (ZOH at 100 Hz by default).
 
         Draw k is `default_rng(seed).normal(0, σ, 2)` in sequence, i.e. row k of the
-        `normal(0, σ, (N, 2))` table of control.md §10 (columns right, left).
+        `normal(0, σ, (N, 2))` table of docs/controllers.md §10 (columns right, left).
         """
         if t < self._next_disturbance_t:
             return self.disturbance_nm

@@ -33,7 +33,7 @@ from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulat
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
 SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
 PARAMETERS = Schema('sim_stub', (
-    Param('scenario', STR, 'nominal', 'plant preset: one of the scenarios above (control.md §10)', choices=tuple(SCENARIOS)),
+    Param('scenario', STR, 'nominal', 'plant preset: one of the scenarios above (controllers.md §10)', choices=tuple(SCENARIOS)),
     Param('seed', INT, 0, 'seed of the torque disturbance (and of sensor noise, + 1000)', ge=0, le=2**32 - 1),
     Param('control_period_s', FLOAT, 0.005, 'sim time per step', 's', gt=0, le=1.0),
     Param('max_substep_s', FLOAT, 0.001, 'largest RK4 substep', 's', gt=0, le=0.1),

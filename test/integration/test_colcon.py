@@ -2,7 +2,7 @@
 
 Everything is built into scratch trees (cwd, build, install and log under tmp; never the repository's
 build/ or install/) with the venv's colcon (requirements.txt: colcon-common-extensions,
-toolchain.md §5). `colcon test` is checked on a scratch package made of this package's metadata
+docs/toolchain.md §5). `colcon test` is checked on a scratch package made of this package's metadata
 (package.xml, setup.py, setup.cfg, resource/) with one passing and one failing test, and for the
 repository only by collection: running the whole suite a second time would double CI's time.
 """

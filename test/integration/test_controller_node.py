@@ -83,7 +83,7 @@ def test_each_algorithm_tracks_the_circle_like_the_pure_loop(circle_runs, algori
 
 
 def test_afnndsc_within_1_5x_of_the_prototype_and_the_ranking_holds(circle_runs):
-    """control.md §15: circle, friction, robust gains, 200 Hz, max error after 30 s."""
+    """docs/controllers.md §15: circle, friction, robust gains, 200 Hz, max error after 30 s."""
     metrics = {a: compute_metrics(circle_runs[a][0], (30.0, 60.0)) for a in circle_runs}
     worst = {a: max(m.max_e_x_m, m.max_e_y_m) for a, m in metrics.items()}
     assert worst['dsc'] > worst['afdsc'] > worst['afnndsc']

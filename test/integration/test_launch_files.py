@@ -1,6 +1,6 @@
 """The launch files (launch/*.launch.py) through a stand-in of the launch API (test/launch_standin).
 
-`launch` and `launch_ros` cannot be installed here (toolchain.md §6), so each file is loaded and its
+`launch` and `launch_ros` cannot be installed here (docs/toolchain.md §6), so each file is loaded and its
 generate_launch_description() executed by the stand-in with given arguments, against an install
 prefix laid out as colcon installs the package (share/wmr/{config,launch}, lib/wmr/<console script>,
 the ament index marker). The tests check what `ros2 launch` would start: executables of setup.py's

@@ -25,7 +25,7 @@ RADIUS_M, LAP_S = 5.0, 30.0
 START_POSE = (RADIUS_M, 0.0, math.pi / 2)
 RUN_S = 30.0
 BOUND_M = 0.2
-CONTROL_HZ = 200.0   # the robust gains need > 160 Hz (control.md §15)
+CONTROL_HZ = 200.0   # the robust gains need > 160 Hz (docs/controllers.md §15)
 TELEMETRY_HZ = 200   # odometry at the control rate: the least CPU for a real-time test on a shared machine
 # This VM's executor stalls for 50 ms and more under load; staleness limits of a few hundred ms keep the
 # loop closed through them (the limits themselves are tested in test_hw_bridge and test_controller_node).

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from wmr_control import fuzzy
 
-# control.md §6 Table 2 as printed (rows ė NB..PB, columns e NB..PB, entry c1(c2,c3)) and Table 3.
+# docs/controllers.md §6 Table 2 as printed (rows ė NB..PB, columns e NB..PB, entry c1(c2,c3)) and Table 3.
 TABLE_2 = """
 M(M)   S(B)  VS(VB) S(B)  M(M)
 B(S)   M(M)  S(B)   M(M)  B(S)

@@ -1,4 +1,4 @@
-"""Tracking metrics of control.md §11 and the join of live samples by stamp."""
+"""Tracking metrics of docs/controllers.md §11 and the join of live samples by stamp."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The reduced model of control.md §3: derivation identities, energy balance, steady slip."""
+"""The reduced model of docs/model.md §3: derivation identities, energy balance, steady slip."""
 import math
 
 import numpy as np
@@ -69,7 +69,7 @@ def test_state_equation_solves_the_lagrange_form(nu):
 
 @pytest.mark.parametrize('nu', STATES)
 def test_energy_balance(nu):
-    """d/dt(½νᵀM̄ν) = νᵀQ: the Coriolis terms do no work (control.md §3.3)."""
+    """d/dt(½νᵀM̄ν) = νᵀQ: the Coriolis terms do no work (docs/model.md §3.3)."""
     nu = np.array(nu)
     Q = np.array(model.generalised_forces(P, *nu, 0.4, 0.9))
     nu_dot = np.array(model.body_acceleration(P, *nu, 0.4, 0.9))

@@ -1,7 +1,7 @@
 """DSC / AFDSC / AFNNDSC controller: contract (faults, reset, dt, guards, layout) and closed-loop figures.
 
 The closed-loop runs use the pure simulator at 200 Hz (RK4 at 1 ms, ZOH torque) with perfect state
-feedback and the `robust` gains, and compare with control.md §12.1 (robust) and §15. The heavy runs
+feedback and the `robust` gains, and compare with docs/controllers.md §12.1 (robust) and §15. The heavy runs
 happen once per module (module-scoped fixtures).
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from wmr_sim_stub.plant import SCENARIOS, Simulator
 ROBOT = load_robot_params()
 PERIOD_S = 0.005
 
-# --- the three references of control.md §10 ----------------------------------------------------------
+# --- the three references of docs/controllers.md §10 ----------------------------------------------------------
 
 CIRCLE_RATE = math.pi / 15
 LINE_ANGLE = math.atan2(5, 3)
@@ -57,7 +57,7 @@ TRAJECTORIES = {
 
 @dataclass
 class RunMetrics:
-    """control.md §11 figures over the steady window (max |·| of world errors, e_χ, cross-track e_n)."""
+    """docs/controllers.md §11 figures over the steady window (max |·| of world errors, e_χ, cross-track e_n)."""
 
     t_1cm: float
     e_x: float
@@ -97,7 +97,7 @@ def run_closed_loop(algorithm: str, trajectory: str, scenario: str = 'nominal', 
     return RunMetrics(last_far, e_x, e_y, e_theta, e_chi, e_n, peak)
 
 
-# control.md §12.1 "main / robust", nominal case (prototype at 1 kHz; §15: 200 Hz gives the same):
+# docs/controllers.md §12.1 "main / robust", nominal case (prototype at 1 kHz; §15: 200 Hz gives the same):
 # t_1cm [s] and max(|e_x|, |e_y|) [m] over the steady window.
 NOMINAL_ROBUST = {
     ('circle', 'dsc'): (7.02, 1.7e-4), ('circle', 'afdsc'): (6.81, 1.4e-4), ('circle', 'afnndsc'): (6.83, 1.8e-5),

@@ -1,4 +1,4 @@
-"""Reference trajectories (control.md §10), their dense form, interpolation and the message codec."""
+"""Reference trajectories (docs/controllers.md §10), their dense form, interpolation and the message codec."""
 import math
 
 import numpy as np

@@ -102,7 +102,7 @@ def test_one_interval_equals_its_split_into_equal_parts():
 @settings(max_examples=60, deadline=None)
 @given(st.integers(-3000, 3000), st.integers(-3000, 3000), st.floats(-math.pi, math.pi))
 def test_matches_fine_step_integration_of_the_kinematics(delta_left, delta_right, yaw0):
-    """control.md §3.1 with η̇ = 0 integrated in 20,000 midpoint steps agrees with the closed form."""
+    """docs/model.md §3.1 with η̇ = 0 integrated in 20,000 midpoint steps agrees with the closed form."""
     odom = odometry()
     odom.reset_pose(0.3, -0.2, yaw0)
     estimate = odom.update(delta_left, delta_right, 1.0)

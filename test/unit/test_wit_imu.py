@@ -59,7 +59,7 @@ ACC, GYRO, ANGLE, MAG, QUAT = (FrameType.ACCELERATION, FrameType.ANGULAR_VELOCIT
 
 
 def layout_frame(frame_type: int, *words: int) -> bytes:
-    """A frame straight from the documented layout (prior-art.md §2): 0x55, TYPE, four int16 LE, SUM."""
+    """A frame straight from the documented layout (docs/prior-art.md §2): 0x55, TYPE, four int16 LE, SUM."""
     body = bytes([0x55, frame_type]) + b''.join(w.to_bytes(2, 'little', signed=True) for w in words)
     return body + bytes([sum(body) & 0xFF])
 

@@ -1,4 +1,4 @@
-"""Test stand-in for the ROS 2 `launch` package (not installable from PyPI: toolchain.md §6).
+"""Test stand-in for the ROS 2 `launch` package (not installable from PyPI: docs/toolchain.md §6).
 
 Only the part of the real API that the package's launch files use, with the real names, arguments
 and semantics (an include shares the launch configurations; a condition is 'true'/'1'/'false'/'0';
