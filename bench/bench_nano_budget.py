@@ -1,7 +1,7 @@
 """The robot's graph against mock hardware with every process held to 1/k of a core (a Jetson Nano budget).
 
 Issue target, k = 4 without the recorder: no missed control step, command age at the board p99 < 10 ms.
-control.md §13 expects Python on the Nano's Cortex-A57 to run 3-5x slower than on this x86 machine, so
+docs/controllers.md §13 expects Python on the Nano's Cortex-A57 to run 3-5x slower than on this x86 machine, so
 each process gets a CPU quota of 1/k of one core (k = 4 by default): a cgroup of its own, with the
 cgroup v2 `cpu.max` or, where the cpu controller is on cgroup v1, `cpu.cfs_quota_us`/`cpu.cfs_period_us`.
 The quota period is short (--period-us, default 5 ms, one control period; the kernel's smallest

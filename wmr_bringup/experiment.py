@@ -1,4 +1,4 @@
-"""The experiments of control.md §10 as data: start poses, disturbance seeds, steady windows (pure).
+"""The experiments of docs/controllers.md §10 as data: start poses, disturbance seeds, steady windows (pure).
 
 Shared by the ROS-graph runs (`wmr run`, wmr_bringup.runner) and the offline sweeps (`wmr sweep`,
 wmr_bringup.sweep), so both set a run up the same way.
@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from wmr_control.trajectories import Trajectory, make_trajectory, takes_duration
 
-# The paper's starts (control.md §10); other references start on their first point.
+# The paper's starts (docs/controllers.md §10); other references start on their first point.
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
-# Disturbance seeds of control.md §10 per trajectory.
+# Disturbance seeds of docs/controllers.md §10 per trajectory.
 NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
 
 
@@ -29,5 +29,5 @@ def start_pose(trajectory: str, duration_s: float | None = None) -> tuple[float,
 
 
 def steady_window(duration_s: float) -> tuple[float, float]:
-    """The second half of the run (control.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
+    """The second half of the run (docs/controllers.md §10: circle 30-60 s, line 15-30 s, lemniscate 20-40 s)."""
     return duration_s / 2, duration_s
