@@ -19,7 +19,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 # As root (CI) `make test` installs what is missing; otherwise it stops with the command to run.
 FIRMWARE_PACKAGES := gcc-arm-none-eabi binutils-arm-none-eabi gcc libc6-dev make
 
-.PHONY: demo test bench venv clean toolchain firmware
+.PHONY: demo test test-fast lint bench venv clean toolchain firmware
 
 venv: $(STAMP)
 
@@ -53,7 +53,11 @@ toolchain:
 firmware: toolchain $(STAMP)
 	$(MAKE) -C firmware PYTHON=$(CURDIR)/$(BIN)/python all test host-lib
 
-test: $(STAMP) firmware
+# ruff (configured in ruff.toml) before any test
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint $(STAMP) firmware
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m pytest
 

@@ -32,10 +32,10 @@ STEADY_RATES_HZ = {'odom': 1000, 'imu/data': 1000, 'cmd_wheel_effort': 200}
 
 def publish(mode: str, duration_s: float, burst: int) -> None:
     """Publish the streams once the recorder listens; print the counts sent as one JSON line."""
-    import rclpy  # noqa: PLC0415 (the orchestrator needs no rclpy)
-    from nav_msgs.msg import Odometry  # noqa: PLC0415
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: PLC0415
-    from sensor_msgs.msg import Imu, JointState  # noqa: PLC0415
+    import rclpy  # the orchestrator needs no rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from sensor_msgs.msg import Imu, JointState
 
     rclpy.init()
     node = rclpy.create_node('bench_publisher')
@@ -124,7 +124,7 @@ def run(mode: str, args, workdir: Path) -> dict:
 
 def missing_runs(bag: Path, sent: dict) -> dict:
     """Per topic, the runs of sequence numbers missing from the bag, as (first, length)."""
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+    from rosbags.highlevel import AnyReader
 
     numbers = {topic: set() for topic in sent}
     with AnyReader([bag]) as reader:
@@ -152,8 +152,8 @@ def missing_runs(bag: Path, sent: dict) -> dict:
 
 def write_path_us(compression: str, count: int = 50_000) -> float:
     """µs per BagWriter.write of a 724-byte payload (the Odometry CDR size), no ROS involved."""
-    from wmr_bringup.bag_writer import BagWriter, qos_profile  # noqa: PLC0415
-    from wmr_bringup.message_definitions import definition_from_share  # noqa: PLC0415
+    from wmr_bringup.bag_writer import BagWriter, qos_profile
+    from wmr_bringup.message_definitions import definition_from_share
 
     folder = Path(tempfile.mkdtemp(prefix='wmr_write_path_')) / 'bag'
     payload = bytes(range(256)) * 2 + bytes(212)

@@ -330,7 +330,7 @@ class BagWriter:
 
     def _open_file(self, index: int) -> _File:
         relative_path = f'{self.path.name}_{index}.mcap'
-        stream = open(self.path / relative_path, 'wb')  # noqa: SIM115 (closed in _finish_file)
+        stream = open(self.path / relative_path, 'wb')  # closed in _finish_file
         writer = Writer(stream, chunk_size=self.chunk_size_bytes, compression=COMPRESSIONS[self.compression])
         writer.start(profile=PROFILE, library=LIBRARY)
         file = _File(relative_path, stream, writer)

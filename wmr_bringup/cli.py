@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _options(args, controller: str, record: Path | None):
-    from wmr_bringup.runner import RunOptions  # noqa: PLC0415 (imports rclpy)
+    from wmr_bringup.runner import RunOptions  # imports rclpy
 
     return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
                       duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,
@@ -87,8 +87,8 @@ def _options(args, controller: str, record: Path | None):
 
 
 def command_run(args) -> int:
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
-    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+    from wmr_bringup.report import metrics_table
+    from wmr_bringup.runner import run_tracking
 
     options = _options(args, args.controller, args.record)
     print(f'wmr run: {options.controller} on {options.trajectory}, scenario {options.scenario}, '
@@ -103,15 +103,15 @@ def command_run(args) -> int:
 
 
 def command_analyze(args) -> int:
-    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
+    from wmr_bringup.bag_analysis import analyze_bag
+    from wmr_bringup.report import metrics_table
 
     analysis = analyze_bag(args.bag, args.window)
     for line in analysis.notes:
         print(line)
     print(metrics_table({analysis.label: analysis.metrics}))
     if args.plots:
-        from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
+        from wmr_bringup.plots import plot_analysis
 
         for path in plot_analysis(analysis, args.plots):
             print(f'plot: {path}')
@@ -119,10 +119,10 @@ def command_analyze(args) -> int:
 
 
 def compare(args, output: Path | None) -> int:
-    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
-    from wmr_bringup.plots import plot_analysis, plot_comparison  # noqa: PLC0415
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
-    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+    from wmr_bringup.bag_analysis import analyze_bag
+    from wmr_bringup.plots import plot_analysis, plot_comparison
+    from wmr_bringup.report import metrics_table
+    from wmr_bringup.runner import run_tracking
 
     results = {}
     for controller in ALGORITHMS:

@@ -89,7 +89,7 @@ class ProcessGraph:
         command = [sys.executable, '-m', spec.module, '--ros-args', '--params-file', str(params_file)]
         if self.namespace:
             command += ['-r', f'__ns:={self.namespace}']
-        log = open(self.log_dir / f'{spec.name}.log', 'w') if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
+        log = open(self.log_dir / f'{spec.name}.log', 'w') if self.log_dir else subprocess.DEVNULL
         self._logs.append(log)
         self.children.append((spec, subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                                                      env=dict(os.environ))))

@@ -86,7 +86,7 @@ def share_directory(package: str) -> Path:
     AMENT_PREFIX_PATH (docs/toolchain.md §1), hence the fallback.
     """
     if os.environ.get('AMENT_PREFIX_PATH'):
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory  # noqa: PLC0415
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
         try:
             return Path(get_package_share_directory(package, print_warning=False))

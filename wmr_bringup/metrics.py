@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from wmr_control.geometry import quaternion_to_yaw
+
+if TYPE_CHECKING:
+    from nav_msgs.msg import Odometry
 
 NS_PER_S = 1_000_000_000
 

@@ -13,14 +13,14 @@ def config_file(name: str) -> Path:
     path = SOURCE_CONFIG_DIR / name
     if path.exists():
         return path
-    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415 (installed case)
+    from ament_index_python.packages import get_package_share_directory  # installed case
 
     return Path(get_package_share_directory('wmr')) / 'config' / name
 
 
 def ros_parameters(path: Path) -> dict[str, Any]:
     """The `/**: ros__parameters:` mapping of a ROS parameter YAML file."""
-    import yaml  # noqa: PLC0415 (only needed when reading files)
+    import yaml  # only needed when reading files
 
     with open(path, encoding='utf-8') as f:
         document = yaml.safe_load(f) or {}

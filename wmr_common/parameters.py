@@ -17,7 +17,7 @@ import array
 import math
 from dataclasses import dataclass, field, replace
 from numbers import Integral, Real
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping
 
 BOOL, INT, FLOAT, STR = 'bool', 'int', 'float', 'str'
 INT_LIST, FLOAT_LIST, STR_LIST = 'int[]', 'float[]', 'str[]'
@@ -115,7 +115,7 @@ class Param:
     def _refuse(self, value: Any, requirement: str | None = None) -> ParameterError:
         try:
             shown = repr(value)
-        except Exception:   # noqa: BLE001 (a value whose repr fails is still refused with a reason)
+        except Exception:   # a value whose repr fails is still refused with a reason
             shown = f'a {type(value).__name__}'
         if len(shown) > 200:
             shown = shown[:200] + '...'
@@ -166,7 +166,7 @@ class Param:
                 raise self._refuse(value) from None
         except ParameterError:
             raise
-        except Exception:   # noqa: BLE001 (whatever the value does, the answer is a refusal)
+        except Exception:   # whatever the value does, the answer is a refusal
             raise self._refuse(value) from None
 
     def prefixed(self, prefix: str) -> Param:
@@ -232,7 +232,7 @@ class Schema:
         for check in self.checks:
             try:
                 check(result)
-            except Exception as error:   # noqa: BLE001 (a check that trips over a value refuses it)
+            except Exception as error:   # a check that trips over a value refuses it
                 raise ParameterError(str(error) or type(error).__name__) from None
         return result
 

@@ -34,7 +34,7 @@ def _ros_default(param: Param) -> Any:
 
 def refuse_sim_time(reason: str) -> Callable[[Mapping[str, Any], bool], None]:
     """An `others` check for a node that stamps with the host clock: use_sim_time must stay false."""
-    def check(values: Mapping[str, Any], starting: bool) -> None:  # noqa: ARG001 (the same at start and on change)
+    def check(values: Mapping[str, Any], starting: bool) -> None:  # the same at start and on change
         if values.get('use_sim_time'):
             raise ParameterError(f'{reason}: use_sim_time must be false')
     return check
@@ -59,7 +59,7 @@ class NodeParameters:
         if others is not None:
             try:
                 others({'use_sim_time': node.get_parameter('use_sim_time').value}, True)
-            except Exception as error:   # noqa: BLE001 (refused with the reason, whatever it raised)
+            except Exception as error:   # refused with the reason, whatever it raised
                 raise ParameterError(str(error)) from None
         self.values: dict[str, Any] = schema.validate(raw)
         self._pending: dict[str, Any] | None = None
@@ -78,7 +78,7 @@ class NodeParameters:
             if others and self._others is not None:
                 self._others(others, False)
             self._pending = self.schema.update(self.values, ours) if ours else None
-        except Exception as error:   # noqa: BLE001 (no value of any type may crash the node)
+        except Exception as error:   # no value of any type may crash the node
             self._pending = None
             return SetParametersResult(successful=False, reason=str(error) or type(error).__name__)
         return SetParametersResult(successful=True)

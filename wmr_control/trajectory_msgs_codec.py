@@ -23,7 +23,7 @@ from nav_msgs.msg import Path
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.geometry import yaw_to_quaternion
 from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectories import DensePoints
 

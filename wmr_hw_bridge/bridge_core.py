@@ -300,7 +300,7 @@ class BridgeCore:
         self._next_heartbeat_s = now_s + self.config.heartbeat_period_s
         self._start_handshake(now_s)
 
-    def on_disconnected(self, now_s: float) -> None:  # noqa: ARG002 (same signature as the other events)
+    def on_disconnected(self, now_s: float) -> None:  # same signature as the other events
         """The port is gone: nothing is sent or published until it reopens."""
         self.phase = Phase.DISCONNECTED
         self._revoke('link lost')

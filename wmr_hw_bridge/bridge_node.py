@@ -214,7 +214,7 @@ class HwBridgeNode(Node):
     def _warn_refused(self, error: ValueError) -> None:
         self.get_logger().warning(f'cmd_wheel_effort refused, zero torque: {error}', throttle_duration_sec=5.0)
 
-    def _on_reset_estop(self, request, response):  # noqa: ARG002 (Trigger has an empty request)
+    def _on_reset_estop(self, request, response):  # Trigger has an empty request
         core = self.core
         if core.request_estop_reset() is None:
             response.success, response.message = False, 'not sent: the link to the board is down'

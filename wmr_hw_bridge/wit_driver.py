@@ -30,6 +30,7 @@ from .wit_commands import DeviceConfiguration, baud_code
 from .wit_protocol import (
     Acceleration,
     Angle,
+    AngularVelocity,
     ChipTime,
     Frame,
     FrameType,

@@ -315,7 +315,7 @@ class EmulatedBoardFirmware:
 
     def _pwm_duty(self, forward_channel: int, backward_channel: int) -> float:
         period = (self._registers.get(TIM1 + TIM_ARR, 0xFFFF) & 0xFFFF) + 1
-        ccr = lambda ch: self._registers.get(TIM1 + TIM_CCR1 + 4 * (ch - 1), 0) & 0xFFFF
+        ccr = lambda ch: self._registers.get(TIM1 + TIM_CCR1 + 4 * (ch - 1), 0) & 0xFFFF  # noqa: E731
         return (min(ccr(forward_channel), period) - min(ccr(backward_channel), period)) / period
 
     def _step_plant(self) -> None:

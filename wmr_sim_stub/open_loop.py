@@ -51,14 +51,14 @@ def square_wave_turns(t: float) -> tuple[float, float]:
 
 
 def main(argv=None) -> None:
-    from wmr_sim_stub.sim_node import SimStubNode  # noqa: PLC0415
+    from wmr_sim_stub.sim_node import SimStubNode
 
     parser = argparse.ArgumentParser(description='Drive sim_stub open loop in lockstep and print what happened.')
     parser.add_argument('--scenario', default='friction')
     parser.add_argument('--duration', type=float, default=30.0, help='sim seconds')
     args = parser.parse_args(argv)
     context = Context()
-    import rclpy  # noqa: PLC0415
+    import rclpy
 
     rclpy.init(context=context, args=[])
     executor = make_executor(context)

@@ -33,7 +33,7 @@ def friction_variation(t: float) -> FrictionMultipliers:
             0.85 + 0.15 * math.cos(_TWO_PI * t / 12))
 
 
-def constant_friction(t: float) -> FrictionMultipliers:  # noqa: ARG001 (same signature as friction_variation)
+def constant_friction(t: float) -> FrictionMultipliers:  # same signature as friction_variation
     """Nominal friction and grip at every time."""
     return NOMINAL_FRICTION
 

@@ -17,7 +17,6 @@ from rclpy.parameter import Parameter
 
 from support import ros_executor
 from wmr_bringup.recorder_node import RecorderNode
-from wmr_common.parameters import ParameterError
 from wmr_control.controller_node import ControllerNode
 from wmr_control.trajectory_node import TrajectoryPublisher
 from wmr_hw_bridge.bridge_node import HwBridgeNode

@@ -75,7 +75,7 @@ def track(board, true_rates: bool = False) -> dict:
             odom = odometry.estimate
             tracking.append((t_s, math.hypot(odom.x_m - result.reference.x, odom.y_m - result.reference.y)))
             truth_errors.append((t_s, math.hypot(truth.x - result.reference.x, truth.y - result.reference.y)))
-    last = lambda errors: max(e for t, e in errors if t > RUN_S - 5.0)
+    last = lambda errors: max(e for t, e in errors if t > RUN_S - 5.0)  # noqa: E731
     return {'max': max(e for _, e in tracking), 'last_5_s': last(tracking), 'truth_last_5_s': last(truth_errors),
             'rate_error': sum(rates) / len(rates), 'watchdog_trips': len(board.watchdog_trips),
             'at_current_limit': sum(abs(i) > 0.98 * CURRENT_LIMIT_A for i in currents) / len(currents)}

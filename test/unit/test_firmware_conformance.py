@@ -143,7 +143,7 @@ def test_the_same_state_changes_and_counters(runs):
 
     assert states(runs['firmware'][1]) == states(runs['model'][1])
     last = {name: of_type(sent, Status)[-1][1] for name, (_, sent) in runs.items()}
-    counters = lambda s: (s.rx_frames, s.rx_crc_errors, s.rx_framing_errors, s.rx_sequence_gaps,
+    counters = lambda s: (s.rx_frames, s.rx_crc_errors, s.rx_framing_errors, s.rx_sequence_gaps,  # noqa: E731
                           s.rx_unknown_types, s.rx_rejected, s.watchdog_trips)
     assert counters(last['firmware']) == counters(last['model'])
     assert last['model'].watchdog_trips == 2 and last['model'].rx_rejected == 39   # the script's refusals
