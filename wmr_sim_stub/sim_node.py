@@ -5,9 +5,16 @@ consumes `cmd_wheel_effort` (interfaces.md). In lockstep each step's sensors go 
 the step [t_k, t_k + T] is integrated on the command stamped t_k (wmr_sim_stub.lockstep); free-running,
 a steady-clock timer steps at `real_time_factor` and a command older than `command_timeout_s` of sim
 time counts as zero torque. The node never uses its own ROS clock: it is the clock.
+
+The run can end (docs/robot.md, "When a simulation ends"): with `end_after_reference_s` >= 0 the
+simulator stops stepping that many sim seconds after the last point of the reference on `trajectory`
+(from its header stamp, or from the sim time it was received when the stamp is zero), then exits
+(`at_end: exit`, which ends `ros2 launch`) or holds still and idle (`hold`: no stepping, no messages
+but diagnostics). Negative: it steps for ever.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -18,6 +25,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
@@ -27,6 +35,8 @@ from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
+from wmr_control.trajectory_msgs_codec import stamp_to_seconds
+from wmr_control.trajectory_node import REFERENCE_QOS
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulator, scenario_by_name
 
@@ -50,6 +60,10 @@ PARAMETERS = Schema('sim_stub', (
     Param('wait_for_subscribers', STR_LIST, (), "lockstep: topics that must have a subscriber before step 0 (e.g. a "
           "recorder's)"),
     Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
+    Param('end_after_reference_s', FLOAT, -1.0, "sim time after the reference's last point at which the run ends "
+          '(from its header stamp, or its arrival when the stamp is zero); negative: never', 's', ge=-1.0, le=3600.0),
+    Param('at_end', STR, 'exit', 'at the end of the run: exit (the process ends, code 0) or hold (no more steps '
+          'or messages but diagnostics: idle until stopped)', choices=('exit', 'hold')),
     *NOISE_PARAMETERS,
     *ROBOT_PARAMETERS,
 ), checks=(lambda values: RobotParams(**group_values(values, 'robot.')),))
@@ -71,6 +85,10 @@ class SimStubNode(Node):
         self.real_time_factor = values['real_time_factor']
         self.command_timeout_s = values['command_timeout_s']
         self.wait_for_subscribers = list(values['wait_for_subscribers'])
+        self.end_after_reference_s, self.at_end = values['end_after_reference_s'], values['at_end']
+        self.end_ns: int | None = None     # sim time at which the run ends, once the reference is known
+        self.ended = False
+        self.finished = False              # run_nodes ends the process when this is set (at_end: exit)
         noise = SensorNoise(**group_values(values, 'noise.'))
         pose = values['initial_pose'] if values['initial_pose'] is not None else scenario.initial_pose
         self.sim = Simulator(RobotParams(**group_values(values, 'robot.')), scenario, seed=values['seed'],
@@ -97,9 +115,11 @@ class SimStubNode(Node):
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
+        if self.end_after_reference_s >= 0:
+            self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_reference, REFERENCE_QOS)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
+        self._poll_timer = self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
         self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics, clock=steady)
         self._free_timer = None
 
@@ -148,6 +168,29 @@ class SimStubNode(Node):
             self._free_timer = self.create_timer(self.sim.control_period_s / self.real_time_factor,
                                                  self._free_run, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
+        """The run ends end_after_reference_s after the newest reference's last point."""
+        if not msg.points:
+            return
+        try:
+            start_s = stamp_to_seconds(msg.header.stamp) or self.sim.t
+            end_s = start_s + stamp_to_seconds(msg.points[-1].time_from_start) + self.end_after_reference_s
+        except (TypeError, ValueError, OverflowError):
+            return
+        if math.isfinite(end_s):
+            self.end_ns = round(end_s * 1e9)
+            self.get_logger().info(f'the run ends at t = {end_s:.3f} s of sim time ({self.at_end})')
+
+    def _end_run(self) -> None:
+        """Stop stepping for good: exit, or stay up idle (timers off but diagnostics)."""
+        self.ended = True
+        self.get_logger().info(f'run over at t = {self.sim.t:.3f} s of sim time: '
+                               f'{"exiting" if self.at_end == "exit" else "holding (idle) until stopped"}')
+        for timer in (self._poll_timer, self._free_timer):
+            if timer is not None:
+                timer.cancel()
+        self.finished = self.at_end == 'exit'
+
     def _on_command(self, msg: JointState) -> None:
         try:
             torques = wheel_torques_from_command(msg)
@@ -167,9 +210,13 @@ class SimStubNode(Node):
         self._advance(*(self.command if fresh else (0.0, 0.0)))
 
     def _advance(self, torque_left_nm: float, torque_right_nm: float) -> None:
+        if self.ended:
+            return
         self.sim.step(torque_left_nm, torque_right_nm)
         self.gate.counters.steps = self.sim.steps
         self._publish_step()
+        if self.end_ns is not None and self.stamp_ns >= self.end_ns:
+            self._end_run()
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -240,7 +287,9 @@ class SimStubNode(Node):
         c, sim = self.gate.counters, self.sim
         wall = self._wall() - self._wall_start if self._wall_start is not None else 0.0
         level, message = DiagnosticStatus.OK, 'running'
-        if not self.started:
+        if self.ended:
+            message = 'run over: holding' if self.at_end == 'hold' else 'run over'
+        elif not self.started:
             level, message = DiagnosticStatus.WARN, 'waiting for a controller (cmd_wheel_effort publisher, odom subscriber)'
         elif c.missed:
             level, message = DiagnosticStatus.WARN, f'{c.missed} lockstep steps missed (zero torque)'
