@@ -38,6 +38,7 @@ TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
 MAX_TIMEOUT_S = 1.0   # upper bound of every staleness limit and of the future-stamp tolerance
 MAX_TRACKING_ERROR_M = 10.0
+CAPTURE_HOLD_S = 1.0   # the error within half the limit this long: the reference is captured
 
 
 Odometry = PoseTwist
@@ -120,7 +121,7 @@ class ControlSupervisor:
         self._imu_t = self._imu_arrival = -math.inf
         self.refused_future_stamps = 0   # odometry and IMU messages stamped too far ahead
         self._error_bound_m = math.inf   # the tracking error allowed now (see _check_tracking_error)
-        self._captured = False           # the error has been within max_tracking_error_m since the start
+        self._inside_since_s = math.inf  # since when the error has stayed within half the limit
         self._tracking_lost = ''         # latched reason, until a new reference or a reset
         self.intake = ''                 # a new reference is being decoded: zero torque meanwhile
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
@@ -267,19 +268,24 @@ class ControlSupervisor:
         sample = interpolate(points, t)
         return ReferenceSample(sample.x, sample.y, sample.yaw, sample.speed, sample.yaw_rate)
 
-    def _check_tracking_error(self, output: ControlOutput) -> str:
-        """'' while the position error is within the bound: max_tracking_error_m once the robot has been
-        within it, and until then (capturing a reference it started away from) its starting error plus
-        that limit, so a capture may close the gap but the error may never grow by the limit."""
+    def _check_tracking_error(self, output: ControlOutput, now_s: float) -> str:
+        """'' while the position error is within the bound: `max_tracking_error_m` once the robot has
+        captured the reference (within half the limit for CAPTURE_HOLD_S), and until then max(starting
+        error, limit) + limit: a robot starting at rest lags a moving reference at first (the paper's
+        line and lemniscate runs reach 1.9 m and 1.7 m before they converge; afterwards < 0.2 m)."""
         limit = self.config.max_tracking_error_m
         error = math.hypot(output.signals.e_x_m, output.signals.e_y_m)
         if self._error_bound_m == math.inf:
-            self._error_bound_m, self._captured = error + limit, False
-        if error <= limit:
-            self._captured = True
-        bound = limit if self._captured else self._error_bound_m
-        if error > bound:
-            return f'tracking error {error:.3f} m beyond {bound:.3f} m: stopped until a new reference or a reset'
+            self._error_bound_m, self._inside_since_s = max(error, limit) + limit, math.inf
+        if error <= limit / 2:
+            self._inside_since_s = min(self._inside_since_s, now_s)
+        elif self._error_bound_m != limit:
+            self._inside_since_s = math.inf
+        if now_s - self._inside_since_s >= CAPTURE_HOLD_S:
+            self._error_bound_m = limit   # captured: from now on the limit itself
+        if error > self._error_bound_m:
+            return (f'tracking error {error:.3f} m beyond {self._error_bound_m:.3f} m: stopped until a new '
+                    'reference or a reset')
         return ''
 
     def step(self, now_s: float) -> StepResult:
@@ -292,8 +298,9 @@ class ControlSupervisor:
             return self._zero(self.intake, Level.WARN)
         if self._points is None:
             return self._zero(NO_TRAJECTORY)
-        if self._tracking_lost:
-            return self._zero(self._tracking_lost)
+        if self._tracking_lost:   # the reference goes on being published, so a run can be followed
+            reference = self._reference(now_s)
+            return self._zero(self._tracking_lost, reference=reference if not isinstance(reference, str) else None)
         measured = self._measured_state(now_s)
         if isinstance(measured, str):
             return self._zero(measured)
@@ -305,7 +312,7 @@ class ControlSupervisor:
         output = self.controller.step(measured, reference, dt_s)
         if output.fault_reason:
             return self._zero(output.fault_reason, reference=reference, output=output)
-        lost = self._check_tracking_error(output)
+        lost = self._check_tracking_error(output, now_s)
         if lost:
             self._tracking_lost = lost
             return self._zero(lost, reference=reference, output=output)

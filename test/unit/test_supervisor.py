@@ -9,7 +9,7 @@ from wmr_common.health import Level
 from wmr_control.model import load_robot_params
 from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
-from wmr_control.trajectories import discretise, make_trajectory
+from wmr_control.trajectories import discretise, interpolate, make_trajectory
 
 ROBOT = load_robot_params()
 CIRCLE = discretise(make_trajectory('circle', duration_s=10.0), 100)
@@ -197,16 +197,33 @@ def test_every_built_in_trajectory_is_plausible():
         sup.set_trajectory(discretise(make_trajectory(name), 100), 0.0)
 
 
+def _on_reference(t):
+    """Odometry exactly on the circle's reference at t."""
+    ref = interpolate(CIRCLE, t)
+    return Odometry(ref.x, ref.y, ref.yaw, ref.speed, ref.yaw_rate, 0.0)
+
+
 def test_a_tracking_error_beyond_the_limit_stops_with_an_error_until_a_new_reference():
     sup = supervisor_with_reference(max_tracking_error_m=1.0)
-    assert tracking(sup, 0.0, steps=10).health == Level.OK
-    away = ON_START._replace(x=ON_START.x + 1.5)            # the robot is 1.5 m off (slip, a stuck wheel)
-    result = tracking(sup, 0.05, odometry=away)
+    for k in range(250):                                    # 1.25 s on the reference: captured
+        assert tracking(sup, 0.005 * k, odometry=_on_reference(0.005 * k)).health == Level.OK
+    away = _on_reference(1.25)._replace(x=_on_reference(1.25).x + 1.5)   # 1.5 m off (slip, a stuck wheel)
+    result = tracking(sup, 1.25, odometry=away)
     assert (result.torque_left_nm, result.torque_right_nm, result.health) == (0.0, 0.0, Level.ERROR)
-    assert result.reason.startswith('tracking error 1.5')
-    assert tracking(sup, 0.1, odometry=ON_START).reason.startswith('tracking error')   # latched
+    assert result.reason.startswith('tracking error 1.5') and 'beyond 1.000 m' in result.reason
+    latched = tracking(sup, 1.3, odometry=_on_reference(1.3))
+    assert latched.reason.startswith('tracking error') and latched.reference is not None   # still published
     sup.set_trajectory(CIRCLE, None)
-    assert tracking(sup, 0.2, odometry=ON_START).health == Level.OK
+    assert tracking(sup, 1.4, odometry=ON_START).health == Level.OK
+
+
+def test_a_start_at_rest_may_lag_the_reference_by_up_to_the_limit_more():
+    sup = supervisor_with_reference(max_tracking_error_m=1.0)
+    half_off = ON_START._replace(x=ON_START.x + 0.5)
+    assert tracking(sup, 0.0, odometry=half_off).health == Level.OK
+    lagging = ON_START._replace(x=ON_START.x + 1.8)           # within max(0.5, 1) + 1 = 2 m
+    assert tracking(sup, 0.005, odometry=lagging).health == Level.OK
+    assert tracking(sup, 0.01, odometry=ON_START._replace(x=ON_START.x + 2.2)).reason.startswith('tracking error')
 
 
 def test_a_capture_from_afar_is_allowed_while_the_error_does_not_grow():
