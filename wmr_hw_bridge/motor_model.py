@@ -20,6 +20,16 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from wmr_common.config import config_file, ros_parameters
+from wmr_common.parameters import FLOAT, Param, check_fields
+
+
+MOTOR_PARAMETERS = tuple(p.prefixed('motor.') for p in (
+    Param('resistance_ohm', FLOAT, 0.9, 'R, armature resistance', 'Ω', gt=0),
+    Param('torque_constant_nm_per_a', FLOAT, 0.035, 'k_t at the motor shaft', 'N·m/A', gt=0),
+    Param('back_emf_v_s_per_rad', FLOAT, 0.035, 'k_e at the motor shaft', 'V·s/rad', gt=0),
+    Param('gear_ratio', FLOAT, 30.0, 'G, motor revolutions per wheel revolution', gt=0),
+))
+"""The drive's constants (docs/protocol.md §7.1); config/motor.yaml holds the same values (a test checks)."""
 
 
 @dataclass(frozen=True)
@@ -32,13 +42,7 @@ class MotorParams:
     gear_ratio: float                # G, motor revolutions per wheel revolution
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'motor.{f.name} must be a number, got {value!r}')
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f'motor.{f.name} must be finite and > 0, got {value!r}')
-            object.__setattr__(self, f.name, float(value))
+        check_fields(self, MOTOR_PARAMETERS, 'motor.')
 
 
 MOTOR_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(MotorParams))
@@ -118,6 +122,17 @@ def duty_for_torque(params: MotorParams, wheel_torque_nm_request: float, wheel_r
     return DutyCommand(duty, requested, clipped, torque)
 
 
+DRIVE_LIMIT_PARAMETERS = tuple(p.prefixed('drive_limits.') for p in (
+    Param('bus_voltage_min_v', FLOAT, 18.0, 'a 24 V pack below this is empty or the reading is broken', 'V', gt=0,
+          le=100.0),
+    Param('bus_voltage_max_v', FLOAT, 30.0, "above the BTS7960's 27.5 V rating plus margin: not a real reading", 'V',
+          gt=0, le=100.0),
+    Param('max_wheel_rate_rad_s', FLOAT, 40.0, 'a faster wheel-rate reading is a glitch (no-load 28.6 rad/s at 30 V)',
+          'rad/s', gt=0, le=1000.0),
+))
+"""What a plausible TELEMETRY says (config/motor.yaml `drive_limits`); a test checks the file agrees."""
+
+
 @dataclass(frozen=True)
 class DriveLimits:
     """What a plausible TELEMETRY can say about the drive (config/motor.yaml `drive_limits`): a bus
@@ -128,11 +143,7 @@ class DriveLimits:
     max_wheel_rate_rad_s: float
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f'drive_limits.{f.name} must be a finite number > 0, got {value!r}')
-            object.__setattr__(self, f.name, float(value))
+        check_fields(self, DRIVE_LIMIT_PARAMETERS, 'drive_limits.')
         if self.bus_voltage_min_v >= self.bus_voltage_max_v:
             raise ValueError(f'drive_limits.bus_voltage_min_v {self.bus_voltage_min_v:g} must be below '
                              f'bus_voltage_max_v {self.bus_voltage_max_v:g}')

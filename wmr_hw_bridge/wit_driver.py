@@ -16,6 +16,7 @@ from typing import Callable, Mapping, Protocol
 
 from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
+from wmr_common.parameters import FLOAT, Param, check_fields
 
 from .imu_mounting import (
     Mounting,
@@ -105,6 +106,18 @@ REBASELINE_AFTER = 5            # this many rate-of-change refusals in a row: th
 MAX_REFERENCE_AGE_S = 0.5       # an older accepted sample is no reference for the rate of change
 
 
+PLAUSIBILITY_PARAMETERS = (   # a sample beyond these is dropped and counted (docs/imu.md, Plausibility)
+    Param('max_angular_rate_rad_s', FLOAT, 10.0, 'largest plausible |angular rate| per axis (the robot spins at 6 '
+          'rad/s at most; gyro full scale 34.9)', 'rad/s', gt=0, le=34.9),
+    Param('max_acceleration_m_s2', FLOAT, 39.2, 'largest plausible |specific force| per axis (4 g; full scale 16 g)',
+          'm/s²', gt=0, le=157.0),
+    Param('max_angular_acceleration_rad_s2', FLOAT, 300.0, 'largest plausible change of the angular rate (plus 0.5 '
+          'rad/s of noise between two samples)', 'rad/s²', gt=0, le=100_000.0),
+    Param('max_acceleration_step_m_s2', FLOAT, 20.0, 'largest plausible change of the acceleration between two '
+          'samples (bumps included)', 'm/s²', gt=0, le=1000.0),
+)
+
+
 @dataclass(frozen=True)
 class PlausibilityLimits:
     """What a sample of a robot-mounted IMU can say; SI units, per axis. The defaults are config/imu.yaml's
@@ -116,10 +129,7 @@ class PlausibilityLimits:
     max_acceleration_step_m_s2: float      # between consecutive samples
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f'{f.name} must be a finite number > 0, got {value!r}')
+        check_fields(self, PLAUSIBILITY_PARAMETERS)
 
 
 PLAUSIBILITY_NAMES = tuple(f.name for f in dataclasses.fields(PlausibilityLimits))
