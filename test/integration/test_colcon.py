@@ -2,7 +2,7 @@
 
 Everything is built into scratch trees (cwd, build, install and log under tmp; never the repository's
 build/ or install/) with the venv's colcon (requirements.txt: colcon-common-extensions,
-toolchain.md §5). `colcon test` is checked on a scratch package made of this package's metadata
+docs/toolchain.md §5). `colcon test` is checked on a scratch package made of this package's metadata
 (package.xml, setup.py, setup.cfg, resource/) with one passing and one failing test, and for the
 repository only by collection: running the whole suite a second time would double CI's time.
 """
@@ -81,7 +81,10 @@ def test_the_install_tree_has_the_layout_ros2_run_and_ros2_launch_use(workspace)
     for name in scripts:
         executable = prefix / 'lib' / 'wmr' / name
         assert os.access(executable, os.X_OK), f'{executable} is missing or not executable'
-        assert executable.read_text().splitlines()[0] == f'#!{sys.executable}'   # runs this venv's Python
+        shebang = executable.read_text().splitlines()[0]
+        # runs this venv's Python: colcon may name it python3.12 where sys.executable says python
+        assert shebang.startswith('#!') and Path(shebang[2:]).resolve() == Path(sys.executable).resolve(), shebang
+        assert Path(shebang[2:]).parent == Path(sys.executable).parent, shebang
 
 
 def test_the_installed_package_reads_the_installed_configuration(workspace):
