@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.trajectories import DensePoints, DenseSampler
+
+if TYPE_CHECKING:
+    from nav_msgs.msg import Odometry
 
 NS_PER_S = 1_000_000_000
 
