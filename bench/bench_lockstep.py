@@ -97,7 +97,7 @@ def graph_run(sim_s: float) -> None:
         factors.append(result.duration_s / result.wall_s)
         cpu_per_step.append(1e6 * (time.process_time() - cpu) / len(result.run.t))
     print(f'wmr run, one process, {sim_s:g} s sim: ' + ', '.join(f'{f:.1f}x' for f in factors) + ' real time '
-          f'(wall includes start-up and the 1 s drain); CPU per step (start-up included) '
+          '(wall includes start-up and the 1 s drain); CPU per step (start-up included) '
           + ', '.join(f'{us:.0f}' for us in cpu_per_step) + f' µs = {5000 / min(cpu_per_step):.1f}x real time '
           'on a core of its own')
     profile = cProfile.Profile()

@@ -34,7 +34,6 @@ import importlib.util
 import os
 import re
 import signal
-import statistics
 import struct
 import subprocess
 import sys

@@ -8,7 +8,6 @@ analysed from its bag gives the live figures to the bit.
 from __future__ import annotations
 
 import bisect
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from wmr_control.geometry import quaternion_to_yaw
-from wmr_control.trajectories import DensePoints, DenseSampler
+from wmr_control.trajectories import DenseSampler
 
 if TYPE_CHECKING:
     from nav_msgs.msg import Odometry
