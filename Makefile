@@ -73,6 +73,11 @@ test: lint $(STAMP) $(PREFIX_MARK) firmware
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m pytest
 
+# the inner loop: unit tests without the slow and wall-clock-paced ones (under a minute)
+test-fast: lint $(STAMP)
+	mkdir -p $(ROS_LOG_DIR)
+	$(BIN)/python -m pytest test/unit -q -m "not slow and not realtime"
+
 bench: $(STAMP)
 	mkdir -p $(ROS_LOG_DIR)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -28,6 +28,8 @@ from wmr_sim_stub.board_firmware import BoardFirmware
 from wmr_sim_stub.emulated_board import EmulatedBoardFirmware
 from wmr_sim_stub.plant import SCENARIOS
 
+pytestmark = pytest.mark.slow   # two closed-loop runs of 30 s through the firmware models
+
 ROBOT = load_robot_params()
 START_POSE = (5.0, 0.0, math.pi / 2)   # on the circle, where the reference starts
 PERIOD_S = 0.005

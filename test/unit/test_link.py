@@ -5,16 +5,13 @@ from __future__ import annotations
 import errno
 import math
 import os
-import select
 import termios
 import time
-import tty
-from pathlib import Path
 
 import pytest
 import serial
 
-from wmr_hw_bridge.framing import FrameDecoder
+from support import FakeClock, PtyBoard
 from wmr_hw_bridge.link import LinkManager, SerialPort
 from wmr_hw_bridge.messages import (
     Ack,
@@ -24,44 +21,10 @@ from wmr_hw_bridge.messages import (
     StatusFlag,
     Telemetry,
     WheelTorqueCommand,
-    decode_message,
     encode_message,
 )
 
 HANG_GUARD_S = 0.5  # every call must return well within this; a hang guard, not a latency figure
-
-
-class PtyBoard:
-    """The board end of a pseudo-terminal, reachable through a stable symbolic link like by-id."""
-
-    def __init__(self, link: Path) -> None:
-        self.link = link
-        self.plug()
-
-    def plug(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.master)
-        tty.setraw(self.slave)
-        os.symlink(os.ttyname(self.slave), self.link)
-        self.decoder = FrameDecoder()
-        self.seq = 0
-
-    def unplug(self) -> None:
-        os.close(self.master)
-        os.close(self.slave)
-        os.unlink(self.link)
-
-    def send(self, *messages) -> None:
-        for message in messages:
-            os.write(self.master, encode_message(message, self.seq))
-            self.seq += 1
-
-    def receive(self, count: int, timeout_s: float = 5.0) -> list:
-        messages, deadline = [], time.monotonic() + timeout_s
-        while len(messages) < count and time.monotonic() < deadline:
-            if select.select([self.master], [], [], 0.05)[0]:
-                messages += [decode_message(f) for f in self.decoder.feed(os.read(self.master, 65536))]
-        return messages
 
 
 @pytest.fixture
@@ -233,14 +196,6 @@ def test_set_baud_reconfigures_the_open_port_at_once(board):
 
 
 # --- injected clock and port: the exact reconnect schedule ------------------------------------------
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
 
 class FakePort:
     """Stands in for serial.Serial: reads return nothing or raise; writes go to a pipe."""

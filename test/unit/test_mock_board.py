@@ -14,6 +14,7 @@ import time
 import pytest
 import serial
 
+from support import FakeClock, wait_until
 from wmr_control.model import load_robot_params
 from wmr_hw_bridge.framing import FrameDecoder, encode_frame
 from wmr_hw_bridge.messages import (
@@ -364,14 +365,6 @@ def test_a_full_transmit_buffer_drops_frames_and_the_host_sees_the_gap():
 
 # --- the pseudo-terminal runner --------------------------------------------------------------
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
 def open_port(path) -> serial.Serial:
     return serial.Serial(str(path), 921600, timeout=0)
 
@@ -381,8 +374,9 @@ def read_all(port: serial.Serial, decoder: FrameDecoder) -> list:
     return [decode_message(frame) for frame in decoder.feed(data)]
 
 
+@pytest.mark.realtime
 def test_the_link_points_at_the_pty_and_the_line_rate_is_throttled(tmp_path):
-    clock = FakeClock()
+    clock = FakeClock(1000.0)
     board = MockBoard(tmp_path / 'usb-board-if00', baud=9600, clock=clock, telemetry_hz=1000)
     try:
         assert board.path == str(tmp_path / 'usb-board-if00')
@@ -390,7 +384,7 @@ def test_the_link_points_at_the_pty_and_the_line_rate_is_throttled(tmp_path):
         port = open_port(board.path)
         received = 0
         for _ in range(100):   # 1 s of board time at 9600 baud: 960 bytes at most
-            clock.t += 0.01
+            clock.now += 0.01
             board.service()
             time.sleep(0.001)
             received += len(port.read(1 << 16))
@@ -402,33 +396,35 @@ def test_the_link_points_at_the_pty_and_the_line_rate_is_throttled(tmp_path):
     assert not (tmp_path / 'usb-board-if00').exists()
 
 
+@pytest.mark.realtime
 def test_dropped_and_corrupted_bytes_reach_the_host_as_counted_errors(tmp_path):
     board = MockBoard(tmp_path / 'board').start()
     try:
         port, decoder = open_port(board.path), FrameDecoder()
-        time.sleep(0.05)
-        read_all(port, decoder)
+        assert wait_until(lambda: read_all(port, decoder))
         before = decoder.counters.crc_errors + decoder.counters.framing_errors
         board.corrupt(3)
         board.drop(50)
-        time.sleep(0.1)
-        messages = read_all(port, decoder)
+        messages = []
+        assert wait_until(lambda: messages.extend(read_all(port, decoder)) or (
+            decoder.counters.sequence_gaps >= 1 and sum(isinstance(m, Telemetry) for m in messages) > 10))
         assert decoder.counters.crc_errors + decoder.counters.framing_errors > before
         assert decoder.counters.sequence_gaps >= 1
         assert sum(isinstance(m, Telemetry) for m in messages) > 10   # and the stream goes on
         # host -> board: the board's own counters see it
+        counters = board.firmware.decoder.counters
         os.write(port.fileno(), b'\x00' + encode_message(Heartbeat(arm=False), 0))
-        time.sleep(0.05)   # read by the board before the fault is set
+        assert wait_until(lambda: counters.frames == 1)   # read by the board before the fault is set
         board.corrupt(2, to_host=False)
         os.write(port.fileno(), encode_message(Heartbeat(arm=False), 1))
-        time.sleep(0.05)
-        counters = board.firmware.decoder.counters
+        assert wait_until(lambda: counters.crc_errors + counters.framing_errors == 1)
         assert counters.frames == 1 and counters.crc_errors + counters.framing_errors == 1
         port.close()
     finally:
         board.stop()
 
 
+@pytest.mark.realtime
 def test_unplug_removes_the_link_and_replug_relinks_a_new_pty(tmp_path):
     board = MockBoard(tmp_path / 'board').start()
     try:
@@ -445,8 +441,9 @@ def test_unplug_removes_the_link_and_replug_relinks_a_new_pty(tmp_path):
         board.reappear()
         assert os.path.realpath(board.path) == board.pty_name and board.plugged
         port, decoder = open_port(board.path), FrameDecoder()
-        time.sleep(0.05)
-        telemetry = [m for m in read_all(port, decoder) if isinstance(m, Telemetry)]
+        telemetry = []
+        assert wait_until(lambda: telemetry.extend(m for m in read_all(port, decoder) if isinstance(m, Telemetry))
+                          or telemetry)
         assert telemetry and telemetry[0].timestamp_us > 0   # no reboot: the board clock ran on
         assert [e.kind for e in board.firmware.events][-2:] == ['unplugged', 'replugged']
         port.close()
@@ -454,22 +451,22 @@ def test_unplug_removes_the_link_and_replug_relinks_a_new_pty(tmp_path):
         board.stop()
 
 
+@pytest.mark.realtime
 def test_a_stall_silences_the_line_while_the_firmware_runs_on(tmp_path):
-    clock = FakeClock()
+    clock = FakeClock(1000.0)
     board = MockBoard(tmp_path / 'board', clock=clock)
     try:
         port = open_port(board.path)
         board.stall(0.3)
         for elapsed in (0.1, 0.2, 0.29):
-            clock.t = 1000.0 + elapsed
+            clock.now = 1000.0 + elapsed
             board.service()
         time.sleep(0.01)
         assert port.read(1 << 16) == b''
         assert board.firmware.steps >= 289   # the control loop ran on
-        clock.t = 1000.35
+        clock.now = 1000.35
         board.service()
-        time.sleep(0.01)
-        assert port.read(1 << 16)
+        assert wait_until(lambda: port.read(1 << 16))
         port.close()
     finally:
         board.stop()
@@ -477,6 +474,7 @@ def test_a_stall_silences_the_line_while_the_firmware_runs_on(tmp_path):
 
 # --- the process -----------------------------------------------------------------------------
 
+@pytest.mark.realtime
 def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigusr1(tmp_path):
     link = tmp_path / 'usb-wmr_motor_board-if00'
     child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link),
@@ -513,6 +511,7 @@ def test_the_process_refuses_bad_arguments():
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
 
 
+@pytest.mark.realtime
 def test_a_flood_of_refused_frames_neither_grows_memory_nor_starves_telemetry():
     """Issue 10 item 12: 85,000 bad heartbeats grew the event log by 16.5 MB and their NACKs filled the
     transmit buffer, so telemetry fell from 500 to 10 Hz."""

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from wmr_control.gains import gain_set
-from wmr_control.geometry import wrap_angle
+from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.model import load_robot_params
 from wmr_control.rbf import RbfConfig
-from wmr_control.tracking import (ALGORITHMS, SIGNAL_NAMES, ControllerConfig, Fault, MeasuredState, ReferenceSample,
+from wmr_control.tracking import (ALGORITHMS, SIGNAL_NAMES, ControllerConfig, Fault, ReferenceSample,
                                   TrackingController)
 from wmr_sim_stub.plant import SCENARIOS, Simulator
 
@@ -119,6 +119,7 @@ def friction_runs():
     return {algorithm: run_closed_loop(algorithm, 'circle', 'friction') for algorithm in ALGORITHMS}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('trajectory, algorithm', list(NOMINAL_ROBUST))
 def test_converges_on_each_trajectory_like_the_prototype(nominal_runs, trajectory, algorithm):
     m = nominal_runs[trajectory, algorithm]
@@ -136,6 +137,7 @@ def test_heading_settles_at_the_slip_angle_while_the_course_is_exact(nominal_run
         assert m.e_chi < 1e-5
 
 
+@pytest.mark.slow
 def test_friction_variation_ranking_and_figures_at_200_hz(friction_runs):
     dsc, afdsc, afnndsc = (friction_runs[a] for a in ALGORITHMS)
     assert dsc.e_x > afdsc.e_x > afnndsc.e_x and dsc.e_y > afdsc.e_y > afnndsc.e_y
@@ -145,6 +147,7 @@ def test_friction_variation_ranking_and_figures_at_200_hz(friction_runs):
     assert afnndsc.e_x > e_x / 3 and afnndsc.e_y > e_y / 3   # same physics, not a lucky run
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('rbf', [RbfConfig(kernel_count=9), RbfConfig(kernel_count=49),
                                  RbfConfig(centres='grid'), RbfConfig(mode='full')],
                          ids=['n9', 'n49', 'grid25', 'full'])
@@ -154,6 +157,7 @@ def test_network_variants_match_the_prototype_on_the_friction_circle(rbf):
     assert m.e_x <= 1.5 * 6.8e-5 and m.e_y <= 1.5 * 1.0e-4
 
 
+@pytest.mark.slow
 def test_without_slip_compensation_the_cross_track_error_is_the_lookahead_times_the_slip_angle(nominal_runs):
     """§12.2 noslip: χ = θ, so z = 0 needs ψ_r = β, i.e. e_n = Δ tan β ≈ 0.3 m × 0.0064 rad."""
     m = run_closed_loop('dsc', 'circle', slip_compensation=False)
@@ -163,17 +167,17 @@ def test_without_slip_compensation_the_cross_track_error_is_the_lookahead_times_
 
 # --- contract ---------------------------------------------------------------------------------------
 
-START = MeasuredState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+START = PoseTwist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def controller(algorithm='afnndsc', **config) -> TrackingController:
     return TrackingController(ROBOT, ControllerConfig(algorithm=algorithm, **config))
 
 
-def near_path_inputs(k: int) -> tuple[MeasuredState, ReferenceSample]:
+def near_path_inputs(k: int) -> tuple[PoseTwist, ReferenceSample]:
     """A measured state just off the circle reference (unsaturated commands), varying with k."""
     ref = circle(k * PERIOD_S)
-    return MeasuredState(ref.x + 0.002, ref.y - 0.001, ref.yaw + 0.003, ref.v + 0.01, ref.omega, -0.006), ref
+    return PoseTwist(ref.x + 0.002, ref.y - 0.001, ref.yaw + 0.003, ref.v + 0.01, ref.omega, -0.006), ref
 
 
 def test_signal_layout_is_flat_named_and_complete():
@@ -199,7 +203,7 @@ def test_first_step_initialises_the_filter_and_torques_are_clipped():
 def test_wheel_torques_are_named_correctly():
     """Left of the path (e_n > 0) the robot must turn right: right wheel torque below the left one."""
     ref = circle(10.0)
-    state = MeasuredState(ref.x - 0.05 * math.sin(ref.yaw), ref.y + 0.05 * math.cos(ref.yaw), ref.yaw, ref.v,
+    state = PoseTwist(ref.x - 0.05 * math.sin(ref.yaw), ref.y + 0.05 * math.cos(ref.yaw), ref.yaw, ref.v,
                           ref.omega, 0.0)
     out = controller('dsc').step(state, ref, PERIOD_S)
     assert out.signals.e_n_m == pytest.approx(0.05)
@@ -207,8 +211,8 @@ def test_wheel_torques_are_named_correctly():
 
 
 @pytest.mark.parametrize('bad, fault', [
-    (dict(measured=MeasuredState(math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)), Fault.MEASUREMENT_NOT_FINITE),
-    (dict(measured=MeasuredState(0.0, 0.0, 0.0, 0.0, math.inf, 0.0)), Fault.MEASUREMENT_NOT_FINITE),
+    (dict(measured=PoseTwist(math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)), Fault.MEASUREMENT_NOT_FINITE),
+    (dict(measured=PoseTwist(0.0, 0.0, 0.0, 0.0, math.inf, 0.0)), Fault.MEASUREMENT_NOT_FINITE),
     (dict(reference=ReferenceSample(0.0, 0.0, 0.0, -math.inf, 0.0)), Fault.REFERENCE_NOT_FINITE),
     (dict(dt_s=0.0), Fault.INTERVAL_INVALID), (dict(dt_s=-0.005), Fault.INTERVAL_INVALID),
     (dict(dt_s=math.nan), Fault.INTERVAL_INVALID),

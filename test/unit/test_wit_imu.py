@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from support import FakeClock
 from wmr_common.health import Level
 from wmr_hw_bridge.imu_mounting import Mounting, quaternion_from_euler, rotation_angle_between
 from wmr_hw_bridge.wit_commands import (
@@ -347,14 +348,6 @@ def test_frames_of_different_cycles_are_never_combined():
 
 
 # --- the driver core on a fake port and clock ----------------------------------------------------
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
 
 class FakeImuPort:
     """SerialPort and the device behind it: each poll carries one output cycle when the bauds match,
