@@ -16,7 +16,7 @@ from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry as OdometryMsg
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -32,7 +32,7 @@ from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
 from wmr_control.gains import GAIN_PARAMETERS, PRESETS, gain_set
-from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.geometry import PoseTwist, quaternion_to_yaw, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 from wmr_control.rbf import RBF_PARAMETERS, RbfConfig
 from wmr_control.supervisor import (
@@ -40,7 +40,6 @@ from wmr_control.supervisor import (
     SUPERVISOR_PARAMETERS,
     ControlSupervisor,
     ImuSample,
-    Odometry,
     SupervisorConfig,
     robot_reference_limits,
 )
@@ -139,11 +138,11 @@ class ControllerNode(Node):
         reliable = QoSProfile(depth=10)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.cmd_pub = self.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
-        self.reference_pub = self.create_publisher(OdometryMsg, 'controller/reference', reliable)
+        self.reference_pub = self.create_publisher(Odometry, 'controller/reference', reliable)
         self.error_pub = self.create_publisher(Vector3Stamped, 'controller/tracking_error', reliable)
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
         self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
@@ -167,11 +166,11 @@ class ControllerNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def _on_odom(self, msg: OdometryMsg) -> None:
+    def _on_odom(self, msg: Odometry) -> None:
         stamp_ns = ns_from_stamp(msg.header.stamp)
         p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
         try:
-            self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
+            self.supervisor.set_odometry(stamp_ns / NS_PER_S, PoseTwist(
                 p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y),
                 received_s=self._now_s())
         except ValueError as error:
@@ -285,7 +284,7 @@ class ControllerNode(Node):
             self._publish_diagnostics()   # at once when the condition changes, else once a second
 
     def _publish_reference(self, stamp, reference) -> None:
-        msg = OdometryMsg()
+        msg = Odometry()
         msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, 'odom', 'base_link'
         msg.pose.pose.position.x, msg.pose.pose.position.y = reference.x, reference.y
         q = msg.pose.pose.orientation

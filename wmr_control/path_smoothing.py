@@ -29,7 +29,7 @@ from wmr_control.geometry import wrap_angle
 from wmr_control.trajectories import (
     COLLINEAR_TURN_RAD,
     DensePoints,
-    ReferenceSample,
+    TrajectorySample,
     Trajectory,
     WaypointPath,
     discretise,
@@ -294,14 +294,14 @@ class TurnThenPath(Trajectory):
         self.turn_s = math.pi * abs(self._delta) / (2 * turn_rate_rad_s)
         self.duration_s = self.turn_s + path.duration_s
 
-    def _sample(self, t: float) -> ReferenceSample:
+    def _sample(self, t: float) -> TrajectorySample:
         if t >= self.turn_s:
             sample = self.path.sample(min(t - self.turn_s, self.path.duration_s))
             return sample._replace(t=t)
         phase = math.pi * t / self.turn_s
         yaw = wrap_angle(self._yaw0 + self._delta * (1 - math.cos(phase)) / 2)
         yaw_rate = self._delta * math.pi / (2 * self.turn_s) * math.sin(phase)
-        return ReferenceSample(t, self._x, self._y, yaw, 0.0, 0.0, yaw_rate, 0.0, 0.0, 0.0, 0.0)
+        return TrajectorySample(t, self._x, self._y, yaw, 0.0, 0.0, yaw_rate, 0.0, 0.0, 0.0, 0.0)
 
 
 class Reference(NamedTuple):

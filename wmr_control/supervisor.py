@@ -28,7 +28,7 @@ from wmr_common.health import Level
 from wmr_common.parameters import FLOAT, STR, Param, check_fields, require_number
 from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.slip_observer import SlipObserver
-from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
+from wmr_control.tracking import ControlOutput, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, interpolate, reference_problem
 
 SLIP_SOURCES = ('odom', 'imu', 'none')
@@ -40,9 +40,6 @@ NO_TRAJECTORY = 'no trajectory received yet'
 MAX_TRACKING_ERROR_M = 10.0
 CAPTURE_HOLD_S = 1.0   # the error within half the limit this long: the reference is captured
 
-
-Odometry = PoseTwist
-"""What an odometry source gives (its lateral_speed NaN when it cannot measure slip)."""
 
 
 class ImuSample(NamedTuple):
@@ -122,7 +119,7 @@ class ControlSupervisor:
         self.new_runs = 0
         self._requested_start_s: float | None = None
         self.start_s: float | None = None
-        self._odom: Odometry | None = None
+        self._odom: PoseTwist | None = None
         self._odom_t = self._odom_arrival = -math.inf
         self._imu: ImuSample | None = None
         self._imu_t = self._imu_arrival = -math.inf
@@ -190,8 +187,8 @@ class ControlSupervisor:
         """A reference is in use or waits to be taken at the next step."""
         return self._points is not None or self._incoming is not None
 
-    def set_odometry(self, t_s: float, odometry: Odometry, received_s: float | None = None) -> None:
-        """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
+    def set_odometry(self, t_s: float, odometry: PoseTwist, received_s: float | None = None) -> None:
+        """PoseTwist stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
         lockstep loop). Raises ValueError, keeping the previous odometry, if it is stamped too far ahead."""
         received_s = t_s if received_s is None else received_s
         self._check_stamp('odometry', t_s, received_s)
@@ -234,7 +231,7 @@ class ControlSupervisor:
             self._last_step_s = None
         return StepResult(0.0, 0.0, health, reason, reference, output)
 
-    def _measured_state(self, now_s: float) -> MeasuredState | str:
+    def _measured_state(self, now_s: float) -> PoseTwist | str:
         """The controller's state, or the reason there is none."""
         cfg, odom = self.config, self._odom
         if odom is None:
@@ -255,7 +252,7 @@ class ControlSupervisor:
             lateral = self.slip_observer.lateral_speed
         else:
             lateral = 0.0
-        state = MeasuredState(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
+        state = PoseTwist(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
         if not all(map(math.isfinite, state)):
             return f'measured state not finite: {tuple(state)!r}'
         return state

@@ -23,7 +23,7 @@ from typing import NamedTuple
 from wmr_control import fuzzy
 from wmr_control.dsc import along_course_error, lowpass_step, reaching_acceleration, surface_position_term
 from wmr_control.gains import PRESETS, GainSet, check_discrete_loop_gain, check_for_robot
-from wmr_control.geometry import PoseTwist, wrap_angle
+from wmr_control.geometry import wrap_angle
 from wmr_control.los import KinematicLayer, measured_slip_angle
 from wmr_control.model import RobotParams, input_gain_inverse, nominal_drift
 from wmr_control.rbf import RbfConfig, RbfNetwork
@@ -44,10 +44,6 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm('afnndsc', 'AFNNDSC', True, True, 'AFDSC with the adaptive RBF compensator (§7)'),
 )}
 """The registry of controllers (docs/extending.md): iterating it gives the names."""
-
-
-MeasuredState = PoseTwist
-"""The controller's measured state: pose of A and body twist (η̇ = 0 when unknown, slip compensation off)."""
 
 
 class ReferenceSample(NamedTuple):
@@ -199,7 +195,7 @@ class TrackingController:
         return ControlOutput(0.0, 0.0, _faulted_signals(fault), reason)
 
     def step(self, measured, reference, dt_s: float) -> ControlOutput:
-        """One §8 step: MeasuredState-like `measured`, ReferenceSample-like `reference`, dt_s since the last step."""
+        """One §8 step: PoseTwist-like `measured`, ReferenceSample-like `reference`, dt_s since the last step."""
         x, y, theta = measured.x, measured.y, measured.yaw
         v, omega, eta_dot = measured.v, measured.omega, measured.lateral_speed
         x_d, y_d, theta_d, v_d, omega_d = reference.x, reference.y, reference.yaw, reference.v, reference.omega

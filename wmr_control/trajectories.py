@@ -32,7 +32,7 @@ MAX_ACCEL_M_S2 = 10.0
 DURATION = Param('duration_s', FLOAT, 60.0, "the trajectory's length in time", 's', gt=0)
 
 
-class ReferenceSample(NamedTuple):
+class TrajectorySample(NamedTuple):
     """The reference at time t: pose, world-frame velocity and acceleration, speed and curvature."""
 
     t: float
@@ -49,7 +49,7 @@ class ReferenceSample(NamedTuple):
 
 
 class DensePoints(NamedTuple):
-    """A trajectory sampled at increasing times: one float64 array per ReferenceSample field."""
+    """A trajectory sampled at increasing times: one float64 array per TrajectorySample field."""
 
     t: np.ndarray
     x: np.ndarray
@@ -75,7 +75,7 @@ class Trajectory(ABC):
     PARAMETERS: ClassVar[tuple[Param, ...]] = ()
     """The shape's keyword arguments: meaning, unit, range (the trajectory_publisher declares them)."""
 
-    def sample(self, t: float) -> ReferenceSample:
+    def sample(self, t: float) -> TrajectorySample:
         """The reference at t; t outside [0, duration_s] is an error, not extrapolated."""
         t = require_number('t', t)
         if not 0.0 <= t <= self.duration_s:
@@ -83,7 +83,7 @@ class Trajectory(ABC):
         return self._sample(t)
 
     @abstractmethod
-    def _sample(self, t: float) -> ReferenceSample:
+    def _sample(self, t: float) -> TrajectorySample:
         """The reference at a t already checked to lie in [0, duration_s]."""
 
 
@@ -94,11 +94,11 @@ class _AnalyticTrajectory(Trajectory):
     here never stop (v_d > 0), as the LOS law of §4.4 requires.
     """
 
-    def _sample(self, t: float) -> ReferenceSample:
+    def _sample(self, t: float) -> TrajectorySample:
         x, y, vx, vy, ax, ay = self._derivatives(t)
         speed = math.hypot(vx, vy)
         yaw_rate = (vx * ay - vy * ax) / speed**2
-        return ReferenceSample(t, x, y, math.atan2(vy, vx), vx, vy, yaw_rate, ax, ay, speed, yaw_rate / speed)
+        return TrajectorySample(t, x, y, math.atan2(vy, vx), vx, vy, yaw_rate, ax, ay, speed, yaw_rate / speed)
 
     @abstractmethod
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
@@ -359,7 +359,7 @@ class WaypointPath(Trajectory):
         jump = abs(after.curvature - before.curvature)
         return math.inf if jump == 0 else (self.max_yaw_rate_step_rad_s / jump)**2
 
-    def _sample(self, t: float) -> ReferenceSample:
+    def _sample(self, t: float) -> TrajectorySample:
         phase = self._phases[max(bisect_right(self._phase_starts, t) - 1, 0)]
         tau = min(t - phase.t0, phase.duration)
         speed = max(phase.speed0 + phase.accel * tau, 0.0)
@@ -368,7 +368,7 @@ class WaypointPath(Trajectory):
         x, y, heading = seg.pose(u)
         c, s = math.cos(heading), math.sin(heading)
         lateral = speed**2 * seg.curvature
-        return ReferenceSample(t, x, y, wrap_angle(heading), speed * c, speed * s, speed * seg.curvature,
+        return TrajectorySample(t, x, y, wrap_angle(heading), speed * c, speed * s, speed * seg.curvature,
                                phase.accel * c - lateral * s, phase.accel * s + lateral * c, speed, seg.curvature)
 
 
@@ -500,7 +500,7 @@ def discretise(trajectory: Trajectory, rate_hz: float) -> DensePoints:
     return sample_many(trajectory, np.linspace(0.0, trajectory.duration_s, max(count, 2)))
 
 
-def interpolate(points: DensePoints, t: float) -> ReferenceSample:
+def interpolate(points: DensePoints, t: float) -> TrajectorySample:
     """Linear interpolation between the dense points around t (yaw along the shorter arc).
 
     This is how a received reference is evaluated between its points. t outside [t_first, t_last] is
@@ -515,4 +515,4 @@ def interpolate(points: DensePoints, t: float) -> ReferenceSample:
     values = [float(a[i] + f * (a[i + 1] - a[i])) for a in points[1:]]
     yaw0 = float(points.yaw[i])
     values[2] = wrap_angle(yaw0 + f * wrap_angle(float(points.yaw[i + 1]) - yaw0))
-    return ReferenceSample(t, *values)
+    return TrajectorySample(t, *values)

@@ -14,7 +14,8 @@ from std_msgs.msg import Header
 from wmr_control import path_smoothing as ps
 from wmr_control.model import load_robot_params
 from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_path, simplify_polyline, splice
-from wmr_control.supervisor import ControlSupervisor, Odometry
+from wmr_control.geometry import PoseTwist
+from wmr_control.supervisor import ControlSupervisor
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints, discretise, interpolate
 from wmr_control.trajectory_msgs_codec import plan_to_xy, points_from_cdr, trajectory_to_msg
@@ -217,7 +218,7 @@ def test_the_plan_message_is_decoded_and_checked():
 
 def step_on_reference(sup, points, start_s, t):
     ref = interpolate(points, t - start_s)
-    sup.set_odometry(t, Odometry(ref.x, ref.y, ref.yaw, ref.speed, ref.yaw_rate, 0.0))
+    sup.set_odometry(t, PoseTwist(ref.x, ref.y, ref.yaw, ref.speed, ref.yaw_rate, 0.0))
     return sup.step(t)
 
 
@@ -249,7 +250,7 @@ def test_the_controller_keeps_its_adaptive_state_on_a_continuation_and_starts_af
     assert result.health.name == 'OK' and np.abs(sup.controller.weights - weights).max() < 1e-3  # adapted on, not reset
     # A reference that does not pass through the current one (here: the same one, restarted now) is a new run.
     sup.set_trajectory(new_points, t + 0.01)
-    sup.set_odometry(t + 0.01, Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    sup.set_odometry(t + 0.01, PoseTwist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     sup.step(t + 0.01)
     assert (sup.continuations, sup.new_runs) == (1, 2)
     assert np.abs(sup.controller.weights).max() < np.abs(weights).max() / 10   # started afresh

@@ -7,13 +7,14 @@ import pytest
 
 from wmr_common.health import Level
 from wmr_control.model import load_robot_params
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
+from wmr_control.geometry import PoseTwist
+from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, interpolate, make_trajectory
 
 ROBOT = load_robot_params()
 CIRCLE = discretise(make_trajectory('circle', duration_s=10.0), 100)
-ON_START = Odometry(5.0, 0.0, math.pi / 2, math.pi / 3, math.pi / 15, -0.0067)   # on the circle, moving along it
+ON_START = PoseTwist(5.0, 0.0, math.pi / 2, math.pi / 3, math.pi / 15, -0.0067)   # on the circle, moving along it
 
 
 def supervisor(**config):
@@ -200,7 +201,7 @@ def test_every_built_in_trajectory_is_plausible():
 def _on_reference(t):
     """Odometry exactly on the circle's reference at t."""
     ref = interpolate(CIRCLE, t)
-    return Odometry(ref.x, ref.y, ref.yaw, ref.speed, ref.yaw_rate, 0.0)
+    return PoseTwist(ref.x, ref.y, ref.yaw, ref.speed, ref.yaw_rate, 0.0)
 
 
 def test_a_tracking_error_beyond_the_limit_stops_with_an_error_until_a_new_reference():
