@@ -188,7 +188,7 @@ class ControlSupervisor:
         return self._points is not None or self._incoming is not None
 
     def set_odometry(self, t_s: float, odometry: PoseTwist, received_s: float | None = None) -> None:
-        """PoseTwist stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
+        """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
         lockstep loop). Raises ValueError, keeping the previous odometry, if it is stamped too far ahead."""
         received_s = t_s if received_s is None else received_s
         self._check_stamp('odometry', t_s, received_s)
