@@ -5,40 +5,102 @@ publishes them) go to the ControlSupervisor, which samples the dense reference p
 controller samples a received `trajectory` message) and returns the torques held over
 [t_k, t_k + T]. A lockstep run of the graph therefore reproduces this run to round-off (the only
 difference is the yaw's round trip through a quaternion), which the integration tests check.
+
+With `sensors='robot'` the simulator senses like the robot (wmr_sim_stub.sensors) and the state
+estimator stands between the sensors and the controller, as `state_estimator` does on the graph
+(docs/estimation.md): fixes are handed to it when they arrive, the controller gets its estimate.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
 from wmr_bringup.metrics import Run
+from wmr_control.estimation import EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator
+from wmr_control.geometry import PoseTwist
 from wmr_control.model import RobotParams
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints
 from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
+from wmr_sim_stub.sensors import FixReading, ImuReading, OdometryReading, RobotSensorConfig, RobotSensors
+
+SENSOR_MODELS = ('ideal', 'robot')
+TRACE_FIELDS = ('t', 'x', 'y', 'yaw', 'v', 'omega', 'lateral_speed',
+                'est_x', 'est_y', 'est_yaw', 'est_v', 'est_omega', 'est_lateral_speed',
+                'var_x', 'var_y', 'var_yaw', 'var_lateral_speed')
+
+
+def odometry_input(reading: OdometryReading) -> OdometryInput:
+    return OdometryInput(*reading)
+
+
+def imu_input(reading: ImuReading) -> ImuInput:
+    return ImuInput(reading.gyro, reading.accel, (reading.roll_rad, reading.pitch_rad), reading.var_gyro,
+                    reading.var_accel)
+
+
+def pose_fix(reading: FixReading) -> PoseFix:
+    vp, vy = reading.var_position, reading.var_yaw
+    return PoseFix(reading.x_m, reading.y_m, reading.yaw_rad, (vp, 0.0, 0.0, 0.0, vp, 0.0, 0.0, 0.0, vy))
 
 
 def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, points: DensePoints, scenario: Scenario,
                          duration_s: float, seed: int = 0, control_period_s: float = 0.005,
                          initial_pose: tuple[float, float, float] | None = None,
                          supervisor: SupervisorConfig | None = None,
-                         sensor_noise: SensorNoise | None = None) -> Run:
-    """Run the loop for duration_s of sim time; the reference starts at t = 0."""
+                         sensor_noise: SensorNoise | None = None, sensors: str = 'ideal',
+                         robot_sensors: RobotSensorConfig | None = None,
+                         estimator: EstimatorConfig | None = None, start_delay_s: float = 0.0,
+                         trace: list | None = None, step_times: list | None = None) -> Run:
+    """Run the loop for duration_s of sim time after the reference starts (at start_delay_s, the robot at
+    rest before: the estimator's standstill calibration). Times in the Run count from the reference's
+    start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `step_times` the wall time
+    of each estimator step [s]."""
+    if sensors not in SENSOR_MODELS:
+        raise ValueError(f'sensors must be one of {SENSOR_MODELS}, got {sensors!r}')
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
                     sensor_noise=sensor_noise or SensorNoise())
     guard = ControlSupervisor(TrackingController(robot, controller), supervisor or SupervisorConfig())
-    guard.set_trajectory(points, 0.0)
-    steps = round(duration_s / control_period_s)
+    guard.set_trajectory(points, start_delay_s)
+    robot_model = None
+    if sensors == 'robot':
+        pose = sim.ground_truth()
+        robot_model = RobotSensors(robot, robot_sensors or RobotSensorConfig(), seed, (pose.x, pose.y, pose.yaw))
+        filter_ = StateEstimator(robot, estimator or EstimatorConfig())
+    steps = round((duration_s + start_delay_s) / control_period_s)
+    first = round(start_delay_s / control_period_s)
     rows = []
-    for _ in range(steps + 1):
+    for k in range(steps + 1):
         t = sim.t
-        imu, odometry, truth = sim.imu(), sim.odometry(), sim.ground_truth()
-        guard.set_imu(t, ImuSample(imu.gyro_z, imu.accel_x, imu.accel_y))
-        guard.set_odometry(t, odometry)
+        truth = sim.ground_truth()
+        if robot_model is None:
+            imu, odometry = sim.imu(), sim.odometry()
+            guard.set_imu(t, ImuSample(imu.gyro_z, imu.accel_x, imu.accel_y))
+            guard.set_odometry(t, odometry)
+        else:
+            odom, imu, fixes = robot_model.read(sim)
+            for fix in fixes:
+                filter_.add_fix(fix.stamp_s, pose_fix(fix))
+            started = time.perf_counter()
+            estimate = filter_.step(t, odometry_input(odom), imu_input(imu))
+            if step_times is not None:
+                step_times.append(time.perf_counter() - started)
+            if isinstance(estimate, str):
+                raise RuntimeError(f'estimator refused a simulated sample at t = {t}: {estimate}')
+            guard.set_odometry(t, PoseTwist(estimate.x_m, estimate.y_m, estimate.yaw_rad, estimate.v_m_s,
+                                            estimate.omega_rad_s, estimate.lateral_speed_m_s))
+            if trace is not None and k >= first:
+                P, T = estimate.pose_covariance, estimate.twist_covariance
+                trace.append((t - start_delay_s, *truth, estimate.x_m, estimate.y_m, estimate.yaw_rad,
+                              estimate.v_m_s, estimate.omega_rad_s, estimate.lateral_speed_m_s,
+                              P[0, 0], P[1, 1], P[2, 2], T[1, 1]))
         result = guard.step(t)
         reference = result.reference
-        rows.append((t, truth.x, truth.y, truth.yaw, truth.v, truth.lateral_speed,
-                     *((reference.x, reference.y, reference.yaw) if reference else (np.nan,) * 3),
-                     result.torque_left_nm, result.torque_right_nm))
+        if k >= first:
+            rows.append((t - start_delay_s, truth.x, truth.y, truth.yaw, truth.v, truth.lateral_speed,
+                         *((reference.x, reference.y, reference.yaw) if reference else (np.nan,) * 3),
+                         result.torque_left_nm, result.torque_right_nm))
         sim.step(result.torque_left_nm, result.torque_right_nm)
     return Run(*np.array(rows, dtype=float).T)

@@ -1,0 +1,201 @@
+"""What the robot's drivers publish, simulated: encoder odometry, an HWT901B IMU, late pose fixes.
+
+`sim_stub sensor_model: robot` (interfaces.md "State estimation", docs/simulator.md "Robot sensors").
+Pure (no rclpy), deterministic: each error source draws from its own stream seeded from the run's
+seed, so the readings of a seed never depend on which other sensors are on.
+
+* Odometry: the quantised encoder counts integrated by the very `WheelOdometry` hw_bridge uses (pose),
+  twist from the wheel rates (the board's filtered rates: true rates plus noise), lateral speed 0.
+* IMU (HWT901B data sheet): gyro with a turn-on bias, a bias random walk and noise; accelerometer
+  with bias and noise; both quantised to the device's 16-bit words, in imu_link tilted by the mounting
+  (roll, pitch) against base_link; orientation = the device's attitude with noise and a drifting yaw.
+* Localisation: fixes of the true pose at `rate_hz`, Gaussian noise, a fraction of outliers, stamped
+  at the measurement and handed out `latency_s` later.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+
+from wmr_control.model import RobotParams
+from wmr_hw_bridge.wheel_odometry import WheelOdometry
+
+G0 = 9.80665
+# HWT901B output words: ±16 g, ±2000 °/s, ±180° over int16 (docs/imu.md "Protocol")
+ACCEL_RESOLUTION_M_S2 = 16 * G0 / 32768
+GYRO_RESOLUTION_RAD_S = math.radians(2000) / 32768
+ANGLE_RESOLUTION_RAD = math.pi / 32768
+LATERAL_SPEED_UNKNOWN_VARIANCE = 1e6   # twist covariance[7]: encoders cannot see slip (as hw_bridge)
+POSE_COVARIANCE_DIAGONAL = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)   # hw_bridge's default
+
+
+@dataclass(frozen=True)
+class RobotSensorConfig:
+    """Error model of the robot's sensors (defaults: docs/simulator.md "Robot sensors")."""
+
+    wheel_rate_noise_rad_s: float = 0.02        # the board's filtered wheel rate, per sample
+    gyro_noise_rad_s: float = math.radians(0.05)       # data sheet "stability 0.05 °/s"
+    gyro_bias_std_rad_s: float = math.radians(0.1)     # turn-on bias, per axis, drawn per seed
+    gyro_bias_walk_rad_s_per_sqrt_s: float = 1e-5
+    accel_noise_m_s2: float = 0.01 * G0                # data sheet "stability 0.01 g"
+    accel_bias_std_m_s2: float = 0.05                  # per axis, drawn per seed
+    mount_roll_rad: float = math.radians(1.0)          # mounting tilt of imu_link against base_link
+    mount_pitch_rad: float = math.radians(-0.5)
+    attitude_noise_rad: float = math.radians(0.05)     # data sheet roll/pitch accuracy
+    yaw_noise_rad: float = math.radians(1.0)           # data sheet yaw accuracy
+    yaw_drift_rad_s: float = 1e-4
+    quantise: bool = True
+    fix_rate_hz: float = 10.0                          # 0: no fixes
+    fix_position_std_m: float = 0.02
+    fix_yaw_std_rad: float = 0.01
+    fix_latency_s: float = 0.08
+    fix_outlier_rate: float = 0.01
+    fix_outlier_m: float = 0.4
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == 'quantise':
+                if not isinstance(value, bool):
+                    raise ValueError(f'imu quantise must be true or false, got {value!r}')
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f'sensor parameter {f.name} must be a finite number, got {value!r}')
+            if f.name not in ('mount_roll_rad', 'mount_pitch_rad', 'yaw_drift_rad_s') and value < 0:
+                raise ValueError(f'sensor parameter {f.name} must be >= 0, got {value!r}')
+        if abs(self.mount_roll_rad) > 0.5 or abs(self.mount_pitch_rad) > 0.5:
+            raise ValueError('the IMU mounting tilt must be within 0.5 rad')
+        if self.fix_outlier_rate > 1:
+            raise ValueError(f'fix_outlier_rate must be in [0, 1], got {self.fix_outlier_rate!r}')
+
+
+class OdometryReading(NamedTuple):
+    """What hw_bridge publishes on `odom`: encoder pose, twist from wheel rates, variances of v and ω."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    v_m_s: float
+    omega_rad_s: float
+    var_v: float
+    var_omega: float
+
+
+class ImuReading(NamedTuple):
+    """What imu_driver publishes on `imu/data`, in imu_link."""
+
+    gyro: tuple[float, float, float]
+    accel: tuple[float, float, float]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    var_gyro: float
+    var_accel: float
+    var_attitude: float
+    var_yaw: float
+
+
+class FixReading(NamedTuple):
+    """A pose fix of base_link, stamped at its measurement time."""
+
+    stamp_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    var_position: float
+    var_yaw: float
+
+
+def _quantise(value: float, step: float, enabled: bool) -> float:
+    return round(value / step) * step if enabled else value
+
+
+def mount_rotation(roll: float, pitch: float) -> np.ndarray:
+    """Ry(pitch)·Rx(roll): imu_link → base_link (the mounting tilt, no yaw)."""
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return ry @ rx
+
+
+class RobotSensors:
+    """Readings of one step from the simulator's state; call `read(sim)` once per step, in order."""
+
+    def __init__(self, robot: RobotParams, config: RobotSensorConfig, seed: int,
+                 initial_pose: tuple[float, float, float]) -> None:
+        self.robot, self.config = robot, config
+        self._tick_rad = 2 * math.pi / robot.encoder_ticks_per_rev
+        self.odometry = WheelOdometry.from_robot_params(robot)
+        self.odometry.reset_pose(*initial_pose)
+        self._wheel_rng = np.random.default_rng(seed + 2000)
+        self._imu_rng = np.random.default_rng(seed + 3000)
+        self._fix_rng = np.random.default_rng(seed + 4000)
+        c = config
+        self.gyro_bias = self._imu_rng.normal(0.0, c.gyro_bias_std_rad_s, 3) if c.gyro_bias_std_rad_s else np.zeros(3)
+        self.accel_bias = self._imu_rng.normal(0.0, c.accel_bias_std_m_s2, 3) if c.accel_bias_std_m_s2 else np.zeros(3)
+        self._to_imu = mount_rotation(c.mount_roll_rad, c.mount_pitch_rad).T
+        self._last_t: float | None = None
+        self._fix_index = 0
+        self._queued_fixes: list[tuple[float, FixReading]] = []
+
+    def read(self, sim) -> tuple[OdometryReading, ImuReading, list[FixReading]]:
+        """Odometry and IMU of the simulator's present time, and the fixes that arrive now."""
+        t = sim.t
+        dt = t - self._last_t if self._last_t is not None else sim.control_period_s
+        self._last_t = t
+        return self._odometry(sim, dt), self._imu(sim, dt), self._fixes(sim)
+
+    def _odometry(self, sim, dt: float) -> OdometryReading:
+        s, c = sim.state, self.config
+        left = math.floor(s.phi_left / self._tick_rad)
+        right = math.floor(s.phi_right / self._tick_rad)
+        estimate = self.odometry.update(left, right, dt if dt > 0 else sim.control_period_s)
+        wheels = sim.wheels()
+        sigma = c.wheel_rate_noise_rad_s
+        noise = self._wheel_rng.normal(0.0, sigma, 2) if sigma else (0.0, 0.0)
+        v, omega = self.odometry.twist_from_wheel_rates(wheels.rate_left_rad_s + noise[0],
+                                                        wheels.rate_right_rad_s + noise[1])
+        r, track = self.robot.wheel_radius_m, self.robot.track_width_m
+        var_v = max((r * sigma) ** 2 / 2, 1e-12)
+        var_omega = max(2 * (r * sigma / track) ** 2, 1e-12)
+        return OdometryReading(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, var_v, var_omega)
+
+    def _imu(self, sim, dt: float) -> ImuReading:
+        c, rng, q = self.config, self._imu_rng, self.config.quantise
+        true = sim.imu()     # sim_stub's own noise is off in this sensor model: the true specific force
+        if c.gyro_bias_walk_rad_s_per_sqrt_s:
+            self.gyro_bias = self.gyro_bias + rng.normal(0.0, c.gyro_bias_walk_rad_s_per_sqrt_s * math.sqrt(dt), 3)
+        gyro = self._to_imu @ np.array([0.0, 0.0, true.gyro_z]) + self.gyro_bias + rng.normal(0.0, c.gyro_noise_rad_s, 3)
+        force = self._to_imu @ np.array([true.accel_x, true.accel_y, true.accel_z]) + self.accel_bias \
+            + rng.normal(0.0, c.accel_noise_m_s2, 3)
+        roll = c.mount_roll_rad + rng.normal(0.0, c.attitude_noise_rad)
+        pitch = c.mount_pitch_rad + rng.normal(0.0, c.attitude_noise_rad)
+        yaw = sim.state.theta + c.yaw_drift_rad_s * sim.t + rng.normal(0.0, c.yaw_noise_rad)
+        gyro_q = tuple(_quantise(float(g), GYRO_RESOLUTION_RAD_S, q) for g in gyro)
+        force_q = tuple(_quantise(float(f), ACCEL_RESOLUTION_M_S2, q) for f in force)
+        angles = [_quantise(a, ANGLE_RESOLUTION_RAD, q) for a in (roll, pitch, math.remainder(yaw, 2 * math.pi))]
+        # published variances: the noise plus the quantisation's step²/12
+        var_gyro = c.gyro_noise_rad_s ** 2 + (GYRO_RESOLUTION_RAD_S ** 2 / 12 if q else 0.0)
+        var_accel = c.accel_noise_m_s2 ** 2 + (ACCEL_RESOLUTION_M_S2 ** 2 / 12 if q else 0.0)
+        return ImuReading(gyro_q, force_q, angles[0], angles[1], angles[2], max(var_gyro, 1e-12),
+                          max(var_accel, 1e-12), max(c.attitude_noise_rad ** 2, 1e-12), max(c.yaw_noise_rad ** 2, 1e-12))
+
+    def _fixes(self, sim) -> list[FixReading]:
+        c, t = self.config, sim.t
+        if c.fix_rate_hz > 0 and t >= self._fix_index / c.fix_rate_hz - 1e-9:
+            rng = self._fix_rng
+            s = sim.state
+            dx, dy = rng.normal(0.0, c.fix_position_std_m, 2)
+            if rng.random() < c.fix_outlier_rate:
+                bearing = rng.uniform(-math.pi, math.pi)
+                dx, dy = dx + c.fix_outlier_m * math.cos(bearing), dy + c.fix_outlier_m * math.sin(bearing)
+            fix = FixReading(t, s.x + dx, s.y + dy, math.remainder(s.theta + rng.normal(0.0, c.fix_yaw_std_rad), 2 * math.pi),
+                             max(c.fix_position_std_m ** 2, 1e-12), max(c.fix_yaw_std_rad ** 2, 1e-12))
+            self._queued_fixes.append((t + c.fix_latency_s, fix))
+            self._fix_index = math.floor(t * c.fix_rate_hz + 1e-6) + 1
+        due = [fix for at, fix in self._queued_fixes if at <= t + 1e-9]
+        self._queued_fixes = [(at, fix) for at, fix in self._queued_fixes if at > t + 1e-9]
+        return due
