@@ -33,6 +33,7 @@ setup(
             'hw_bridge = wmr_hw_bridge.bridge_node:main',
             'mock_board = wmr_hw_bridge.mock_board:main',
             'imu_driver = wmr_hw_bridge.imu_node:main',
+            'state_estimator = wmr_control.estimator_node:main',
         ],
     },
 )

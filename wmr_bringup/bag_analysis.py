@@ -15,11 +15,13 @@ import numpy as np
 from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_writer import BagReport, scan_bag
-from wmr_bringup.metrics import NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row
+from wmr_bringup.metrics import (NS_PER_S, EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors,
+                                 join_on_stamps, pose_twist_row)
 from wmr_bringup.wheel_command import wheel_torques_from_command
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
+ESTIMATE_TOPIC = 'odometry/filtered'
 
 
 @dataclass
@@ -31,6 +33,10 @@ class BagAnalysis:
     signals: dict[str, np.ndarray] = field(default_factory=dict)   # controller/state by field name, and 't'
     notes: list[str] = field(default_factory=list)
     report: BagReport | None = None
+    estimator: EstimatorErrors | None = None    # when the bag has odometry/filtered and ground truth
+    estimate_rows: dict = field(default_factory=dict)   # {stamp_ns: (x, y, yaw, v, η̇)} of odometry/filtered
+    truth_rows: dict = field(default_factory=dict)
+    start_ns: int = 0
 
 
 def _matches(topic: str, wanted: str) -> bool:
@@ -59,7 +65,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     path = Path(path)
     if not path.exists():
         raise ValueError(f'no bag at {path}')
-    decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC)}
+    decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC,
+                                                     STATE_TOPIC, ESTIMATE_TOPIC)}
     factory = DecoderFactory()
     layout: list[str] = []
 
@@ -122,4 +129,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     label = report.custom_data.get('algorithm') or path.stem
     if measured_topic == 'odom':
         notes.append('no ground truth in the bag: errors are against the robot\'s own odometry')
-    return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report)
+    estimator = None
+    if rows[ESTIMATE_TOPIC] and rows['ground_truth/odom']:
+        estimator = estimator_errors(rows['ground_truth/odom'], rows[ESTIMATE_TOPIC], window, start_ns)
+    return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report, estimator,
+                       rows[ESTIMATE_TOPIC], rows['ground_truth/odom'], start_ns)

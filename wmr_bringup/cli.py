@@ -56,6 +56,10 @@ def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
     parser.add_argument('--rate', type=_positive(float), default=200.0, help='control rate [Hz]')
     parser.add_argument('--gains', choices=['paper', 'robust'], default='robust')
     parser.add_argument('--processes', action='store_true', help='one process per node instead of one for all')
+    parser.add_argument('--sensors', choices=['ideal', 'robot'], default='ideal',
+                        help='ideal: the controller gets the true state (the paper); robot: encoders, IMU and fixes '
+                             'through state_estimator (docs/estimation.md)')
+    parser.add_argument('--no-fixes', action='store_true', help='robot sensors without localization/pose fixes')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,7 +86,7 @@ def _options(args, controller: str, record: Path | None):
 
     return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
                       duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,
-                      processes=args.processes)
+                      processes=args.processes, sensors=args.sensors, fixes=not args.no_fixes)
 
 
 def command_run(args) -> int:
@@ -96,6 +100,8 @@ def command_run(args) -> int:
     print(f'{len(result.run.t)} control steps, {result.duration_s:g} s sim in {result.wall_s:.1f} s wall '
           f'({result.duration_s / result.wall_s:.1f}x real time)')
     print(metrics_table({options.controller: result.metrics}))
+    if result.estimator:
+        print(result.estimator.summary())
     if result.bag:
         print(f'bag: {result.bag}')
     return 0
@@ -109,6 +115,8 @@ def command_analyze(args) -> int:
     for line in analysis.notes:
         print(line)
     print(metrics_table({analysis.label: analysis.metrics}))
+    if analysis.estimator:
+        print(analysis.estimator.summary())
     if args.plots:
         from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
 
@@ -132,7 +140,13 @@ def compare(args, output: Path | None) -> int:
         print(f'  {len(r.run.t)} steps in {r.wall_s:.1f} s wall ({r.duration_s / r.wall_s:.1f}x real time)')
     paper_case = args.trajectory == 'circle' and args.scenario == 'friction'
     print()
+    sensors = 'the robot\'s sensors through state_estimator' + ('' if args.no_fixes else ', 10 Hz fixes') \
+        if args.sensors == 'robot' else 'ideal sensors (the true state, the paper\'s conditions)'
+    print(f'{sensors}; errors against ground truth')
     print(metrics_table({c: r.metrics for c, r in results.items()}, with_paper=paper_case))
+    for controller, r in results.items():
+        if r.estimator:
+            print(f'{controller}: {r.estimator.summary()}')
     if output:
         analyses = {c: analyze_bag(r.bag) for c, r in results.items()}
         agree = all(a.metrics == results[c].metrics for c, a in analyses.items())
@@ -153,9 +167,18 @@ def command_demo(args) -> int:
     output = args.output or DEMO_ROOT / time.strftime('demo-%Y%m%d-%H%M%S')
     print(f'wmr demo: the paper\'s Table 4 experiment (circle, friction variation) through the ROS graph; '
           f'bags and plots in {output}')
-    defaults = build_parser().parse_args(['compare'])
-    defaults.processes = args.processes
-    return compare(defaults, output)
+    ideal = build_parser().parse_args(['compare'])
+    ideal.processes = args.processes
+    compare(ideal, output / 'ideal')
+    robot = build_parser().parse_args(['compare', '--sensors', 'robot'])
+    robot.processes = args.processes
+    print()
+    compare(robot, output / 'robot')
+    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    from wmr_bringup.plots import plot_estimate  # noqa: PLC0415
+
+    print(f'plot: {plot_estimate(analyze_bag(output / "robot" / "afnndsc"), output)}')
+    return 0
 
 
 COMMANDS = {'run': command_run, 'analyze': command_analyze, 'compare': command_compare, 'demo': command_demo}

@@ -1,7 +1,7 @@
 """Start a set of nodes in this process (one executor) or as one child process each, and stop them.
 
 A NodeSpec names the node class (in-process) and the module whose `main()` runs it (child process),
-with its parameters. In a child process the parameters go through a `--params-file` written in the
+with its parameters and topic remappings. In a child process the parameters go through a `--params-file` written in the
 ROS format, exactly as `ros2 run wmr <exe> --ros-args --params-file ...` would pass them; children are
 stopped with SIGINT (rclpy shuts down cleanly, a recorder closes its bag) and killed only if they hang.
 """
@@ -29,6 +29,7 @@ class NodeSpec:
     module: str                                   # e.g. 'wmr_sim_stub.sim_node' (has main())
     node_class: str                               # e.g. 'SimStubNode' (takes **node_kwargs)
     parameters: dict[str, Any] = field(default_factory=dict)
+    remappings: dict[str, str] = field(default_factory=dict)   # e.g. {'odom': 'odometry/filtered'}
 
     @property
     def name(self) -> str:
@@ -37,7 +38,9 @@ class NodeSpec:
     def construct(self, context, namespace: str | None) -> Node:
         cls = getattr(importlib.import_module(self.module), self.node_class)
         overrides = [Parameter(name, value=value) for name, value in self.parameters.items()]
-        return cls(context=context, namespace=namespace, parameter_overrides=overrides)
+        cli_args = ['--ros-args', *(a for old, new in self.remappings.items() for a in ('-r', f'{old}:={new}'))] \
+            if self.remappings else None
+        return cls(context=context, namespace=namespace, parameter_overrides=overrides, cli_args=cli_args)
 
 
 class InProcessGraph:
@@ -89,6 +92,8 @@ class ProcessGraph:
         command = [sys.executable, '-m', spec.module, '--ros-args', '--params-file', str(params_file)]
         if self.namespace:
             command += ['-r', f'__ns:={self.namespace}']
+        for old, new in spec.remappings.items():
+            command += ['-r', f'{old}:={new}']
         log = open(self.log_dir / f'{spec.name}.log', 'w') if self.log_dir else subprocess.DEVNULL  # noqa: SIM115
         self._logs.append(log)
         self.children.append((spec, subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,

@@ -106,6 +106,38 @@ def compute_metrics(run: Run, window: tuple[float, float], torque_limit_nm: floa
                    (float(t0), float(t1)), int(inside.sum()))
 
 
+@dataclass(frozen=True)
+class EstimatorErrors:
+    """The state estimator's own error (estimate − ground truth) over the steady window."""
+
+    rms_position_m: float
+    max_position_m: float
+    rms_yaw_rad: float
+    rms_lateral_speed_m_s: float
+    samples: int
+
+    def summary(self) -> str:
+        return (f'estimator error (estimate - truth, steady window): position RMS {self.rms_position_m * 1e3:.2f} mm, '
+                f'max {self.max_position_m * 1e3:.2f} mm; yaw RMS {self.rms_yaw_rad * 1e3:.2f} mrad; '
+                f'lateral slip speed RMS {self.rms_lateral_speed_m_s * 1e3:.2f} mm/s ({self.samples} steps)')
+
+
+def estimator_errors(truth: dict, estimate: dict, window: tuple[float, float], start_ns: int) -> EstimatorErrors:
+    """Errors of {stamp_ns: (x, y, yaw, v, η̇)} estimate rows against the truth rows of the same stamps."""
+    stamps = sorted(set(truth) & set(estimate))
+    t = (np.array(stamps, dtype=np.int64) - start_ns) / NS_PER_S
+    inside = (t >= window[0]) & (t <= window[1])
+    if inside.sum() < 2:
+        raise ValueError('fewer than 2 estimates with ground truth in the steady window')
+    e = np.array([estimate[s] for s in stamps], dtype=float)[inside]
+    g = np.array([truth[s] for s in stamps], dtype=float)[inside]
+    position = np.hypot(e[:, 0] - g[:, 0], e[:, 1] - g[:, 1])
+    yaw = _wrap(e[:, 2] - g[:, 2])
+    return EstimatorErrors(float(np.sqrt(np.mean(position ** 2))), float(position.max()),
+                           float(np.sqrt(np.mean(yaw ** 2))), float(np.sqrt(np.mean((e[:, 4] - g[:, 4]) ** 2))),
+                           int(inside.sum()))
+
+
 def pose_twist_row(msg: Odometry) -> tuple[float, float, float, float, float]:
     """(x, y, yaw, v, lateral speed) of a nav_msgs/Odometry (an rclpy message or a decoded one)."""
     p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist

@@ -24,7 +24,8 @@ from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfi
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints
 from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
-from wmr_sim_stub.sensors import FixReading, ImuReading, OdometryReading, RobotSensorConfig, RobotSensors
+from wmr_sim_stub.sensors import (FixReading, ImuReading, OdometryReading, RobotSensorConfig, RobotSensors,
+                                  lockstep_fix_hold_s)
 
 SENSOR_MODELS = ('ideal', 'robot')
 TRACE_FIELDS = ('t', 'x', 'y', 'yaw', 'v', 'omega', 'lateral_speed',
@@ -53,11 +54,11 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                          sensor_noise: SensorNoise | None = None, sensors: str = 'ideal',
                          robot_sensors: RobotSensorConfig | None = None,
                          estimator: EstimatorConfig | None = None, start_delay_s: float = 0.0,
-                         trace: list | None = None, step_times: list | None = None) -> Run:
+                         trace: list | None = None, timings: dict | None = None) -> Run:
     """Run the loop for duration_s of sim time after the reference starts (at start_delay_s, the robot at
     rest before: the estimator's standstill calibration). Times in the Run count from the reference's
-    start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `step_times` the wall time
-    of each estimator step [s]."""
+    start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `timings` gets the wall times
+    [s] of each 'estimator' and 'controller' step (lists under those keys)."""
     if sensors not in SENSOR_MODELS:
         raise ValueError(f'sensors must be one of {SENSOR_MODELS}, got {sensors!r}')
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
@@ -67,8 +68,10 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
     robot_model = None
     if sensors == 'robot':
         pose = sim.ground_truth()
-        robot_model = RobotSensors(robot, robot_sensors or RobotSensorConfig(), seed, (pose.x, pose.y, pose.yaw))
-        filter_ = StateEstimator(robot, estimator or EstimatorConfig())
+        sensor_config = robot_sensors or RobotSensorConfig()
+        robot_model = RobotSensors(robot, sensor_config, seed, (pose.x, pose.y, pose.yaw))
+        filter_ = StateEstimator(robot, estimator or EstimatorConfig(
+            fix_hold_s=lockstep_fix_hold_s(sensor_config, control_period_s)))
     steps = round((duration_s + start_delay_s) / control_period_s)
     first = round(start_delay_s / control_period_s)
     rows = []
@@ -85,8 +88,8 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                 filter_.add_fix(fix.stamp_s, pose_fix(fix))
             started = time.perf_counter()
             estimate = filter_.step(t, odometry_input(odom), imu_input(imu))
-            if step_times is not None:
-                step_times.append(time.perf_counter() - started)
+            if timings is not None:
+                timings.setdefault('estimator', []).append(time.perf_counter() - started)
             if isinstance(estimate, str):
                 raise RuntimeError(f'estimator refused a simulated sample at t = {t}: {estimate}')
             guard.set_odometry(t, PoseTwist(estimate.x_m, estimate.y_m, estimate.yaw_rad, estimate.v_m_s,
@@ -96,7 +99,10 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                 trace.append((t - start_delay_s, *truth, estimate.x_m, estimate.y_m, estimate.yaw_rad,
                               estimate.v_m_s, estimate.omega_rad_s, estimate.lateral_speed_m_s,
                               P[0, 0], P[1, 1], P[2, 2], T[1, 1]))
+        started = time.perf_counter()
         result = guard.step(t)
+        if timings is not None:
+            timings.setdefault('controller', []).append(time.perf_counter() - started)
         reference = result.reference
         if k >= first:
             rows.append((t - start_delay_s, truth.x, truth.y, truth.yaw, truth.v, truth.lateral_speed,

@@ -116,3 +116,31 @@ def plot_comparison(analyses: Mapping[str, BagAnalysis], folder: Path) -> list[P
     _error_axes(axes, analyses, window)
     fig.suptitle('DSC / AFDSC / AFNNDSC: path, and errors in the steady window')
     return [_save(fig, folder / 'comparison.png')]
+
+
+def plot_estimate(analysis: BagAnalysis, folder: Path | str) -> Path:
+    """The state estimator against ground truth: position error, heading error, lateral slip speed."""
+    if not analysis.estimate_rows or not analysis.truth_rows:
+        raise ValueError('the bag has no odometry/filtered with ground truth to plot')
+    stamps = sorted(set(analysis.estimate_rows) & set(analysis.truth_rows))
+    t = (np.array(stamps, dtype=np.int64) - analysis.start_ns) / 1e9
+    e = np.array([analysis.estimate_rows[s] for s in stamps])
+    g = np.array([analysis.truth_rows[s] for s in stamps])
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    axes[0].plot(t, (e[:, 0] - g[:, 0]) * 1e3, lw=0.8, label='x')
+    axes[0].plot(t, (e[:, 1] - g[:, 1]) * 1e3, lw=0.8, label='y')
+    axes[0].set_ylabel('estimate − truth [mm]')
+    axes[0].legend(loc='best', fontsize=8)
+    axes[1].plot(t, (np.remainder(e[:, 2] - g[:, 2] + np.pi, 2 * np.pi) - np.pi) * 1e3, lw=0.8)
+    axes[1].set_ylabel('heading error [mrad]')
+    axes[2].plot(t, g[:, 4] * 1e3, 'k', lw=1.0, label='truth')
+    axes[2].plot(t, e[:, 4] * 1e3, lw=0.8, label='estimate')
+    axes[2].set_ylabel('η̇ [mm/s]')
+    axes[2].set_xlabel('t [s] (from the start of the reference)')
+    axes[2].legend(loc='best', fontsize=8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(f'state estimator vs ground truth ({analysis.label})')
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return _save(fig, folder / 'estimate_vs_truth.png')

@@ -2,7 +2,7 @@
 
 It keeps, per control step stamp t_k, the measured pose and twist (`ground_truth/odom` when a
 simulator provides it, otherwise `odom`), the reference (`controller/reference`) and the command
-(`cmd_wheel_effort`); `run()` joins them on equal stamps, exactly as `wmr analyze` does with a bag.
+(`cmd_wheel_effort`), and the state estimator's `odometry/filtered` when one runs; `run()` joins them on equal stamps, exactly as `wmr analyze` does with a bag.
 """
 from __future__ import annotations
 
@@ -24,13 +24,18 @@ class RunMonitor(Node):
         self.measured: dict[int, tuple] = {}
         self.reference: dict[int, tuple] = {}
         self.command: dict[int, tuple] = {}
+        self.estimate: dict[int, tuple] = {}
         qos = QoSProfile(depth=1000)
+        self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
         self.create_subscription(Odometry, 'controller/reference', self._on_reference, qos)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
 
     def _on_measured(self, msg: Odometry) -> None:
         self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        self.estimate[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
 
     def _on_reference(self, msg: Odometry) -> None:
         self.reference[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]

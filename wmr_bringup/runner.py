@@ -23,7 +23,7 @@ from rclpy.context import Context
 
 from wmr_bringup.bag_analysis import analyze_bag
 from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
-from wmr_bringup.metrics import Metrics, Run, compute_metrics
+from wmr_bringup.metrics import EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors
 from wmr_bringup.node_runtime import make_executor, spin
 from wmr_bringup.ros_time import NS_PER_S
 from wmr_bringup.run_monitor import RunMonitor
@@ -32,11 +32,14 @@ from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
 from wmr_control.trajectories import TRAJECTORY_NAMES, make_trajectory
 from wmr_sim_stub.plant import scenario_by_name
+from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s
 
 # The paper's starts (control.md §10); other references start on their first point.
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}
 # Disturbance seeds of control.md §10 per trajectory.
 NOISE_SEEDS = {'circle': 11, 'line': 22, 'lemniscate': 33}
+SENSOR_MODELS = ('ideal', 'robot')
+CALIBRATION_S = 1.0          # robot sensors: the robot rests this long before the reference starts
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
 
@@ -53,8 +56,17 @@ class RunOptions:
     record: Path | None = None            # bag folder to create
     processes: bool = False
     namespace: str = ''
+    sensors: str = 'ideal'                # 'robot': sim_stub senses like the robot, state_estimator in between
+    fixes: bool = True                    # robot sensors: 10 Hz localization/pose fixes
+
+    @property
+    def start_delay_s(self) -> float:
+        """Sim time at which the reference starts (robot sensors: after the standstill calibration)."""
+        return CALIBRATION_S if self.sensors == 'robot' else 0.0
 
     def __post_init__(self) -> None:
+        if self.sensors not in SENSOR_MODELS:
+            raise ValueError(f'unknown sensors {self.sensors!r}; choose from {", ".join(SENSOR_MODELS)}')
         if self.controller not in ALGORITHMS:
             raise ValueError(f'unknown controller {self.controller!r}; choose from {", ".join(ALGORITHMS)}')
         scenario_by_name(self.scenario)
@@ -101,6 +113,7 @@ class RunResult:
     wall_s: float
     bag: Path | None
     description: dict = field(default_factory=dict)
+    estimator: EstimatorErrors | None = None     # the state estimator's own error, when one ran
 
 
 def git_revision() -> str:
@@ -124,6 +137,7 @@ def run_description(options: RunOptions, duration_s: float) -> dict[str, str]:
             'trajectory': options.trajectory, 'scenario': options.scenario, 'seed': str(options.effective_seed),
             'control_period_s': repr(1.0 / options.rate_hz), 'duration_s': repr(duration_s),
             'initial_pose': json.dumps(list(options.start_pose())),
+            'sensors': options.sensors, 'fixes': str(options.fixes and options.sensors == 'robot'),
             'package_version': version, 'git_revision': git_revision()}
 
 
@@ -133,16 +147,28 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
     trajectory_params = {'trajectory': options.trajectory, **sim_time}
     if options.trajectory in ('circle', 'line', 'lemniscate'):
         trajectory_params['duration_s'] = float(duration_s)
-    specs = [
-        NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params),
-        NodeSpec('wmr_control.controller_node', 'ControllerNode', {
-            'algorithm': options.controller, 'gain_set': options.gains, 'rate_hz': float(options.rate_hz), **sim_time}),
-        NodeSpec('wmr_sim_stub.sim_node', 'SimStubNode', {
-            'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
-            'initial_pose': [float(v) for v in options.start_pose()],
-            # the run monitor (this process) subscribes to ground truth: nothing starts before it follows
-            'wait_for_subscribers': ['ground_truth/odom']}),
-    ]
+    robot_sensors = options.sensors == 'robot'
+    if robot_sensors:
+        trajectory_params['start_time_s'] = options.start_delay_s
+    controller_params = {'algorithm': options.controller, 'gain_set': options.gains, 'rate_hz': float(options.rate_hz),
+                         **sim_time}
+    sim_params = {'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
+                  'initial_pose': [float(v) for v in options.start_pose()],
+                  # the run monitor (this process) subscribes to ground truth: nothing starts before it follows
+                  'wait_for_subscribers': ['ground_truth/odom']}
+    specs = [NodeSpec('wmr_control.trajectory_node', 'TrajectoryPublisher', trajectory_params)]
+    if robot_sensors:
+        # the controller sees only the estimate (interfaces.md "State estimation")
+        sensors = RobotSensorConfig(fix_rate_hz=RobotSensorConfig().fix_rate_hz if options.fixes else 0.0)
+        sim_params.update({'sensor_model': 'robot', 'localization.rate_hz': sensors.fix_rate_hz})
+        controller_params.update({'slip_source': 'odom', 'use_imu': False})
+        specs.append(NodeSpec('wmr_control.estimator_node', 'StateEstimatorNode', {
+            'estimator.fix_hold_s': lockstep_fix_hold_s(sensors, 1.0 / options.rate_hz), **sim_time}))
+        specs.append(NodeSpec('wmr_control.controller_node', 'ControllerNode', controller_params,
+                              remappings={'odom': 'odometry/filtered'}))
+    else:
+        specs.append(NodeSpec('wmr_control.controller_node', 'ControllerNode', controller_params))
+    specs.append(NodeSpec('wmr_sim_stub.sim_node', 'SimStubNode', sim_params))
     if bag is not None:
         custom = [f'{k}={v}' for k, v in run_description(options, duration_s).items()]
         specs.insert(0, NodeSpec('wmr_bringup.recorder_node', 'RecorderNode', {
@@ -160,7 +186,7 @@ def steady_window(duration_s: float) -> tuple[float, float]:
 def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, progress_period_s: float = 2.0) -> RunResult:
     """Run the graph to the end of the reference; raises RuntimeError if the graph stalls or a node dies."""
     duration_s = options.duration_s if options.duration_s is not None else options.reference().duration_s
-    end_ns = round(duration_s * NS_PER_S)
+    end_ns = round((duration_s + options.start_delay_s) * NS_PER_S)
     period_ns = round(NS_PER_S / options.rate_hz)
     end_ns -= end_ns % period_ns
     namespace = options.namespace or None
@@ -219,7 +245,15 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         if graph is not None:
             graph.stop()       # a recorder closes its bag here
             graph = None
-        run = analyze_bag(bag).run if options.processes else monitor.run(start_ns=0)
+        start_ns = round(options.start_delay_s * NS_PER_S)
+        window = steady_window(duration_s)
+        if options.processes:
+            analysis = analyze_bag(bag, window)
+            run, estimator = analysis.run, analysis.estimator
+        else:
+            run = monitor.run(start_ns=start_ns)
+            estimator = (estimator_errors(monitor.measured, monitor.estimate, window, start_ns)
+                         if monitor.estimate else None)
     finally:
         if graph is not None:
             graph.stop()
@@ -231,10 +265,11 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
             scratch.cleanup()
     metrics = compute_metrics(run, steady_window(duration_s), load_robot_params().torque_limit_nm)
     result = RunResult(options, run, metrics, duration_s, wall, options.record,
-                       run_description(options, duration_s))
+                       run_description(options, duration_s), estimator)
     if options.record is not None:
         (Path(options.record) / 'run.json').write_text(json.dumps(
-            {'description': result.description, 'metrics': metrics.as_dict()}, indent=2, default=str))
+            {'description': result.description, 'metrics': metrics.as_dict(),
+             'estimator': vars(estimator) if estimator else None}, indent=2, default=str))
     return result
 
 

@@ -81,6 +81,10 @@ class ControllerNode(Node):
         declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
         declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
+        use_imu = declare(self, 'use_imu', True, 'subscribe to imu/data (false behind state_estimator: ω comes from odom)',
+                          read_only=True)
+        if not isinstance(use_imu, bool):
+            raise ValueError(f'use_imu must be true or false, got {use_imu!r}')
         for f in GAIN_FIELDS:
             self.declare_parameter(f'gains.{f}', None, ParameterDescriptor(
                 description=f'override of the gain set\'s {f} (unset: the gain set\'s value)', dynamic_typing=True))
@@ -111,7 +115,8 @@ class ControllerNode(Node):
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
-        self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+        if use_imu:
+            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)

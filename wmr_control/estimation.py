@@ -53,7 +53,7 @@ class EstimatorConfig:
     lateral_accel_m2_s3: float = 1e-5            # ξ: unmodelled lateral force / m
     gyro_bias_rad2_s3: float = 1e-9
     accel_bias_m2_s5: float = 1e-5
-    force_scale_per_s: float = 1e-4            # k random walk
+    force_scale_per_s: float = 1e-5            # k random walk
     # measurement noise (used where a message carries no covariance of its own)
     accel_noise_m_s2: float = 0.03
     attitude_noise_rad: float = 8.7e-4           # IMU roll/pitch noise: adds g·σ to the gravity-free force
@@ -75,6 +75,8 @@ class EstimatorConfig:
     max_dt_s: float = 0.5                         # a longer gap between steps resets the filter
 
     def __post_init__(self) -> None:
+        if isinstance(self.initial_pose_std, (list, tuple)):
+            object.__setattr__(self, 'initial_pose_std', tuple(self.initial_pose_std))
         for f in fields(self):
             value = getattr(self, f.name)
             values = value if isinstance(value, tuple) else (value,)
@@ -277,6 +279,11 @@ class StateEstimator:
         self.recent_fix_nis: list[float] = []
         self._identity = np.eye(N_STATES)
         self._live = True
+        cfg = self.config
+        self._q_rates = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
+                                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
+                                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5,
+                                  cfg.force_scale_per_s])
         self.reset()
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -311,11 +318,15 @@ class StateEstimator:
         history = self._history
         if history:
             last_t = history[-1].t
-            if t < last_t - 1e-12:
+            if t < last_t - self.config.history_s:
                 self.counters.resets += 1
-                self.reset()                         # the clock went back: a new run
+                self.reset()                         # the clock jumped back: a new run
                 history = self._history
-            elif t <= last_t:
+            elif t < last_t:
+                self.counters.refused_odometry += 1
+                self.counters.last_refusal = f'odometry stamp {last_t - t:.4f} s older than the last one'
+                return self.counters.last_refusal
+            elif t == last_t:
                 return self.last_estimate            # the same step again (a resend)
             elif t - last_t > self.config.max_dt_s:
                 self.counters.resets += 1
@@ -422,7 +433,7 @@ class StateEstimator:
         history = self._history
         prev, rec = history[i - 1], history[i]
         step = rec if rec.kind == 0 else self._next_step(i)
-        x, P = prev.state.copy(), prev.cov.copy()
+        x, P = prev.state, prev.cov          # never modified in place: every update makes new arrays
         dt = rec.t - prev.t
         omega_dot = 0.0
         if dt > 0:
@@ -434,8 +445,10 @@ class StateEstimator:
             x, P = self._update_step(x, P, rec, omega_dot)
         else:
             x, P, rec.fix_result = self._update_fix(x, P, rec)
-        P = 0.5 * (P + P.T)
-        x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
+            P = 0.5 * (P + P.T)        # round-off asymmetry of the scalar updates, removed at each fix
+        if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
+            x = x.copy()
+            x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
         rec.state, rec.cov = x, P
 
     def _next_step(self, i: int) -> _Record | None:
@@ -459,77 +472,55 @@ class StateEstimator:
                 accel_x: float | None) -> tuple[np.ndarray, np.ndarray]:
         """Propagate over dt with the encoder pose going from pose0 to pose1 (docs/estimation.md §3.1)."""
         cfg = self.config
-        F = self.transition_jacobian(x, dt, pose0, pose1, accel_x)
-        x_new = self.transition(x, dt, pose0, pose1, accel_x)
-        q = np.empty(N_STATES)
-        q[DX] = q[DY] = cfg.drift_position_m2_per_s * dt
-        q[DTH] = cfg.drift_yaw_rad2_per_s * dt
-        q[V] = (cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2) if accel_x is not None \
-            else cfg.speed_accel_m2_s3 * dt
-        q[W] = cfg.yaw_accel_rad2_s3 * dt
-        q[XI] = cfg.lateral_accel_m2_s3 * dt
-        q[BG] = cfg.gyro_bias_rad2_s3 * dt
-        q[BAX] = q[BAY] = cfg.accel_bias_m2_s5 * dt
-        q[K] = cfg.force_scale_per_s * dt
+        x_new, F = self.transition(x, dt, pose0, pose1, accel_x, jacobian=True)
+        q = self._q_rates * dt
+        if accel_x is not None:
+            q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
         P_new = F @ P @ F.T
-        P_new[np.diag_indices(N_STATES)] += q
+        P_new.flat[::N_STATES + 1] += q
         return x_new, P_new
 
-    def _increment(self, x, pose0, pose1):
-        """Heading at mid-interval and the encoder's forward travel over it."""
+    def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
+                   jacobian: bool = False):
+        """The discrete state transition (exponential Euler on ξ, whose tyre mode is stiff at low speed);
+        with `jacobian`, also ∂transition/∂x with the exponential-Euler factor φ held."""
+        lat = self.lateral
         dth_o = wrap_angle(pose1[2] - pose0[2])
         th_o_mid = pose0[2] + 0.5 * dth_o
         dpx, dpy = pose1[0] - pose0[0], pose1[1] - pose0[1]
-        ds = dpx * math.cos(th_o_mid) + dpy * math.sin(th_o_mid)
-        return th_o_mid + x[DTH], ds, dpx, dpy
-
-    def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None) -> np.ndarray:
-        """The discrete state transition (exponential Euler on ξ, whose tyre mode is stiff at low speed)."""
-        lat = self.lateral
-        th_m, ds, dpx, dpy = self._increment(x, pose0, pose1)
+        ds = dpx * math.cos(th_o_mid) + dpy * math.sin(th_o_mid)   # the encoder's forward travel
+        th_m = th_o_mid + x[DTH]
         c, s = math.cos(th_m), math.sin(th_m)
-        v, w, xi, k = x[V], x[W], x[XI], x[K]
-        eta_dot = xi - lat.a * w
+        v, w, xi, k = float(x[V]), float(x[W]), float(x[XI]), float(x[K])
+        a = lat.a
+        eta_dot = xi - a * w
         out = x.copy()
         lateral = eta_dot * dt
         out[DX] = x[DX] + ds * c - lateral * s - dpx
         out[DY] = x[DY] + ds * s + lateral * c - dpy
+        dx_m = self.imu_offset[0]
         if accel_x is not None:
-            dx_m, dy_m, _ = self.imu_offset
             out[V] = v + dt * (accel_x - x[BAX] + w * eta_dot + dx_m * w * w)
-        q, _, _, dq_e = lat.force(v, w, eta_dot)
-        rate = k * q * lat.inv_m - w * v
-        out[XI] = xi + _phi(k * dq_e * lat.inv_m, dt) * rate
-        return out
-
-    def transition_jacobian(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
-                            accel_x: float | None) -> np.ndarray:
-        """∂transition/∂x, with the exponential-Euler factor φ held (docs/estimation.md §3.1)."""
-        lat = self.lateral
-        th_m, ds, _, _ = self._increment(x, pose0, pose1)
-        c, s = math.cos(th_m), math.sin(th_m)
-        v, w, xi, k = x[V], x[W], x[XI], x[K]
-        a = lat.a
-        eta_dot = xi - a * w
+        q, dq_v, dq_w, dq_e = lat.force(v, w, eta_dot)
+        j = k * dq_e * lat.inv_m
+        phi = _phi(j, dt)
+        out[XI] = xi + phi * (k * q * lat.inv_m - w * v)
+        if not jacobian:
+            return out
         F = self._identity.copy()
-        lateral = eta_dot * dt
         F[DX, DTH] = -ds * s - lateral * c
         F[DY, DTH] = ds * c - lateral * s
         F[DX, XI], F[DY, XI] = -dt * s, dt * c
         F[DX, W], F[DY, W] = a * dt * s, -a * dt * c
         if accel_x is not None:
-            dx_m = self.imu_offset[0]
             F[V, W] = dt * (eta_dot - a * w + 2 * dx_m * w)
             F[V, XI] = dt * w
             F[V, BAX] = -dt
-        q, dq_v, dq_w, dq_e = lat.force(v, w, eta_dot)
-        j = k * dq_e * lat.inv_m
-        phi = _phi(j, dt)
         F[XI, V] = phi * (k * dq_v * lat.inv_m - w)
         F[XI, W] = phi * (k * (dq_w - a * dq_e) * lat.inv_m - v)
         F[XI, XI] = 1.0 + phi * j
         F[XI, K] = phi * q * lat.inv_m
-        return F
+        return out, F
 
     def accel_y_model(self, x: np.ndarray, omega_dot: float) -> tuple[float, np.ndarray]:
         """h(x) of the lateral accelerometer and its gradient (docs/estimation.md §3.2)."""
@@ -547,51 +538,48 @@ class StateEstimator:
         H[BAY] = 1.0
         return h, H
 
-    def _scalar_update(self, x, P, innovation, H, R, name=None, consider=None):
-        """Scalar EKF update; states in `consider` are not corrected (Schmidt-Kalman: their
-        uncertainty still counts, the covariance update is the Joseph form for that gain)."""
-        PH = P @ H
-        S = float(H @ PH) + R
+    def _apply(self, x, P, innovation, PH, S, name=None, consider=None):
+        """Scalar EKF update from PH = P Hᵀ and S = H P Hᵀ + R. States in `consider` are not corrected
+        (Schmidt-Kalman: their uncertainty still counts; the covariance is the Joseph form for that gain)."""
         if not S > 0:
             return x, P
         K = PH / S
         if consider is None:
-            P = P - np.outer(K, PH)
+            P = P - K[:, None] * PH[None, :]
         else:
             K[consider] = 0.0
-            KPH = np.outer(K, PH)
-            P = P - KPH - KPH.T + S * np.outer(K, K)
-        x = x + K * innovation
+            KPH = K[:, None] * PH[None, :]
+            P = P - KPH - KPH.T + S * (K[:, None] * K[None, :])
         if name is not None and self._live:
             self.innovations[name].add(innovation, S)
-        return x, P
+        return x + K * innovation, P
+
+    def _scalar_update(self, x, P, innovation, H, R, name=None, consider=None):
+        PH = P @ H
+        return self._apply(x, P, innovation, PH, float(H @ PH) + R, name, consider)
 
     def _index_update(self, x, P, innovation, i, R, name=None):
-        """Scalar update of a measurement of h = x[i] (+ others via a sparse H) without the matmul."""
-        PH = P[:, i].copy()
-        S = PH[i] + R
-        K = PH / S
-        x = x + K * innovation
-        P = P - np.outer(K, PH)
-        if name is not None and self._live:
-            self.innovations[name].add(innovation, S)
-        return x, P
+        """Scalar update of a measurement of x[i]."""
+        PH = P[:, i]
+        return self._apply(x, P, innovation, PH, PH[i] + R, name)
+
+    def _sum_update(self, x, P, innovation, i, j, weight_j, R, name=None):
+        """Scalar update of a measurement of x[i] + weight_j·x[j]."""
+        PH = P[:, i] + weight_j * P[:, j]
+        return self._apply(x, P, innovation, PH, PH[i] + weight_j * PH[j] + R, name)
 
     def _update_step(self, x, P, rec: _Record, omega_dot: float):
         cfg, odom = self.config, rec.odom
         x, P = self._index_update(x, P, odom.v_m_s - x[V], V, odom.var_v, 'wheel_v')
         x, P = self._index_update(x, P, odom.omega_rad_s - x[W], W, odom.var_omega, 'wheel_omega')
         if rec.gyro_z is not None:
-            H = np.zeros(N_STATES)
-            H[W] = H[BG] = 1.0
-            x, P = self._scalar_update(x, P, rec.gyro_z - x[W] - x[BG], H, rec.var_gyro, 'gyro')
+            x, P = self._sum_update(x, P, rec.gyro_z - x[W] - x[BG], W, BG, 1.0, rec.var_gyro, 'gyro')
         if rec.at_rest:
             zv = cfg.zero_velocity_m_s ** 2
             x, P = self._index_update(x, P, -x[V], V, zv)
             x, P = self._index_update(x, P, -x[W], W, zv)
-            H = np.zeros(N_STATES)
-            H[XI], H[W] = 1.0, -self.lateral.a
-            x, P = self._scalar_update(x, P, -(x[XI] - self.lateral.a * x[W]), H, zv)
+            a = self.lateral.a
+            x, P = self._sum_update(x, P, -(x[XI] - a * x[W]), XI, W, -a, zv)
         if rec.accel_base is not None:
             h, H = self.accel_y_model(x, omega_dot)
             lever = (self.imu_offset[0] - self.lateral.a)
@@ -689,14 +677,17 @@ class StateEstimator:
 
     def _estimate(self, rec: _Record) -> Estimate | None:
         x, P = rec.state, rec.cov
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        if not math.isfinite(float(x.sum()) + float(P.sum())):   # any NaN or inf makes the sum non-finite
             return None
         pose = rec.odom_pose
         a = self.lateral.a
-        T = np.zeros((3, N_STATES))          # (v, η̇, ω) = T s
-        T[0, V], T[1, XI], T[1, W], T[2, W] = 1.0, 1.0, -a, 1.0
-        return Estimate(rec.t, pose[0] + x[DX], pose[1] + x[DY], wrap_angle(pose[2] + x[DTH]), x[V], x[W],
-                        x[XI] - a * x[W], P[:3, :3].copy(), T @ P @ T.T)
+        # (v, η̇, ω) = T s with η̇ = ξ − a ω
+        pvv, pvx, pvw, pxx, pxw, pww = P[V, V], P[V, XI], P[V, W], P[XI, XI], P[XI, W], P[W, W]
+        twist = np.array([[pvv, pvx - a * pvw, pvw],
+                          [pvx - a * pvw, pxx - 2 * a * pxw + a * a * pww, pxw - a * pww],
+                          [pvw, pxw - a * pww, pww]])
+        return Estimate(rec.t, pose[0] + float(x[DX]), pose[1] + float(x[DY]), wrap_angle(pose[2] + float(x[DTH])),
+                        float(x[V]), float(x[W]), float(x[XI] - a * x[W]), P[:3, :3].copy(), twist)
 
     @property
     def state(self) -> np.ndarray | None:

@@ -72,6 +72,21 @@ class RobotSensorConfig:
             raise ValueError(f'fix_outlier_rate must be in [0, 1], got {self.fix_outlier_rate!r}')
 
 
+# sim_stub parameter name -> RobotSensorConfig field
+SENSOR_PARAMETERS = {
+    'odom.wheel_rate_noise_rad_s': 'wheel_rate_noise_rad_s',
+    'imu.gyro_noise_rad_s': 'gyro_noise_rad_s', 'imu.gyro_bias_std_rad_s': 'gyro_bias_std_rad_s',
+    'imu.gyro_bias_walk_rad_s_per_sqrt_s': 'gyro_bias_walk_rad_s_per_sqrt_s',
+    'imu.accel_noise_m_s2': 'accel_noise_m_s2', 'imu.accel_bias_std_m_s2': 'accel_bias_std_m_s2',
+    'imu.mount_roll_rad': 'mount_roll_rad', 'imu.mount_pitch_rad': 'mount_pitch_rad',
+    'imu.attitude_noise_rad': 'attitude_noise_rad', 'imu.yaw_noise_rad': 'yaw_noise_rad',
+    'imu.yaw_drift_rad_s': 'yaw_drift_rad_s', 'imu.quantise': 'quantise',
+    'localization.rate_hz': 'fix_rate_hz', 'localization.position_std_m': 'fix_position_std_m',
+    'localization.yaw_std_rad': 'fix_yaw_std_rad', 'localization.latency_s': 'fix_latency_s',
+    'localization.outlier_rate': 'fix_outlier_rate', 'localization.outlier_m': 'fix_outlier_m',
+}
+
+
 class OdometryReading(NamedTuple):
     """What hw_bridge publishes on `odom`: encoder pose, twist from wheel rates, variances of v and ω."""
 
@@ -107,6 +122,12 @@ class FixReading(NamedTuple):
     yaw_rad: float
     var_position: float
     var_yaw: float
+
+
+def lockstep_fix_hold_s(config: RobotSensorConfig, control_period_s: float) -> float:
+    """The estimator's `fix_hold_s` that makes a lockstep run deterministic: a fix is published at the
+    first step after its latency and applied one step later, whenever its message arrived."""
+    return config.fix_latency_s + control_period_s
 
 
 def _quantise(value: float, step: float, enabled: bool) -> float:

@@ -13,6 +13,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rcl_interfaces.msg import ParameterDescriptor
@@ -24,15 +25,18 @@ from sensor_msgs.msg import Imu, JointState
 
 from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
+from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_bringup.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
+from wmr_sim_stub.sensors import (LATERAL_SPEED_UNKNOWN_VARIANCE, POSE_COVARIANCE_DIAGONAL, RobotSensorConfig,
+                                  RobotSensors, SENSOR_PARAMETERS)
 
 NOISE_FIELDS = ('position_m', 'yaw_rad', 'speed_m_s', 'yaw_rate_rad_s', 'lateral_speed_m_s', 'gyro_rad_s', 'accel_m_s2')
 RUNTIME_PARAMETERS = ('real_time_factor', 'lockstep_timeout_s', 'command_timeout_s')
+SENSOR_MODELS = ('ideal', 'robot')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
 SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
 
@@ -64,6 +68,13 @@ class SimStubNode(Node):
         diagnostics_period_s = declare(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
         noise = SensorNoise(**{name: float(declare(self, f'noise.{name}', 0.0, f'sensor noise σ, {name}'))
                                for name in NOISE_FIELDS})
+        self.sensor_model = declare(self, 'sensor_model', 'ideal', 'ideal: odom is the true state | robot: what the robot senses')
+        if self.sensor_model not in SENSOR_MODELS:
+            raise ValueError(f'sensor_model must be one of {SENSOR_MODELS}, got {self.sensor_model!r}')
+        defaults = RobotSensorConfig()
+        sensor_values = {field: declare_number(self, name, getattr(defaults, field), f'robot sensor model: {field}')
+                         for name, field in SENSOR_PARAMETERS.items()}
+        sensor_config = RobotSensorConfig(**sensor_values)
         if not isinstance(seed, int) or seed < 0:
             raise ValueError(f'seed must be an integer >= 0, got {seed!r}')
         for name, value in (('control_period_s', period), ('max_substep_s', substep),
@@ -72,6 +83,8 @@ class SimStubNode(Node):
         self._validate_runtime({name: getattr(self, name) for name in RUNTIME_PARAMETERS})
         self.sim = Simulator(robot, scenario, seed=seed, control_period_s=period, max_substep_s=substep,
                              sensor_noise=noise, initial_pose=tuple(pose))
+        self.robot_sensors = (RobotSensors(robot, sensor_config, seed, tuple(float(v) for v in pose))
+                              if self.sensor_model == 'robot' else None)
         on_parameter_change(self, self._validate_runtime)
         self.add_post_set_parameters_callback(self._apply_runtime)
 
@@ -92,6 +105,8 @@ class SimStubNode(Node):
         self.odom_pub = self.create_publisher(Odometry, 'odom', reliable)
         self.imu_pub = self.create_publisher(Imu, 'imu/data', reliable)
         self.truth_pub = self.create_publisher(Odometry, 'ground_truth/odom', reliable)
+        self.fix_pub = (self.create_publisher(PoseWithCovarianceStamped, 'localization/pose', reliable)
+                        if self.robot_sensors is not None and sensor_config.fix_rate_hz > 0 else None)
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
@@ -201,6 +216,11 @@ class SimStubNode(Node):
                                                        0.0, 0.0, 0.0, noise.accel_m_s2 ** 2]
         self.joints_msg = JointState()
         self.joints_msg.name = list(WHEEL_JOINTS)
+        if self.robot_sensors is not None:   # the robot's drivers' covariances (docs/simulator.md "Robot sensors")
+            self.odom_msg.pose.covariance = [POSE_COVARIANCE_DIAGONAL[i // 6] if i % 7 == 0 else 0.0 for i in range(36)]
+            config = self.robot_sensors.config
+            c = config.attitude_noise_rad ** 2
+            self.imu_msg.orientation_covariance = [c, 0.0, 0.0, 0.0, c, 0.0, 0.0, 0.0, config.yaw_noise_rad ** 2]
 
     @staticmethod
     def _fill_odometry(msg: Odometry, stamp, reading: PoseTwist) -> None:
@@ -215,19 +235,27 @@ class SimStubNode(Node):
         """/clock first, then the sensors, all stamped t_k (interfaces.md lockstep step 1)."""
         sim, stamp_ns = self.sim, self.stamp_ns
         stamp = stamp_from_ns(stamp_ns)
+        fixes = []
         if not resend:
             self._odometry, self._truth, self._imu, self._wheels = sim.odometry(), sim.ground_truth(), sim.imu(), sim.wheels()
+            if self.robot_sensors is not None:
+                self._robot_odom, self._robot_imu, fixes = self.robot_sensors.read(sim)
         self.clock_msg.clock = stamp
         self.clock_pub.publish(self.clock_msg)
-        self._fill_odometry(self.odom_msg, stamp, self._odometry)
         self._fill_odometry(self.truth_msg, stamp, self._truth)
-        imu = self._imu
-        self.imu_msg.header.stamp = stamp
-        q = self.imu_msg.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
-        self.imu_msg.angular_velocity.z = imu.gyro_z
-        a = self.imu_msg.linear_acceleration
-        a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
+        if self.robot_sensors is None:
+            self._fill_odometry(self.odom_msg, stamp, self._odometry)
+            imu = self._imu
+            self.imu_msg.header.stamp = stamp
+            q = self.imu_msg.orientation
+            q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
+            self.imu_msg.angular_velocity.z = imu.gyro_z
+            a = self.imu_msg.linear_acceleration
+            a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
+        else:
+            self._fill_robot_sensors(stamp)
+            for fix in fixes:
+                self.fix_pub.publish(_fix_message(fix))
         w = self._wheels
         self.joints_msg.header.stamp = stamp
         self.joints_msg.position = [w.angle_left_rad, w.angle_right_rad]
@@ -242,6 +270,24 @@ class SimStubNode(Node):
             # step 0 waits up to start_timeout_s for its answer: a controller answers once it is ready
             patience = self._wall_start + self.get_parameter('start_timeout_s').value if self.sim.steps == 0 else None
             self.gate.published(stamp_ns, now, patience)
+
+    def _fill_robot_sensors(self, stamp) -> None:
+        odom, imu = self._robot_odom, self._robot_imu
+        self._fill_odometry(self.odom_msg, stamp, PoseTwist(odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s,
+                                                            odom.omega_rad_s, 0.0))
+        twist_cov = [0.0] * 36
+        twist_cov[0], twist_cov[7], twist_cov[35] = odom.var_v, LATERAL_SPEED_UNKNOWN_VARIANCE, odom.var_omega
+        twist_cov[14] = twist_cov[21] = twist_cov[28] = LATERAL_SPEED_UNKNOWN_VARIANCE
+        self.odom_msg.twist.covariance = twist_cov
+        msg = self.imu_msg
+        msg.header.stamp = stamp
+        q = msg.orientation
+        q.x, q.y, q.z, q.w = quaternion_from_euler(imu.roll_rad, imu.pitch_rad, imu.yaw_rad)
+        g, a = msg.angular_velocity, msg.linear_acceleration
+        g.x, g.y, g.z = imu.gyro
+        a.x, a.y, a.z = imu.accel
+        msg.angular_velocity_covariance = [imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro]
+        msg.linear_acceleration_covariance = [imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel]
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """Health of the simulator: counters of the handshake and achieved speed."""
@@ -260,6 +306,29 @@ class SimStubNode(Node):
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self.diagnostics_pub, stamp_from_ns(self.stamp_ns), self.diagnostics_status())
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll) (the HWT901B's angle convention, docs/imu.md)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)
+
+
+def _fix_message(fix) -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp, msg.header.frame_id = stamp_from_ns(round(fix.stamp_s * 1e9)), 'odom'
+    msg.pose.pose.position.x, msg.pose.pose.position.y = fix.x_m, fix.y_m
+    q = msg.pose.pose.orientation
+    q.x, q.y, q.z, q.w = yaw_to_quaternion(fix.yaw_rad)
+    cov = [0.0] * 36
+    cov[0] = cov[7] = fix.var_position
+    cov[35] = fix.var_yaw
+    cov[14] = cov[21] = cov[28] = LATERAL_SPEED_UNKNOWN_VARIANCE
+    msg.pose.covariance = cov
+    return msg
 
 
 def main(args=None) -> None:

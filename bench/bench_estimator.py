@@ -1,0 +1,97 @@
+"""Issue 11's figures: tracking and estimation accuracy on the robot's own sensors, and the filter's cost.
+
+The offline closed loop (wmr_bringup/offline.py, proven equal to the lockstep graph) with
+`sensors='robot'`: the simulator senses like the robot (encoders, HWT901B IMU, 10 Hz late fixes with
+outliers) and the state estimator feeds the controller. AFNNDSC, robust gains, 200 Hz, 1 s at rest
+before the reference starts (standstill calibration); errors are TRUE errors (ground truth) over the
+steady window (second half). Prints, per case and seed: the controller's max |e_x| / |e_y|, the
+estimator's position RMS / max and η̇ RMS, the filter's NEES over the fixes' (x, y, θ), and the median
+estimator step against the controller step of the same run.
+
+    .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from wmr_bringup.metrics import compute_metrics  # noqa: E402
+from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop  # noqa: E402
+from wmr_control.model import load_robot_params  # noqa: E402
+from wmr_control.tracking import ControllerConfig  # noqa: E402
+from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
+from wmr_sim_stub.plant import scenario_by_name  # noqa: E402
+from wmr_sim_stub.sensors import RobotSensorConfig  # noqa: E402
+
+CASES = [  # (trajectory, scenario, start pose, fixes)
+    ('circle', 'friction', (0.0, 0.0, 0.0), True),
+    ('circle', 'friction', (0.0, 0.0, 0.0), False),
+    ('circle', 'mismatch', (0.0, 0.0, 0.0), True),
+    ('circle', 'mismatch', (0.0, 0.0, 0.0), False),
+    ('lemniscate', 'friction', (0.0, -0.5, 0.0), True),
+    ('lemniscate', 'friction', (0.0, -0.5, 0.0), False),
+]
+COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
+
+
+def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None):
+    robot = load_robot_params()
+    reference = make_trajectory(trajectory) if duration_s is None else make_trajectory(trajectory, duration_s=duration_s)
+    duration = reference.duration_s
+    trace, timings = [], {}
+    run = simulate_closed_loop(robot, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
+                               scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
+                               robot_sensors=RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0),
+                               start_delay_s=1.0, trace=trace, timings=timings)
+    window = (duration / 2, duration)
+    metrics = compute_metrics(run, window)
+    tr = np.array(trace)
+    c = COLUMNS
+    inside = (tr[:, c['t']] >= window[0]) & (tr[:, c['t']] <= window[1])
+    ex, ey = tr[:, c['est_x']] - tr[:, c['x']], tr[:, c['est_y']] - tr[:, c['y']]
+    eth = np.remainder(tr[:, c['est_yaw']] - tr[:, c['yaw']] + np.pi, 2 * np.pi) - np.pi
+    position = np.hypot(ex, ey)[inside]
+    lateral = (tr[:, c['est_lateral_speed']] - tr[:, c['lateral_speed']])[inside]
+    nees = (ex ** 2 / tr[:, c['var_x']] + ey ** 2 / tr[:, c['var_y']] + eth ** 2 / tr[:, c['var_yaw']])[inside]
+    return {'max_e_x': metrics.max_e_x_m, 'max_e_y': metrics.max_e_y_m,
+            'est_rms': float(np.sqrt(np.mean(position ** 2))), 'est_max': float(position.max()),
+            'eta_rms': float(np.sqrt(np.mean(lateral ** 2))), 'nees': float(np.mean(nees)),
+            'estimator_us': statistics.median(timings['estimator']) * 1e6,
+            'controller_us': statistics.median(timings['controller']) * 1e6}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seeds', type=int, default=3, help='seeds per case (the disturbance seeds 11/33 + k)')
+    parser.add_argument('--quick', action='store_true', help='20 s runs instead of the trajectories\' own')
+    args = parser.parse_args()
+    print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run')
+    print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
+          f'{"NEES(3)":>7} {"est µs":>7} {"ctl µs":>7}')
+    started = time.monotonic()
+    for trajectory, scenario, start, fixes in CASES:
+        base = 33 if trajectory == 'lemniscate' else 11
+        rows = []
+        for k in range(args.seeds):
+            r = run_case(trajectory, scenario, start, fixes, base + k, 20.0 if args.quick else None)
+            rows.append(r)
+            label = f'{trajectory} {scenario} {"10 Hz fixes" if fixes else "no fixes"}'
+            print(f'{label:34} {base + k:4d} {r["max_e_x"] * 1e3:7.2f}mm {r["max_e_y"] * 1e3:7.2f}mm '
+                  f'{r["est_rms"] * 1e3:6.2f}mm {r["est_max"] * 1e3:6.2f}mm {r["eta_rms"] * 1e3:7.2f} '
+                  f'{r["nees"]:7.2f} {r["estimator_us"]:7.0f} {r["controller_us"]:7.0f}', flush=True)
+        worst = max(max(r['max_e_x'], r['max_e_y']) for r in rows)
+        print(f'{"":34} worst max error {worst * 1e3:.2f} mm, mean est RMS '
+              f'{np.mean([r["est_rms"] for r in rows]) * 1e3:.2f} mm, mean η̇ RMS {np.mean([r["eta_rms"] for r in rows]) * 1e3:.2f} mm/s, '
+              f'estimator/controller step {np.median([r["estimator_us"] / r["controller_us"] for r in rows]):.2f}x')
+    print(f'({time.monotonic() - started:.0f} s)')
+
+
+if __name__ == '__main__':
+    main()

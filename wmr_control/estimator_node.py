@@ -1,0 +1,287 @@
+"""`state_estimator` node: the filter of wmr_control.estimation on the ROS graph (docs/estimation.md §6).
+
+Consumes `odom` (wheel odometry), `imu/data` and `localization/pose` (optional late fixes);
+publishes `odometry/filtered` (pose of A in the world frame, twist with linear.y = η̇, covariances) and
+`diagnostics` (interfaces.md "State estimation"). Lockstep: the estimate of t_k is published once
+`odom` of t_k and, with `use_imu`, `imu/data` of t_k are in, whichever came first; fixes are queued
+on arrival and applied at their stamps (`estimator.fix_hold_s` makes that deterministic in lockstep).
+Every input is checked; a refused one is counted with its reason and never reaches the filter.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Imu
+
+from wmr_bringup import diagnostics
+from wmr_bringup.node_runtime import run_nodes
+from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
+from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_control.estimation import EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator
+from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+
+CONFIG_FIELDS = tuple(EstimatorConfig.__dataclass_fields__)
+UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
+FUTURE_TOLERANCE_S = 0.5        # real time: a stamp further ahead of the node clock is refused
+PENDING_STEPS = 50              # lockstep: odometry/IMU stamps kept while waiting for the partner
+
+
+def roll_pitch_of(q) -> tuple[float, float]:
+    """Roll and pitch (ZYX Euler) of a geometry_msgs/Quaternion."""
+    roll = math.atan2(2 * (q.w * q.x + q.y * q.z), 1 - 2 * (q.x * q.x + q.y * q.y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (q.w * q.y - q.z * q.x))))
+    return roll, pitch
+
+
+def odometry_input(msg: Odometry) -> OdometryInput:
+    p, q, t, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist, msg.twist.covariance
+    return OdometryInput(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, c[0], c[35])
+
+
+def imu_input(msg: Imu) -> ImuInput:
+    g, a = msg.angular_velocity, msg.linear_acceleration
+    has_attitude = msg.orientation_covariance[0] >= 0
+    lac = msg.linear_acceleration_covariance
+    return ImuInput((g.x, g.y, g.z), (a.x, a.y, a.z), roll_pitch_of(msg.orientation) if has_attitude else None,
+                    msg.angular_velocity_covariance[8], max(lac[0], lac[4]))
+
+
+def pose_fix(msg: PoseWithCovarianceStamped) -> PoseFix:
+    p, q, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.pose.covariance
+    return PoseFix(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w),
+                   tuple(c[i] for i in (0, 1, 5, 6, 7, 11, 30, 31, 35)))
+
+
+def estimator_config(values: dict) -> EstimatorConfig:
+    """EstimatorConfig from `estimator.<field>` parameter values of any type (ValueError with the reason)."""
+    kwargs = {}
+    for name in CONFIG_FIELDS:
+        value = values[name]
+        if hasattr(value, 'tolist'):
+            value = value.tolist()
+        if isinstance(value, (list, tuple)):
+            value = tuple(value)
+        kwargs[name] = value
+    try:
+        return EstimatorConfig(**kwargs)
+    except TypeError as error:
+        raise ValueError(f'estimator parameters: {error}') from None
+
+
+class StateEstimatorNode(Node):
+    """Thin adapter from the sensor topics to StateEstimator."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('state_estimator', **node_kwargs)
+        robot = declare_robot_params(self)
+        self.sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.world_frame = self._frame('world_frame', declare(self, 'world_frame', 'odom', 'frame of odom, fixes and the estimate'))
+        self.base_frame = self._frame('base_frame', declare(self, 'base_frame', 'base_link', 'body frame (child of the estimate)'))
+        self.imu_frame = self._frame('imu_frame', declare(self, 'imu_frame', 'imu_link', 'frame_id of imu/data'))
+        self.use_imu = declare(self, 'use_imu', True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)')
+        if not isinstance(self.use_imu, bool):
+            raise ValueError(f'use_imu must be true or false, got {self.use_imu!r}')
+        self.silence_s = declare_number(self, 'silence_timeout_s', 0.2, 'an input older than this is reported silent [s]')
+        period = declare_number(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
+        for name, value in (('silence_timeout_s', self.silence_s), ('diagnostics_period_s', period)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+        defaults = EstimatorConfig()
+        for name in CONFIG_FIELDS:
+            value = getattr(defaults, name)
+            declare_number(self, f'estimator.{name}', list(value) if isinstance(value, tuple) else value,
+                           f'filter setting {name} (docs/estimation.md §4)')
+        config = estimator_config({n: self.get_parameter(f'estimator.{n}').value for n in CONFIG_FIELDS})
+        on_parameter_change(self, self._refuse_change)
+        self.filter = StateEstimator(robot, config)
+
+        self.refused = {'odom': 0, 'imu': 0, 'fix': 0}
+        self.reasons = {'odom': '', 'imu': '', 'fix': ''}
+        self.published = 0
+        self._odom: dict[int, OdometryInput] = {}
+        self._imu: dict[int, ImuInput] = {}
+        self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
+        self._answered: tuple[int, Odometry] | None = None
+        self.msg = Odometry()
+        self.msg.header.frame_id, self.msg.child_frame_id = self.world_frame, self.base_frame
+        reliable = QoSProfile(depth=10)
+        self.pub = self.create_publisher(Odometry, 'odometry/filtered', reliable)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+        if self.use_imu:
+            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+        self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable)
+        self.create_timer(period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @staticmethod
+    def _frame(name: str, value) -> str:
+        if not isinstance(value, str) or not value or value.startswith('/') or ' ' in value:
+            raise ValueError(f'{name} must be a non-empty frame id without a leading slash, got {value!r}')
+        return value
+
+    @staticmethod
+    def _refuse_change(changes: dict) -> None:
+        if set(changes) - {'use_sim_time'}:
+            raise ValueError('state_estimator parameters are fixed at start-up; restart it to change them')
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def _refuse(self, source: str, reason: str) -> None:
+        self.refused[source] += 1
+        self.reasons[source] = reason
+        self.get_logger().warning(f'{source} refused: {reason}', throttle_duration_sec=5.0)
+
+    def _stamp_problem(self, stamp_ns: int) -> str:
+        if stamp_ns <= 0 and not self.sim_time:
+            return 'stamp is zero'
+        if not self.sim_time:
+            ahead = (stamp_ns - self.get_clock().now().nanoseconds) / NS_PER_S
+            if ahead > FUTURE_TOLERANCE_S:
+                return f'stamp is {ahead:.3f} s in the future'
+        return ''
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._last_ns['odom'] = self.get_clock().now().nanoseconds
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        if msg.header.frame_id != self.world_frame or msg.child_frame_id != self.base_frame:
+            return self._refuse('odom', f'frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, '
+                                        f'expected {self.world_frame!r} -> {self.base_frame!r}')
+        problem = self._stamp_problem(stamp_ns)
+        if problem:
+            return self._refuse('odom', problem)
+        if self._answered is not None and stamp_ns == self._answered[0]:
+            self.pub.publish(self._answered[1])     # a resent step: the same answer
+            return
+        self._odom[stamp_ns] = odometry_input(msg)
+        self._step_when_ready(stamp_ns)
+
+    def _on_imu(self, msg: Imu) -> None:
+        self._last_ns['imu'] = self.get_clock().now().nanoseconds
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        if msg.header.frame_id != self.imu_frame:
+            return self._refuse('imu', f'frame {msg.header.frame_id!r}, expected {self.imu_frame!r}')
+        problem = self._stamp_problem(stamp_ns)
+        if problem:
+            return self._refuse('imu', problem)
+        self._imu[stamp_ns] = imu_input(msg)
+        self._step_when_ready(stamp_ns)
+
+    def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
+        self._last_ns['fix'] = self.get_clock().now().nanoseconds
+        if msg.header.frame_id != self.world_frame:
+            return self._refuse('fix', f'frame {msg.header.frame_id!r}, expected {self.world_frame!r}')
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        problem = self._stamp_problem(stamp_ns)
+        if problem:
+            return self._refuse('fix', problem)
+        reason = self.filter.add_fix(stamp_ns / NS_PER_S, pose_fix(msg))
+        if reason:
+            self.reasons['fix'] = reason
+
+    def _step_when_ready(self, stamp_ns: int) -> None:
+        """Under sim time the step of t waits for both odometry and IMU of t; in real time the newest
+        odometry steps with the newest IMU sample not after it."""
+        if stamp_ns not in self._odom:
+            self._drop_old()
+            return
+        imu = None
+        if self.use_imu:
+            if self.sim_time:
+                if stamp_ns not in self._imu:
+                    self._drop_old()
+                    return
+                imu = self._imu.pop(stamp_ns)
+            else:
+                earlier = [s for s in self._imu if s <= stamp_ns]
+                imu = self._imu[max(earlier)] if earlier else None
+                for s in earlier:
+                    del self._imu[s]
+        odom = self._odom.pop(stamp_ns)
+        self._drop_old(stamp_ns)
+        result = self.filter.step(stamp_ns / NS_PER_S, odom, imu)
+        if isinstance(result, str):
+            return self._refuse('odom', result)
+        self._publish(stamp_ns, result)
+
+    def _drop_old(self, done_ns: int | None = None) -> None:
+        for store in (self._odom, self._imu):
+            if done_ns is not None:
+                for s in [s for s in store if s < done_ns]:
+                    del store[s]
+            while len(store) > PENDING_STEPS:
+                del store[min(store)]
+
+    # --- outputs ------------------------------------------------------------------------------
+
+    def _publish(self, stamp_ns: int, estimate) -> None:
+        msg = Odometry()
+        msg.header.frame_id, msg.child_frame_id = self.world_frame, self.base_frame
+        msg.header.stamp = stamp_from_ns(stamp_ns)
+        msg.pose.pose.position.x, msg.pose.pose.position.y = estimate.x_m, estimate.y_m
+        q = msg.pose.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_to_quaternion(estimate.yaw_rad)
+        t = msg.twist.twist
+        t.linear.x, t.linear.y, t.angular.z = estimate.v_m_s, estimate.lateral_speed_m_s, estimate.omega_rad_s
+        msg.pose.covariance = _covariance_6x6(estimate.pose_covariance)
+        msg.twist.covariance = _covariance_6x6(estimate.twist_covariance)
+        self.pub.publish(msg)
+        self._answered = (stamp_ns, msg)
+        self.published += 1
+
+    def diagnostics_status(self) -> DiagnosticStatus:
+        f, c = self.filter, self.filter.counters
+        now = self.get_clock().now().nanoseconds
+        silent = [name for name in (('odom', 'imu') if self.use_imu else ('odom',))
+                  if self._last_ns[name] is None or (now - self._last_ns[name]) / NS_PER_S > self.silence_s]
+        level, message = DiagnosticStatus.OK, 'estimating'
+        if 'odom' in silent:
+            level, message = DiagnosticStatus.ERROR, 'no odometry' if self._last_ns['odom'] is None else 'odometry silent'
+        elif silent:
+            level, message = DiagnosticStatus.WARN, 'IMU silent: wheels only'
+        elif f.calibration == 'waiting for rest':
+            level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
+        values = {'published': self.published, 'steps': c.steps, 'calibration': f.calibration,
+                  'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
+                  'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated, 'fixes_late': c.fixes_late,
+                  'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
+                  'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,
+                  'mean_nis_recent_fixes': f'{f.mean_recent_fix_nis():.3f}',
+                  **{f'innovation_{name}': stats.summary() for name, stats in f.innovations.items()},
+                  **{f'last_refusal_{name}': reason for name, reason in self.reasons.items() if reason},
+                  'last_refusal': c.last_refusal}
+        state = f.state
+        if state is not None:
+            values['gyro_bias_rad_s'] = f'{state[6]:.6f}'
+            values['accel_bias_m_s2'] = f'{state[7]:.5f} {state[8]:.5f}'
+            values['lateral_force_scale'] = f'{state[9]:.4f}'
+        return diagnostics.status(level, 'state_estimator', message, 'wmr_state_estimator', values)
+
+    def _publish_diagnostics(self) -> None:
+        diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())
+
+
+def _covariance_6x6(block) -> list[float]:
+    """A 6×6 row-major covariance with the 3×3 block on (0, 1, 5) and the rest unknown."""
+    cov = [0.0] * 36
+    index = (0, 1, 5)
+    for i in range(3):
+        for j in range(3):
+            cov[6 * index[i] + index[j]] = float(block[i][j])
+    for k in (2, 3, 4):
+        cov[7 * k] = UNKNOWN_VARIANCE
+    return cov
+
+
+def main(args=None) -> None:
+    sys.exit(run_nodes(lambda: [StateEstimatorNode()], args))
+
+
+if __name__ == '__main__':
+    main()
