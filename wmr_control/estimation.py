@@ -45,7 +45,7 @@ class EstimatorConfig:
     """Noise model and behaviour of the filter (docs/estimation.md §4: every value and why)."""
 
     # process noise, as spectral densities (variance per second)
-    drift_position_m2_per_s: float = 1e-8        # longitudinal wheel slip / radius error on D
+    drift_position_m2_per_s: float = 1e-7        # longitudinal wheel slip / radius error on D
     drift_yaw_rad2_per_s: float = 1e-9           # encoder heading drift on δθ
     speed_accel_m2_s3: float = 4.0               # v random walk without an accelerometer input
     speed_with_imu_m2_s3: float = 1e-3           # v random walk on top of the accelerometer input
@@ -279,6 +279,9 @@ class StateEstimator:
         self.recent_fix_nis: list[float] = []
         self._identity = np.eye(N_STATES)
         self._live = True
+        # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
+        tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
+        self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
         cfg = self.config
         self._q_rates = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
@@ -593,7 +596,7 @@ class StateEstimator:
         fix, pose = rec.fix, rec.odom_pose
         innovation = np.array([fix.x_m - (pose[0] + x[DX]), fix.y_m - (pose[1] + x[DY]),
                                wrap_angle(fix.yaw_rad - (pose[2] + x[DTH]))])
-        R = np.array(fix.covariance, dtype=float).reshape(3, 3)
+        R = np.array(fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
         S = P[:3, :3] + R
         try:
             S_inv = np.linalg.inv(S)
@@ -687,7 +690,8 @@ class StateEstimator:
                           [pvx - a * pvw, pxx - 2 * a * pxw + a * a * pww, pxw - a * pww],
                           [pvw, pxw - a * pww, pww]])
         return Estimate(rec.t, pose[0] + float(x[DX]), pose[1] + float(x[DY]), wrap_angle(pose[2] + float(x[DTH])),
-                        float(x[V]), float(x[W]), float(x[XI] - a * x[W]), P[:3, :3].copy(), twist)
+                        float(x[V]), float(x[W]), float(x[XI] - a * x[W]), P[:3, :3] + self.quantisation_variance,
+                        twist)
 
     @property
     def state(self) -> np.ndarray | None:

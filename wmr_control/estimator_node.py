@@ -24,7 +24,8 @@ from wmr_bringup import diagnostics
 from wmr_bringup.node_runtime import run_nodes
 from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
 from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
-from wmr_control.estimation import EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator
+from wmr_control.estimation import (EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator, check_imu,
+                                    check_odometry)
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
 
 CONFIG_FIELDS = tuple(EstimatorConfig.__dataclass_fields__)
@@ -159,7 +160,11 @@ class StateEstimatorNode(Node):
         if self._answered is not None and stamp_ns == self._answered[0]:
             self.pub.publish(self._answered[1])     # a resent step: the same answer
             return
-        self._odom[stamp_ns] = odometry_input(msg)
+        sample = odometry_input(msg)
+        reason = check_odometry(sample)
+        if reason:
+            return self._refuse('odom', reason)
+        self._odom[stamp_ns] = sample
         self._step_when_ready(stamp_ns)
 
     def _on_imu(self, msg: Imu) -> None:
@@ -170,7 +175,11 @@ class StateEstimatorNode(Node):
         problem = self._stamp_problem(stamp_ns)
         if problem:
             return self._refuse('imu', problem)
-        self._imu[stamp_ns] = imu_input(msg)
+        sample = imu_input(msg)
+        reason = check_imu(sample)
+        if reason:
+            return self._refuse('imu', reason)
+        self._imu[stamp_ns] = sample
         self._step_when_ready(stamp_ns)
 
     def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:

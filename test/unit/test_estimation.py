@@ -1,0 +1,184 @@
+"""The state estimator's core (wmr_control/estimation.py, docs/estimation.md)."""
+import math
+
+import numpy as np
+import pytest
+
+from wmr_bringup.offline import TRACE_FIELDS, imu_input, odometry_input, pose_fix, simulate_closed_loop
+from wmr_control.estimation import (BAY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+                                    PoseFix, StateEstimator)
+from wmr_control.model import load_robot_params
+from wmr_control.tracking import ControllerConfig
+from wmr_control.trajectories import discretise, make_trajectory
+from wmr_sim_stub.plant import Simulator, scenario_by_name
+from wmr_sim_stub.sensors import RobotSensorConfig, RobotSensors, mount_rotation
+
+ROBOT = load_robot_params()
+PERIOD = 0.005
+
+
+def drive(steps, seed=0, sensors=None, scenario='nominal', fixes_late_by=0, config=None, torque=None):
+    """The open-loop plant sensed like the robot, fed to a fresh estimator: 1 s at rest, then a turn.
+    Returns the estimator, the sensor model and (truth, estimate) per step."""
+    sim = Simulator(ROBOT, scenario_by_name(scenario), seed=seed, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, sensors or RobotSensorConfig(), seed, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT, config or EstimatorConfig())
+    late, rows = [], []
+    for k in range(steps):
+        odom, imu, fixes = model.read(sim)
+        late.extend((k + fixes_late_by, f) for f in fixes)
+        for fix in [f for due, f in late if due <= k]:
+            est.add_fix(fix.stamp_s, pose_fix(fix))
+        late = [(due, f) for due, f in late if due > k]
+        estimate = est.step(sim.t, odometry_input(odom), imu_input(imu))
+        rows.append((sim.ground_truth(), estimate))
+        tau = torque(sim.t) if torque else ((0.0, 0.0) if sim.t < 1.0 else (0.3 + 0.05 * math.sin(sim.t), 0.45))
+        sim.step(*tau)
+    for _, fix in late:    # what is still on its way arrives now
+        est.add_fix(fix.stamp_s, pose_fix(fix))
+    return est, model, rows
+
+
+def test_lateral_force_partials_match_finite_differences():
+    lat = LateralModel(ROBOT)
+    for v, w, e in ((1.0, 0.2, -0.007), (0.02, 0.5, 0.01), (-0.8, -1.0, 0.05)):
+        _, dv, dw, de = lat.force(v, w, e)
+        h = 1e-7
+        numeric = [(lat.force(v + h, w, e)[0] - lat.force(v - h, w, e)[0]) / (2 * h),
+                   (lat.force(v, w + h, e)[0] - lat.force(v, w - h, e)[0]) / (2 * h),
+                   (lat.force(v, w, e + h)[0] - lat.force(v, w, e - h)[0]) / (2 * h)]
+        assert np.allclose([dv, dw, de], numeric, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize('accel_x', [None, 0.3])
+def test_transition_jacobian_matches_finite_differences(accel_x):
+    est = StateEstimator(ROBOT)
+    x = np.array([0.01, -0.02, 0.003, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.001, 0.02, -0.03, 0.9])
+    pose0, pose1 = (1.0, 2.0, 0.5), (1.0 + 0.005 * math.cos(0.5005), 2.0 + 0.005 * math.sin(0.5005), 0.501)
+    _, F = est.transition(x, PERIOD, pose0, pose1, accel_x, jacobian=True)
+    numeric = np.empty_like(F)
+    for j in range(N_STATES):
+        step = np.zeros(N_STATES)
+        step[j] = 1e-6
+        numeric[:, j] = (est.transition(x + step, PERIOD, pose0, pose1, accel_x)
+                         - est.transition(x - step, PERIOD, pose0, pose1, accel_x)) / 2e-6
+    # exact but for the ξ row's exponential-Euler factor, which the Jacobian holds (docs/estimation.md §3.1)
+    assert np.allclose(np.delete(F, XI, 0), np.delete(numeric, XI, 0), atol=1e-8)
+    assert np.allclose(F[XI], numeric[XI], atol=1e-4)
+
+
+def test_accelerometer_model_gradient_matches_finite_differences():
+    est = StateEstimator(ROBOT)
+    x = np.array([0.0, 0.0, 0.0, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.0, 0.0, -0.03, 0.9])
+    _, H = est.accel_y_model(x, 0.4)
+    numeric = [(est.accel_y_model(x + d, 0.4)[0] - est.accel_y_model(x - d, 0.4)[0]) / 2e-7
+               for d in np.eye(N_STATES) * 1e-7]
+    assert np.allclose(H, numeric, rtol=1e-6, atol=1e-7)
+    assert H[BAY] == 1.0 and H[K] != 0.0 and H[XI] < 0
+
+
+def test_a_late_fix_replayed_at_its_stamp_equals_in_order_processing():
+    on_time, _, _ = drive(700)
+    late, _, _ = drive(700, fixes_late_by=16)
+    assert on_time.counters.fixes_accepted == late.counters.fixes_accepted >= 5
+    assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
+
+
+def test_a_fix_between_two_steps_is_applied_at_its_own_stamp():
+    est, _, rows = drive(400, sensors=RobotSensorConfig(fix_rate_hz=0.0))
+    truth, estimate = rows[-1]
+    before = est.state.copy()
+    t_fix = estimate.t_s - 0.0125                      # between two steps
+    cov = (1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4)
+    assert est.add_fix(t_fix, PoseFix(truth.x + 0.01, truth.y, truth.yaw, cov)) == ''
+    assert est.counters.fixes_accepted == 1 and not np.array_equal(before, est.state)
+    assert any(r.kind == 1 and r.t == t_fix for r in est._history)
+
+
+def test_an_outlier_fix_is_gated_and_counted():
+    est, _, rows = drive(400, sensors=RobotSensorConfig(fix_rate_hz=0.0))
+    truth, estimate = rows[-1]
+    before = est.state.copy()
+    cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
+    est.add_fix(estimate.t_s, PoseFix(truth.x + 0.4, truth.y, truth.yaw, cov))
+    assert est.counters.fixes_gated == 1 and est.counters.fixes_accepted == 0
+    assert np.array_equal(before, est.state)
+
+
+def test_simulated_outliers_are_refused_and_the_estimate_stays_good():
+    est, _, rows = drive(2400, sensors=RobotSensorConfig(fix_outlier_rate=0.2))
+    assert est.counters.fixes_gated >= 12
+    assert est.counters.fixes_accepted >= 80
+    errors = [math.hypot(e.x_m - g.x, e.y_m - g.y) for g, e in rows[-600:]]
+    assert max(errors) < 0.015
+
+
+@pytest.mark.parametrize('with_attitude', [True, False])
+def test_standstill_calibration_recovers_the_gyro_bias_and_the_tilt(with_attitude):
+    sensors = RobotSensorConfig(mount_roll_rad=0.03, mount_pitch_rad=-0.02, gyro_bias_std_rad_s=0.01,
+                                gyro_bias_walk_rad_s_per_sqrt_s=0.0, accel_bias_std_m_s2=0.0, fix_rate_hz=0.0)
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, sensors, 3, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT)
+    for _ in range(400):   # 2 s at rest
+        odom, imu, _ = model.read(sim)
+        sample = imu_input(imu)
+        if not with_attitude:
+            sample = sample._replace(roll_pitch=None)
+        est.step(sim.t, odometry_input(odom), sample)
+        sim.step(0.0, 0.0)
+    assert est.calibration == 'calibrating'
+    tol = 2e-3 if with_attitude else 5e-3     # the mean of 400 samples of 0.05° attitude or 0.01 g accelerometer noise
+    assert est.tilt == pytest.approx((0.03, -0.02), abs=tol)
+    true_bias_z = (mount_rotation(0.03, -0.02) @ model.gyro_bias)[2]
+    sigma = math.sqrt(est.covariance[6, 6])
+    assert abs(est.state[6] - true_bias_z) < max(4 * sigma, 2e-4)
+    assert sigma < 2e-4
+
+
+def test_bad_input_is_refused_with_the_reason_and_never_gives_nan():
+    est = StateEstimator(ROBOT)
+    good = OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6)
+    imu = ImuInput((0.0, 0.0, 0.0), (0.0, 0.0, 9.81), (0.0, 0.0), 1e-6, 1e-3)
+    assert 'non-finite' in est.step(2.0, good._replace(v_m_s=math.nan), imu)
+    assert 'covariance' in est.step(2.0, good._replace(var_v=0.0), imu)
+    assert est.counters.refused_odometry == 2
+    estimate = est.step(2.0, good, imu._replace(accel=(math.inf, 0.0, 9.81)))
+    assert est.counters.refused_imu == 1 and math.isfinite(estimate.x_m)
+    assert 'positive definite' in est.add_fix(0.0, PoseFix(0.0, 0.0, 0.0, (1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0)))
+    assert 'non-finite' in est.add_fix(0.0, PoseFix(math.nan, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)))
+    assert est.step(2.0, good, imu) is estimate              # the same stamp again: the same answer
+    est.step(2.005, good, imu)
+    assert 'older' in est.step(2.004, good, imu)             # out of order within the history: refused
+    assert est.counters.resets == 0
+    est.step(2.005 + 0.6, good, None)                        # silence longer than max_dt_s: a fresh start
+    assert est.counters.resets == 1
+    est.step(0.1, good, None)                                # the clock jumped back: a new run
+    assert est.counters.resets == 2 and len(est._history) == 1
+
+
+def test_configuration_values_of_any_type_are_refused_with_the_reason():
+    for bad in ('fast', None, math.nan, -1.0, True, [1.0]):
+        with pytest.raises(ValueError, match='accel_noise_m_s2'):
+            EstimatorConfig(accel_noise_m_s2=bad)
+    with pytest.raises(ValueError, match='initial_pose_std'):
+        EstimatorConfig(initial_pose_std=(1.0, 1.0))
+
+
+def test_estimates_are_consistent_over_20_seeds():
+    """The closed loop on the friction circle with 10 Hz fixes (started on the circle, 1 s at rest first):
+    the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20."""
+    robot, reference = ROBOT, discretise(make_trajectory('circle', duration_s=6.0), 100)
+    per_seed = []
+    for seed in range(20):
+        trace = []
+        simulate_closed_loop(robot, ControllerConfig(), reference, scenario_by_name('friction'), 6.0, seed=seed,
+                             initial_pose=(5.0, 0.0, math.pi / 2), sensors='robot', start_delay_s=1.0, trace=trace)
+        rows = np.array(trace)[200::20]                 # from 1 s after the start, every 0.1 s
+        c = {name: i for i, name in enumerate(TRACE_FIELDS)}
+        d_yaw = np.remainder(rows[:, c['est_yaw']] - rows[:, c['yaw']] + np.pi, 2 * np.pi) - np.pi
+        nees = ((rows[:, c['est_x']] - rows[:, c['x']]) ** 2 / rows[:, c['var_x']]
+                + (rows[:, c['est_y']] - rows[:, c['y']]) ** 2 / rows[:, c['var_y']] + d_yaw ** 2 / rows[:, c['var_yaw']])
+        per_seed.append(float(np.mean(nees)))
+    low, high = 40.482 / 20, 83.298 / 20      # χ²(60) quantiles 0.025 and 0.975, over 20
+    assert low < np.mean(per_seed) < high, (np.mean(per_seed), low, high)
