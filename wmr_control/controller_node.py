@@ -13,7 +13,6 @@ import dataclasses
 import sys
 
 import numpy as np
-
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry as OdometryMsg
@@ -26,25 +25,26 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_robot_params, on_parameter_change
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
-from wmr_bringup.wheel_command import WHEEL_JOINTS
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_config_group, on_parameter_change
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_common.wheel_command import WHEEL_JOINTS
 from wmr_control.gains import GainSet, gain_set
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.model import robot_params_from_mapping
 from wmr_control.rbf import RbfConfig
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, Health, ImuSample, Odometry, SupervisorConfig
+from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, Odometry, SupervisorConfig
 from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import msg_to_points
 
 TRIGGERS = ('odom', 'timer')
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(GainSet) if f.name != 'name')
 RBF_FIELDS = tuple(f.name for f in dataclasses.fields(RbfConfig))
-LEVELS = {Health.OK: DiagnosticStatus.OK, Health.WARN: DiagnosticStatus.WARN, Health.ERROR: DiagnosticStatus.ERROR}
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 # Which parameter names make up which part of the configuration.
-SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end')
+SUPERVISOR_PARAMETERS = ('slip_source', 'odom_timeout_s', 'imu_timeout_s', 'on_trajectory_end',
+                         'future_stamp_tolerance_s')
 CONTROLLER_PARAMETERS = ('algorithm', 'gain_set', 'rate_hz', 'slip_compensation') \
     + tuple(f'gains.{f}' for f in GAIN_FIELDS) + tuple(f'rbf.{f}' for f in RBF_FIELDS)
 
@@ -70,7 +70,7 @@ class ControllerNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('controller', **node_kwargs)
-        self.robot = declare_robot_params(self)
+        self.robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         sim_time = self.get_parameter('use_sim_time').value
         declare(self, 'algorithm', 'afnndsc', f'tracking controller: {" | ".join(ALGORITHMS)}')
         declare(self, 'gain_set', 'robust', 'paper | robust (control.md §9)')
@@ -80,6 +80,7 @@ class ControllerNode(Node):
         declare(self, 'slip_compensation', True, 'compensate the slip angle in the kinematic layer')
         declare(self, 'odom_timeout_s', 0.1, 'older odometry commands zero torque [s]')
         declare(self, 'imu_timeout_s', 0.1, 'older IMU data (once an IMU was seen) commands zero torque [s]')
+        declare(self, 'future_stamp_tolerance_s', 0.05, 'odometry or IMU stamped further ahead of the clock is refused [s]')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
         use_imu = declare(self, 'use_imu', True, 'subscribe to imu/data (false behind state_estimator: ω comes from odom)',
                           read_only=True)
@@ -154,8 +155,13 @@ class ControllerNode(Node):
     def _on_odom(self, msg: OdometryMsg) -> None:
         stamp_ns = ns_from_stamp(msg.header.stamp)
         p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
-            p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y))
+        try:
+            self.supervisor.set_odometry(stamp_ns / NS_PER_S, Odometry(
+                p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y),
+                received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
         if self.trigger != 'odom':
             return
         if stamp_ns == self._answered_ns:
@@ -178,8 +184,14 @@ class ControllerNode(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
-        self._imu_ns = ns_from_stamp(msg.header.stamp)
-        self.supervisor.set_imu(self._imu_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y))
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        try:
+            self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y),
+                                    received_s=self._now_s())
+        except ValueError as error:
+            self.get_logger().warning(str(error), throttle_duration_sec=5.0)
+            return
+        self._imu_ns = stamp_ns
         if self.trigger == 'odom':
             self._step_when_inputs_are_in()
 
@@ -204,6 +216,9 @@ class ControllerNode(Node):
         self.supervisor.reset()
         response.success, response.message = True, 'filters and adaptive weights cleared'
         return response
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds / NS_PER_S
 
     def _on_timer(self) -> None:
         self._step(self.get_clock().now().nanoseconds)
@@ -256,9 +271,10 @@ class ControllerNode(Node):
         if result is None:
             level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
         else:
-            level, message = LEVELS[result.health], result.reason or 'tracking'
+            level, message = result.health, result.reason or 'tracking'
         values = {'algorithm': self.get_parameter('algorithm').value, 'gain_set': self.get_parameter('gain_set').value,
-                  'trigger': self.trigger, 'steps': self.steps}
+                  'trigger': self.trigger, 'steps': self.steps,
+                  'refused_future_stamps': self.supervisor.refused_future_stamps}
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 

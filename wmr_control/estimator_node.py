@@ -20,13 +20,14 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
-from wmr_bringup import diagnostics
-from wmr_bringup.node_runtime import run_nodes
-from wmr_bringup.ros_params import declare, declare_number, declare_robot_params, on_parameter_change
-from wmr_bringup.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_common import diagnostics
+from wmr_common.node_runtime import run_nodes
+from wmr_common.ros_params import declare, declare_config_group, declare_number, on_parameter_change
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
 from wmr_control.estimation import (EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator, check_imu,
                                     check_odometry)
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.model import robot_params_from_mapping
 
 CONFIG_FIELDS = tuple(EstimatorConfig.__dataclass_fields__)
 UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
@@ -81,7 +82,7 @@ class StateEstimatorNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('state_estimator', **node_kwargs)
-        robot = declare_robot_params(self)
+        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self.world_frame = self._frame('world_frame', declare(self, 'world_frame', 'odom', 'frame of odom, fixes and the estimate'))
         self.base_frame = self._frame('base_frame', declare(self, 'base_frame', 'base_link', 'body frame (child of the estimate)'))

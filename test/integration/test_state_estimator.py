@@ -13,7 +13,7 @@ from wmr_bringup.metrics import compute_metrics, estimator_errors
 from wmr_bringup.offline import simulate_closed_loop
 from wmr_bringup.run_monitor import RunMonitor
 from wmr_bringup.runner import RunOptions, graph_specs
-from wmr_bringup.ros_time import stamp_from_ns
+from wmr_common.ros_time import stamp_from_ns
 from wmr_control.estimator_node import StateEstimatorNode
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig

@@ -36,9 +36,9 @@ from wmr_hw_bridge.messages import (
     decode_message,
     encode_message,
 )
-from wmr_hw_bridge.mock_board import BoardFirmware, MockBoard
-from wmr_hw_bridge.motor_model import load_motor_params
-from wmr_hw_bridge.motor_model import wheel_torque_nm
+from wmr_hw_bridge.motor_model import load_motor_params, wheel_torque_nm
+from wmr_sim_stub.board_firmware import BoardFirmware
+from wmr_sim_stub.mock_board import MockBoard
 
 ROBOT = load_robot_params()
 MOTOR = load_motor_params()
@@ -100,6 +100,19 @@ def armed_host(**options) -> Host:
 
 
 # --- boot, telemetry -------------------------------------------------------------------------
+
+def test_the_boot_hello_is_frame_seq_0_and_an_answer_to_ping_is_not():
+    """docs/protocol.md §6.1: how the host tells a restart from a late answer to a repeated PING."""
+    host = Host(telemetry_hz=500)
+    boot = FrameDecoder().feed(host.board.take_output(1 << 20))
+    assert boot[0].msg_type == Hello.TYPE_ID and boot[0].seq == 0
+    host.run(0.1, drain=False)
+    host.board.take_output(1 << 20)
+    host.send(Ping())
+    host.run(0.102, drain=False)
+    answers = [f for f in FrameDecoder().feed(host.board.take_output(1 << 20)) if f.msg_type == Hello.TYPE_ID]
+    assert len(answers) == 1 and answers[0].seq != 0
+
 
 def test_boot_sends_a_delimiter_then_hello_then_telemetry_at_the_power_up_rate():
     host = Host(telemetry_hz=500)
@@ -466,7 +479,7 @@ def test_a_stall_silences_the_line_while_the_firmware_runs_on(tmp_path):
 
 def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigusr1(tmp_path):
     link = tmp_path / 'usb-wmr_motor_board-if00'
-    child = subprocess.Popen([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--link', str(link),
+    child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link),
                               '--telemetry-hz', '1000', '--unplug-s', '0.2'],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -495,6 +508,6 @@ def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigu
 
 
 def test_the_process_refuses_bad_arguments():
-    result = subprocess.run([sys.executable, '-m', 'wmr_hw_bridge.mock_board', '--telemetry-hz', '5000'],
+    result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--telemetry-hz', '5000'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
