@@ -3,8 +3,9 @@ controller (+ recorder), in real time.
 
 mock_board (wmr_sim_stub/mock_board.py) runs the simulator behind a pseudo-terminal linked at
 board_device, and hw_bridge opens that link (it retries until the board is up) exactly as it would
-open the real board. The controller steps on a timer at rate_hz; there is no IMU in this graph, so
-no slip estimate (slip_source none) and ω comes from odometry. For bench tests without the robot;
+open the real board. The controller steps on a timer at rate_hz on state_estimator's estimate (wheel
+odometry and the lateral tyre model: there is no IMU in this graph; estimator:=false gives the
+controller the raw wheel odometry, no slip estimate). For bench tests without the robot;
 shared arguments: tracking.launch.py; docs/robot.md, docs/hw_bridge.md.
 """
 import os
@@ -27,10 +28,13 @@ def generate_launch_description():
     board_device = LaunchConfiguration('board_device')
     tracking = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
-        launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false')])
+        launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false'),
+                          ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'false')])
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
                               description='path of the symbolic link to the mock board\'s pseudo-terminal'),
+        DeclareLaunchArgument('estimator', default_value='true', choices=['true', 'false'],
+                              description='state_estimator (wheels only: this graph has no IMU) feeds the controller'),
         DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
                               description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
     ]
@@ -42,4 +46,4 @@ def generate_launch_description():
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
                               os.path.join(config, 'hw_bridge.yaml'),
                               {'device': ParameterValue(board_device, value_type=str)}])
-    return LaunchDescription([tracking] + arguments + [board, bridge])
+    return LaunchDescription(arguments + [tracking, board, bridge])

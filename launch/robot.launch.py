@@ -1,10 +1,12 @@
 """The robot: hw_bridge (STM32 motor board) + imu_driver (HWT901B) + trajectory_publisher + controller
 (+ recorder), in real time.
 
-The controller steps on a timer at rate_hz and takes ω from the IMU's gyro while the IMU is there.
-Its lateral slip estimate defaults to none: the IMU observer integrates the lateral acceleration, and
-an uncorrected accelerometer bias or a 1° floor tilt (0.17 m/s²) makes its error several times the
-slip itself (docs/control_notes.md, "Slip observer"); slip_source:=imu turns it on. The default device
+By default state_estimator fuses the encoders, the IMU and optional fixes on localization_topic into
+the state the controller tracks (docs/estimation.md), so the controller's odom is odometry/filtered.
+With estimator:=false the controller steps on raw wheel odometry, ω from the gyro, and its lateral
+slip estimate defaults to none: the IMU observer integrates the lateral acceleration, and an
+uncorrected accelerometer bias or a 1° floor tilt (0.17 m/s²) makes its error several times the slip
+itself (docs/control_notes.md, "Slip observer"); slip_source:=imu turns it on. The default device
 paths are the links of udev/99-wmr.rules. Shared arguments: tracking.launch.py; docs/robot.md.
 """
 import os
@@ -30,13 +32,20 @@ def generate_launch_description():
                               description='IMU serial device (a udev link or /dev/serial/by-id/...)'),
         DeclareLaunchArgument('use_imu', default_value='true', choices=['true', 'false'],
                               description='start imu_driver'),
+        DeclareLaunchArgument('estimator', default_value='true', choices=['true', 'false'],
+                              description='state_estimator between the sensors and the controller (false: the '
+                                          'controller on raw wheel odometry, slip from slip_source)'),
         DeclareLaunchArgument('slip_source', default_value='none', choices=['none', 'imu'],
-                              description='lateral slip speed: none, or the IMU observer (needs use_imu)'),
+                              description='without the estimator: lateral slip speed none, or the IMU observer'),
+        DeclareLaunchArgument('localization_topic', default_value='localization/pose',
+                              description='an external localiser\'s fixes for state_estimator (AMCL: amcl_pose, '
+                                          'with the estimator\'s world_frame set to its frame)'),
     ]
     tracking = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'timer'), ('slip_source', LaunchConfiguration('slip_source')),
-                          ('use_sim_time', 'false')])
+                          ('use_sim_time', 'false'), ('estimator', LaunchConfiguration('estimator')),
+                          ('estimator_use_imu', LaunchConfiguration('use_imu'))])
     bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
                               os.path.join(config, 'hw_bridge.yaml'),

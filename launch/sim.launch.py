@@ -2,7 +2,8 @@
 
 The graph `wmr run` starts (wmr_bringup/runner.py), under `ros2 launch`: every node but sim_stub on
 sim time (sim_stub publishes /clock), the controller stepping on each odometry message, its lateral
-slip speed from the simulator's odometry. With record:=true the simulator holds step 0 until the
+slip speed from the simulator's odometry. sensors:=robot makes the simulator sense like the robot and
+puts state_estimator between it and the controller (docs/estimation.md). With record:=true the simulator holds step 0 until the
 recorder subscribes, so the bag starts at t = 0. lockstep:=false lets the simulator free-run at real
 time instead (a live view). Shared arguments: tracking.launch.py; docs/robot.md, docs/simulator.md.
 """
@@ -11,7 +12,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
-from launch.conditions import IfCondition, UnlessCondition
+from launch.conditions import IfCondition, LaunchConfigurationEquals, UnlessCondition
 from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -22,10 +23,21 @@ SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
 def generate_launch_description():
     share = get_package_share_directory('wmr')
     record = LaunchConfiguration('record')
-    tracking = IncludeLaunchDescription(
-        PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
-        launch_arguments=[('trigger', 'odom'), ('slip_source', 'odom'), ('use_sim_time', 'true')])
+    lockstep = [('trigger', 'odom'), ('slip_source', 'odom'), ('use_sim_time', 'true')]
+    source = PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py'))
+    tracking = [
+        IncludeLaunchDescription(source, launch_arguments=lockstep, condition=LaunchConfigurationEquals('sensors', 'ideal')),
+        # the robot's sensors: state_estimator feeds the controller; the reference starts after 1 s at rest
+        # (standstill calibration); a fix is applied one step after the one it is published in
+        IncludeLaunchDescription(source, condition=LaunchConfigurationEquals('sensors', 'robot'), launch_arguments=lockstep + [
+            ('estimator', 'true'), ('start_time_s', '1.0'), ('fix_hold_s', '0.085')]),
+    ]
     arguments = [
+        DeclareLaunchArgument('sensors', default_value='ideal', choices=['ideal', 'robot'],
+                              description='ideal: odom is the true state (the paper); robot: encoders, IMU and '
+                                          'fixes through state_estimator (docs/estimation.md)'),
+        DeclareLaunchArgument('fix_rate_hz', default_value='10.0',
+                              description='sensors:=robot: localization/pose fixes per second (0: none)'),
         DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
                               description='simulated disturbances (docs/simulator.md)'),
         DeclareLaunchArgument('seed', default_value='0',
@@ -39,11 +51,14 @@ def generate_launch_description():
                     condition=condition,
                     parameters=[os.path.join(share, 'config', 'robot.yaml'),
                                 {'scenario': LaunchConfiguration('scenario'), 'seed': LaunchConfiguration('seed'),
-                                 'lockstep': LaunchConfiguration('lockstep'), **extra}])
+                                 'lockstep': LaunchConfiguration('lockstep'),
+                                 'sensor_model': LaunchConfiguration('sensors'),
+                                 'localization.rate_hz': LaunchConfiguration('fix_rate_hz'),
+                                 **extra}])
 
     simulators = [
         sim_stub(UnlessCondition(record), {}),
         # step 0 waits for a subscriber on joint_states, which only the recorder has
         sim_stub(IfCondition(record), {'wait_for_subscribers': ['joint_states']}),
     ]
-    return LaunchDescription([tracking] + arguments + simulators)
+    return LaunchDescription(arguments[:2] + tracking + arguments[2:] + simulators)

@@ -31,8 +31,8 @@ LAUNCH_FILES = ('sim', 'mock_hardware', 'robot', 'tracking')
 TRACKING_NODES = ['trajectory_publisher', 'controller']
 DEFAULT_NODES = {
     'sim': TRACKING_NODES + ['sim_stub'],
-    'mock_hardware': TRACKING_NODES + ['hw_bridge'],
-    'robot': TRACKING_NODES + ['hw_bridge', 'imu_driver'],
+    'mock_hardware': TRACKING_NODES + ['hw_bridge', 'state_estimator'],
+    'robot': TRACKING_NODES + ['hw_bridge', 'imu_driver', 'state_estimator'],
     'tracking': TRACKING_NODES,
 }
 
@@ -162,7 +162,8 @@ def test_the_simulation_runs_in_lockstep_under_sim_time(launch):
     for name in TRACKING_NODES:
         assert overrides(nodes[name])['use_sim_time'] is True
     assert 'use_sim_time' not in overrides(nodes['sim_stub'])        # the clock's source runs on wall time
-    assert overrides(nodes['sim_stub']) == {'scenario': 'friction', 'seed': 0, 'lockstep': True}
+    assert overrides(nodes['sim_stub']) == {'scenario': 'friction', 'seed': 0, 'lockstep': True, 'sensor_model': 'ideal',
+                                           'localization.rate_hz': 10.0}
     controller = overrides(nodes['controller'])
     assert controller['trigger'] == 'odom' and controller['slip_source'] == 'odom'
     assert [p.name for p in nodes['controller'].parameter_files] == ['robot.yaml', 'controller.yaml']
@@ -182,6 +183,23 @@ def test_the_simulation_is_the_graph_wmr_run_starts(launch):
         shared = set(runner) & set(launched) - RUN_SPECIFIC
         assert {k: launched[k] for k in shared} == {k: runner[k] for k in shared}, name
     assert overrides(nodes['sim_stub'])['wait_for_subscribers'] == ['joint_states']
+
+
+def test_the_simulation_with_robot_sensors_is_the_graph_wmr_run_starts(launch):
+    """sensors:=robot: sim_stub senses like the robot and state_estimator feeds the controller, as
+    `wmr run --sensors robot` (runner.graph_specs) starts them."""
+    nodes = nodes_by_executable(launch('sim', sensors='robot'))
+    assert sorted(nodes) == sorted(DEFAULT_NODES['sim'] + ['state_estimator'])
+    module_of = {name: target.split(':')[0] for name, target in console_scripts().items()}
+    specs = {spec.module: spec for spec in graph_specs(RunOptions(sensors='robot', seed=0), 60.0, None)}
+    assert {module_of[name] for name in nodes} == set(specs)
+    for name, node in nodes.items():
+        spec, launched = specs[module_of[name]], effective_parameters(node)
+        shared = set(spec.parameters) & set(launched) - RUN_SPECIFIC
+        assert {k: launched[k] for k in shared} == {k: spec.parameters[k] for k in shared}, name
+        assert {a: b for a, b in node.remappings if a != b} == spec.remappings, name   # identity remaps are none
+    assert overrides(nodes['sim_stub'])['sensor_model'] == 'robot'
+    assert overrides(nodes['trajectory_publisher'])['start_time_s'] == 1.0
 
 
 @pytest.mark.parametrize('name', LAUNCH_FILES)
@@ -231,7 +249,11 @@ def test_mock_hardware_links_the_bridge_to_the_mock_board_in_real_time(launch, p
     assert overrides(nodes['hw_bridge']) == {'device': '/tmp/wmr-test-board'}
     assert [p.name for p in nodes['hw_bridge'].parameter_files] == ['robot.yaml', 'motor.yaml', 'hw_bridge.yaml']
     controller = overrides(nodes['controller'])
-    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'none', False)
+    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'odom', False)
+    assert nodes['controller'].remappings == (('odom', 'odometry/filtered'),)
+    assert overrides(nodes['state_estimator'])['use_imu'] is False       # no IMU in this graph
+    raw = overrides(nodes_by_executable(launch('mock_hardware', estimator='false'))['controller'])
+    assert raw['slip_source'] == 'none'
 
 
 def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
@@ -240,9 +262,17 @@ def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
     assert overrides(nodes['hw_bridge'])['device'] == '/dev/serial/by-id/usb-x-if00'
     assert overrides(nodes['imu_driver'])['device'] == '/dev/ttyTHS1'
     controller = overrides(nodes['controller'])
-    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'imu', False)
-    assert overrides(nodes_by_executable(launch('robot'))['controller'])['slip_source'] == 'none'
-    assert 'imu_driver' not in nodes_by_executable(launch('robot', use_imu='false'))
+    # the estimator is on: the controller tracks its estimate, whatever slip_source says
+    assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'odom', False)
+    assert nodes['controller'].remappings == (('odom', 'odometry/filtered'),) and controller['use_imu'] is False
+    raw = nodes_by_executable(launch('robot', estimator='false', slip_source='imu'))
+    assert 'state_estimator' not in raw and overrides(raw['controller'])['slip_source'] == 'imu'
+    assert raw['controller'].remappings == ()
+    assert overrides(nodes_by_executable(launch('robot', estimator='false'))['controller'])['slip_source'] == 'none'
+    without_imu = nodes_by_executable(launch('robot', use_imu='false'))
+    assert 'imu_driver' not in without_imu and overrides(without_imu['state_estimator'])['use_imu'] is False
+    fixes = nodes_by_executable(launch('robot', localization_topic='amcl_pose'))['state_estimator']
+    assert fixes.remappings == (('localization/pose', 'amcl_pose'),)
     with pytest.raises(RuntimeError, match='Valid options'):
         launch('robot', slip_source='odom')    # wheel odometry cannot see lateral slip
 
@@ -256,7 +286,9 @@ def node_class(executable: str) -> type:
 
 
 CASES = [('sim', {}), ('sim', {'record': 'true', 'namespace': 'robot1'}), ('mock_hardware', {'record': 'true'}),
-         ('robot', {'namespace': 'robot1', 'slip_source': 'imu'}), ('robot', {'record': 'true', 'use_imu': 'false'}),
+         ('sim', {'sensors': 'robot', 'fix_rate_hz': '0'}),
+         ('robot', {'namespace': 'robot1', 'slip_source': 'imu', 'estimator': 'false'}),
+         ('robot', {'record': 'true', 'use_imu': 'false'}),
          ('tracking', {'algorithm': 'afdsc', 'gain_set': 'robust', 'trajectory': 'room'})]
 
 

@@ -1,4 +1,4 @@
-"""Stand-in of launch.conditions: IfCondition, UnlessCondition."""
+"""Stand-in of launch.conditions: IfCondition, UnlessCondition, LaunchConfigurationEquals."""
 from __future__ import annotations
 
 from launch import Condition, LaunchContext, perform_substitutions
@@ -28,3 +28,15 @@ class UnlessCondition(Condition):
 
     def evaluate(self, context: LaunchContext) -> bool:
         return not evaluate_condition_expression(context, self.predicate_expression)
+
+
+class LaunchConfigurationEquals(Condition):
+    """True when the launch configuration's text equals the expected value."""
+
+    def __init__(self, launch_configuration_name: str, expected_value) -> None:
+        self.name, self.expected_value = launch_configuration_name, expected_value
+
+    def evaluate(self, context: LaunchContext) -> bool:
+        if self.name not in context.launch_configurations:
+            raise RuntimeError(f'launch configuration {self.name!r} is not set')
+        return context.launch_configurations[self.name] == perform_substitutions(context, self.expected_value)

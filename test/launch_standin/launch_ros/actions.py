@@ -64,6 +64,7 @@ class StartedNode:
     namespace: str                      # absolute
     parameters: list[Path | dict]       # files and evaluated dictionaries, in order
     output: str
+    remappings: tuple = ()              # (from, to) topic names
 
     @property
     def parameter_files(self) -> list[Path]:
@@ -72,6 +73,8 @@ class StartedNode:
     def command(self, directory: Path) -> list[str]:
         """The executable and its --ros-args; dictionaries become files in `directory`."""
         args = ['--ros-args', '-r', f'__ns:={self.namespace}']
+        for old, new in self.remappings:
+            args += ['-r', f'{old}:={new}']
         for index, params in enumerate(self.parameters):
             if isinstance(params, dict):
                 path = Path(directory) / f'launch_params_{self.executable}_{index}.yaml'
@@ -82,14 +85,16 @@ class StartedNode:
 
 
 class Node(Action):
-    """A ROS node of a package: its executable with namespace and parameters."""
+    """A ROS node of a package: its executable with namespace, parameters and topic remappings."""
 
-    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log', **kwargs) -> None:
+    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log',
+                 remappings=None, **kwargs) -> None:
         super().__init__(**kwargs)
         if output not in ('log', 'screen', 'both'):
             raise ValueError(f'output must be log, screen or both, got {output!r}')
         self.executable, self.package, self.namespace = executable, package, namespace
         self.parameters, self.output = list(parameters or []), output
+        self.remappings = list(remappings or [])
 
     def execute(self, context: LaunchContext):
         namespace = perform_substitutions(context, self.namespace) if self.namespace is not None else ''
@@ -106,5 +111,7 @@ class Node(Action):
             package=perform_substitutions(context, self.package),
             executable=perform_substitutions(context, self.executable),
             executable_path=ExecutableInPackage(self.executable, self.package).perform(context),
-            namespace=namespace, parameters=parameters, output=self.output))
+            namespace=namespace, parameters=parameters, output=self.output,
+            remappings=tuple((perform_substitutions(context, a), perform_substitutions(context, b))
+                             for a, b in self.remappings)))
         return None
