@@ -41,15 +41,16 @@ CASES = [  # (trajectory, scenario, start pose, fixes)
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
-def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None):
+def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
+             sensors: RobotSensorConfig | None = None, imu: bool = True):
     robot = load_robot_params()
     reference = make_trajectory(trajectory) if duration_s is None else make_trajectory(trajectory, duration_s=duration_s)
     duration = reference.duration_s
     trace, timings = [], {}
     run = simulate_closed_loop(robot, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
                                scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
-                               robot_sensors=RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0),
-                               start_delay_s=1.0, trace=trace, timings=timings)
+                               robot_sensors=sensors or RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0),
+                               start_delay_s=1.0, trace=trace, timings=timings, estimator_imu=imu)
     window = (duration / 2, duration)
     metrics = compute_metrics(run, window)
     tr = np.array(trace)
@@ -67,11 +68,37 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
             'controller_us': statistics.median(timings['controller']) * 1e6}
 
 
+PERFECT_IMU = dict(gyro_noise_rad_s=0.0, gyro_bias_std_rad_s=0.0, gyro_bias_walk_rad_s_per_sqrt_s=0.0,
+                   accel_noise_m_s2=0.0, accel_bias_std_m_s2=0.0, mount_roll_rad=0.0, mount_pitch_rad=0.0,
+                   attitude_noise_rad=0.0, quantise=False)
+TABLE = [  # issue 11's table, each row with the estimator in place of the controller's raw inputs
+    ('encoders only (state_estimator without IMU), no fixes', dict(fix_rate_hz=0.0), False),
+    ('encoders + perfect IMU, no fixes', dict(fix_rate_hz=0.0, **PERFECT_IMU), True),
+    ('encoders + perfect IMU mounted 1° tilted, no fixes', dict(fix_rate_hz=0.0, **{**PERFECT_IMU, 'mount_roll_rad': 0.01745}), True),
+    ('encoders + HWT901B (bias, noise, 1° tilt), no fixes', dict(fix_rate_hz=0.0), True),
+    ('encoders + HWT901B + 10 Hz fixes', dict(), True),
+]
+
+
+def table(seeds: int) -> None:
+    print('friction circle, AFNNDSC, 30-60 s, true max |e_x| / |e_y| (mean over seeds 11..)')
+    for label, sensors, imu in TABLE:
+        rows = [run_case('circle', 'friction', (0.0, 0.0, 0.0), True, 11 + k, None, RobotSensorConfig(**sensors), imu)
+                for k in range(seeds)]
+        print(f'| {label} | {np.mean([r["max_e_x"] for r in rows]) * 1e3:.1f} / '
+              f'{np.mean([r["max_e_y"] for r in rows]) * 1e3:.1f} mm | est RMS {np.mean([r["est_rms"] for r in rows]) * 1e3:.1f} mm, '
+              f'η̇ RMS {np.mean([r["eta_rms"] for r in rows]) * 1e3:.2f} mm/s |', flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seeds', type=int, default=3, help='seeds per case (the disturbance seeds 11/33 + k)')
     parser.add_argument('--quick', action='store_true', help='20 s runs instead of the trajectories\' own')
+    parser.add_argument('--table', action='store_true', help="issue 11's table of sensor sets instead of the cases")
     args = parser.parse_args()
+    if args.table:
+        table(args.seeds)
+        return
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run')
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
           f'{"NEES(3)":>7} {"est µs":>7} {"ctl µs":>7}')

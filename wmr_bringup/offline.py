@@ -54,11 +54,13 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                          sensor_noise: SensorNoise | None = None, sensors: str = 'ideal',
                          robot_sensors: RobotSensorConfig | None = None,
                          estimator: EstimatorConfig | None = None, start_delay_s: float = 0.0,
-                         trace: list | None = None, timings: dict | None = None) -> Run:
+                         trace: list | None = None, timings: dict | None = None,
+                         estimator_imu: bool = True) -> Run:
     """Run the loop for duration_s of sim time after the reference starts (at start_delay_s, the robot at
     rest before: the estimator's standstill calibration). Times in the Run count from the reference's
     start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `timings` gets the wall times
-    [s] of each 'estimator' and 'controller' step (lists under those keys)."""
+    [s] of each 'estimator' and 'controller' step (lists under those keys). `estimator_imu` False: the
+    estimator gets the wheels only (state_estimator with use_imu false)."""
     if sensors not in SENSOR_MODELS:
         raise ValueError(f'sensors must be one of {SENSOR_MODELS}, got {sensors!r}')
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
@@ -87,7 +89,7 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
             for fix in fixes:
                 filter_.add_fix(fix.stamp_s, pose_fix(fix))
             started = time.perf_counter()
-            estimate = filter_.step(t, odometry_input(odom), imu_input(imu))
+            estimate = filter_.step(t, odometry_input(odom), imu_input(imu) if estimator_imu else None)
             if timings is not None:
                 timings.setdefault('estimator', []).append(time.perf_counter() - started)
             if isinstance(estimate, str):

@@ -10,6 +10,9 @@ and a replug (new pty, relinked). No rclpy.
 When the loop runs late it catches up in control periods: the board's record (events, watchdog
 trips, telemetry stamps) is in board time as firmware would have it, only the bytes leave late.
 
+With `--imu-link PATH` an HWT901B is emulated on a second pty (`BoardImu`), driven by the same
+simulated robot through the robot sensor model, for imu_driver + state_estimator.
+
 Usage: `mock_board --link PATH [--scenario S] [--telemetry-hz N] ...` prints the device path (PATH, or
 the pty's own path without --link) on its first line, then one line per board event (and per wheel
 command with --log-commands). SIGUSR1 unplugs the board for --unplug-s seconds, SIGUSR2 toggles the
@@ -48,7 +51,10 @@ from wmr_sim_stub.board_firmware import (
     BoardEvent,
     BoardFirmware,
 )
+from wmr_hw_bridge.wit_protocol import OutputContent
+from wmr_sim_stub.emulated_imu import EmulatedImu
 from wmr_sim_stub.plant import SCENARIOS
+from wmr_sim_stub.sensors import RobotSensorConfig, RobotSensors
 
 
 class MockBoard:
@@ -298,6 +304,41 @@ class MockBoard:
             self.firmware.spin_wheels(left_revolutions, right_revolutions, duration_s)
 
 
+class BoardImu:
+    """An HWT901B on its own pseudo-terminal, sensing the board's simulated robot with the robot sensor
+    model's errors (wmr_sim_stub.sensors: bias, noise, mounting tilt, quantisation, drifting yaw), so
+    that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md)."""
+
+    CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
+
+    def __init__(self, link: str | os.PathLike, board: MockBoard, rate_hz: float = 100.0, seed: int = 0,
+                 sensors: RobotSensorConfig | None = None) -> None:
+        self.board = board
+        sim = board.firmware.sim
+        pose = sim.ground_truth()
+        self.model = RobotSensors(board.firmware.robot, sensors or RobotSensorConfig(fix_rate_hz=0.0), seed,
+                                  (pose.x, pose.y, pose.yaw))
+        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT)
+        self._last_t: float | None = None
+        self.update()
+
+    def update(self) -> None:
+        """Give the device the reading of the plant's present state (call after each board service)."""
+        with self.board.lock:
+            sim = self.board.firmware.sim
+            if sim.t == self._last_t:
+                return
+            reading = self.model.imu(sim, sim.t - self._last_t if self._last_t is not None else sim.control_period_s)
+            self._last_t = sim.t
+        with self.device.lock:
+            self.device.acceleration_m_s2 = reading.accel
+            self.device.angular_velocity_rad_s = reading.gyro
+            self.device.angles_rad = (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)
+
+    def stop(self) -> None:
+        self.device.stop()
+
+
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='mock_board', description=(
         'Emulate the wmr STM32 motor board on a pseudo-terminal. Prints the device path on the first '
@@ -317,6 +358,9 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--no-current-control', action='store_true',
                         help='a board without current loops: DUTY mode only')
     parser.add_argument('--unplug-s', type=float, default=1.0, help='how long SIGUSR1 unplugs the board [s]')
+    parser.add_argument('--imu-link', help='also emulate the HWT901B on a second pty linked here, sensing the same '
+                        'simulated robot with the robot sensor model (docs/estimation.md)')
+    parser.add_argument('--imu-rate-hz', type=float, default=100.0, help='output rate of the emulated IMU')
     parser.add_argument('--log-commands', action='store_true',
                         help='print every wheel command received, with the CLOCK_MONOTONIC time it was decoded')
     return parser.parse_args(argv)
@@ -341,6 +385,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print(board.path, flush=True)   # first line: what the host opens
     print(f'pty {board.pty_name}', flush=True)
+    imu = None
+    if args.imu_link:
+        try:
+            imu = BoardImu(args.imu_link, board, rate_hz=args.imu_rate_hz, seed=args.seed)
+        except (ValueError, OSError) as error:
+            print(f'error: IMU: {error}', flush=True)
+            board.stop()
+            return 2
+        print(f'imu {args.imu_link}', flush=True)
     for event in board.firmware.events:   # the boot, logged before the path could be printed
         print_event(event)
     board.firmware.on_event = print_event
@@ -364,8 +417,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             while requests:
                 requests.popleft()()
             board.service()
+            if imu is not None:
+                imu.update()
             board.wait()
     finally:
+        if imu is not None:
+            imu.stop()
         board.stop()
         firmware = board.firmware
         print(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '

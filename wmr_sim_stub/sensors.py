@@ -167,7 +167,7 @@ class RobotSensors:
         t = sim.t
         dt = t - self._last_t if self._last_t is not None else sim.control_period_s
         self._last_t = t
-        return self._odometry(sim, dt), self._imu(sim, dt), self._fixes(sim)
+        return self._odometry(sim, dt), self.imu(sim, dt), self._fixes(sim)
 
     def _odometry(self, sim, dt: float) -> OdometryReading:
         s, c = sim.state, self.config
@@ -184,7 +184,8 @@ class RobotSensors:
         var_omega = max(2 * (r * sigma / track) ** 2, 1e-12)
         return OdometryReading(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, var_v, var_omega)
 
-    def _imu(self, sim, dt: float) -> ImuReading:
+    def imu(self, sim, dt: float) -> ImuReading:
+        """The HWT901B's reading of the simulator's present state, its bias walked over dt."""
         c, rng, q = self.config, self._imu_rng, self.config.quantise
         true = sim.imu()     # sim_stub's own noise is off in this sensor model: the true specific force
         if c.gyro_bias_walk_rad_s_per_sqrt_s:

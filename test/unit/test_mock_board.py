@@ -511,3 +511,36 @@ def test_the_process_refuses_bad_arguments():
     result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--telemetry-hz', '5000'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
+
+
+def test_the_emulated_imu_senses_the_board_s_robot_with_the_robot_sensor_model(tmp_path):
+    """--imu-link: an HWT901B on a second pty, from the same plant: at rest it reads gravity through
+    the mounting tilt (1° roll, −0.5° pitch by default) and the tilt as its attitude."""
+    from wmr_hw_bridge.wit_protocol import Acceleration, Angle, WitParser, decode_frame  # noqa: PLC0415
+
+    board_link, imu_link = tmp_path / 'board', tmp_path / 'imu'
+    child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_link),
+                              '--imu-link', str(imu_link)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = [child.stdout.readline().strip() for _ in range(3)]
+        assert lines[0] == str(board_link) and f'imu {imu_link}' in lines
+        port = serial.Serial(str(imu_link), 115200, timeout=0)
+        parser, readings = WitParser(), []
+        deadline = time.monotonic() + 10
+        while len([r for r in readings if isinstance(r, Angle)]) < 20 and time.monotonic() < deadline:
+            readings += [decode_frame(f) for f in parser.feed(port.read(4096))]
+            time.sleep(0.02)
+        port.close()
+        angles = [r for r in readings if isinstance(r, Angle)]
+        forces = [r for r in readings if isinstance(r, Acceleration)]
+        assert len(angles) >= 20 and len(forces) >= 20
+        roll = sum(a.roll_rad for a in angles) / len(angles)
+        pitch = sum(a.pitch_rad for a in angles) / len(angles)
+        assert roll == pytest.approx(math.radians(1.0), abs=1e-3) and pitch == pytest.approx(math.radians(-0.5), abs=1e-3)
+        f_z = sum(f.z_m_s2 for f in forces) / len(forces)
+        assert f_z == pytest.approx(9.81, abs=0.15)                  # gravity, bias and noise of the model
+        assert len({f.x_m_s2 for f in forces}) > 1                   # noise: not a constant
+    finally:
+        child.terminate()
+        child.wait(timeout=20)
+    assert child.returncode == 0
