@@ -3,9 +3,10 @@ controller (+ recorder), in real time.
 
 mock_board (wmr_sim_stub/mock_board.py) runs the simulator behind a pseudo-terminal linked at
 board_device, and hw_bridge opens that link (it retries until the board is up) exactly as it would
-open the real board. The controller steps on a timer at rate_hz on state_estimator's estimate (wheel
-odometry and the lateral tyre model: there is no IMU in this graph; estimator:=false gives the
-controller the raw wheel odometry, no slip estimate). For bench tests without the robot;
+open the real board; mock_board also emulates the HWT901B on a second pty (imu_device), sensing the
+same plant, which imu_driver reads. The controller steps on a timer at rate_hz on state_estimator's
+estimate (encoders + IMU; estimator:=false gives the controller the raw wheel odometry and the gyro,
+no slip estimate). For bench tests without the robot;
 shared arguments: tracking.launch.py; docs/robot.md, docs/hw_bridge.md.
 """
 import os
@@ -29,21 +30,27 @@ def generate_launch_description():
     tracking = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false'),
-                          ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'false')])
+                          ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'true')])
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
                               description='path of the symbolic link to the mock board\'s pseudo-terminal'),
+        DeclareLaunchArgument('imu_device', default_value='/tmp/wmr-imu',
+                              description='path of the symbolic link to the mock board\'s emulated HWT901B'),
         DeclareLaunchArgument('estimator', default_value='true', choices=['true', 'false'],
-                              description='state_estimator (wheels only: this graph has no IMU) feeds the controller'),
+                              description='state_estimator (encoders + the emulated IMU) feeds the controller'),
         DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
                               description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
     ]
     board = ExecuteProcess(
         cmd=[ExecutableInPackage(package='wmr', executable='mock_board'),
-             '--link', board_device, '--scenario', LaunchConfiguration('scenario')],
+             '--link', board_device, '--scenario', LaunchConfiguration('scenario'),
+             '--imu-link', LaunchConfiguration('imu_device')],
         name='mock_board', output='screen')
     bridge = Node(package='wmr', executable='hw_bridge', namespace=LaunchConfiguration('namespace'), output='screen',
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
                               os.path.join(config, 'hw_bridge.yaml'),
                               {'device': ParameterValue(board_device, value_type=str)}])
-    return LaunchDescription(arguments + [tracking, board, bridge])
+    imu = Node(package='wmr', executable='imu_driver', namespace=LaunchConfiguration('namespace'), output='screen',
+               parameters=[os.path.join(config, 'imu.yaml'),
+                           {'device': ParameterValue(LaunchConfiguration('imu_device'), value_type=str)}])
+    return LaunchDescription(arguments + [tracking, board, bridge, imu])

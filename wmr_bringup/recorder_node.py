@@ -39,7 +39,8 @@ from wmr_common.ros_params import declare, on_parameter_change
 # interfaces.md, "Topics": recorded when `topics` is empty (relative: they follow the namespace)
 CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_truth/odom', 'joint_states',
                    'cmd_wheel_effort', 'cmd_vel', 'controller/reference', 'controller/tracking_error',
-                   'controller/state', 'estop', 'diagnostics', '/clock')
+                   'controller/state', 'estop', 'diagnostics', '/clock',
+                   'odometry/filtered', 'localization/pose')   # interfaces.md "State estimation"
 TYPE_DESCRIPTION_TIMEOUT_S = 5.0   # wall wait for a publisher's ~/get_type_description before asking again
 PARAMETERS = (   # name, default, description
     ('output', '', 'bag folder to create (must not exist, or be an empty folder)'),

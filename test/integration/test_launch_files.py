@@ -31,7 +31,7 @@ LAUNCH_FILES = ('sim', 'mock_hardware', 'robot', 'tracking')
 TRACKING_NODES = ['trajectory_publisher', 'controller']
 DEFAULT_NODES = {
     'sim': TRACKING_NODES + ['sim_stub'],
-    'mock_hardware': TRACKING_NODES + ['hw_bridge', 'state_estimator'],
+    'mock_hardware': TRACKING_NODES + ['hw_bridge', 'imu_driver', 'state_estimator'],
     'robot': TRACKING_NODES + ['hw_bridge', 'imu_driver', 'state_estimator'],
     'tracking': TRACKING_NODES,
 }
@@ -244,14 +244,15 @@ def test_mock_hardware_links_the_bridge_to_the_mock_board_in_real_time(launch, p
     context = launch('mock_hardware', board_device='/tmp/wmr-test-board', scenario='noise_lo')
     [board] = [s for s in context.started if not hasattr(s, 'executable')]
     assert board.cmd == [str(prefix / 'lib' / 'wmr' / 'mock_board'),
-                         '--link', '/tmp/wmr-test-board', '--scenario', 'noise_lo']
+                         '--link', '/tmp/wmr-test-board', '--scenario', 'noise_lo', '--imu-link', '/tmp/wmr-imu']
     nodes = nodes_by_executable(context)
     assert overrides(nodes['hw_bridge']) == {'device': '/tmp/wmr-test-board'}
     assert [p.name for p in nodes['hw_bridge'].parameter_files] == ['robot.yaml', 'motor.yaml', 'hw_bridge.yaml']
     controller = overrides(nodes['controller'])
     assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'odom', False)
     assert nodes['controller'].remappings == (('odom', 'odometry/filtered'),)
-    assert overrides(nodes['state_estimator'])['use_imu'] is False       # no IMU in this graph
+    assert overrides(nodes['state_estimator'])['use_imu'] is True        # the board's emulated HWT901B
+    assert overrides(nodes['imu_driver'])['device'] == '/tmp/wmr-imu'
     raw = overrides(nodes_by_executable(launch('mock_hardware', estimator='false'))['controller'])
     assert raw['slip_source'] == 'none'
 
