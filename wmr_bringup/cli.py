@@ -95,7 +95,8 @@ def command_run(args) -> int:
 
     options = _options(args, args.controller, args.record)
     print(f'wmr run: {options.controller} on {options.trajectory}, scenario {options.scenario}, '
-          f'{options.gains} gains at {options.rate_hz:g} Hz, {"one process per node" if options.processes else "one process"}')
+          f'{options.gains} gains at {options.rate_hz:g} Hz, {"one process per node" if options.processes else "one process"}'
+          + ('' if options.sensors == 'ideal' else f', robot sensors{"" if options.fixes else " without fixes"} through state_estimator'))
     result = run_tracking(options)
     print(f'{len(result.run.t)} control steps, {result.duration_s:g} s sim in {result.wall_s:.1f} s wall '
           f'({result.duration_s / result.wall_s:.1f}x real time)')

@@ -83,7 +83,7 @@ class ControllerNode(Node):
         declare(self, 'future_stamp_tolerance_s', 0.05, 'odometry or IMU stamped further ahead of the clock is refused [s]')
         declare(self, 'on_trajectory_end', 'stop', 'stop: zero torque after the last point | hold: hold the last point')
         use_imu = declare(self, 'use_imu', True, 'subscribe to imu/data (false behind state_estimator: ω comes from odom)',
-                          read_only=True)
+                          read_only=True, dynamic_typing=True)
         if not isinstance(use_imu, bool):
             raise ValueError(f'use_imu must be true or false, got {use_imu!r}')
         for f in GAIN_FIELDS:

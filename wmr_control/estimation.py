@@ -77,8 +77,12 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         if isinstance(self.initial_pose_std, (list, tuple)):
             object.__setattr__(self, 'initial_pose_std', tuple(self.initial_pose_std))
+        if not isinstance(self.initial_pose_std, tuple) or len(self.initial_pose_std) != 3:
+            raise ValueError(f'estimator initial_pose_std needs 3 values [x m, y m, yaw rad], got {self.initial_pose_std!r}')
         for f in fields(self):
             value = getattr(self, f.name)
+            if isinstance(value, tuple) and f.name != 'initial_pose_std':
+                raise ValueError(f'estimator {f.name} must be a finite number, got {value!r}')
             values = value if isinstance(value, tuple) else (value,)
             for v in values:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -88,8 +92,6 @@ class EstimatorConfig:
                     raise ValueError(f'estimator fix_hold_s must be >= 0, got {value!r}')
             elif min(values) <= 0:
                 raise ValueError(f'estimator {f.name} must be > 0, got {value!r}')
-        if len(self.initial_pose_std) != 3:
-            raise ValueError('estimator initial_pose_std needs 3 values [x m, y m, yaw rad]')
         if self.history_s < self.fix_hold_s:
             raise ValueError('estimator history_s must be at least fix_hold_s')
 
@@ -547,12 +549,12 @@ class StateEstimator:
         if not S > 0:
             return x, P
         K = PH / S
-        if consider is None:
-            P = P - K[:, None] * PH[None, :]
-        else:
+        P = P - K[:, None] * PH[None, :]
+        if consider is not None:
+            # the Joseph form for the gain with K[consider] = 0 reduces to the standard update with the
+            # consider state's own variance reduction undone (docs/estimation.md §3.2)
+            P[consider, consider] += K[consider] * PH[consider]
             K[consider] = 0.0
-            KPH = K[:, None] * PH[None, :]
-            P = P - KPH - KPH.T + S * (K[:, None] * K[None, :])
         if name is not None and self._live:
             self.innovations[name].add(innovation, S)
         return x + K * innovation, P

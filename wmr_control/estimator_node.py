@@ -84,10 +84,15 @@ class StateEstimatorNode(Node):
         super().__init__('state_estimator', **node_kwargs)
         robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
-        self.world_frame = self._frame('world_frame', declare(self, 'world_frame', 'odom', 'frame of odom, fixes and the estimate'))
-        self.base_frame = self._frame('base_frame', declare(self, 'base_frame', 'base_link', 'body frame (child of the estimate)'))
-        self.imu_frame = self._frame('imu_frame', declare(self, 'imu_frame', 'imu_link', 'frame_id of imu/data'))
-        self.use_imu = declare(self, 'use_imu', True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)')
+        # dynamic typing everywhere: a value of the wrong type is refused with the reason below, not by rclpy
+        self.world_frame = self._frame('world_frame', declare(self, 'world_frame', 'odom', 'frame of odom, fixes and the estimate',
+                                                              dynamic_typing=True))
+        self.base_frame = self._frame('base_frame', declare(self, 'base_frame', 'base_link', 'body frame (child of the estimate)',
+                                                            dynamic_typing=True))
+        self.imu_frame = self._frame('imu_frame', declare(self, 'imu_frame', 'imu_link', 'frame_id of imu/data',
+                                                          dynamic_typing=True))
+        self.use_imu = declare(self, 'use_imu', True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)',
+                               dynamic_typing=True)
         if not isinstance(self.use_imu, bool):
             raise ValueError(f'use_imu must be true or false, got {self.use_imu!r}')
         self.silence_s = declare_number(self, 'silence_timeout_s', 0.2, 'an input older than this is reported silent [s]')

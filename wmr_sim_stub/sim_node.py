@@ -69,7 +69,8 @@ class SimStubNode(Node):
         diagnostics_period_s = declare(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
         noise = SensorNoise(**{name: float(declare(self, f'noise.{name}', 0.0, f'sensor noise σ, {name}'))
                                for name in NOISE_FIELDS})
-        self.sensor_model = declare(self, 'sensor_model', 'ideal', 'ideal: odom is the true state | robot: what the robot senses')
+        self.sensor_model = declare(self, 'sensor_model', 'ideal', 'ideal: odom is the true state | robot: what the robot senses',
+                                    dynamic_typing=True)
         if self.sensor_model not in SENSOR_MODELS:
             raise ValueError(f'sensor_model must be one of {SENSOR_MODELS}, got {self.sensor_model!r}')
         defaults = RobotSensorConfig()
