@@ -56,6 +56,12 @@ class EstimatorConfig:
     force_scale_per_s: float = 1e-5            # k random walk
     # measurement noise (used where a message carries no covariance of its own)
     accel_noise_m_s2: float = 0.03
+    # model error of each measurement, added to the sensor's own variance: a sensor that claims to be
+    # perfect must not make the filter trust an approximate model absolutely
+    wheel_speed_model_m_s: float = 1e-3          # wheel radius, rate filtering
+    wheel_yaw_rate_model_rad_s: float = 1e-3
+    gyro_model_rad_s: float = 2e-4               # scale factor, cross-axis
+    accel_model_m_s2: float = 0.1                # lateral force model error (docs/estimation.md §3.2)
     attitude_noise_rad: float = 8.7e-4           # IMU roll/pitch noise: adds g·σ to the gravity-free force
     yaw_rate_derivative_noise_rad_s2: float = 0.5
     zero_velocity_m_s: float = 1e-4              # σ of the standstill pseudo-measurement
@@ -285,6 +291,8 @@ class StateEstimator:
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
         self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
         cfg = self.config
+        self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2,
+                           cfg.accel_model_m_s2 ** 2)
         self._q_rates = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
                                   cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5,
@@ -575,10 +583,10 @@ class StateEstimator:
 
     def _update_step(self, x, P, rec: _Record, omega_dot: float):
         cfg, odom = self.config, rec.odom
-        x, P = self._index_update(x, P, odom.v_m_s - x[V], V, odom.var_v, 'wheel_v')
-        x, P = self._index_update(x, P, odom.omega_rad_s - x[W], W, odom.var_omega, 'wheel_omega')
+        x, P = self._index_update(x, P, odom.v_m_s - x[V], V, odom.var_v + self._model_var[0], 'wheel_v')
+        x, P = self._index_update(x, P, odom.omega_rad_s - x[W], W, odom.var_omega + self._model_var[1], 'wheel_omega')
         if rec.gyro_z is not None:
-            x, P = self._sum_update(x, P, rec.gyro_z - x[W] - x[BG], W, BG, 1.0, rec.var_gyro, 'gyro')
+            x, P = self._sum_update(x, P, rec.gyro_z - x[W] - x[BG], W, BG, 1.0, rec.var_gyro + self._model_var[2], 'gyro')
         if rec.at_rest:
             zv = cfg.zero_velocity_m_s ** 2
             x, P = self._index_update(x, P, -x[V], V, zv)
@@ -588,7 +596,7 @@ class StateEstimator:
         if rec.accel_base is not None:
             h, H = self.accel_y_model(x, omega_dot)
             lever = (self.imu_offset[0] - self.lateral.a)
-            R = rec.var_accel + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
+            R = rec.var_accel + self._model_var[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
             # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF
             # update drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k
             x, P = self._scalar_update(x, P, rec.accel_base[1] - h, H, R, 'accel_y', consider=K)
