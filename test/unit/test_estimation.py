@@ -174,7 +174,7 @@ def test_estimates_are_consistent_over_20_seeds():
         trace = []
         simulate_closed_loop(robot, ControllerConfig(), reference, scenario_by_name('friction'), 6.0, seed=seed,
                              initial_pose=(5.0, 0.0, math.pi / 2), sensors='robot', start_delay_s=1.0, trace=trace)
-        rows = np.array(trace)[200::20]                 # from 1 s after the start, every 0.1 s
+        rows = np.array(trace)[600::20]                 # from 3 s after the start (past P0), every 0.1 s
         c = {name: i for i, name in enumerate(TRACE_FIELDS)}
         d_yaw = np.remainder(rows[:, c['est_yaw']] - rows[:, c['yaw']] + np.pi, 2 * np.pi) - np.pi
         nees = ((rows[:, c['est_x']] - rows[:, c['x']]) ** 2 / rows[:, c['var_x']]
