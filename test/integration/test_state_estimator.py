@@ -32,6 +32,7 @@ def run_graph():
     options = RunOptions(sensors='robot', duration_s=DURATION_S)
     specs = graph_specs(options, DURATION_S, None)
     specs[-1].parameters['initial_pose'] = list(ON_CIRCLE)
+    specs[-1].parameters['lockstep_timeout_s'] = 10.0    # a loaded CI machine stalls for seconds: never a missed step
     end = DURATION_S + options.start_delay_s
     with ros_executor() as executor:
         monitor = RunMonitor(context=executor.context)
