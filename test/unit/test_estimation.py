@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.offline import TRACE_FIELDS, imu_input, odometry_input, pose_fix, simulate_closed_loop
-from wmr_control.estimation import (BAY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (BAY, K, N_STATES, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig
@@ -181,4 +181,5 @@ def test_estimates_are_consistent_over_20_seeds():
                 + (rows[:, c['est_y']] - rows[:, c['y']]) ** 2 / rows[:, c['var_y']] + d_yaw ** 2 / rows[:, c['var_yaw']])
         per_seed.append(float(np.mean(nees)))
     low, high = 40.482 / 20, 83.298 / 20      # χ²(60) quantiles 0.025 and 0.975, over 20
+    print(f"average NEES over 20 seeds {np.mean(per_seed):.2f} (bounds {low:.2f}-{high:.2f})")
     assert low < np.mean(per_seed) < high, (np.mean(per_seed), low, high)
