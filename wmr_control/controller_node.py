@@ -142,14 +142,9 @@ class ControllerNode(Node):
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(OdometryMsg, 'odom', self._on_odom, qos_profile_sensor_data)
-<<<<<<< HEAD
         if use_imu:
             self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
-        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched)
-=======
-        self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
->>>>>>> main
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
         if self.trigger == 'timer':

@@ -513,7 +513,6 @@ def test_the_process_refuses_bad_arguments():
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
 
 
-<<<<<<< HEAD
 def test_the_emulated_imu_senses_the_board_s_robot_with_the_robot_sensor_model(tmp_path):
     """--imu-link: an HWT901B on a second pty, from the same plant: at rest it reads gravity through
     the mounting tilt (1° roll, −0.5° pitch by default) and the tilt as its attitude."""
@@ -545,7 +544,8 @@ def test_the_emulated_imu_senses_the_board_s_robot_with_the_robot_sensor_model(t
         child.terminate()
         child.wait(timeout=20)
     assert child.returncode == 0
-=======
+
+
 def test_a_flood_of_refused_frames_neither_grows_memory_nor_starves_telemetry():
     """Issue 10 item 12: 85,000 bad heartbeats grew the event log by 16.5 MB and their NACKs filled the
     transmit buffer, so telemetry fell from 500 to 10 Hz."""
@@ -565,4 +565,3 @@ def test_a_flood_of_refused_frames_neither_grows_memory_nor_starves_telemetry():
     assert telemetry >= 490                                        # the stream keeps its rate
     assert len(host.board.events) <= EVENT_LOG_LENGTH
     assert nacks <= 2 * NACK_RATE_PER_S and host.board.nacks_suppressed >= 85_000 - 2 * NACK_RATE_PER_S
->>>>>>> main
