@@ -379,27 +379,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f'error: {error}', flush=True)
         return 2
-    return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands)
+    return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands, imu_link=args.imu_link,
+                 imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed)
 
 
-def serve(board: MockBoard, *, unplug_s: float, log_commands: bool) -> int:
+def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: str | None = None,
+          imu_rate_hz: float = 100.0, imu_seed: int = 0) -> int:
     """The board process's loop (mock_board, and firmware/run_emulated with the firmware image):
     print the device path, then the board events; SIGUSR1 unplugs for unplug_s, SIGUSR2 toggles the
-    e-stop button, SIGINT/SIGTERM end it with a last line of counters."""
+    e-stop button, SIGINT/SIGTERM end it with a last line of counters. With imu_link, an HWT901B
+    sensing the same plant (BoardImu) is served beside it."""
     def print_event(event: BoardEvent) -> None:
         print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
 
     print(board.path, flush=True)   # first line: what the host opens
     print(f'pty {board.pty_name}', flush=True)
     imu = None
-    if args.imu_link:
+    if imu_link:
         try:
-            imu = BoardImu(args.imu_link, board, rate_hz=args.imu_rate_hz, seed=args.seed)
+            imu = BoardImu(imu_link, board, rate_hz=imu_rate_hz, seed=imu_seed)
         except (ValueError, OSError) as error:
             print(f'error: IMU: {error}', flush=True)
             board.stop()
             return 2
-        print(f'imu {args.imu_link}', flush=True)
+        print(f'imu {imu_link}', flush=True)
     for event in board.firmware.events:   # the boot, logged before the path could be printed
         print_event(event)
     board.firmware.on_event = print_event
