@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from wmr_common.parameters import FLOAT, FLOAT_LIST, Param, check_fields
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import RobotParams
 
@@ -40,64 +41,75 @@ CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 
 
+ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
+    Param('drift_position_m2_per_s', FLOAT, 1e-7, 'process noise: longitudinal wheel slip / radius error on D', 'm²/s', gt=0, le=1e6),
+    Param('drift_yaw_rad2_per_s', FLOAT, 1e-9, 'process noise: encoder heading drift on δθ', 'rad²/s', gt=0, le=1e6),
+    Param('speed_accel_m2_s3', FLOAT, 4.0, 'process noise: v random walk without an accelerometer input', 'm²/s³', gt=0, le=1e6),
+    Param('speed_with_imu_m2_s3', FLOAT, 1e-3, 'process noise: v random walk on top of the accelerometer input', 'm²/s³', gt=0, le=1e6),
+    Param('yaw_accel_rad2_s3', FLOAT, 25.0, 'process noise: ω random walk', 'rad²/s³', gt=0, le=1e6),
+    Param('lateral_accel_m2_s3', FLOAT, 1e-5, 'process noise: ξ, unmodelled lateral force / m', 'm²/s³', gt=0, le=1e6),
+    Param('gyro_bias_rad2_s3', FLOAT, 1e-9, 'process noise: gyro bias random walk', 'rad²/s³', gt=0, le=1e6),
+    Param('accel_bias_m2_s5', FLOAT, 1e-5, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
+    Param('force_scale_per_s', FLOAT, 1e-5, 'process noise: k random walk', '1/s', gt=0, le=1e6),
+    Param('accel_noise_m_s2', FLOAT, 0.03, 'accelerometer σ where imu/data carries no covariance', 'm/s²', gt=0, le=1e6),
+    Param('wheel_speed_model_m_s', FLOAT, 1e-3, 'model error added to the odometry v variance (wheel radius, rate filtering)', 'm/s', gt=0, le=1e6),
+    Param('wheel_yaw_rate_model_rad_s', FLOAT, 1e-3, 'model error added to the odometry ω variance', 'rad/s', gt=0, le=1e6),
+    Param('gyro_model_rad_s', FLOAT, 2e-4, 'model error added to the gyro variance (scale factor, cross-axis)', 'rad/s', gt=0, le=1e6),
+    Param('accel_model_m_s2', FLOAT, 0.1, 'lateral force model error (docs/estimation.md §3.2)', 'm/s²', gt=0, le=1e6),
+    Param('attitude_noise_rad', FLOAT, 8.7e-4, 'IMU roll/pitch noise: adds g·σ to the gravity-free force', 'rad', gt=0, le=1e6),
+    Param('yaw_rate_derivative_noise_rad_s2', FLOAT, 0.5, 'σ of the ω̇ used in the lateral force', 'rad/s²', gt=0, le=1e6),
+    Param('zero_velocity_m_s', FLOAT, 1e-4, 'σ of the standstill pseudo-measurement', 'm/s', gt=0, le=1e6),
+    Param('initial_pose_std', FLOAT_LIST, (1e-3, 1e-3, 1e-3), 'initial σ of [x m, y m, yaw rad]', length=3, gt=0, le=1e3),
+    Param('initial_gyro_bias_rad_s', FLOAT, 0.01, 'initial σ of the gyro bias', 'rad/s', gt=0, le=1e6),
+    Param('initial_accel_bias_m_s2', FLOAT, 0.1, 'initial σ of the accelerometer bias', 'm/s²', gt=0, le=1e6),
+    Param('initial_force_scale_std', FLOAT, 0.25, 'initial σ of the lateral-force scale k', gt=0, le=1e6),
+    Param('rest_speed_m_s', FLOAT, 0.01, 'standstill: odometry speed below this', 'm/s', gt=0, le=1e6),
+    Param('rest_yaw_rate_rad_s', FLOAT, 0.03, 'standstill: odometry yaw rate below this', 'rad/s', gt=0, le=1e6),
+    Param('rest_time_s', FLOAT, 0.1, 'standstill: for this long (then the biases are calibrated)', 's', gt=0, le=1e6),
+    Param('fix_gate_chi2', FLOAT, CHI2_3_999, 'a fix whose χ²(3) distance is larger is refused (99.9 % quantile)', gt=0, le=1e6),
+    Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
+    Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
+    Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps resets the filter', 's', gt=0, le=10.0),
+))
+"""The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
+_DEFAULTS = {p.name[len('estimator.'):]: p.default for p in ESTIMATOR_PARAMETERS}
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Noise model and behaviour of the filter (docs/estimation.md §4: every value and why)."""
+    """Noise model and behaviour of the filter; the defaults and limits are ESTIMATOR_PARAMETERS'."""
 
-    # process noise, as spectral densities (variance per second)
-    drift_position_m2_per_s: float = 1e-7        # longitudinal wheel slip / radius error on D
-    drift_yaw_rad2_per_s: float = 1e-9           # encoder heading drift on δθ
-    speed_accel_m2_s3: float = 4.0               # v random walk without an accelerometer input
-    speed_with_imu_m2_s3: float = 1e-3           # v random walk on top of the accelerometer input
-    yaw_accel_rad2_s3: float = 25.0              # ω random walk
-    lateral_accel_m2_s3: float = 1e-5            # ξ: unmodelled lateral force / m
-    gyro_bias_rad2_s3: float = 1e-9
-    accel_bias_m2_s5: float = 1e-5
-    force_scale_per_s: float = 1e-5            # k random walk
-    # measurement noise (used where a message carries no covariance of its own)
-    accel_noise_m_s2: float = 0.03
-    # model error of each measurement, added to the sensor's own variance: a sensor that claims to be
-    # perfect must not make the filter trust an approximate model absolutely
-    wheel_speed_model_m_s: float = 1e-3          # wheel radius, rate filtering
-    wheel_yaw_rate_model_rad_s: float = 1e-3
-    gyro_model_rad_s: float = 2e-4               # scale factor, cross-axis
-    accel_model_m_s2: float = 0.1                # lateral force model error (docs/estimation.md §3.2)
-    attitude_noise_rad: float = 8.7e-4           # IMU roll/pitch noise: adds g·σ to the gravity-free force
-    yaw_rate_derivative_noise_rad_s2: float = 0.5
-    zero_velocity_m_s: float = 1e-4              # σ of the standstill pseudo-measurement
-    # initial uncertainty
-    initial_pose_std: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
-    initial_gyro_bias_rad_s: float = 0.01
-    initial_accel_bias_m_s2: float = 0.1
-    initial_force_scale_std: float = 0.25
-    # standstill detection and calibration
-    rest_speed_m_s: float = 0.01
-    rest_yaw_rate_rad_s: float = 0.03
-    rest_time_s: float = 0.1
-    # fixes
-    fix_gate_chi2: float = CHI2_3_999
-    fix_hold_s: float = 0.0                      # apply a fix at the first step ≥ stamp + this (lockstep)
-    history_s: float = 1.0
-    max_dt_s: float = 0.5                         # a longer gap between steps resets the filter
+    drift_position_m2_per_s: float = _DEFAULTS['drift_position_m2_per_s']
+    drift_yaw_rad2_per_s: float = _DEFAULTS['drift_yaw_rad2_per_s']
+    speed_accel_m2_s3: float = _DEFAULTS['speed_accel_m2_s3']
+    speed_with_imu_m2_s3: float = _DEFAULTS['speed_with_imu_m2_s3']
+    yaw_accel_rad2_s3: float = _DEFAULTS['yaw_accel_rad2_s3']
+    lateral_accel_m2_s3: float = _DEFAULTS['lateral_accel_m2_s3']
+    gyro_bias_rad2_s3: float = _DEFAULTS['gyro_bias_rad2_s3']
+    accel_bias_m2_s5: float = _DEFAULTS['accel_bias_m2_s5']
+    force_scale_per_s: float = _DEFAULTS['force_scale_per_s']
+    accel_noise_m_s2: float = _DEFAULTS['accel_noise_m_s2']
+    wheel_speed_model_m_s: float = _DEFAULTS['wheel_speed_model_m_s']
+    wheel_yaw_rate_model_rad_s: float = _DEFAULTS['wheel_yaw_rate_model_rad_s']
+    gyro_model_rad_s: float = _DEFAULTS['gyro_model_rad_s']
+    accel_model_m_s2: float = _DEFAULTS['accel_model_m_s2']
+    attitude_noise_rad: float = _DEFAULTS['attitude_noise_rad']
+    yaw_rate_derivative_noise_rad_s2: float = _DEFAULTS['yaw_rate_derivative_noise_rad_s2']
+    zero_velocity_m_s: float = _DEFAULTS['zero_velocity_m_s']
+    initial_pose_std: tuple[float, float, float] = _DEFAULTS['initial_pose_std']
+    initial_gyro_bias_rad_s: float = _DEFAULTS['initial_gyro_bias_rad_s']
+    initial_accel_bias_m_s2: float = _DEFAULTS['initial_accel_bias_m_s2']
+    initial_force_scale_std: float = _DEFAULTS['initial_force_scale_std']
+    rest_speed_m_s: float = _DEFAULTS['rest_speed_m_s']
+    rest_yaw_rate_rad_s: float = _DEFAULTS['rest_yaw_rate_rad_s']
+    rest_time_s: float = _DEFAULTS['rest_time_s']
+    fix_gate_chi2: float = _DEFAULTS['fix_gate_chi2']
+    fix_hold_s: float = _DEFAULTS['fix_hold_s']
+    history_s: float = _DEFAULTS['history_s']
+    max_dt_s: float = _DEFAULTS['max_dt_s']
 
     def __post_init__(self) -> None:
-        if isinstance(self.initial_pose_std, (list, tuple)):
-            object.__setattr__(self, 'initial_pose_std', tuple(self.initial_pose_std))
-        if not isinstance(self.initial_pose_std, tuple) or len(self.initial_pose_std) != 3:
-            raise ValueError(f'estimator initial_pose_std needs 3 values [x m, y m, yaw rad], got {self.initial_pose_std!r}')
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, tuple) and f.name != 'initial_pose_std':
-                raise ValueError(f'estimator {f.name} must be a finite number, got {value!r}')
-            values = value if isinstance(value, tuple) else (value,)
-            for v in values:
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise ValueError(f'estimator {f.name} must be a finite number, got {value!r}')
-            if f.name == 'fix_hold_s':
-                if value < 0:
-                    raise ValueError(f'estimator fix_hold_s must be >= 0, got {value!r}')
-            elif min(values) <= 0:
-                raise ValueError(f'estimator {f.name} must be > 0, got {value!r}')
+        check_fields(self, ESTIMATOR_PARAMETERS, 'estimator.')
         if self.history_s < self.fix_hold_s:
             raise ValueError('estimator history_s must be at least fix_hold_s')
 

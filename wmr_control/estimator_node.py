@@ -22,14 +22,14 @@ from sensor_msgs.msg import Imu
 
 from wmr_common import diagnostics
 from wmr_common.node_runtime import run_nodes
-from wmr_common.ros_params import declare, declare_config_group, declare_number, on_parameter_change
+from wmr_common.parameters import BOOL, FLOAT, STR, Param, Schema, group_values
+from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
-from wmr_control.estimation import (EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator, check_imu,
-                                    check_odometry)
+from wmr_control.estimation import (ESTIMATOR_PARAMETERS, EstimatorConfig, ImuInput, OdometryInput, PoseFix,
+                                    StateEstimator, check_imu, check_odometry)
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
-from wmr_control.model import robot_params_from_mapping
+from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 
-CONFIG_FIELDS = tuple(EstimatorConfig.__dataclass_fields__)
 UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
 FUTURE_TOLERANCE_S = 0.5        # real time: a stamp further ahead of the node clock is refused
 PENDING_STEPS = 50              # lockstep: odometry/IMU stamps kept while waiting for the partner
@@ -61,20 +61,35 @@ def pose_fix(msg: PoseWithCovarianceStamped) -> PoseFix:
                    tuple(c[i] for i in (0, 1, 5, 6, 7, 11, 30, 31, 35)))
 
 
+FRAMES = ('world_frame', 'base_frame', 'imu_frame')
+
+
+def _check_frames(values: dict) -> None:
+    for name in FRAMES:
+        if values[name].startswith('/') or ' ' in values[name]:
+            raise ValueError(f'{name} must be a frame id without a leading slash or spaces, got {values[name]!r}')
+
+
 def estimator_config(values: dict) -> EstimatorConfig:
-    """EstimatorConfig from `estimator.<field>` parameter values of any type (ValueError with the reason)."""
-    kwargs = {}
-    for name in CONFIG_FIELDS:
-        value = values[name]
-        if hasattr(value, 'tolist'):
-            value = value.tolist()
-        if isinstance(value, (list, tuple)):
-            value = tuple(value)
-        kwargs[name] = value
-    try:
-        return EstimatorConfig(**kwargs)
-    except TypeError as error:
-        raise ValueError(f'estimator parameters: {error}') from None
+    """EstimatorConfig from the `estimator.` parameter values."""
+    return EstimatorConfig(**group_values(values, 'estimator.'))
+
+
+def robot_params(values: dict) -> RobotParams:
+    return RobotParams(**group_values(values, 'robot.'))
+
+
+PARAMETERS = Schema('state_estimator', (
+    Param('world_frame', STR, 'odom', 'frame of odom, fixes and the estimate', non_empty=True),
+    Param('base_frame', STR, 'base_link', 'body frame (child of the estimate)', non_empty=True),
+    Param('imu_frame', STR, 'imu_link', 'frame_id of imu/data', non_empty=True),
+    Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)'),
+    Param('silence_timeout_s', FLOAT, 0.2, 'an input older than this is reported silent', 's', gt=0, le=60.0),
+    Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
+    *ESTIMATOR_PARAMETERS,
+    *ROBOT_PARAMETERS,
+), checks=(_check_frames, estimator_config, robot_params))
+"""The state estimator's parameters (docs/estimation.md §6), all fixed at start-up."""
 
 
 class StateEstimatorNode(Node):
@@ -82,31 +97,14 @@ class StateEstimatorNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__('state_estimator', **node_kwargs)
-        robot = robot_params_from_mapping(declare_config_group(self, 'robot', 'robot.yaml'))
+        self.parameters = NodeParameters(self, PARAMETERS)
+        values = self.parameters.values
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
-        # dynamic typing everywhere: a value of the wrong type is refused with the reason below, not by rclpy
-        self.world_frame = self._frame('world_frame', declare(self, 'world_frame', 'odom', 'frame of odom, fixes and the estimate',
-                                                              dynamic_typing=True))
-        self.base_frame = self._frame('base_frame', declare(self, 'base_frame', 'base_link', 'body frame (child of the estimate)',
-                                                            dynamic_typing=True))
-        self.imu_frame = self._frame('imu_frame', declare(self, 'imu_frame', 'imu_link', 'frame_id of imu/data',
-                                                          dynamic_typing=True))
-        self.use_imu = declare(self, 'use_imu', True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)',
-                               dynamic_typing=True)
-        if not isinstance(self.use_imu, bool):
-            raise ValueError(f'use_imu must be true or false, got {self.use_imu!r}')
-        self.silence_s = declare_number(self, 'silence_timeout_s', 0.2, 'an input older than this is reported silent [s]')
-        period = declare_number(self, 'diagnostics_period_s', 1.0, 'wall period of diagnostics [s]')
-        for name, value in (('silence_timeout_s', self.silence_s), ('diagnostics_period_s', period)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-        defaults = EstimatorConfig()
-        for name in CONFIG_FIELDS:
-            value = getattr(defaults, name)
-            declare_number(self, f'estimator.{name}', list(value) if isinstance(value, tuple) else value,
-                           f'filter setting {name} (docs/estimation.md §4)')
-        config = estimator_config({n: self.get_parameter(f'estimator.{n}').value for n in CONFIG_FIELDS})
-        on_parameter_change(self, self._refuse_change)
+        self.world_frame, self.base_frame, self.imu_frame = (values[name] for name in FRAMES)
+        self.use_imu = values['use_imu']
+        self.silence_s = values['silence_timeout_s']
+        period = values['diagnostics_period_s']
+        robot, config = robot_params(values), estimator_config(values)
         self.filter = StateEstimator(robot, config)
 
         self.refused = {'odom': 0, 'imu': 0, 'fix': 0}
@@ -126,17 +124,6 @@ class StateEstimatorNode(Node):
             self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
         self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable)
         self.create_timer(period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-    @staticmethod
-    def _frame(name: str, value) -> str:
-        if not isinstance(value, str) or not value or value.startswith('/') or ' ' in value:
-            raise ValueError(f'{name} must be a non-empty frame id without a leading slash, got {value!r}')
-        return value
-
-    @staticmethod
-    def _refuse_change(changes: dict) -> None:
-        if set(changes) - {'use_sim_time'}:
-            raise ValueError('state_estimator parameters are fixed at start-up; restart it to change them')
 
     # --- inputs -------------------------------------------------------------------------------
 

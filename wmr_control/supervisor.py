@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
+from wmr_common.parameters import FLOAT, STR, Param, check_fields, require_number
 from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, MeasuredState, ReferenceSample, TrackingController
@@ -36,7 +37,6 @@ CONTINUATION_TOLERANCE = (1e-3, 1e-3, 1e-3)
 one at the step time, for it to count as a continuation (docs/interfaces.md "Continuation")."""
 TRAJECTORY_END_ACTIONS = ('stop', 'hold')
 NO_TRAJECTORY = 'no trajectory received yet'
-MAX_TIMEOUT_S = 1.0   # upper bound of every staleness limit and of the future-stamp tolerance
 MAX_TRACKING_ERROR_M = 10.0
 
 
@@ -61,6 +61,26 @@ class StepResult(NamedTuple):
     output: ControlOutput | None               # the controller's output, when it ran
 
 
+MAX_TIMEOUT_S = 0.5
+"""Upper bound of every staleness limit and of the future-stamp tolerance: older inputs than this must
+never drive the wheels (issue 10.3)."""
+SUPERVISOR_PARAMETERS = (
+    Param('slip_source', STR, 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none',
+          choices=SLIP_SOURCES, dynamic=True),
+    Param('odom_timeout_s', FLOAT, 0.1, 'older odometry commands zero torque', 's', gt=0, le=MAX_TIMEOUT_S,
+          dynamic=True),
+    Param('imu_timeout_s', FLOAT, 0.1, 'older IMU data (once an IMU was seen) commands zero torque', 's', gt=0,
+          le=MAX_TIMEOUT_S, dynamic=True),
+    Param('future_stamp_tolerance_s', FLOAT, 0.05, 'odometry or IMU stamped further than this ahead of the node clock '
+          'at arrival is refused (logged, counted in diagnostics refused_future_stamps)', 's', gt=0, le=MAX_TIMEOUT_S, dynamic=True),
+    Param('max_tracking_error_m', FLOAT, 1.0, 'a larger position error stops the robot (ERROR, latched until a new '
+          'reference or controller/reset)', 'm', gt=0,
+          le=MAX_TRACKING_ERROR_M, dynamic=True),
+    Param('on_trajectory_end', STR, 'stop', 'stop: zero torque after the last point | hold: hold the last point',
+          choices=TRAJECTORY_END_ACTIONS, dynamic=True),
+)
+
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     slip_source: str = 'odom'
@@ -73,23 +93,10 @@ class SupervisorConfig:
     reference_max_acceleration_m_s2: float = math.inf
 
     def __post_init__(self) -> None:
-        if self.slip_source not in SLIP_SOURCES:
-            raise ValueError(f'slip_source must be one of {SLIP_SOURCES}, got {self.slip_source!r}')
-        if self.on_trajectory_end not in TRAJECTORY_END_ACTIONS:
-            raise ValueError(f'on_trajectory_end must be one of {TRAJECTORY_END_ACTIONS}, got {self.on_trajectory_end!r}')
-        for name in ('odom_timeout_s', 'imu_timeout_s', 'future_stamp_tolerance_s'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-            if value > MAX_TIMEOUT_S:
-                raise ValueError(f'{name} must be <= {MAX_TIMEOUT_S:g} s (older data must stop the robot), '
-                                 f'got {value!r}')
-        for name in ('max_tracking_error_m', 'reference_max_speed_m_s', 'reference_max_acceleration_m_s2'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f'{name} must be a number > 0, got {value!r}')
-        if not self.max_tracking_error_m <= MAX_TRACKING_ERROR_M:
-            raise ValueError(f'max_tracking_error_m must be <= {MAX_TRACKING_ERROR_M:g} m, got {self.max_tracking_error_m!r}')
+        check_fields(self, SUPERVISOR_PARAMETERS)
+        for name in ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2'):   # inf: no limit
+            if getattr(self, name) != math.inf:
+                object.__setattr__(self, name, require_number(name, getattr(self, name), gt=0))
 
 
 def robot_reference_limits(robot) -> tuple[float, float]:

@@ -15,11 +15,12 @@ seed, so the readings of a seed never depend on which other sensors are on.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from wmr_common.parameters import BOOL, FLOAT, Param
 from wmr_control.model import RobotParams
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
 
@@ -32,59 +33,81 @@ LATERAL_SPEED_UNKNOWN_VARIANCE = 1e6   # twist covariance[7]: encoders cannot se
 POSE_COVARIANCE_DIAGONAL = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)   # hw_bridge's default
 
 
+SENSOR_PARAMETERS = (
+    Param('odom.wheel_rate_noise_rad_s', FLOAT, 0.02, "σ of the board's filtered wheel rate, per sample", 'rad/s',
+          ge=0, le=10.0),
+    Param('imu.gyro_noise_rad_s', FLOAT, math.radians(0.05), 'σ of the gyro, per sample (data sheet "stability '
+          '0.05 °/s")', 'rad/s', ge=0, le=1.0),
+    Param('imu.gyro_bias_std_rad_s', FLOAT, math.radians(0.1), 'σ of the turn-on gyro bias, per axis, drawn per seed',
+          'rad/s', ge=0, le=1.0),
+    Param('imu.gyro_bias_walk_rad_s_per_sqrt_s', FLOAT, 1e-5, 'gyro bias random walk', 'rad/s/√s', ge=0, le=1.0),
+    Param('imu.accel_noise_m_s2', FLOAT, 0.01 * G0, 'σ of the accelerometer, per sample (data sheet "stability '
+          '0.01 g")', 'm/s²', ge=0, le=10.0),
+    Param('imu.accel_bias_std_m_s2', FLOAT, 0.05, 'σ of the accelerometer bias, per axis, drawn per seed', 'm/s²',
+          ge=0, le=10.0),
+    Param('imu.mount_roll_rad', FLOAT, math.radians(1.0), 'mounting roll of imu_link against base_link', 'rad',
+          ge=-0.5, le=0.5),
+    Param('imu.mount_pitch_rad', FLOAT, math.radians(-0.5), 'mounting pitch of imu_link against base_link', 'rad',
+          ge=-0.5, le=0.5),
+    Param('imu.attitude_noise_rad', FLOAT, math.radians(0.05), 'σ of roll and pitch (data sheet accuracy)', 'rad',
+          ge=0, le=1.0),
+    Param('imu.yaw_noise_rad', FLOAT, math.radians(1.0), 'σ of the yaw (data sheet accuracy)', 'rad', ge=0, le=1.0),
+    Param('imu.yaw_drift_rad_s', FLOAT, 1e-4, 'drift of the yaw', 'rad/s', ge=-1.0, le=1.0),
+    Param('imu.quantise', BOOL, True, "quantise the readings to the device's 16-bit words"),
+    Param('localization.rate_hz', FLOAT, 10.0, 'rate of the pose fixes (0: none)', 'Hz', ge=0, le=1000.0),
+    Param('localization.position_std_m', FLOAT, 0.02, 'σ of a fix position', 'm', ge=0, le=10.0),
+    Param('localization.yaw_std_rad', FLOAT, 0.01, 'σ of a fix yaw', 'rad', ge=0, le=3.2),
+    Param('localization.latency_s', FLOAT, 0.08, 'a fix is handed out this long after its stamp', 's', ge=0,
+          le=10.0),
+    Param('localization.outlier_rate', FLOAT, 0.01, 'fraction of fixes that are outliers', ge=0, le=1.0),
+    Param('localization.outlier_m', FLOAT, 0.4, 'size of an outlier', 'm', ge=0, le=100.0),
+)
+"""sim_stub's robot sensor model (docs/simulator.md "Robot sensors"), checked by RobotSensorConfig."""
+
+
+def _field(name: str) -> str:
+    """RobotSensorConfig field of a sensor parameter (`localization.rate_hz` -> `fix_rate_hz`)."""
+    group, field_name = name.split('.', 1)
+    return f'fix_{field_name}' if group == 'localization' else field_name
+
+
+SENSOR_FIELDS = {p.name: _field(p.name) for p in SENSOR_PARAMETERS}
+"""sim_stub parameter name -> RobotSensorConfig field."""
+_DEFAULTS = {SENSOR_FIELDS[p.name]: p.default for p in SENSOR_PARAMETERS}
+
+
 @dataclass(frozen=True)
 class RobotSensorConfig:
-    """Error model of the robot's sensors (defaults: docs/simulator.md "Robot sensors")."""
+    """Error model of the robot's sensors; the defaults and limits are SENSOR_PARAMETERS'."""
 
-    wheel_rate_noise_rad_s: float = 0.02        # the board's filtered wheel rate, per sample
-    gyro_noise_rad_s: float = math.radians(0.05)       # data sheet "stability 0.05 °/s"
-    gyro_bias_std_rad_s: float = math.radians(0.1)     # turn-on bias, per axis, drawn per seed
-    gyro_bias_walk_rad_s_per_sqrt_s: float = 1e-5
-    accel_noise_m_s2: float = 0.01 * G0                # data sheet "stability 0.01 g"
-    accel_bias_std_m_s2: float = 0.05                  # per axis, drawn per seed
-    mount_roll_rad: float = math.radians(1.0)          # mounting tilt of imu_link against base_link
-    mount_pitch_rad: float = math.radians(-0.5)
-    attitude_noise_rad: float = math.radians(0.05)     # data sheet roll/pitch accuracy
-    yaw_noise_rad: float = math.radians(1.0)           # data sheet yaw accuracy
-    yaw_drift_rad_s: float = 1e-4
-    quantise: bool = True
-    fix_rate_hz: float = 10.0                          # 0: no fixes
-    fix_position_std_m: float = 0.02
-    fix_yaw_std_rad: float = 0.01
-    fix_latency_s: float = 0.08
-    fix_outlier_rate: float = 0.01
-    fix_outlier_m: float = 0.4
+    wheel_rate_noise_rad_s: float = _DEFAULTS['wheel_rate_noise_rad_s']
+    gyro_noise_rad_s: float = _DEFAULTS['gyro_noise_rad_s']
+    gyro_bias_std_rad_s: float = _DEFAULTS['gyro_bias_std_rad_s']
+    gyro_bias_walk_rad_s_per_sqrt_s: float = _DEFAULTS['gyro_bias_walk_rad_s_per_sqrt_s']
+    accel_noise_m_s2: float = _DEFAULTS['accel_noise_m_s2']
+    accel_bias_std_m_s2: float = _DEFAULTS['accel_bias_std_m_s2']
+    mount_roll_rad: float = _DEFAULTS['mount_roll_rad']
+    mount_pitch_rad: float = _DEFAULTS['mount_pitch_rad']
+    attitude_noise_rad: float = _DEFAULTS['attitude_noise_rad']
+    yaw_noise_rad: float = _DEFAULTS['yaw_noise_rad']
+    yaw_drift_rad_s: float = _DEFAULTS['yaw_drift_rad_s']
+    quantise: bool = _DEFAULTS['quantise']
+    fix_rate_hz: float = _DEFAULTS['fix_rate_hz']
+    fix_position_std_m: float = _DEFAULTS['fix_position_std_m']
+    fix_yaw_std_rad: float = _DEFAULTS['fix_yaw_std_rad']
+    fix_latency_s: float = _DEFAULTS['fix_latency_s']
+    fix_outlier_rate: float = _DEFAULTS['fix_outlier_rate']
+    fix_outlier_m: float = _DEFAULTS['fix_outlier_m']
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == 'quantise':
-                if not isinstance(value, bool):
-                    raise ValueError(f'imu quantise must be true or false, got {value!r}')
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f'sensor parameter {f.name} must be a finite number, got {value!r}')
-            if f.name not in ('mount_roll_rad', 'mount_pitch_rad', 'yaw_drift_rad_s') and value < 0:
-                raise ValueError(f'sensor parameter {f.name} must be >= 0, got {value!r}')
-        if abs(self.mount_roll_rad) > 0.5 or abs(self.mount_pitch_rad) > 0.5:
-            raise ValueError('the IMU mounting tilt must be within 0.5 rad')
-        if self.fix_outlier_rate > 1:
-            raise ValueError(f'fix_outlier_rate must be in [0, 1], got {self.fix_outlier_rate!r}')
+        for param in SENSOR_PARAMETERS:
+            name = SENSOR_FIELDS[param.name]
+            object.__setattr__(self, name, param.check(getattr(self, name)))
 
-
-# sim_stub parameter name -> RobotSensorConfig field
-SENSOR_PARAMETERS = {
-    'odom.wheel_rate_noise_rad_s': 'wheel_rate_noise_rad_s',
-    'imu.gyro_noise_rad_s': 'gyro_noise_rad_s', 'imu.gyro_bias_std_rad_s': 'gyro_bias_std_rad_s',
-    'imu.gyro_bias_walk_rad_s_per_sqrt_s': 'gyro_bias_walk_rad_s_per_sqrt_s',
-    'imu.accel_noise_m_s2': 'accel_noise_m_s2', 'imu.accel_bias_std_m_s2': 'accel_bias_std_m_s2',
-    'imu.mount_roll_rad': 'mount_roll_rad', 'imu.mount_pitch_rad': 'mount_pitch_rad',
-    'imu.attitude_noise_rad': 'attitude_noise_rad', 'imu.yaw_noise_rad': 'yaw_noise_rad',
-    'imu.yaw_drift_rad_s': 'yaw_drift_rad_s', 'imu.quantise': 'quantise',
-    'localization.rate_hz': 'fix_rate_hz', 'localization.position_std_m': 'fix_position_std_m',
-    'localization.yaw_std_rad': 'fix_yaw_std_rad', 'localization.latency_s': 'fix_latency_s',
-    'localization.outlier_rate': 'fix_outlier_rate', 'localization.outlier_m': 'fix_outlier_m',
-}
+    @classmethod
+    def from_values(cls, values: dict) -> RobotSensorConfig:
+        """The config from sim_stub's parameter values (named as SENSOR_PARAMETERS)."""
+        return cls(**{field_name: values[name] for name, field_name in SENSOR_FIELDS.items()})
 
 
 class OdometryReading(NamedTuple):
