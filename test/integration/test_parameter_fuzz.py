@@ -113,6 +113,7 @@ BAD_START = {   # one wrong type per node: each crashed a node before (issue 10.
     'wmr_hw_bridge.bridge_node': ['command_timeout_s:=1000000000.0', 'command_timeout_s must be > 0 and <= 0.5'],
     'wmr_hw_bridge.imu_node': ['orientation_covariance_diagonal:=1.0', 'orientation_covariance_diagonal must be 3'],
     'wmr_bringup.recorder_node': ['topics:=odom', 'topics must be a list of strings'],
+    'wmr_control.estimator_node': ['estimator.initial_pose_std:=0.1', 'estimator.initial_pose_std must be 3'],
 }
 
 
