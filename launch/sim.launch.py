@@ -17,7 +17,7 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-SCENARIOS = ['nominal', 'noise_lo', 'noise_hi', 'friction', 'mismatch']
+from wmr_sim_stub.plant import SCENARIOS   # the registry of scenarios (docs/extending.md)
 
 
 def generate_launch_description():
@@ -38,7 +38,7 @@ def generate_launch_description():
                                           'fixes through state_estimator (docs/estimation.md)'),
         DeclareLaunchArgument('fix_rate_hz', default_value='10.0',
                               description='sensors:=robot: localization/pose fixes per second (0: none)'),
-        DeclareLaunchArgument('scenario', default_value='friction', choices=SCENARIOS,
+        DeclareLaunchArgument('scenario', default_value='friction', choices=list(SCENARIOS),
                               description='simulated disturbances (docs/simulator.md)'),
         DeclareLaunchArgument('seed', default_value='0',
                               description='disturbance seed (wmr run uses circle 11, line 22, lemniscate 33)'),

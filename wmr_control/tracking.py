@@ -1,4 +1,4 @@
-"""One control step of DSC, AFDSC or AFNNDSC: measured state + reference sample → wheel torques (control.md §8).
+"""One control step of DSC, AFDSC or AFNNDSC: measured state + reference sample → wheel torques (docs/controllers.md §8).
 
 `TrackingController.step(measured, reference, dt_s)` runs §8 with the actual time since the previous
 call: the filter states (β̄, α_f) and the RBF weights are first advanced over dt with the inputs they
@@ -28,7 +28,22 @@ from wmr_control.los import KinematicLayer, measured_slip_angle
 from wmr_control.model import RobotParams, input_gain_inverse, nominal_drift
 from wmr_control.rbf import RbfConfig, RbfNetwork
 
-ALGORITHMS = ('dsc', 'afdsc', 'afnndsc')
+class Algorithm(NamedTuple):
+    """One tracking controller of the registry: what the CLI, launch files, reports and tests offer."""
+
+    name: str
+    label: str               # as tables and plots print it
+    fuzzy_scheduled: bool    # §6: c1 and c2 = c3 from the fuzzy schedule (else the gain set's fixed values)
+    uses_network: bool       # §7: the RBF compensator
+    description: str
+
+
+ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
+    Algorithm('dsc', 'DSC', False, False, 'dynamic surface control with fixed gains (§4, §5)'),
+    Algorithm('afdsc', 'AFDSC', True, False, 'DSC with fuzzy-scheduled gains (§6)'),
+    Algorithm('afnndsc', 'AFNNDSC', True, True, 'AFDSC with the adaptive RBF compensator (§7)'),
+)}
+"""The registry of controllers (docs/extending.md): iterating it gives the names."""
 
 
 MeasuredState = PoseTwist
@@ -133,16 +148,16 @@ class ControllerConfig:
     @property
     def fuzzy_scheduled(self) -> bool:
         """AFDSC and AFNNDSC schedule c1 and c2 = c3 with the §6 fuzzy system."""
-        return self.algorithm != 'dsc'
+        return ALGORITHMS[self.algorithm].fuzzy_scheduled
 
     @property
     def uses_network(self) -> bool:
         """AFNNDSC adds the §7 RBF compensator."""
-        return self.algorithm == 'afnndsc'
+        return ALGORITHMS[self.algorithm].uses_network
 
 
 class TrackingController:
-    """DSC / AFDSC / AFNNDSC (control.md §4-§8) for one robot; holds the filter and adaptive state."""
+    """DSC / AFDSC / AFNNDSC (docs/controllers.md §4-§8) for one robot; holds the filter and adaptive state."""
 
     def __init__(self, robot: RobotParams, config: ControllerConfig | None = None) -> None:
         config = config if config is not None else ControllerConfig()
