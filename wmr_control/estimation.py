@@ -8,11 +8,11 @@ State (docs/estimation.md §2), n = 10:
     s = [D_x, D_y, δθ, v, ω, ξ, b_g, b_ax, b_ay, k]
 
 * D = p − p_o, δθ = θ − θ_o: the true pose minus the encoder pose (x_o, y_o, θ_o) of `odom`. The
-  encoder pose is exact but for lateral slip (control.md §3.1: no longitudinal slip, θ = r(φ_r − φ_l)/2L),
+  encoder pose is exact but for lateral slip (model.md §3.1: no longitudinal slip, θ = r(φ_r − φ_l)/2L),
   so the odometry increments drive the prediction and the filter only has to estimate the drift
   the slip adds. Its quantisation never accumulates (the counts are absolute).
 * v, ω: forward speed and yaw rate; ξ = η̇ + a ω: the lateral speed of the centre of gravity, whose
-  dynamics (control.md §3.5) need no ω̇: ξ̇ = k Q_η(v, ω, η̇)/m − ω v, with the nominal lateral tyre and
+  dynamics (model.md §3.5) need no ω̇: ξ̇ = k Q_η(v, ω, η̇)/m − ω v, with the nominal lateral tyre and
   friction force Q_η of §3.4 scaled by k (cornering stiffness over mass, unknown: a random walk).
 * b_g: gyro z bias; b_ax, b_ay: accelerometer bias after gravity removal, in base_link axes.
 
@@ -215,7 +215,7 @@ def tilt_from_specific_force(f: tuple[float, float, float]) -> tuple[float, floa
 
 
 class LateralModel:
-    """ξ̇ = k Q_η(v, ω, ξ − a ω)/m − ω v and its partial derivatives (control.md §3.4-§3.5, nominal friction)."""
+    """ξ̇ = k Q_η(v, ω, ξ − a ω)/m − ω v and its partial derivatives (model.md §3.4-§3.5, nominal friction)."""
 
     def __init__(self, robot: RobotParams) -> None:
         self.a = robot.cg_offset_m
