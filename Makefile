@@ -5,13 +5,15 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.wmr-installed
+# the venv as an ament prefix, so that `ros2 run wmr ...` / `ros2 launch wmr ...` find the package
+# with AMENT_PREFIX_PATH=.venv (docs/robot.md, "In this repository's venv")
+PREFIX_MARK := $(VENV)/share/ament_index/resource_index/packages/wmr
 BUILD := build
 
-# ROS environment for every run: no packets leave the machine, a domain of our own per run,
-# and rclpy's log files inside the build tree instead of ~/.ros/log.
+# ROS environment for every run: no packets leave the machine and rclpy's log files go inside the
+# build tree instead of ~/.ros/log. The ROS domain is taken under a lock by the tests (test/conftest.py)
+# and by `wmr run`/`demo` (wmr_common/ros_domain.py): an explicit ROS_DOMAIN_ID is honoured by the tests.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 100 + 1 )))
-export ROS_DOMAIN_ID
 export ROS_LOG_DIR := $(CURDIR)/$(BUILD)/ros_log
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 
@@ -19,9 +21,9 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 # As root (CI) `make test` installs what is missing; otherwise it stops with the command to run.
 FIRMWARE_PACKAGES := gcc-arm-none-eabi binutils-arm-none-eabi gcc libc6-dev make
 
-.PHONY: demo test bench venv clean toolchain firmware
+.PHONY: demo test test-fast lint bench venv clean toolchain firmware
 
-venv: $(STAMP)
+venv: $(STAMP) $(PREFIX_MARK)
 
 # requirements.lock is a freeze of a Python 3.11 venv: exact versions there; on other Pythons the
 # ranges of requirements.txt resolve (e.g. numpy and crc releases that still support 3.10).
@@ -32,7 +34,17 @@ $(STAMP): requirements.txt requirements.lock setup.py
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
-demo: $(STAMP)
+# the index marker and share/wmr/{package.xml,launch/*,config/*} as links to the checkout's files (what
+# `colcon build --symlink-install` gives: ros2 launch does not look into linked folders); the console
+# scripts are in .venv/lib/wmr already (setup.cfg)
+$(PREFIX_MARK): $(STAMP) package.xml $(wildcard launch/*.py config/*.yaml)
+	rm -rf $(VENV)/share/wmr
+	mkdir -p $(dir $(PREFIX_MARK)) $(VENV)/share/wmr/launch $(VENV)/share/wmr/config
+	ln -s $(CURDIR)/package.xml $(VENV)/share/wmr/package.xml
+	for f in launch/*.py config/*.yaml; do ln -s $(CURDIR)/$$f $(VENV)/share/wmr/$$f; done
+	touch $(PREFIX_MARK)
+
+demo: $(STAMP) $(PREFIX_MARK)
 	$(BIN)/python -m wmr_bringup.cli demo
 
 toolchain:
@@ -53,7 +65,11 @@ toolchain:
 firmware: toolchain $(STAMP)
 	$(MAKE) -C firmware PYTHON=$(CURDIR)/$(BIN)/python all test host-lib
 
-test: $(STAMP) firmware
+# ruff (configured in ruff.toml) before any test
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint $(STAMP) $(PREFIX_MARK) firmware
 	mkdir -p $(ROS_LOG_DIR)
 	$(BIN)/python -m pytest
 

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from wmr_common.ros_domain import claim_domain
+
 REPO = Path(__file__).resolve().parent.parent
 STEADY_RATES_HZ = {'odom': 1000, 'imu/data': 1000, 'cmd_wheel_effort': 200}
 
@@ -32,10 +34,10 @@ STEADY_RATES_HZ = {'odom': 1000, 'imu/data': 1000, 'cmd_wheel_effort': 200}
 
 def publish(mode: str, duration_s: float, burst: int) -> None:
     """Publish the streams once the recorder listens; print the counts sent as one JSON line."""
-    import rclpy  # noqa: PLC0415 (the orchestrator needs no rclpy)
-    from nav_msgs.msg import Odometry  # noqa: PLC0415
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: PLC0415
-    from sensor_msgs.msg import Imu, JointState  # noqa: PLC0415
+    import rclpy  # the orchestrator needs no rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from sensor_msgs.msg import Imu, JointState
 
     rclpy.init()
     node = rclpy.create_node('bench_publisher')
@@ -124,7 +126,7 @@ def run(mode: str, args, workdir: Path) -> dict:
 
 def missing_runs(bag: Path, sent: dict) -> dict:
     """Per topic, the runs of sequence numbers missing from the bag, as (first, length)."""
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+    from rosbags.highlevel import AnyReader
 
     numbers = {topic: set() for topic in sent}
     with AnyReader([bag]) as reader:
@@ -152,8 +154,8 @@ def missing_runs(bag: Path, sent: dict) -> dict:
 
 def write_path_us(compression: str, count: int = 50_000) -> float:
     """µs per BagWriter.write of a 724-byte payload (the Odometry CDR size), no ROS involved."""
-    from wmr_bringup.bag_writer import BagWriter, qos_profile  # noqa: PLC0415
-    from wmr_bringup.message_definitions import definition_from_share  # noqa: PLC0415
+    from wmr_bringup.bag_writer import BagWriter, qos_profile
+    from wmr_bringup.message_definitions import definition_from_share
 
     folder = Path(tempfile.mkdtemp(prefix='wmr_write_path_')) / 'bag'
     payload = bytes(range(256)) * 2 + bytes(212)
@@ -200,7 +202,9 @@ def main() -> None:
     parser.add_argument('--publish', choices=('steady', 'burst'), help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 110))   # off the test suite's 1..100
+    if 'ROS_DOMAIN_ID' not in os.environ:   # a free domain, held until the bench ends; children inherit it
+        domain = claim_domain()
+        os.environ['ROS_DOMAIN_ID'] = str(domain.domain_id)
     os.environ.setdefault('ROS_LOG_DIR', str(REPO / 'build' / 'ros_log'))
     if args.publish:
         publish(args.publish, args.duration, args.burst)

@@ -6,20 +6,22 @@ board_device, and hw_bridge opens that link (it retries until the board is up) e
 open the real board; mock_board also emulates the HWT901B on a second pty (imu_device), sensing the
 same plant, which imu_driver reads. The controller steps on a timer at rate_hz on state_estimator's
 estimate (encoders + IMU; estimator:=false gives the controller the raw wheel odometry and the gyro,
-no slip estimate). For bench tests without the robot;
+no slip estimate; trigger timer, slip_source none, use_sim_time false: fixed here, not arguments).
+Every process is required: when one exits the launch ends. For bench tests without the robot;
 shared arguments: tracking.launch.py; docs/robot.md, docs/hw_bridge.md.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, IncludeLaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, IncludeLaunchDescription, OpaqueFunction, Shutdown
 from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
+from wmr_bringup.launch_arguments import reject_unknown_arguments
 from wmr_sim_stub.plant import SCENARIOS   # the registry of scenarios (docs/extending.md)
 
 
@@ -45,12 +47,18 @@ def generate_launch_description():
         cmd=[ExecutableInPackage(package='wmr', executable='mock_board'),
              '--link', board_device, '--scenario', LaunchConfiguration('scenario'),
              '--imu-link', LaunchConfiguration('imu_device')],
-        name='mock_board', output='screen')
+        name='mock_board', output='screen', on_exit=Shutdown(reason='mock_board exited'))
     bridge = Node(package='wmr', executable='hw_bridge', namespace=LaunchConfiguration('namespace'), output='screen',
+                  on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),
                               os.path.join(config, 'hw_bridge.yaml'),
                               {'device': ParameterValue(board_device, value_type=str)}])
     imu = Node(package='wmr', executable='imu_driver', namespace=LaunchConfiguration('namespace'), output='screen',
+               on_exit=Shutdown(reason='imu_driver exited: the graph cannot run without it'),
                parameters=[os.path.join(config, 'imu.yaml'),
                            {'device': ParameterValue(LaunchConfiguration('imu_device'), value_type=str)}])
-    return LaunchDescription(arguments + [tracking, board, bridge, imu])
+    description = LaunchDescription()
+    description.add_action(OpaqueFunction(function=reject_unknown_arguments, args=[description]))
+    for entity in arguments + [tracking, board, bridge, imu]:
+        description.add_action(entity)
+    return description

@@ -61,6 +61,22 @@ def _add_run_arguments(parser: argparse.ArgumentParser, single: bool) -> None:
                         help='ideal: the controller gets the true state (the paper); robot: encoders, IMU and fixes '
                              'through state_estimator (docs/estimation.md)')
     parser.add_argument('--no-fixes', action='store_true', help='robot sensors without localization/pose fixes')
+    _add_domain_argument(parser)
+
+
+def _domain_id(text: str) -> int:
+    from wmr_common.ros_domain import check_domain_id  # noqa: PLC0415
+
+    try:
+        return check_domain_id(int(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error) if text.strip().lstrip('-').isdigit() else
+                                         f'expected an integer, got {text!r}') from None
+
+
+def _add_domain_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--domain-id', type=_domain_id, default=None,
+                        help='ROS domain of the run (default: a free one, taken under a lock; ROS_DOMAIN_ID is not used)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,20 +95,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser('demo', help='the paper experiment: compare on the circle with friction variation')
     demo.add_argument('--output', type=Path, default=None, help=f'folder (default: {DEMO_ROOT}/demo-<time>)')
     demo.add_argument('--processes', action='store_true')
+    _add_domain_argument(demo)
     return parser
 
 
 def _options(args, controller: str, record: Path | None):
-    from wmr_bringup.runner import RunOptions  # noqa: PLC0415 (imports rclpy)
+    from wmr_bringup.runner import RunOptions  # imports rclpy
 
     return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
                       duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,
-                      processes=args.processes, sensors=args.sensors, fixes=not args.no_fixes)
+                      processes=args.processes, sensors=args.sensors, fixes=not args.no_fixes,
+                      domain_id=args.domain_id)
 
 
 def command_run(args) -> int:
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
-    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+    from wmr_bringup.report import metrics_table
+    from wmr_bringup.runner import run_tracking
 
     options = _options(args, args.controller, args.record)
     print(f'wmr run: {options.controller} on {options.trajectory}, scenario {options.scenario}, '
@@ -110,8 +128,8 @@ def command_run(args) -> int:
 
 
 def command_analyze(args) -> int:
-    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
+    from wmr_bringup.bag_analysis import analyze_bag
+    from wmr_bringup.report import metrics_table
 
     analysis = analyze_bag(args.bag, args.window)
     for line in analysis.notes:
@@ -120,7 +138,7 @@ def command_analyze(args) -> int:
     if analysis.estimator:
         print(analysis.estimator.summary())
     if args.plots:
-        from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
+        from wmr_bringup.plots import plot_analysis
 
         for path in plot_analysis(analysis, args.plots):
             print(f'plot: {path}')
@@ -128,10 +146,10 @@ def command_analyze(args) -> int:
 
 
 def compare(args, output: Path | None) -> int:
-    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
-    from wmr_bringup.plots import plot_analysis, plot_comparison  # noqa: PLC0415
-    from wmr_bringup.report import metrics_table  # noqa: PLC0415
-    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+    from wmr_bringup.bag_analysis import analyze_bag
+    from wmr_bringup.plots import plot_analysis, plot_comparison
+    from wmr_bringup.report import metrics_table
+    from wmr_bringup.runner import run_tracking
 
     results = {}
     for controller in ALGORITHMS:
@@ -170,10 +188,10 @@ def command_demo(args) -> int:
     print(f'wmr demo: the paper\'s Table 4 experiment (circle, friction variation) through the ROS graph; '
           f'bags and plots in {output}')
     ideal = build_parser().parse_args(['compare'])
-    ideal.processes = args.processes
+    ideal.processes, ideal.domain_id = args.processes, args.domain_id
     compare(ideal, output / 'ideal')
     robot = build_parser().parse_args(['compare', '--sensors', 'robot'])
-    robot.processes = args.processes
+    robot.processes, robot.domain_id = args.processes, args.domain_id
     print()
     compare(robot, output / 'robot')
     from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415

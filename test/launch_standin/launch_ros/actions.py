@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 from launch import Action, LaunchContext, Substitution, perform_substitutions
+from launch.actions import on_exit_actions
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 from rclpy.validate_namespace import validate_namespace
@@ -64,6 +65,7 @@ class StartedNode:
     namespace: str                      # absolute
     parameters: list[Path | dict]       # files and evaluated dictionaries, in order
     output: str
+    on_exit: list                       # actions run when the process exits
     remappings: tuple = ()              # (from, to) topic names
 
     @property
@@ -87,13 +89,13 @@ class StartedNode:
 class Node(Action):
     """A ROS node of a package: its executable with namespace, parameters and topic remappings."""
 
-    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log',
+    def __init__(self, *, executable, package, namespace=None, parameters=None, output: str = 'log', on_exit=None,
                  remappings=None, **kwargs) -> None:
         super().__init__(**kwargs)
         if output not in ('log', 'screen', 'both'):
             raise ValueError(f'output must be log, screen or both, got {output!r}')
         self.executable, self.package, self.namespace = executable, package, namespace
-        self.parameters, self.output = list(parameters or []), output
+        self.parameters, self.output, self.on_exit = list(parameters or []), output, on_exit_actions(on_exit)
         self.remappings = list(remappings or [])
 
     def execute(self, context: LaunchContext):
@@ -111,7 +113,7 @@ class Node(Action):
             package=perform_substitutions(context, self.package),
             executable=perform_substitutions(context, self.executable),
             executable_path=ExecutableInPackage(self.executable, self.package).perform(context),
-            namespace=namespace, parameters=parameters, output=self.output,
+            namespace=namespace, parameters=parameters, output=self.output, on_exit=self.on_exit,
             remappings=tuple((perform_substitutions(context, a), perform_substitutions(context, b))
                              for a, b in self.remappings)))
         return None
