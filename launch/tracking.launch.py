@@ -1,9 +1,11 @@
 """The tracking half of every graph: trajectory_publisher + controller (+ recorder), and the arguments they share.
 
 Included first by sim.launch.py, mock_hardware.launch.py and robot.launch.py, which set the trigger,
-the slip source and the clock for their robot through the include's launch arguments (`trigger`,
-`slip_source`, `use_sim_time`: not declared, so `--show-args` does not offer what the including file
-fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
+the slip source, the clock and whether state_estimator stands between the sensors and the controller
+(`estimator`: the controller's odom is then odometry/filtered, slip_source odom, no IMU of its own;
+docs/estimation.md) for their robot through the include's launch arguments (`trigger`, `slip_source`,
+`use_sim_time`, `estimator`, `estimator_use_imu`, `start_time_s`, `fix_hold_s`, `localization_topic`:
+not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
 publishes `odom` in the namespace. Every node is required: when one exits (a refused parameter, a
 crash) the whole launch shuts down. An argument nobody declares is refused before anything starts.
 Parameters: config/trajectory.yaml, config/robot.yaml and config/controller.yaml from the installed
@@ -15,7 +17,7 @@ import time
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -44,6 +46,7 @@ def generate_launch_description():
     trigger = LaunchConfiguration('trigger', default='timer')
     slip_source = LaunchConfiguration('slip_source', default='none')
     use_sim_time = LaunchConfiguration('use_sim_time', default='false')
+    estimator = LaunchConfiguration('estimator', default='false')
     arguments = [
         DeclareLaunchArgument('namespace', default_value='', description='namespace of every node (e.g. robot1)'),
         DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=list(ALGORITHMS),
@@ -58,16 +61,32 @@ def generate_launch_description():
         DeclareLaunchArgument('record_output', default_value=f'runs/wmr-{time.strftime("%Y%m%d-%H%M%S")}',
                               description='bag folder to create (must not exist or be empty; default: the launch time)'),
     ]
+
+    def controller(condition, extra, remappings):
+        return Node(package='wmr', executable='controller', namespace=namespace, output='screen', condition=condition,
+                    on_exit=required('controller'),
+                    parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
+                                {'algorithm': LaunchConfiguration('algorithm'), 'gain_set': LaunchConfiguration('gain_set'),
+                                 'trigger': trigger, 'slip_source': slip_source, 'use_sim_time': use_sim_time,
+                                 **extra}],
+                    remappings=remappings)
+
     nodes = [
         Node(package='wmr', executable='trajectory_publisher', namespace=namespace, output='screen',
              on_exit=required('trajectory_publisher'),
              parameters=[os.path.join(config, 'trajectory.yaml'),
-                         {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time}]),
-        Node(package='wmr', executable='controller', namespace=namespace, output='screen',
-             on_exit=required('controller'),
-             parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
-                         {'algorithm': LaunchConfiguration('algorithm'), 'gain_set': LaunchConfiguration('gain_set'),
-                          'trigger': trigger, 'slip_source': slip_source, 'use_sim_time': use_sim_time}]),
+                         {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time,
+                          'start_time_s': LaunchConfiguration('start_time_s', default='0.0')}]),
+        controller(UnlessCondition(estimator), {}, []),
+        # behind the estimator the controller reads its estimate and no IMU of its own
+        controller(IfCondition(estimator), {'use_imu': False, 'slip_source': 'odom'}, [('odom', 'odometry/filtered')]),
+        Node(package='wmr', executable='state_estimator', namespace=namespace, output='screen',
+             condition=IfCondition(estimator), on_exit=required('state_estimator'),
+             parameters=[os.path.join(config, 'robot.yaml'),
+                         {'use_sim_time': use_sim_time,
+                          'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
+                          'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0')}],
+             remappings=[('localization/pose', LaunchConfiguration('localization_topic', default='localization/pose'))]),
         Node(package='wmr', executable='recorder', namespace=namespace, output='screen',
              condition=IfCondition(LaunchConfiguration('record')), on_exit=required('recorder'),
              parameters=[{'output': text('record_output'), 'discovery_period_s': 0.1, 'use_sim_time': use_sim_time,

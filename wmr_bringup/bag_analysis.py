@@ -15,14 +15,15 @@ import numpy as np
 from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_inspection import BagReport, scan_bag
-from wmr_bringup.metrics import (NS_PER_S, Metrics, Run, compute_metrics, join_on_stamps, pose_twist_row,
-                                 rebuilt_reference)
+from wmr_bringup.metrics import (NS_PER_S, EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors,
+                                 join_on_stamps, pose_twist_row, rebuilt_reference)
 from wmr_common.wheel_command import wheel_torques_from_command
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulator recorded it
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
 TRAJECTORY_TOPIC = 'trajectory'
+ESTIMATE_TOPIC = 'odometry/filtered'
 
 
 @dataclass
@@ -34,6 +35,10 @@ class BagAnalysis:
     signals: dict[str, np.ndarray] = field(default_factory=dict)   # controller/state by field name, and 't'
     notes: list[str] = field(default_factory=list)
     report: BagReport | None = None
+    estimator: EstimatorErrors | None = None    # when the bag has odometry/filtered and ground truth
+    estimate_rows: dict = field(default_factory=dict)   # {stamp_ns: (x, y, yaw, v, η̇)} of odometry/filtered
+    truth_rows: dict = field(default_factory=dict)
+    start_ns: int = 0
 
 
 def _matches(topic: str, wanted: str) -> bool:
@@ -93,7 +98,7 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     if not path.exists():
         raise ValueError(f'no bag at {path}')
     decoders, rows = {}, {name: {} for name in (*MEASURED_TOPICS, REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC,
-                                                TRAJECTORY_TOPIC)}
+                                                TRAJECTORY_TOPIC, ESTIMATE_TOPIC)}
     factory = DecoderFactory()
     layout: list[str] = []
 
@@ -161,4 +166,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     label = report.custom_data.get('algorithm') or path.stem
     if measured_topic == 'odom':
         notes.append('no ground truth in the bag: errors are against the robot\'s own odometry')
-    return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report)
+    estimator = None
+    if rows[ESTIMATE_TOPIC] and rows['ground_truth/odom']:
+        estimator = estimator_errors(rows['ground_truth/odom'], rows[ESTIMATE_TOPIC], window, start_ns)
+    return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report, estimator,
+                       rows[ESTIMATE_TOPIC], rows['ground_truth/odom'], start_ns)

@@ -20,11 +20,12 @@ GROUP_LINKS = {'robot.': "the robot's constants, fixed: [parameters.md](paramete
 
 
 def schemas() -> dict[str, Schema]:
-    """{table name: Schema}: the six nodes and the robot / motor groups they share."""
+    """{table name: Schema}: the seven nodes and the robot / motor groups they share."""
     tables = {name: importlib.import_module(module).PARAMETERS for name, module in (
         ('controller', 'wmr_control.controller_node'), ('trajectory_publisher', 'wmr_control.trajectory_node'),
         ('sim_stub', 'wmr_sim_stub.sim_node'), ('hw_bridge', 'wmr_hw_bridge.bridge_node'),
-        ('imu_driver', 'wmr_hw_bridge.imu_node'), ('recorder', 'wmr_bringup.recorder_node'))}
+        ('imu_driver', 'wmr_hw_bridge.imu_node'), ('recorder', 'wmr_bringup.recorder_node'),
+        ('state_estimator', 'wmr_control.estimator_node'))}
     tables['robot'] = Schema('robot', importlib.import_module('wmr_control.model').ROBOT_PARAMETERS)
     motor = importlib.import_module('wmr_hw_bridge.motor_model')
     tables['motor'] = Schema('motor', motor.MOTOR_PARAMETERS + motor.DRIVE_LIMIT_PARAMETERS)

@@ -4,8 +4,8 @@ It keeps, per control step stamp t_k, the measured pose and twist (`ground_truth
 simulator provides it, otherwise `odom`) and the command (`cmd_wheel_effort`); the references
 received (`trajectory`) and the controller's `controller/reference` samples, which it publishes at
 `debug_rate_hz` and on the first step of each reference. `reference` rebuilds the reference of every
-step from those (metrics.rebuilt_reference) and `run()` joins them on equal stamps, exactly as
-`wmr analyze` does with a bag.
+step from those (metrics.rebuilt_reference), the state estimator's `odometry/filtered` is kept when
+one runs, and `run()` joins them on equal stamps, exactly as `wmr analyze` does with a bag.
 """
 from __future__ import annotations
 
@@ -37,7 +37,9 @@ class RunMonitor(Node):
         self.trajectories: list[tuple[int | None, object]] = []   # (start stamp ns or None, DensePoints)
         self.unexplained_markers = 0
         self._cache_key, self._reference, self._rebuilt_at = None, {}, -math.inf
+        self.estimate: dict[int, tuple] = {}
         qos = QoSProfile(depth=1000)
+        self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
         self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos)
@@ -46,6 +48,9 @@ class RunMonitor(Node):
 
     def _on_measured(self, msg: Odometry) -> None:
         self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        self.estimate[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
 
     def _on_command(self, msg: JointState) -> None:
         try:

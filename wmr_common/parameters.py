@@ -277,14 +277,15 @@ def render_markdown(schema: Schema, elsewhere: Mapping[str, str] | None = None) 
     `elsewhere` maps a group prefix (`robot.`) to where its table is: one row links there instead.
     """
     elsewhere = dict(elsewhere or {})
+    linked = set()
     lines = ['| parameter | type | default | unit | accepts | run time | meaning |',
              '|---|---|---|---|---|---|---|']
     for p in schema.params:
         prefix = next((g for g in elsewhere if p.name.startswith(g)), None)
-        if prefix is not None:
-            link = elsewhere.pop(prefix)
-            if link:
-                lines.append(f'| `{prefix}*` | | | | | no | {link} |')
+        if prefix is not None:   # the group's first row is the link, its other rows are left out
+            if prefix not in linked and elsewhere[prefix]:
+                lines.append(f'| `{prefix}*` | | | | | no | {elsewhere[prefix]} |')
+            linked.add(prefix)
             continue
         accepts = p.requirement().replace('|', '\\|')
         description = p.description.replace('|', '\\|')

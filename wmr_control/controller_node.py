@@ -96,6 +96,8 @@ PARAMETERS = Schema('controller', (
     SUPERVISOR_PARAMETERS[0],
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
+    Param('use_imu', BOOL, True, 'subscribe to imu/data (false behind state_estimator: ω and η̇ come from '
+          'odometry/filtered, docs/estimation.md)'),
     *SUPERVISOR_PARAMETERS[1:],
     Param('reference_max_speed_m_s', FLOAT, None, 'a reference faster than this (or jumping) is refused; unset: '
           'drive_limits.max_wheel_rate_rad_s × robot.wheel_radius_m (config/motor.yaml, robot.yaml)', 'm/s', gt=0,
@@ -159,7 +161,8 @@ class ControllerNode(Node):
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
-        self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+        if values['use_imu']:
+            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)

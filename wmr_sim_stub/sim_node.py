@@ -19,6 +19,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -39,7 +40,10 @@ from wmr_control.trajectory_msgs_codec import stamp_to_seconds
 from wmr_control.trajectory_node import REFERENCE_QOS
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulator, scenario_by_name
+from wmr_sim_stub.sensors import (LATERAL_SPEED_UNKNOWN_VARIANCE, POSE_COVARIANCE_DIAGONAL, SENSOR_PARAMETERS,
+                                  RobotSensorConfig, RobotSensors)
 
+SENSOR_MODELS = ('ideal', 'robot')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
 SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
 PARAMETERS = Schema('sim_stub', (
@@ -65,6 +69,9 @@ PARAMETERS = Schema('sim_stub', (
     Param('at_end', STR, 'exit', 'at the end of the run: exit (the process ends, code 0) or hold (no more steps '
           'or messages but diagnostics: idle until stopped)', choices=('exit', 'hold')),
     *NOISE_PARAMETERS,
+    Param('sensor_model', STR, 'ideal', 'ideal: odom is the true state; robot: what the robot senses (the '
+          'odom.*, imu.*, localization.* parameters, docs/simulator.md "Robot sensors")', choices=SENSOR_MODELS),
+    *SENSOR_PARAMETERS,
     *ROBOT_PARAMETERS,
 ), checks=(lambda values: RobotParams(**group_values(values, 'robot.')),))
 """The simulator node's parameters (docs/simulator.md)."""
@@ -91,9 +98,13 @@ class SimStubNode(Node):
         self.finished = False              # run_nodes ends the process when this is set (at_end: exit)
         noise = SensorNoise(**group_values(values, 'noise.'))
         pose = values['initial_pose'] if values['initial_pose'] is not None else scenario.initial_pose
-        self.sim = Simulator(RobotParams(**group_values(values, 'robot.')), scenario, seed=values['seed'],
-                             control_period_s=period, max_substep_s=values['max_substep_s'], sensor_noise=noise,
-                             initial_pose=tuple(pose))
+        robot = RobotParams(**group_values(values, 'robot.'))
+        self.sim = Simulator(robot, scenario, seed=values['seed'], control_period_s=period,
+                             max_substep_s=values['max_substep_s'], sensor_noise=noise, initial_pose=tuple(pose))
+        self.sensor_model = values['sensor_model']
+        sensor_config = RobotSensorConfig.from_values(values)
+        self.robot_sensors = (RobotSensors(robot, sensor_config, values['seed'], tuple(pose))
+                              if self.sensor_model == 'robot' else None)
 
         self.period_ns = round(period * 1e9)
         self.gate = LockstepGate(self.lockstep_timeout_s)
@@ -112,6 +123,8 @@ class SimStubNode(Node):
         self.odom_pub = self.create_publisher(Odometry, 'odom', reliable)
         self.imu_pub = self.create_publisher(Imu, 'imu/data', reliable)
         self.truth_pub = self.create_publisher(Odometry, 'ground_truth/odom', reliable)
+        self.fix_pub = (self.create_publisher(PoseWithCovarianceStamped, 'localization/pose', reliable)
+                        if self.robot_sensors is not None and sensor_config.fix_rate_hz > 0 else None)
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
@@ -240,6 +253,11 @@ class SimStubNode(Node):
                                                        0.0, 0.0, 0.0, noise.accel_m_s2 ** 2]
         self.joints_msg = JointState()
         self.joints_msg.name = list(WHEEL_JOINTS)
+        if self.robot_sensors is not None:   # the robot's drivers' covariances (docs/simulator.md "Robot sensors")
+            self.odom_msg.pose.covariance = [POSE_COVARIANCE_DIAGONAL[i // 6] if i % 7 == 0 else 0.0 for i in range(36)]
+            config = self.robot_sensors.config
+            c = config.attitude_noise_rad ** 2
+            self.imu_msg.orientation_covariance = [c, 0.0, 0.0, 0.0, c, 0.0, 0.0, 0.0, config.yaw_noise_rad ** 2]
 
     @staticmethod
     def _fill_odometry(msg: Odometry, stamp, reading: PoseTwist) -> None:
@@ -260,8 +278,11 @@ class SimStubNode(Node):
         """
         sim, stamp_ns = self.sim, self.stamp_ns
         stamp = stamp_from_ns(stamp_ns)
+        fixes = []
         if not resend:
             self._odometry, self._truth, self._imu, self._wheels = sim.odometry(), sim.ground_truth(), sim.imu(), sim.wheels()
+            if self.robot_sensors is not None:
+                self._robot_odom, self._robot_imu, fixes = self.robot_sensors.read(sim)
         if self.clock_pub.get_subscription_count():
             self.clock_msg.clock = stamp
             self.clock_pub.publish(self.clock_msg)
@@ -275,22 +296,47 @@ class SimStubNode(Node):
             self.joints_msg.velocity = [w.rate_left_rad_s, w.rate_right_rad_s]
             self.joints_msg.effort = [w.torque_left_nm, w.torque_right_nm]
             self.joints_pub.publish(self.joints_msg)
-        if self.imu_pub.get_subscription_count():
-            imu = self._imu
-            self.imu_msg.header.stamp = stamp
-            q = self.imu_msg.orientation
-            q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
-            self.imu_msg.angular_velocity.z = imu.gyro_z
-            a = self.imu_msg.linear_acceleration
-            a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
-            self.imu_pub.publish(self.imu_msg)
-        self._fill_odometry(self.odom_msg, stamp, self._odometry)
+        if self.robot_sensors is not None:
+            self._fill_robot_sensors(stamp)
+            for fix in fixes:
+                self.fix_pub.publish(_fix_message(fix))
+            if self.imu_pub.get_subscription_count():
+                self.imu_pub.publish(self.imu_msg)
+        else:
+            self._fill_odometry(self.odom_msg, stamp, self._odometry)
+            if self.imu_pub.get_subscription_count():
+                imu = self._imu
+                self.imu_msg.header.stamp = stamp
+                q = self.imu_msg.orientation
+                q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
+                self.imu_msg.angular_velocity.z = imu.gyro_z
+                a = self.imu_msg.linear_acceleration
+                a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
+                self.imu_pub.publish(self.imu_msg)
         self.odom_pub.publish(self.odom_msg)   # last: the controller computes on odom
         if self.lockstep and not resend:
             now = self._wall()
             # step 0 waits up to start_timeout_s for its answer: a controller answers once it is ready
             patience = self._wall_start + self.parameters['start_timeout_s'] if self.sim.steps == 0 else None
             self.gate.published(stamp_ns, now, patience)
+
+    def _fill_robot_sensors(self, stamp) -> None:
+        odom, imu = self._robot_odom, self._robot_imu
+        self._fill_odometry(self.odom_msg, stamp, PoseTwist(odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s,
+                                                            odom.omega_rad_s, 0.0))
+        twist_cov = [0.0] * 36
+        twist_cov[0], twist_cov[7], twist_cov[35] = odom.var_v, LATERAL_SPEED_UNKNOWN_VARIANCE, odom.var_omega
+        twist_cov[14] = twist_cov[21] = twist_cov[28] = LATERAL_SPEED_UNKNOWN_VARIANCE
+        self.odom_msg.twist.covariance = twist_cov
+        msg = self.imu_msg
+        msg.header.stamp = stamp
+        q = msg.orientation
+        q.x, q.y, q.z, q.w = quaternion_from_euler(imu.roll_rad, imu.pitch_rad, imu.yaw_rad)
+        g, a = msg.angular_velocity, msg.linear_acceleration
+        g.x, g.y, g.z = imu.gyro
+        a.x, a.y, a.z = imu.accel
+        msg.angular_velocity_covariance = [imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro]
+        msg.linear_acceleration_covariance = [imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel]
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """Health of the simulator: counters of the handshake and achieved speed."""
@@ -311,6 +357,29 @@ class SimStubNode(Node):
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self.diagnostics_pub, stamp_from_ns(self.stamp_ns), self.diagnostics_status())
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll) (the HWT901B's angle convention, docs/imu.md)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)
+
+
+def _fix_message(fix) -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp, msg.header.frame_id = stamp_from_ns(round(fix.stamp_s * 1e9)), 'odom'
+    msg.pose.pose.position.x, msg.pose.pose.position.y = fix.x_m, fix.y_m
+    q = msg.pose.pose.orientation
+    q.x, q.y, q.z, q.w = yaw_to_quaternion(fix.yaw_rad)
+    cov = [0.0] * 36
+    cov[0] = cov[7] = fix.var_position
+    cov[35] = fix.var_yaw
+    cov[14] = cov[21] = cov[28] = LATERAL_SPEED_UNKNOWN_VARIANCE
+    msg.pose.covariance = cov
+    return msg
 
 
 def main(args=None) -> None:

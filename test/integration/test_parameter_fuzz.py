@@ -18,6 +18,7 @@ from rclpy.parameter import Parameter
 from support import ros_executor
 from wmr_bringup.recorder_node import RecorderNode
 from wmr_control.controller_node import ControllerNode
+from wmr_control.estimator_node import StateEstimatorNode
 from wmr_control.trajectory_node import TrajectoryPublisher
 from wmr_hw_bridge.bridge_node import HwBridgeNode
 from wmr_hw_bridge.imu_node import ImuDriverNode
@@ -34,6 +35,7 @@ NODES = {
     'hw_bridge': (HwBridgeNode, lambda tmp: {'device': str(tmp / 'no_board')}),
     'imu_driver': (ImuDriverNode, lambda tmp: {'device': str(tmp / 'no_imu')}),
     'recorder': (RecorderNode, lambda tmp: {'output': str(tmp / f'bag{next(_serial)}')}),
+    'state_estimator': (StateEstimatorNode, lambda tmp: {}),
 }
 
 INT64 = st.integers(-2**63, 2**63 - 1)
@@ -110,6 +112,7 @@ BAD_START = {   # one wrong type per node: each crashed a node before (issue 10.
     'wmr_hw_bridge.bridge_node': ['command_timeout_s:=1000000000.0', 'command_timeout_s must be > 0 and <= 0.5'],
     'wmr_hw_bridge.imu_node': ['orientation_covariance_diagonal:=1.0', 'orientation_covariance_diagonal must be 3'],
     'wmr_bringup.recorder_node': ['topics:=odom', 'topics must be a list of strings'],
+    'wmr_control.estimator_node': ['estimator.initial_pose_std:=0.1', 'estimator.initial_pose_std must be 3'],
 }
 
 
