@@ -4,7 +4,9 @@ Set before any test imports rclpy, so every node of the suite (in-process or in 
 which inherits the environment) stays on this machine and off other runs' graphs. The domain is
 taken with wmr_common.ros_domain.claim_domain and held until pytest exits: an explicit
 ROS_DOMAIN_ID is honoured (waiting while another run holds it), otherwise a free one is chosen,
-so two `make test` at once on one machine get two domains (test_isolation.py shows it).
+so two `make test` at once on one machine get two domains (test_isolation.py shows it). A pytest
+started inside such a run (test_colcon's `colcon test`) inherits the domain its parent holds
+(WMR_ROS_DOMAIN_HELD) instead of waiting for the parent's lock.
 """
 import os
 import sys
@@ -20,11 +22,15 @@ _explicit = os.environ.get('ROS_DOMAIN_ID', '').strip()
 if _explicit:
     print(f'conftest: taking ROS domain {_explicit} (ROS_DOMAIN_ID; waits while another run holds it)',
           file=sys.stderr)
-DOMAIN = claim_domain(int(_explicit) if _explicit else None, wait_s=EXPLICIT_DOMAIN_WAIT_S)
-os.environ['ROS_DOMAIN_ID'] = str(DOMAIN.domain_id)
+if _explicit and os.environ.get('WMR_ROS_DOMAIN_HELD') == _explicit:
+    DOMAIN_ID, _HELD_BY = int(_explicit), 'the parent run'     # the parent holds the lock until it ends
+else:
+    _lock = claim_domain(int(_explicit) if _explicit else None, wait_s=EXPLICIT_DOMAIN_WAIT_S)
+    DOMAIN_ID, _HELD_BY = _lock.domain_id, f'{_lock.domain_id}.lock until the run ends'
+os.environ['ROS_DOMAIN_ID'] = os.environ['WMR_ROS_DOMAIN_HELD'] = str(DOMAIN_ID)
 os.environ.setdefault('ROS_LOG_DIR', str(REPO / 'build' / 'ros_log'))
 Path(os.environ['ROS_LOG_DIR']).mkdir(parents=True, exist_ok=True)
 
 
 def pytest_report_header(config):
-    return f'ROS domain {DOMAIN.domain_id} (held under {DOMAIN.domain_id}.lock until the run ends)'
+    return f'ROS domain {DOMAIN_ID} (held by {_HELD_BY})'
