@@ -5,7 +5,10 @@ Consumes `odom`, `imu/data`, `trajectory`, `estop`; publishes `cmd_wheel_effort`
 `controller/reset`. Each step is decided by wmr_control.supervisor (pure); this module only wires
 topics, parameters and timers to it. With `trigger: odom` (the default under sim time, required for
 lockstep) every odometry message is answered with a command stamped like it; a repeated stamp (the
-simulator resending a step) is answered with the same command without stepping again.
+simulator resending a step) is answered with the same command without stepping again. A step that
+comes while a reference is being decoded is answered once the decoding is done, so the step that takes
+the reference is a function of sim time, not of the decoder thread's speed (docs/interfaces.md
+"Continuation").
 """
 from __future__ import annotations
 
@@ -170,7 +173,7 @@ class ControllerNode(Node):
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady)
+        self.create_timer(INTAKE_POLL_S, self._poll_intake, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
 
@@ -213,6 +216,9 @@ class ControllerNode(Node):
         pending = self._pending_ns
         if pending is None:
             return
+        self._finish_intake()
+        if self._intake is not None:
+            return   # a reference is being decoded: _poll_intake answers when it is in
         if not force and self._imu_ns is not None and self._imu_ns < pending:
             return
         self._pending_ns = None
@@ -233,27 +239,36 @@ class ControllerNode(Node):
 
     def _on_trajectory(self, serialized: bytes) -> None:
         """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
-        so the executor goes on answering, with zero torque, until it is taken in (_finish_intake)."""
+        so the executor goes on answering until it is taken in (_finish_intake): tracking the reference
+        in use, else with zero torque; with `trigger: odom` the step waits for it instead."""
         self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
         self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
 
-    def _finish_intake(self) -> None:
+    def _poll_intake(self) -> None:
+        """Take in a decoded reference; with `trigger: odom`, then answer the step that waited for it."""
+        if self._finish_intake() and self.trigger == 'odom':
+            self._step_when_inputs_are_in()
+
+    def _finish_intake(self) -> bool:
+        """Hand a decoded reference to the supervisor; whether a decoding finished."""
         intake = self._intake
         if intake is None or not intake.done():
-            return
+            return False
         self._intake = None
         self.supervisor.intake = ''
         try:
             key, start_ns, points, sampler = intake.result()
             if key == self._reference_key:
-                return   # the same reference again (a duplicate delivery): do not restart it
+                return True   # the same reference again (a duplicate delivery): do not restart it
             self.supervisor.set_trajectory(points, start_ns / NS_PER_S if start_ns else None, sampler)
         except ValueError as error:
             self.refused_trajectories += 1
             self.get_logger().error(f'trajectory refused: {error}')
-            return
+            return True
         self._reference_key = key
-        self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s')
+        self.get_logger().info(f'trajectory received: {len(points.t)} points, {points.t[-1]:.1f} s, '
+                               f'start {start_ns / NS_PER_S:g} s')
+        return True
 
     def _on_estop(self, msg: Bool) -> None:
         self.supervisor.estop = bool(msg.data)
@@ -355,6 +370,8 @@ class ControllerNode(Node):
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
                   'refused_trajectories': self.refused_trajectories,
                   'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
+        if self.supervisor.waiting_start_s is not None:
+            values['next_reference_start_s'] = f'{self.supervisor.waiting_start_s:.3f}'   # taken at that step
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), status)
 

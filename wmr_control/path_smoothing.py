@@ -12,8 +12,9 @@ Planners give dense, jagged poses (grid cells, 8-connected steps). This module
    bound),
 5. times it with the waypoint paths' speed profile (v_max, a_long, a_lat), from the start speed to rest.
 
-`splice` puts the result after the reference being tracked: the old points up to now + lead time, then
-the new path from the old reference's state there, so position, heading and speed are continuous.
+`splice` puts the result after the reference being tracked: the new path starts from the old reference's
+state at the splice point (now + lead time), so position, heading and speed are continuous, and it is
+stamped with the splice time, at which the controller takes it (docs/interfaces.md "Continuation").
 Pure: numpy and trajectories only, no rclpy.
 """
 from __future__ import annotations
@@ -54,9 +55,6 @@ TURN_THRESHOLD_RAD = 1e-3
 SPLICE_SEARCH_S = 2.0
 """A splice goes to the first point within this time after now + lead time where the old reference runs
 straight (ω_d = 0), if there is one, so that ω_d does not step there either."""
-HISTORY_S = 0.5
-"""How much of the old reference before `now` a spliced reference keeps, so that its stamp is in the
-past for a controller whose clock lags the publisher's (docs/interfaces.md "Continuation")."""
 
 
 class StartState(NamedTuple):
@@ -332,21 +330,30 @@ def plan_time(stamp_s: float, now_s: float, lead_time_s: float) -> float:
     return max(stamp_s if fresh else now_s, 1e-9)
 
 
-def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz: float,
-           build: Callable[[StartState], Trajectory], robot: StartState | None) -> Reference:
-    """The reference to publish for a new plan at now_s.
+class Spliced(NamedTuple):
+    """A plan put into the reference timeline: what the controller follows from now on (`followed`: the
+    old points from now to the splice point, then the new path; the base of the next splice) and what is
+    published (`published`: the new path alone, stamped with the splice time)."""
 
-    While `current` is active, the old points are kept from now − HISTORY_S to the splice point: the
-    first point at or after now + lead_time_s, or the first within SPLICE_SEARCH_S after it where the
-    old reference runs straight. `build` starts the new path from the old reference's state there; the
-    result is stamped with the time of its first kept point (in the past), so at every time up to the
-    splice it is the old reference. Otherwise the new path starts
-    from the robot's state (`robot`, from odometry) at now_s.
+    followed: Reference
+    published: Reference
+
+
+def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz: float,
+           build: Callable[[StartState], Trajectory], robot: StartState | None) -> Spliced:
+    """The reference for a new plan made at now_s.
+
+    While `current` is active, the splice point is the first old point at or after now + lead_time_s,
+    or the first within SPLICE_SEARCH_S after it where the old reference runs straight. `build` starts the
+    new path from the old reference's state there, and the published reference is that path stamped with
+    the splice time: a controller keeps the old reference up to then and takes the new one at its first
+    step at or after the stamp, a function of the stamps only. Otherwise the new path starts from the
+    robot's state (`robot`, from odometry) at now_s, and is followed and published alike.
     """
     if active_at(current, now_s):
         old = current.points
         t_now = now_s - current.start_s
-        first = max(int(np.searchsorted(old.t, t_now - HISTORY_S, side='right')) - 1, 0)
+        first = max(int(np.searchsorted(old.t, t_now, side='right')) - 1, 0)
         joint = min(int(np.searchsorted(old.t, t_now + lead_time_s, side='left')), len(old.t) - 1)
         horizon = int(np.searchsorted(old.t, old.t[joint] + SPLICE_SEARCH_S, side='right'))
         straight = np.flatnonzero(old.yaw_rate[joint:horizon] == 0.0)
@@ -358,7 +365,8 @@ def splice(current: Reference | None, now_s: float, lead_time_s: float, rate_hz:
         t0 = float(old.t[first])
         joined = DensePoints(np.concatenate((kept.t - t0, new.t[1:] + (old.t[joint] - t0))),
                              *(np.concatenate((a, b[1:])) for a, b in zip(kept[1:], new[1:])))
-        return Reference(joined, current.start_s + t0)
+        return Spliced(Reference(joined, current.start_s + t0), Reference(new, current.start_s + float(old.t[joint])))
     if robot is None:
         raise ValueError('no odometry yet: a planned trajectory starts at the robot\'s pose')
-    return Reference(discretise(build(robot), rate_hz), now_s)
+    reference = Reference(discretise(build(robot), rate_hz), now_s)
+    return Spliced(reference, reference)

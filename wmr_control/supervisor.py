@@ -128,7 +128,7 @@ class ControlSupervisor:
         self._error_bound_m = math.inf   # the tracking error allowed now (see _check_tracking_error)
         self._inside_since_s = math.inf  # since when the error has stayed within half the limit
         self._tracking_lost = ''         # latched reason, until a new reference or a reset
-        self.intake = ''                 # a new reference is being decoded: zero torque meanwhile
+        self.intake = ''                 # a new reference is being decoded: zero torque meanwhile if none is in use
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
         self._observer_t = -math.inf
         self.estop = False
@@ -136,13 +136,16 @@ class ControlSupervisor:
     # --- inputs -------------------------------------------------------------------------------
 
     def set_trajectory(self, points: DensePoints, start_s: float | None, sampler: DenseSampler | None = None) -> None:
-        """A new reference, taken at the next step; start_s None = it starts then (a zero header stamp).
-        `sampler`: DenseSampler(points) built beforehand (its lists cost O(n): the controller node
-        builds it on its decoder thread, off the executor).
+        """A new reference; start_s None = it starts when taken (a zero header stamp). `sampler`:
+        DenseSampler(points) built beforehand (its lists cost O(n): the controller node builds it on
+        its decoder thread, off the executor).
 
-        At that step it is a continuation of the reference being tracked if it started in the past and
-        passes through the current reference at the step time (CONTINUATION_TOLERANCE): the controller
-        keeps its filters and adaptive weights. Anything else is a new run, which starts afresh.
+        It is taken at the next step at or after start_s; until then the reference in use stays (with
+        none in use, or a zero stamp: at the next step). So the step that takes it is a function of the
+        stamps, not of when it arrived (docs/interfaces.md "Continuation"). At that step it is a
+        continuation of the reference being tracked if it passes through it (CONTINUATION_TOLERANCE, see
+        _continues): the controller keeps its filters and adaptive weights. Anything else is a new run,
+        which starts afresh. A later set_trajectory replaces one still waiting.
         Raises ValueError with the reason, keeping the previous reference, if it is implausible.
         """
         cfg = self.config
@@ -153,16 +156,30 @@ class ControlSupervisor:
         self.intake = ''
 
     def _continues(self, sampler: DenseSampler, start_s: float | None, now_s: float) -> bool:
-        """Whether (the points of sampler, start_s) continue the reference being tracked at now_s."""
+        """Whether (the points of sampler, start_s), taken at the step now_s, continue the reference being
+        tracked: whether they pass through it where they start, if that is after the previous step (a
+        reference taken at its first step, as a spliced one; comparing at now_s would count the steps of
+        acceleration and ω_d over the part of a period since the stamp), else at now_s."""
         if self._last_step_s is None or self._points is None or self.start_s is None or start_s is None:
             return False   # nothing being tracked, or a zero stamp (start when received): a new run
-        old_sampler, t_old, t_new = self._sampler, now_s - self.start_s, now_s - start_s
+        at_s = start_s if self._last_step_s < start_s <= now_s else now_s
+        old_sampler, t_old, t_new = self._sampler, at_s - self.start_s, at_s - start_s
         if not (old_sampler.start_s <= t_old <= old_sampler.end_s and sampler.start_s <= t_new <= sampler.end_s):
             return False
         old, new = old_sampler.sample(t_old), sampler.sample(t_new)
         position_tol, yaw_tol, speed_tol = CONTINUATION_TOLERANCE
         return (math.hypot(new.x - old.x, new.y - old.y) <= position_tol
                 and abs(wrap_angle(new.yaw - old.yaw)) <= yaw_tol and abs(new.speed - old.speed) <= speed_tol)
+
+    def _incoming_due(self, now_s: float) -> bool:
+        """Whether the waiting reference is taken at the step now_s (set_trajectory)."""
+        start_s = self._incoming[1]
+        return self._points is None or start_s is None or start_s <= now_s
+
+    @property
+    def waiting_start_s(self) -> float | None:
+        """The stamp of a reference waiting for its start while another is in use (None: none waits)."""
+        return None if self._incoming is None or self._points is None else self._incoming[1]
 
     def _take_incoming(self, now_s: float) -> None:
         points, start_s, sampler = self._incoming
@@ -298,11 +315,11 @@ class ControlSupervisor:
 
     def step(self, now_s: float) -> StepResult:
         """One control step at time now_s (sim time or the node clock)."""
-        if self._incoming is not None:
+        if self._incoming is not None and self._incoming_due(now_s):
             self._take_incoming(now_s)
         if self.estop:
             return self._zero('e-stop active')
-        if self.intake:
+        if self.intake and self._points is None:   # with a reference in use, it goes on meanwhile
             return self._zero(self.intake, Level.WARN)
         if self._points is None:
             return self._zero(NO_TRAJECTORY)

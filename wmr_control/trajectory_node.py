@@ -8,7 +8,8 @@ the old reference and returns the reason) and an accepted one republishes.
 
 A planner's path on `plan` (nav_msgs/Path in `frame_id`) replaces the reference: `path_smoothing`
 smooths and times it from the robot's state (`odometry/filtered`, else `odom`), or splices it into the
-reference being tracked at now + `plan.lead_time_s` (docs/trajectories.md "Planned paths"). A bad plan
+reference being tracked at now + `plan.lead_time_s`, published stamped with the splice time
+(docs/trajectories.md "Planned paths"). A bad plan
 is refused with the reason (log and diagnostics) and the previous reference stays.
 """
 from __future__ import annotations
@@ -137,7 +138,7 @@ class TrajectoryPublisher(Node):
         self._trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
         self._path_pub = self.create_publisher(Path, 'planned_path', REFERENCE_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
-        self._current: Reference | None = None   # what was last published, for splicing a plan into it
+        self._current: Reference | None = None   # what the controller follows, for splicing a plan into it
         self._last_plan = None                   # positions of the last accepted plan
         self._odometry: dict[str, Odometry] = {}
         self.plans_accepted = self.plans_refused = 0
@@ -167,11 +168,12 @@ class TrajectoryPublisher(Node):
         self._last_plan = None   # the shape replaces any plan: the same plan again is a new one
         self._publish(Reference(points, start_time_s), values['trajectory'])
 
-    def _publish(self, reference: Reference, what: str, detail: str = '') -> None:
+    def _publish(self, reference: Reference, what: str, detail: str = '', followed: Reference | None = None) -> None:
+        """Publish `reference`; `followed` (default: the same) is what the controller follows from now on."""
         points, start_s, frame_id = reference.points, reference.start_s, self.parameters['frame_id']
         self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_s))
         self._path_pub.publish(trajectory_to_path(points, frame_id, start_s))
-        self._current = reference
+        self._current = reference if followed is None else followed
         duration_s = float(points.t[-1])
         summary = (f'published {what}: {len(points.t)} points over {duration_s:.3f} s, start {start_s:g} s, '
                    f'frame {frame_id}{detail}')
@@ -203,10 +205,10 @@ class TrajectoryPublisher(Node):
             made_s = plan_time(stamp_to_seconds(msg.header.stamp), now_s, lead_time_s)
             limits = plan_limits(values)
             spliced = active_at(self._current, made_s)
-            reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
-                               lambda start: plan_trajectory(xy, start, limits), self._robot_state(now_s))
-            if len(reference.points.t) > MAX_POINTS:
-                raise ValueError(f'the trajectory would have {len(reference.points.t)} points, more than {MAX_POINTS}')
+            followed, reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
+                                         lambda start: plan_trajectory(xy, start, limits), self._robot_state(now_s))
+            if len(followed.points.t) > MAX_POINTS:
+                raise ValueError(f'the trajectory would have {len(followed.points.t)} points, more than {MAX_POINTS}')
         except (ValueError, ArithmeticError) as error:   # arithmetic: a plan no check foresaw, refused all the same
             self.plans_refused += 1
             reason = f'plan refused ({len(msg.poses)} poses): {error}; the previous reference stays'
@@ -217,7 +219,8 @@ class TrajectoryPublisher(Node):
             return
         self.plans_accepted += 1
         self._last_plan = xy
-        self._publish(reference, 'plan', f' ({len(xy)} poses, {"spliced at now + lead time" if spliced else "from the robot"})')
+        self._publish(reference, 'plan', f' ({len(xy)} poses, {"spliced at now + lead time" if spliced else "from the robot"})',
+                      followed)
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self._diagnostics_pub, self.get_clock().now().to_msg(), self._status)

@@ -223,7 +223,7 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         # taken in at the next step
         assert spin_until(executor, lambda: len(controller.supervisor._points.t) == 300_001, timeout_s=10)
         assert controller.refused_trajectories == 0
-        assert during and all(list(c.effort) == [0.0, 0.0] for c in during)   # answered, zero torque meanwhile
+        assert during and all(any(c.effort) for c in during)   # answered meanwhile, tracking the circle
         jumped = circle._replace(x=np.where(circle.t >= 5.0, circle.x + 1000.0, circle.x))
         publisher.publish(points_to_cdr(jumped))
         assert spin_until(executor, lambda: controller.refused_trajectories == 1, timeout_s=30)

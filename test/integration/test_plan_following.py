@@ -19,7 +19,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_bringup.run_monitor import RunMonitor
 from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
-from wmr_control.path_smoothing import HISTORY_S, MAX_PLAN_POSES
+from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 from wmr_control.trajectory_node import PLAN_QOS, REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.sim_node import SimStubNode
@@ -158,9 +158,7 @@ def run_scripted_plans():
         planner = ScriptedPlanner(context, ns, SCRIPT)
         for node in (sim, publisher, controller, monitor, planner):
             executor.add_node(node)
-        last_start_s = SCRIPT[-1][0] - HISTORY_S - 0.01   # the reference of the last plan starts then
-        assert spin_until(executor, lambda: publisher._current is not None
-                          and publisher._current.start_s > last_start_s, timeout_s=240)
+        assert spin_until(executor, lambda: publisher.plans_accepted == 3, timeout_s=240)   # the last plan
         end_s = publisher._current.start_s + publisher._current.points.t[-1]
         end_ns = math.floor(end_s / 0.005 - 1e-6) * 5_000_000   # the last step with a reference
         assert spin_until(executor, lambda: end_ns in monitor.reference, timeout_s=240)
@@ -174,9 +172,6 @@ def scripted_runs():
     return run_scripted_plans(), run_scripted_plans()
 
 
-@pytest.mark.xfail(strict=False, reason='open defect: in the full suite (not alone) the scripted plans are taken '
-                   'as continuation or new run depending on when the plan arrives relative to the lockstep step; '
-                   'see the closing note of issue 15')
 def test_the_lockstep_graph_follows_a_sequence_of_plans_within_a_centimetre(scripted_runs):
     run, counters, accepted, refused, continuations, new_runs, sent = scripted_runs[0]
     assert counters.missed == 0 and counters.ignored == 0
@@ -191,9 +186,6 @@ def test_the_lockstep_graph_follows_a_sequence_of_plans_within_a_centimetre(scri
     assert abs(run.v[-1]) < 0.01
 
 
-@pytest.mark.xfail(strict=False, reason='open defect: in the full suite (not alone) the scripted plans are taken '
-                   'as continuation or new run depending on when the plan arrives relative to the lockstep step; '
-                   'see the closing note of issue 15')
 def test_the_lockstep_graph_with_scripted_plans_is_deterministic(scripted_runs):
     first, second = (r[0] for r in scripted_runs)
     assert len(first.t) == len(second.t)

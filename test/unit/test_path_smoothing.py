@@ -119,22 +119,32 @@ def reference_along(goal, start_s=100.0):
     return Reference(discretise(plan_path(cells, AT_REST, LIMITS), RATE_HZ), start_s)
 
 
-def test_a_replan_at_speed_is_continuous_and_keeps_the_old_reference_up_to_the_splice():
+def test_a_replan_at_speed_is_continuous_and_is_stamped_with_the_splice_time():
     old = reference_along((10.0, 6.0))
     now_s, lead_s = 108.0, 0.5
     here = interpolate(old.points, now_s - old.start_s)
     assert here.speed == pytest.approx(1.0)                                 # cruising
     new_cells = plan(corridor_grid(), (here.x, here.y), (9.6, 3.0))         # the goal moved
-    spliced = splice(old, now_s, lead_s, RATE_HZ, lambda s: plan_path(new_cells, s, LIMITS), robot=None)
-    p, dt = spliced.points, np.diff(spliced.points.t)
-    assert spliced.start_s == pytest.approx(now_s - ps.HISTORY_S, abs=0.011)  # stamped in the past
-    # Up to the splice the points are the old ones, bit for bit, on the same absolute times.
-    kept = p.t + spliced.start_s <= now_s + lead_s + 1e-9
-    first = int(np.searchsorted(old.points.t, spliced.start_s - old.start_s - 1e-9))
+    followed, published = splice(old, now_s, lead_s, RATE_HZ, lambda s: plan_path(new_cells, s, LIMITS), robot=None)
+    # Published: the new path alone, stamped with the splice time, an old point at or after now + lead time.
+    splice_s = published.start_s
+    assert now_s + lead_s <= splice_s <= now_s + lead_s + ps.SPLICE_SEARCH_S
+    joint = int(np.flatnonzero(np.isclose(old.points.t + old.start_s, splice_s, rtol=0, atol=1e-9))[0])
+    q = published.points
+    assert (q.t[0], q.x[0], q.y[0], q.yaw[0], q.speed[0]) == pytest.approx(
+        (0.0, old.points.x[joint], old.points.y[joint], old.points.yaw[joint], old.points.speed[joint]), abs=1e-12)
+    # Followed (the base of the next splice): the old points from now to the splice, bit for bit on the
+    # same absolute times, then the published ones.
+    p, dt = followed.points, np.diff(followed.points.t)
+    assert now_s - 0.01 < followed.start_s <= now_s
+    kept = p.t + followed.start_s <= splice_s + 1e-9
+    first = int(np.searchsorted(old.points.t, followed.start_s - old.start_s - 1e-9))
     for field in ('x', 'y', 'yaw', 'vx', 'vy', 'speed'):
         np.testing.assert_array_equal(getattr(p, field)[kept], getattr(old.points, field)[first:first + kept.sum()])
-    np.testing.assert_allclose(p.t[kept] + spliced.start_s, old.points.t[first:first + kept.sum()] + old.start_s,
+        np.testing.assert_array_equal(getattr(p, field)[kept.sum() - 1:], getattr(q, field))
+    np.testing.assert_allclose(p.t[kept] + followed.start_s, old.points.t[first:first + kept.sum()] + old.start_s,
                                atol=1e-12)
+    np.testing.assert_allclose(p.t[kept.sum() - 1:] + followed.start_s, q.t + splice_s, atol=1e-9)
     # Across the splice: position and velocity continuous (no step beyond one sample's motion), limits kept.
     check_limits(p)
     joint = int(kept.sum()) - 1
@@ -152,8 +162,8 @@ def test_without_an_active_reference_the_plan_starts_at_the_robot_and_needs_odom
     build = lambda s: plan_path(cells, s, LIMITS)   # noqa: E731
     finished = reference_along((10.0, 6.0), start_s=1.0)   # over at 120 s
     for current in (None, finished, Reference(finished.points, 0.0)):   # none, over, unknown start
-        ref = splice(current, 150.0, 0.5, RATE_HZ, build, robot)
-        assert ref.start_s == 150.0
+        followed, ref = splice(current, 150.0, 0.5, RATE_HZ, build, robot)
+        assert followed is ref and ref.start_s == 150.0
         assert (ref.points.x[0], ref.points.y[0], ref.points.yaw[0], ref.points.speed[0]) == pytest.approx(tuple(robot))
     with pytest.raises(ValueError, match='no odometry yet'):
         splice(None, 150.0, 0.5, RATE_HZ, build, None)
@@ -241,17 +251,30 @@ def test_the_controller_keeps_its_adaptive_state_on_a_continuation_and_starts_af
     assert result.health.name == 'OK' and np.abs(sup.controller.weights).max() > 0
     here = interpolate(points, t - start)
     new_cells = plan(corridor_grid(), (here.x, here.y), (9.6, 3.0))
-    spliced = splice(old, t, 0.5, RATE_HZ, lambda s: plan_path(new_cells, s, LIMITS), robot=None)
+    _, spliced = splice(old, t, 0.5, RATE_HZ, lambda s: plan_path(new_cells, s, LIMITS), robot=None)
     new_points, new_start = decoded(spliced)
-    weights = sup.controller.weights
+    assert new_start >= t + 0.5
+    sup.intake = 'taking in a new trajectory'   # being decoded: the reference in use goes on meanwhile
+    assert step_on_reference(sup, points, start, t).health.name == 'OK'
     sup.set_trajectory(new_points, new_start)
-    result = step_on_reference(sup, points, start, t + 0.005)
-    assert (sup.continuations, sup.new_runs) == (1, 1)          # the first reference was a new run
+    # Until its stamp the new reference waits and the old one is tracked; it is taken at the first step
+    # at or after the stamp, as a continuation.
+    k = 1
+    while t + 0.005 * k < new_start:
+        weights = sup.controller.weights
+        result = step_on_reference(sup, points, start, t + 0.005 * k)
+        assert result.health.name == 'OK' and sup.waiting_start_s == new_start
+        assert (sup.continuations, sup.new_runs) == (0, 1)      # the first reference was a new run
+        k += 1
+    t += 0.005 * k
+    result = step_on_reference(sup, points, start, t)
+    assert (sup.continuations, sup.new_runs) == (1, 1) and sup.waiting_start_s is None and sup.start_s == new_start
     assert result.health.name == 'OK' and np.abs(sup.controller.weights - weights).max() < 1e-3  # adapted on, not reset
+    weights = sup.controller.weights
     # A reference that does not pass through the current one (here: the same one, restarted now) is a new run.
-    sup.set_trajectory(new_points, t + 0.01)
-    sup.set_odometry(t + 0.01, PoseTwist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    sup.step(t + 0.01)
+    sup.set_trajectory(new_points, t + 0.005)
+    sup.set_odometry(t + 0.005, PoseTwist(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    sup.step(t + 0.005)
     assert (sup.continuations, sup.new_runs) == (1, 2)
     assert np.abs(sup.controller.weights).max() < np.abs(weights).max() / 10   # started afresh
 
