@@ -292,7 +292,9 @@ class ControllerNode(Node):
         if self.trigger == 'odom' and (result.reason == NO_TRAJECTORY
                                        or (self.supervisor.intake and not self.supervisor.has_reference)):
             # Not ready: in lockstep the simulator holds step 0 until the first answer, so every run
-            # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command).
+            # starts with its reference at t = 0 (a real robot's bridge zeroes a missing command). The
+            # step stays pending: the first reference taken in answers it (_poll_intake).
+            self._pending_ns = stamp_ns
             self._report(result)
             return
         stamp = stamp_from_ns(stamp_ns)

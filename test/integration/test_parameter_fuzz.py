@@ -8,7 +8,6 @@ its ROS parameters. One real process per node shows the exit code and the messag
 import itertools
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -24,7 +23,6 @@ from wmr_hw_bridge.bridge_node import HwBridgeNode
 from wmr_hw_bridge.imu_node import ImuDriverNode
 from wmr_sim_stub.sim_node import SimStubNode
 
-REPO = Path(__file__).resolve().parents[2]
 _serial = itertools.count()
 
 # (node class, the overrides it needs to start here: no serial device, a fresh bag folder)
@@ -47,6 +45,12 @@ ROS_VALUES = st.one_of(EDGES, st.booleans(), INT64, FLOATS, st.text(max_size=12)
                        st.lists(FLOATS, min_size=1, max_size=7), st.lists(st.text(max_size=6), min_size=1, max_size=4))
 FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                          HealthCheck.too_slow])
+
+
+@pytest.fixture(autouse=True)
+def _cwd_in_tmp_path(tmp_path, monkeypatch):
+    """Fuzzed relative paths (the recorder's `output`: a bag folder) land in tmp_path, never in the repo."""
+    monkeypatch.chdir(tmp_path)
 
 
 def build(cls, context, overrides):
@@ -120,7 +124,7 @@ BAD_START = {   # one wrong type per node: each crashed a node before (issue 10.
 def test_a_bad_value_on_the_command_line_exits_2_with_the_reason(module, tmp_path):
     setting, reason = BAD_START[module]
     result = subprocess.run([sys.executable, '-m', module, '--ros-args', '-p', setting,
-                             '-p', f'output:={tmp_path / "bag"}'], cwd=REPO, capture_output=True, text=True,
+                             '-p', f'output:={tmp_path / "bag"}'], cwd=tmp_path, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2, result.stderr
     assert f'error: {reason}' in result.stderr and 'Traceback' not in result.stderr, result.stderr

@@ -158,10 +158,13 @@ def run_scripted_plans():
         planner = ScriptedPlanner(context, ns, SCRIPT)
         for node in (sim, publisher, controller, monitor, planner):
             executor.add_node(node)
-        assert spin_until(executor, lambda: publisher.plans_accepted == 3, timeout_s=240)   # the last plan
+        assert spin_until(executor, lambda: publisher.plans_accepted == 3, timeout_s=600)   # the last plan
         end_s = publisher._current.start_s + publisher._current.points.t[-1]
         end_ns = math.floor(end_s / 0.005 - 1e-6) * 5_000_000   # the last step with a reference
-        assert spin_until(executor, lambda: end_ns in monitor.reference, timeout_s=240)
+        # (on a counter, not on monitor.reference, whose polling rebuilds the whole run again and again)
+        assert spin_until(executor, lambda: sim.gate.counters.steps * 5_000_000 > end_ns + 50_000_000,
+                          timeout_s=600)
+        assert end_ns in monitor.rebuild()
         supervisor = controller.supervisor
         return (monitor.run(start_ns=0), sim.gate.counters, publisher.plans_accepted, publisher.plans_refused,
                 supervisor.continuations, supervisor.new_runs, planner.sent)
