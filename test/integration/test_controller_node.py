@@ -214,16 +214,27 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         publisher.publish(big)
         assert spin_until(executor, lambda: controller._intake is not None or controller.supervisor.intake, timeout_s=30)
         robot.commands.clear()   # steps before the reference arrived tracked the circle
+        supervisor_step, reasons = controller.supervisor.step, []
+
+        def recorded_step(now_s):
+            result = supervisor_step(now_s)
+            reasons.append(result.reason)
+            return result
+        controller.supervisor.step = recorded_step
         while True:
+            reasons.clear()
             executor.spin_once(timeout_sec=0.01)
             if controller._intake is None:
                 break   # the step that took the reference in may already track it
-            during.extend(robot.commands)
+            during.extend(reasons)
             robot.commands.clear()
+        controller.supervisor.step = supervisor_step
         # taken in at the next step
         assert spin_until(executor, lambda: len(controller.supervisor._points.t) == 300_001, timeout_s=10)
         assert controller.refused_trajectories == 0
-        assert during and all(any(c.effort) for c in during)   # answered meanwhile, tracking the circle
+        # answered meanwhile, with the circle still in use (not zeroed for the intake; under load a step may
+        # find the fixed odometry too old, or the circle gone too far from it)
+        assert during and not any(reason.startswith('taking in') for reason in during), set(during)
         jumped = circle._replace(x=np.where(circle.t >= 5.0, circle.x + 1000.0, circle.x))
         publisher.publish(points_to_cdr(jumped))
         assert spin_until(executor, lambda: controller.refused_trajectories == 1, timeout_s=30)
@@ -231,6 +242,40 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         too_many = points_to_cdr(discretise(make_trajectory('circle', duration_s=4500.0), 100.0))
         publisher.publish(too_many)
         assert spin_until(executor, lambda: controller.refused_trajectories == 2, timeout_s=60)
+
+
+def test_with_trigger_odom_a_step_during_the_decoding_of_a_reference_is_answered_once_it_is_in():
+    """Lockstep determinism (issue 15): the step that takes a reference must not depend on how fast the
+    decoder thread is, so with `trigger: odom` the controller answers that step only after the decode."""
+    with ros_executor() as executor:
+        context = executor.context
+        robot = FakeRobot(context)
+        robot.publishing = False   # odometry by hand, one step at a time
+        controller = ControllerNode(context=context, parameter_overrides=[Parameter('trigger', value='odom')])
+        publisher = robot.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
+        for node in (robot, controller):
+            executor.add_node(node)
+        assert spin_until(executor, lambda: robot.odom_pub.get_subscription_count() and publisher.get_subscription_count(),
+                          timeout_s=20)
+
+        def step():
+            """Publish one odometry message; returns whether its step has been answered."""
+            robot._publish()
+            stamp_ns = robot.last_odom_ns
+            return lambda: any(ns_from_stamp(c.header.stamp) == stamp_ns for c in robot.commands)
+
+        publisher.publish(points_to_cdr(discretise(make_trajectory('circle'), 100.0)))
+        assert spin_until(executor, lambda: controller.supervisor.has_reference, timeout_s=30)
+        answered = step()
+        assert spin_until(executor, answered, timeout_s=10) and any(robot.commands[-1].effort)   # tracking
+        publisher.publish(points_to_cdr(discretise(make_trajectory('circle', duration_s=3000.0), 100.0)))
+        assert spin_until(executor, lambda: controller._intake is not None, timeout_s=30)
+        answered = step()
+        while controller._intake is not None:   # being decoded: that step is not answered yet
+            executor.spin_once(timeout_sec=0.005)
+            assert not answered() or controller._intake is None
+        assert spin_until(executor, answered, timeout_s=10)   # answered once the reference is in,
+        assert len(controller.supervisor._points.t) == 300_001   # taken at that very step
 
 
 def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():

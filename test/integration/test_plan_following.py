@@ -150,7 +150,8 @@ def run_scripted_plans():
     with ros_executor() as executor:
         context, ns = executor.context, '/planned'
         sim = SimStubNode(context=context, namespace=ns, parameter_overrides=[  # planning stalls the one executor
-            Parameter('scenario', value='friction'), Parameter('lockstep_timeout_s', value=10.0)])
+            Parameter('scenario', value='friction'), Parameter('lockstep_timeout_s', value=60.0)])   # (on a loaded
+        # machine the first plan, at step 0, took more than 10 s)
         publisher = TrajectoryPublisher(context=context, namespace=ns, parameter_overrides=SIM_TIME + [
             Parameter('trajectory', value='none')])
         controller = ControllerNode(context=context, namespace=ns, parameter_overrides=SIM_TIME)
