@@ -260,7 +260,9 @@ def test_with_trigger_odom_a_step_during_the_decoding_of_a_reference_is_answered
 
         def step():
             """Publish one odometry message; returns whether its step has been answered."""
+            robot.publishing = True
             robot._publish()
+            robot.publishing = False
             stamp_ns = robot.last_odom_ns
             return lambda: any(ns_from_stamp(c.header.stamp) == stamp_ns for c in robot.commands)
 
