@@ -4,7 +4,8 @@ controller (+ recorder), in real time.
 mock_board (wmr_sim_stub/mock_board.py) runs the simulator behind a pseudo-terminal linked at
 board_device, and hw_bridge opens that link (it retries until the board is up) exactly as it would
 open the real board; mock_board also emulates the HWT901B on a second pty (imu_device), sensing the
-same plant, which imu_driver reads. The controller steps on a timer at rate_hz on state_estimator's
+same plant, which imu_driver reads, and publishes the plant's true state on ground_truth/odom, which
+record:=true records for `wmr analyze` to score against. The controller steps on a timer at rate_hz on state_estimator's
 estimate (encoders + IMU; estimator:=false gives the controller the raw wheel odometry and the gyro,
 no slip estimate; trigger timer, slip_source none, use_sim_time false: fixed here, not arguments).
 Every process is required: when one exits the launch ends. For bench tests without the robot;
@@ -46,7 +47,8 @@ def generate_launch_description():
     board = ExecuteProcess(
         cmd=[ExecutableInPackage(package='wmr', executable='mock_board'),
              '--link', board_device, '--scenario', LaunchConfiguration('scenario'),
-             '--imu-link', LaunchConfiguration('imu_device')],
+             '--imu-link', LaunchConfiguration('imu_device'),
+             '--ground-truth', ['--namespace=', LaunchConfiguration('namespace')]],
         name='mock_board', output='screen', on_exit=Shutdown(reason='mock_board exited'))
     bridge = Node(package='wmr', executable='hw_bridge', namespace=LaunchConfiguration('namespace'), output='screen',
                   on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),

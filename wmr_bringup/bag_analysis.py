@@ -16,7 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_inspection import BagReport, scan_bag
 from wmr_bringup.metrics import (NS_PER_S, EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors,
-                                 join_on_stamps, pose_twist_row, rebuilt_reference)
+                                 interpolated_rows, join_on_stamps, pose_twist_row, rebuilt_reference)
 from wmr_common.wheel_command import wheel_torques_from_command
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 
@@ -149,10 +149,16 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
         raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
                          f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
     reference, start_ns = _reference(rows, notes)
-    measured = rows[measured_topic]
+    measured, truth = rows[measured_topic], rows['ground_truth/odom']
+    if rows[ESTIMATE_TOPIC] and truth and not set(truth) & set(rows[ESTIMATE_TOPIC]):   # a truth on its own clock (mock_board)
+        truth = interpolated_rows(truth, rows[ESTIMATE_TOPIC])
     if not set(measured) & set(rows[COMMAND_TOPIC]):
-        measured = hold_measurements(measured, rows[COMMAND_TOPIC])
-        notes.append('controller stepped on its timer: each step joined with the newest odometry at or before it')
+        if measured_topic == 'ground_truth/odom':
+            measured = interpolated_rows(measured, rows[COMMAND_TOPIC])
+            notes.append('ground truth on its own clock: interpolated at each control step and estimate')
+        else:
+            measured = hold_measurements(measured, rows[COMMAND_TOPIC])
+            notes.append('controller stepped on its timer: each step joined with the newest odometry at or before it')
     run = join_on_stamps(measured, reference, rows[COMMAND_TOPIC], start_ns)
     if window is None:
         window = (run.t[-1] / 2, run.t[-1])
@@ -167,7 +173,7 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     if measured_topic == 'odom':
         notes.append('no ground truth in the bag: errors are against the robot\'s own odometry')
     estimator = None
-    if rows[ESTIMATE_TOPIC] and rows['ground_truth/odom']:
-        estimator = estimator_errors(rows['ground_truth/odom'], rows[ESTIMATE_TOPIC], window, start_ns)
+    if rows[ESTIMATE_TOPIC] and truth:
+        estimator = estimator_errors(truth, rows[ESTIMATE_TOPIC], window, start_ns)
     return BagAnalysis(label, run, metrics, measured_topic, signals, notes, report, estimator,
-                       rows[ESTIMATE_TOPIC], rows['ground_truth/odom'], start_ns)
+                       rows[ESTIMATE_TOPIC], truth, start_ns)

@@ -142,6 +142,23 @@ def estimator_errors(truth: dict, estimate: dict, window: tuple[float, float], s
                            int(inside.sum()))
 
 
+def interpolated_rows(rows: dict, stamps) -> dict:
+    """{stamp_ns: (x, y, yaw, v, η̇)} rows linearly interpolated at `stamps` (yaw along the shorter arc);
+    stamps outside the rows' span are left out. For a ground truth sampled on its own clock (mock_board),
+    which no control step or estimate shares a stamp with."""
+    keys = np.array(sorted(rows), dtype=np.int64)
+    wanted = np.array(sorted(stamps), dtype=np.int64)
+    if len(keys) < 2 or not len(wanted):
+        return {}
+    wanted = wanted[(wanted >= keys[0]) & (wanted <= keys[-1])]
+    table = np.array([rows[k] for k in keys], dtype=float)
+    table[:, 2] = np.unwrap(table[:, 2])
+    t, at = (keys - keys[0]).astype(float), (wanted - keys[0]).astype(float)
+    columns = [np.interp(at, t, table[:, i]) for i in range(table.shape[1])]
+    columns[2] = _wrap(columns[2])
+    return {int(s): tuple(float(c[i]) for c in columns) for i, s in enumerate(wanted)}
+
+
 def pose_twist_row(msg: Odometry) -> tuple[float, float, float, float, float]:
     """(x, y, yaw, v, lateral speed) of a nav_msgs/Odometry (an rclpy message or a decoded one)."""
     p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist

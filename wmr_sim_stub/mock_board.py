@@ -11,7 +11,9 @@ When the loop runs late it catches up in control periods: the board's record (ev
 trips, telemetry stamps) is in board time as firmware would have it, only the bytes leave late.
 
 With `--imu-link PATH` an HWT901B is emulated on a second pty (`BoardImu`), driven by the same
-simulated robot through the robot sensor model, for imu_driver + state_estimator.
+simulated robot through the robot sensor model, for imu_driver + state_estimator. With
+`--ground-truth` the process also publishes the simulated robot's true state on `ground_truth/odom`
+(wmr_sim_stub.ground_truth, the one part that uses rclpy, imported only then) for scoring.
 
 Usage: `mock_board --link PATH [--scenario S] [--telemetry-hz N] ...` prints the device path (PATH, or
 the pty's own path without --link) on its first line, then one line per board event (and per wheel
@@ -340,6 +342,14 @@ class BoardImu:
         self.device.stop()
 
 
+def publish_ground_truth(board: MockBoard, publisher) -> None:
+    """Offer the plant's true state, read with the board's clock under the lock, to the publisher."""
+    with board.lock:
+        sim = board.firmware.sim
+        truth, t_sim_s, board_now_s = sim.ground_truth(), sim.t, board.board_time()
+    publisher.offer(truth, t_sim_s, board_now_s)
+
+
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='mock_board', description=(
         'Emulate the wmr STM32 motor board on a pseudo-terminal. Prints the device path on the first '
@@ -362,6 +372,11 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--imu-link', help='also emulate the HWT901B on a second pty linked here, sensing the same '
                         'simulated robot with the robot sensor model (docs/estimation.md)')
     parser.add_argument('--imu-rate-hz', type=float, default=100.0, help='output rate of the emulated IMU')
+    parser.add_argument('--ground-truth', action='store_true',
+                        help='publish the simulated robot\'s true state on ground_truth/odom (ROS) for scoring')
+    parser.add_argument('--ground-truth-hz', type=float, default=None,
+                        help='rate of ground_truth/odom in simulated time (default 200)')
+    parser.add_argument('--namespace', default='', help='ROS namespace of ground_truth/odom (e.g. robot1)')
     parser.add_argument('--log-commands', action='store_true',
                         help='print every wheel command received, with the CLOCK_MONOTONIC time it was decoded')
     return parser.parse_args(argv)
@@ -375,21 +390,34 @@ def main(argv: Sequence[str] | None = None) -> int:
                    control_period_s=args.control_period_s, bus_voltage_v=args.bus_voltage,
                    count_offset=args.count_offset,
                    capabilities=Capability.DUTY_MODE if args.no_current_control else BOTH_MODES)
+    truth = None
+    if args.ground_truth:   # before the board: its link appears once the whole process is ready
+        from wmr_sim_stub.ground_truth import DEFAULT_RATE_HZ, GroundTruthPublisher  # noqa: PLC0415 (rclpy only when asked)
+        try:
+            truth = GroundTruthPublisher(args.namespace, DEFAULT_RATE_HZ if args.ground_truth_hz is None else args.ground_truth_hz)
+        except Exception as error:   # a refused rate or namespace, or rclpy's own refusal
+            print(f'error: ground truth: {error}', flush=True)
+            return 2
     try:
-        board = MockBoard(args.link, baud=args.baud, **options)
-    except (ValueError, OSError) as error:
-        print(f'error: {error}', flush=True)
-        return 2
-    return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands, imu_link=args.imu_link,
-                 imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed)
+        try:
+            board = MockBoard(args.link, baud=args.baud, **options)
+        except (ValueError, OSError) as error:
+            print(f'error: {error}', flush=True)
+            return 2
+        return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands, imu_link=args.imu_link,
+                     imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed, ground_truth=truth)
+    finally:
+        if truth is not None:
+            truth.close()
 
 
 def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: str | None = None,
-          imu_rate_hz: float = 100.0, imu_seed: int = 0) -> int:
+          imu_rate_hz: float = 100.0, imu_seed: int = 0, ground_truth=None) -> int:
     """The board process's loop (mock_board, and firmware/run_emulated with the firmware image):
     print the device path, then the board events; SIGUSR1 unplugs for unplug_s, SIGUSR2 toggles the
     e-stop button, SIGINT/SIGTERM end it with a last line of counters. With imu_link, an HWT901B
-    sensing the same plant (BoardImu) is served beside it."""
+    sensing the same plant (BoardImu) is served beside it; ground_truth (a GroundTruthPublisher) is
+    offered the plant's state after every pass."""
     def print_event(event: BoardEvent) -> None:
         print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
 
@@ -428,6 +456,8 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
             board.service()
             if imu is not None:
                 imu.update()
+            if ground_truth is not None:
+                publish_ground_truth(board, ground_truth)
             board.wait()
     finally:
         if imu is not None:
@@ -435,7 +465,8 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
         board.stop()
         firmware = board.firmware
         print(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '
-              f'rx_frames {firmware.decoder.counters.frames} watchdog_trips {len(firmware.watchdog_trips)}', flush=True)
+              f'rx_frames {firmware.decoder.counters.frames} watchdog_trips {len(firmware.watchdog_trips)}'
+              + (f' ground_truth {ground_truth.published}' if ground_truth is not None else ''), flush=True)
         stop.ignore_from_now_on()
     return 0
 

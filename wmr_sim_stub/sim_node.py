@@ -38,6 +38,7 @@ from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 from wmr_control.trajectory_msgs_codec import stamp_to_seconds
 from wmr_control.trajectory_node import REFERENCE_QOS
+from wmr_sim_stub.ground_truth import fill_odometry
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulator, scenario_by_name
 from wmr_sim_stub.sensors import (LATERAL_SPEED_UNKNOWN_VARIANCE, POSE_COVARIANCE_DIAGONAL, SENSOR_PARAMETERS,
@@ -259,15 +260,6 @@ class SimStubNode(Node):
             c = config.attitude_noise_rad ** 2
             self.imu_msg.orientation_covariance = [c, 0.0, 0.0, 0.0, c, 0.0, 0.0, 0.0, config.yaw_noise_rad ** 2]
 
-    @staticmethod
-    def _fill_odometry(msg: Odometry, stamp, reading: PoseTwist) -> None:
-        msg.header.stamp = stamp
-        msg.pose.pose.position.x, msg.pose.pose.position.y = reading.x, reading.y
-        q = msg.pose.pose.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(reading.yaw)
-        msg.twist.twist.linear.x, msg.twist.twist.linear.y = reading.v, reading.lateral_speed
-        msg.twist.twist.angular.z = reading.omega
-
     def _publish_step(self, resend: bool = False) -> None:
         """/clock first, then the sensors, all stamped t_k (interfaces.md lockstep step 1).
 
@@ -287,7 +279,7 @@ class SimStubNode(Node):
             self.clock_msg.clock = stamp
             self.clock_pub.publish(self.clock_msg)
         if self.truth_pub.get_subscription_count():
-            self._fill_odometry(self.truth_msg, stamp, self._truth)
+            fill_odometry(self.truth_msg, stamp, self._truth)
             self.truth_pub.publish(self.truth_msg)
         if self.joints_pub.get_subscription_count():
             w = self._wheels
@@ -303,7 +295,7 @@ class SimStubNode(Node):
             if self.imu_pub.get_subscription_count():
                 self.imu_pub.publish(self.imu_msg)
         else:
-            self._fill_odometry(self.odom_msg, stamp, self._odometry)
+            fill_odometry(self.odom_msg, stamp, self._odometry)
             if self.imu_pub.get_subscription_count():
                 imu = self._imu
                 self.imu_msg.header.stamp = stamp
@@ -322,7 +314,7 @@ class SimStubNode(Node):
 
     def _fill_robot_sensors(self, stamp) -> None:
         odom, imu = self._robot_odom, self._robot_imu
-        self._fill_odometry(self.odom_msg, stamp, PoseTwist(odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s,
+        fill_odometry(self.odom_msg, stamp, PoseTwist(odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s,
                                                             odom.omega_rad_s, 0.0))
         twist_cov = [0.0] * 36
         twist_cov[0], twist_cov[7], twist_cov[35] = odom.var_v, LATERAL_SPEED_UNKNOWN_VARIANCE, odom.var_omega

@@ -292,7 +292,8 @@ def test_mock_hardware_links_the_bridge_to_the_mock_board_in_real_time(launch, p
     context = launch('mock_hardware', board_device='/tmp/wmr-test-board', scenario='noise_lo')
     [board] = [s for s in context.started if not hasattr(s, 'executable')]
     assert board.cmd == [str(prefix / 'lib' / 'wmr' / 'mock_board'),
-                         '--link', '/tmp/wmr-test-board', '--scenario', 'noise_lo', '--imu-link', '/tmp/wmr-imu']
+                         '--link', '/tmp/wmr-test-board', '--scenario', 'noise_lo', '--imu-link', '/tmp/wmr-imu',
+                         '--ground-truth', '--namespace=']
     nodes = nodes_by_executable(context)
     assert overrides(nodes['hw_bridge']) == {'device': '/tmp/wmr-test-board'}
     assert [p.name for p in nodes['hw_bridge'].parameter_files] == ['robot.yaml', 'motor.yaml', 'hw_bridge.yaml']

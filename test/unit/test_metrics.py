@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.bag_analysis import hold_measurements
-from wmr_bringup.metrics import Run, compute_metrics, flip_fraction
+from wmr_bringup.metrics import Run, compute_metrics, flip_fraction, interpolated_rows
 from wmr_bringup.metrics import join_on_stamps
 
 
@@ -64,6 +64,19 @@ def test_join_keeps_only_complete_steps():
 def test_timer_stepped_bags_hold_the_newest_measurement():
     measured = {10: 'a', 20: 'b', 30: 'c'}
     assert hold_measurements(measured, [5, 10, 25, 40]) == {10: 'a', 25: 'b', 40: 'c'}
+
+
+def test_a_truth_on_its_own_clock_is_interpolated_at_the_wanted_stamps():
+    """mock_board's ground truth shares no stamp with the control steps: linear in x, y, v, η̇, yaw
+    along the shorter arc across ±π; stamps outside its span are left out."""
+    truth = {1000: (0.0, 1.0, math.pi - 0.1, 1.0, 0.01), 2000: (1.0, 3.0, -math.pi + 0.1, 2.0, 0.03),
+             3000: (2.0, 3.0, -math.pi + 0.3, 2.0, 0.03)}
+    rows = interpolated_rows(truth, [500, 1250, 2000, 2500, 3500])
+    assert sorted(rows) == [1250, 2000, 2500]
+    assert rows[1250] == pytest.approx((0.25, 1.5, math.pi - 0.05, 1.25, 0.015))
+    assert rows[2000] == pytest.approx(truth[2000])
+    assert rows[2500] == pytest.approx((1.5, 3.0, -math.pi + 0.2, 2.0, 0.03))
+    assert interpolated_rows({1000: truth[1000]}, [1000]) == {}
 
 
 def test_the_reference_is_rebuilt_from_the_trajectories_and_the_debug_samples():
