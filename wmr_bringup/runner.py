@@ -46,7 +46,8 @@ SENSOR_MODELS = ('ideal', 'robot')
 CALIBRATION_S = 1.0          # robot sensors: the robot rests this long before the reference starts
 # the node name each module's node takes (its class passes it to rclpy's Node)
 NODE_NAMES = {'wmr_control.trajectory_node': 'trajectory_publisher', 'wmr_control.controller_node': 'controller',
-              'wmr_sim_stub.sim_node': 'sim_stub', 'wmr_bringup.recorder_node': 'recorder'}
+              'wmr_sim_stub.sim_node': 'sim_stub', 'wmr_bringup.recorder_node': 'recorder',
+              'wmr_control.estimator_node': 'state_estimator'}
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 RUN_DEBUG_RATE_HZ = 20.0     # the controller's debug outputs in a run (docs/controller.md, "Debug outputs")
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops

@@ -6,27 +6,25 @@ prefix laid out as colcon installs the package (share/wmr/{config,launch}, lib/w
 the ament index marker). The tests check what `ros2 launch` would start: executables of setup.py's
 console_scripts, parameter files of the installed share directory, arguments, conditions and the
 namespace; then that every node accepts what its launch file gives it, by constructing it in-process
-with the very command line (--ros-args, --params-file ...) the launch would pass.
+with the very command line (--ros-args, --params-file ...) the launch would pass. The fixtures
+(`prefix`, `standin`, `launch`) are in test/integration/conftest.py.
 """
-import ast
 import importlib
 import inspect
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
 from rclpy.node import Node as RclpyNode
+from launch_support import console_scripts
 from support import ros_executor
 
 from wmr_bringup.runner import RunOptions, graph_specs
 
 REPO = Path(__file__).resolve().parents[2]
-STANDIN = REPO / 'test' / 'launch_standin'
 LAUNCH_FILES = ('sim', 'mock_hardware', 'robot', 'tracking')
 TRACKING_NODES = ['trajectory_publisher', 'controller']
 DEFAULT_NODES = {
@@ -35,61 +33,6 @@ DEFAULT_NODES = {
     'robot': TRACKING_NODES + ['hw_bridge', 'imu_driver', 'state_estimator'],
     'tracking': TRACKING_NODES,
 }
-
-
-def console_scripts() -> dict[str, str]:
-    """setup.py's console_scripts: name -> 'module:function'."""
-    tree = ast.parse((REPO / 'setup.py').read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Dict):
-            for key, value in zip(node.keys, node.values):
-                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
-                    return dict(entry.replace(' ', '').split('=') for entry in ast.literal_eval(value))
-    raise AssertionError('setup.py has no console_scripts')
-
-
-@pytest.fixture(scope='module')
-def prefix(tmp_path_factory):
-    """An install prefix as colcon lays it out, first on AMENT_PREFIX_PATH; its executables run this venv's Python."""
-    root = tmp_path_factory.mktemp('install')
-    index = root / 'share' / 'ament_index' / 'resource_index' / 'packages'
-    index.mkdir(parents=True)
-    (index / 'wmr').touch()
-    share = root / 'share' / 'wmr'
-    share.mkdir()
-    for name in ('config', 'launch', 'package.xml'):
-        (share / name).symlink_to(REPO / name)
-    lib = root / 'lib' / 'wmr'
-    lib.mkdir(parents=True)
-    for name, target in console_scripts().items():
-        module, function = target.split(':')
-        script = lib / name
-        script.write_text(f'#!{sys.executable}\nimport sys\nfrom {module} import {function}\nsys.exit({function}())\n')
-        script.chmod(0o755)
-    prefixes = [str(root), os.environ.get('AMENT_PREFIX_PATH')]   # first, as install/setup.bash puts it
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv('AMENT_PREFIX_PATH', os.pathsep.join(filter(None, prefixes)))
-        yield root
-
-
-@pytest.fixture(scope='module')
-def standin():
-    """The stand-in `launch` / `launch_ros` on sys.path for this module only."""
-    sys.path.insert(0, str(STANDIN))
-    try:
-        yield importlib.import_module('standin')
-    finally:
-        sys.path.remove(str(STANDIN))
-        for name in [n for n in sys.modules if n.split('.')[0] in ('launch', 'launch_ros', 'standin')]:
-            del sys.modules[name]
-
-
-@pytest.fixture
-def launch(prefix, standin):
-    """launch('sim', record='true') -> the stand-in's context after executing share/wmr/launch/sim.launch.py."""
-    def run(name: str, **arguments: str):
-        return standin.evaluate(prefix / 'share' / 'wmr' / 'launch' / f'{name}.launch.py', arguments)
-    return run
 
 
 def nodes_by_executable(context) -> dict:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
-from test_launch_files import console_scripts
+from launch_support import console_scripts
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

@@ -3,7 +3,7 @@ import pytest
 
 from wmr_bringup.cli import build_parser
 from wmr_bringup.report import LABELS
-from wmr_bringup.runner import RunOptions, graph_specs
+from wmr_bringup.runner import NODE_NAMES, RunOptions, graph_specs
 from wmr_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
 from wmr_control.trajectories import TRAJECTORY_NAMES, WaypointPath, takes_duration, trajectory_class
@@ -42,3 +42,11 @@ def test_duration_works_for_every_trajectory(name):
         assert options.reference().duration_s == 7.5 and trajectory_params['duration_s'] == 7.5
     else:
         assert 'duration_s' not in trajectory_params
+
+
+@pytest.mark.parametrize('sensors', ['ideal', 'robot'])
+def test_the_runner_knows_the_name_of_every_node_it_starts(sensors, tmp_path):
+    """run_tracking tells its own nodes from a foreign graph's by NODE_NAMES (a node it does not know
+    stopped `wmr demo`'s robot-sensor half with a KeyError)."""
+    specs = graph_specs(RunOptions(sensors=sensors, record=tmp_path / 'bag'), 10.0, tmp_path / 'bag')
+    assert {spec.module for spec in specs} <= set(NODE_NAMES)
