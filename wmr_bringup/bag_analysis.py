@@ -86,6 +86,12 @@ def _reference(rows: dict, notes: list[str]) -> tuple[dict, int]:
             notes.append('no controller/reference recorded: the reference is taken to start at the first command')
         return rebuilt_reference([(start_ns, trajectories[-1][1])], {}, commands)[0], start_ns
     reference, unexplained = rebuilt_reference(trajectories, recorded, set(commands))
+    if unexplained == len(recorded):
+        # a zero-stamp reference the controller took before its first step (a real-time graph whose
+        # estimate came later): its start is unknown, so the steps with a recorded sample are scored
+        notes.append(f'no recorded {TRAJECTORY_TOPIC} explains the recorded {REFERENCE_TOPIC}: scored on the '
+                     f'{len(set(commands) & set(recorded))} of {len(commands)} commanded steps that have one')
+        return recorded, min(recorded)
     if unexplained:
         notes.append(f'{unexplained} of {len(recorded)} recorded {REFERENCE_TOPIC} samples match no recorded '
                      f'{TRAJECTORY_TOPIC} (on_trajectory_end hold, or a reference the recorder missed)')
