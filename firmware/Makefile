@@ -23,7 +23,7 @@ HOST_CFLAGS := $(WARNINGS) -O1 -g -fsanitize=address,undefined -fno-sanitize-rec
 
 all: $(BUILD)/wmr_board.bin size
 
-$(BUILD)/wmr_robot_config.h: tools/gen_robot_config.py $(CONFIG)
+$(BUILD)/wmr_robot_config.h: tools/gen_robot_config.py $(CONFIG) ../wmr_control/model.py
 	mkdir -p $(BUILD)
 	$(PYTHON) tools/gen_robot_config.py $(CONFIG) $@
 

@@ -315,6 +315,16 @@ def input_gain(p: RobotParams) -> np.ndarray:
     return np.array([[1 / mr, 1 / mr], [L / ir, -L / ir]])
 
 
+def wheel_acceleration_per_torque(p: RobotParams) -> tuple[float, float]:
+    """(own, other): a wheel's angular acceleration [rad/s²] per N·m of its own and of the other wheel's
+    torque, φ̈_r,l = (v̇ ± L ω̇)/r with [v̇, ω̇] = G τ (the same for both wheels by symmetry). The motor
+    board's rate observer takes the drive torques in through it (docs/firmware.md "Drive")."""
+    gain, r, L = input_gain(p), p.wheel_radius_m, p.half_track_m
+    own = (gain[0, 0] + L * gain[1, 0]) / r     # right wheel from τ_r
+    other = (gain[0, 1] + L * gain[1, 1]) / r   # right wheel from τ_l
+    return float(own), float(other)
+
+
 def input_gain_inverse(p: RobotParams) -> np.ndarray:
     """G⁻¹ = (r/2) [[m', I''/L], [m', −I''/L]]: desired [v̇, ω̇] → wheel torques [τ_r, τ_l]."""
     m_eff, i_eff, L = p.effective_mass_kg, p.yaw_inertia_total_kgm2, p.half_track_m

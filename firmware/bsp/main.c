@@ -24,6 +24,8 @@ static const wmr_board_params PARAMS = {
         .back_emf_v_s_per_rad = WMR_MOTOR_BACK_EMF_V_S_PER_RAD,
         .gear_ratio = WMR_MOTOR_GEAR_RATIO,
         .rate_bandwidth_hz = 10.0f,
+        .accel_own_rad_s2_per_nm = WMR_WHEEL_ACCEL_OWN_RAD_S2_PER_NM,
+        .accel_other_rad_s2_per_nm = WMR_WHEEL_ACCEL_OTHER_RAD_S2_PER_NM,
     },
 };
 

@@ -347,8 +347,11 @@ void wmr_board_step(wmr_board *b, const wmr_board_inputs *in, uint32_t now_us, w
     b->stepped = true;
     b->last_step_us = now_us;
     const wmr_drive_params *d = &b->params.drive;
-    wmr_wheel_sample(&b->left, d, in->encoder_left, dt_s);
-    wmr_wheel_sample(&b->right, d, in->encoder_right, dt_s);
+    /* the currents of the previous step drove the wheels since then (zero while the bridges were off) */
+    float accel_left = wmr_drive_acceleration(d, b->current_left_a, b->current_right_a);
+    float accel_right = wmr_drive_acceleration(d, b->current_right_a, b->current_left_a);
+    wmr_wheel_sample(&b->left, d, in->encoder_left, dt_s, accel_left);
+    wmr_wheel_sample(&b->right, d, in->encoder_right, dt_s, accel_right);
     b->bus_voltage_v = in->bus_voltage_v;
 
     if (b->armed && now_us - b->last_valid_command_us >= (uint32_t)b->watchdog_ms * 1000u) {

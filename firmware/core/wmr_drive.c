@@ -3,7 +3,7 @@
 
 #define TWO_PI 6.28318530717958647692f
 
-void wmr_wheel_sample(wmr_wheel *w, const wmr_drive_params *p, uint32_t raw, float dt_s)
+void wmr_wheel_sample(wmr_wheel *w, const wmr_drive_params *p, uint32_t raw, float dt_s, float drive_accel_rad_s2)
 {
     if (!w->started) {
         *w = (wmr_wheel){.started = true, .last_raw = raw, .count = raw, .estimate_base = raw};
@@ -22,20 +22,33 @@ void wmr_wheel_sample(wmr_wheel *w, const wmr_drive_params *p, uint32_t raw, flo
         w->estimate_frac = 0.0f;
         return;
     }
-    /* type-3 tracking observer (position, rate, acceleration; triple pole at 2π·bandwidth): tracks a
-     * constant acceleration without a rate lag, which matters because the torque feedforward's
-     * back-EMF term turns 0.1 rad/s of rate error into 0.12 N·m (docs/firmware.md "Drive"), and it
-     * smooths the one-tick quantisation that a plain difference per 1 ms would turn into 5 rad/s steps */
+    /* type-3 tracking observer (position, rate, acceleration; triple pole at 2π·bandwidth) with the drive
+     * torques' acceleration as its model input (docs/firmware.md "Drive"). Without that input the
+     * estimate lags the true rate by 70° at 11 Hz, where the controller's velocity loop closes, and the
+     * loop limit-cycles between the current limits; with it the estimate follows a torque change at
+     * once and the observer's own dynamics (its acceleration state: friction, slip, model error, and
+     * the one-tick quantisation a plain difference per 1 ms would turn into 5 rad/s steps) stay slow. */
     float pole = TWO_PI * p->rate_bandwidth_hz;
+    float accel = w->acceleration_ticks_s2 + drive_accel_rad_s2 * (p->ticks_per_rev / TWO_PI);
+    /* predict to this sample, then correct with it: the estimate is of the sample's instant (a predictor
+     * form would report the rate one step ahead, a bias of acceleration × 1 ms the drive turns into torque) */
+    w->estimate_frac += (w->rate_ticks_s + 0.5f * accel * dt_s) * dt_s;
+    w->rate_ticks_s += accel * dt_s;
     float error = (float)(int32_t)(w->count - w->estimate_base) - w->estimate_frac;
-    w->estimate_frac += (w->rate_ticks_s + 3.0f * pole * error) * dt_s;
-    w->rate_ticks_s += (w->acceleration_ticks_s2 + 3.0f * pole * pole * error) * dt_s;
+    w->estimate_frac += 3.0f * pole * error * dt_s;
+    w->rate_ticks_s += 3.0f * pole * pole * error * dt_s;
     w->acceleration_ticks_s2 += pole * pole * pole * error * dt_s;
     int32_t whole = (int32_t)w->estimate_frac;
     if ((float)whole > w->estimate_frac)
         whole--;
     w->estimate_base += (uint32_t)whole;
     w->estimate_frac -= (float)whole;
+}
+
+float wmr_drive_acceleration(const wmr_drive_params *p, float own_current_a, float other_current_a)
+{
+    float nm_per_a = p->torque_constant_nm_per_a * p->gear_ratio;
+    return nm_per_a * (p->accel_own_rad_s2_per_nm * own_current_a + p->accel_other_rad_s2_per_nm * other_current_a);
 }
 
 float wmr_wheel_rate_rad_s(const wmr_wheel *w, const wmr_drive_params *p)

@@ -15,6 +15,10 @@ typedef struct {
     float back_emf_v_s_per_rad;
     float gear_ratio;
     float rate_bandwidth_hz;          /* the rate observer's triple pole, Hz */
+    /* the wheel's angular acceleration per N·m of its own and of the other wheel's torque, through the
+     * robot's mass and yaw inertia (config/robot.yaml, generated header): the observer's model input */
+    float accel_own_rad_s2_per_nm;
+    float accel_other_rad_s2_per_nm;
 } wmr_drive_params;
 
 typedef struct {
@@ -24,15 +28,20 @@ typedef struct {
     uint32_t estimate_base;           /* observer position = estimate_base + estimate_frac ticks */
     float estimate_frac;
     float rate_ticks_s;               /* observer rate */
-    float acceleration_ticks_s2;      /* observer acceleration */
+    float acceleration_ticks_s2;      /* observer acceleration beyond the drive torques' (friction, slip, load) */
 } wmr_wheel;
 
 /* Samples further apart than this restart the rate observer (at 10 Hz its discrete form is stable
  * up to about 5 ms steps; the control step is 1 ms). */
 #define WMR_OBSERVER_MAX_DT_S 0.004f
 
-/* Take one encoder sample (the raw 32-bit counter, forward-positive) dt_s after the previous one. */
-void wmr_wheel_sample(wmr_wheel *wheel, const wmr_drive_params *params, uint32_t raw, float dt_s);
+/* Take one encoder sample (the raw 32-bit counter, forward-positive) dt_s after the previous one;
+ * drive_accel_rad_s2 is the wheel acceleration the drive torques applied since then give
+ * (wmr_drive_acceleration), the observer's model input. */
+void wmr_wheel_sample(wmr_wheel *wheel, const wmr_drive_params *params, uint32_t raw, float dt_s,
+                      float drive_accel_rad_s2);
+/* The acceleration [rad/s²] of the wheel driven with own_current_a while the other takes other_current_a. */
+float wmr_drive_acceleration(const wmr_drive_params *params, float own_current_a, float other_current_a);
 float wmr_wheel_rate_rad_s(const wmr_wheel *wheel, const wmr_drive_params *params);
 
 typedef struct {

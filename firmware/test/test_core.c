@@ -307,32 +307,32 @@ static void test_decoder_rules(void)
 
 /* --- drive --------------------------------------------------------------------------------------- */
 
-static const wmr_drive_params DRIVE = {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f};
+static const wmr_drive_params DRIVE = {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f, 33.57f, -10.93f};
 
 static void test_encoder_wraps_and_rate_observer(void)
 {
     wmr_wheel w = {0};
     uint32_t raw = 0x7FFFFF00u;   /* near the int32 wrap */
-    wmr_wheel_sample(&w, &DRIVE, raw, 0.0f);
+    wmr_wheel_sample(&w, &DRIVE, raw, 0.0f, 0.0f);
     /* 2 rad/s = 381.97 ticks/s for 2 s at 1 kHz: quantised counts, as the timer gives them */
     double ticks_per_s = 2.0 * 1200.0 / (2.0 * 3.14159265358979323846), exact = 0.0;
     for (int k = 1; k <= 2000; k++) {
         exact = ticks_per_s * k * 1e-3;
-        wmr_wheel_sample(&w, &DRIVE, raw + (uint32_t)floor(exact), 1e-3f);
+        wmr_wheel_sample(&w, &DRIVE, raw + (uint32_t)floor(exact), 1e-3f, 0.0f);
     }
     CHECK((int32_t)w.count < 0);                                         /* wrapped past 2^31 - 1 */
     CHECK(w.count - 0x7FFFFF00u == (uint32_t)floor(exact));             /* and kept every tick */
     CHECK(fabs(wmr_wheel_rate_rad_s(&w, &DRIVE) - 2.0) < 0.05);
     for (int k = 0; k < 500; k++)                                        /* stopped: the rate decays to 0 */
-        wmr_wheel_sample(&w, &DRIVE, raw + (uint32_t)floor(exact), 1e-3f);
+        wmr_wheel_sample(&w, &DRIVE, raw + (uint32_t)floor(exact), 1e-3f, 0.0f);
     CHECK(fabs(wmr_wheel_rate_rad_s(&w, &DRIVE)) < 0.01);
     /* a constant acceleration (10 rad/s², as the robot's hardest start) is tracked without a lag */
     wmr_wheel accelerating = {0};
-    wmr_wheel_sample(&accelerating, &DRIVE, 0, 0.0f);
+    wmr_wheel_sample(&accelerating, &DRIVE, 0, 0.0f, 0.0f);
     double worst = 0.0;
     for (int k = 1; k <= 2000; k++) {
         double t = k * 1e-3, angle_ticks = 0.5 * 10.0 * t * t * 1200.0 / (2.0 * 3.14159265358979323846);
-        wmr_wheel_sample(&accelerating, &DRIVE, (uint32_t)floor(angle_ticks), 1e-3f);
+        wmr_wheel_sample(&accelerating, &DRIVE, (uint32_t)floor(angle_ticks), 1e-3f, 0.0f);
         if (t > 1.0 && fabs(wmr_wheel_rate_rad_s(&accelerating, &DRIVE) - 10.0 * t) > worst)
             worst = fabs(wmr_wheel_rate_rad_s(&accelerating, &DRIVE) - 10.0 * t);
     }
@@ -340,19 +340,55 @@ static void test_encoder_wraps_and_rate_observer(void)
     /* a stall: one 50 ms step at 2 rad/s; the observer restarts from the mean rate and stays accurate */
     wmr_wheel stalled = {0};
     double position = 0.0;
-    wmr_wheel_sample(&stalled, &DRIVE, 0, 0.0f);
+    wmr_wheel_sample(&stalled, &DRIVE, 0, 0.0f, 0.0f);
     for (int k = 1; k <= 1500; k++) {
         double dt = k == 1000 ? 0.05 : 1e-3;
         position += ticks_per_s * dt;
-        wmr_wheel_sample(&stalled, &DRIVE, (uint32_t)floor(position), (float)dt);
+        wmr_wheel_sample(&stalled, &DRIVE, (uint32_t)floor(position), (float)dt, 0.0f);
         if (k >= 1000)
             CHECK(fabs(wmr_wheel_rate_rad_s(&stalled, &DRIVE) - 2.0) < (k < 1050 ? 0.2 : 0.05));
     }
     /* backwards across the unsigned wrap */
     wmr_wheel back = {0};
-    wmr_wheel_sample(&back, &DRIVE, 5, 0.0f);
-    wmr_wheel_sample(&back, &DRIVE, (uint32_t)-5, 1e-3f);
+    wmr_wheel_sample(&back, &DRIVE, 5, 0.0f, 0.0f);
+    wmr_wheel_sample(&back, &DRIVE, (uint32_t)-5, 1e-3f, 0.0f);
     CHECK((int32_t)(back.count - 5u) == -10);
+}
+
+/* The robot's wheel at 10 rad/s under a 10 Hz square wave of ±2 N·m (the limit cycle the observer
+ * without its model input let the controller into, docs/firmware.md "Closed loop") against 2 rad/s² of
+ * friction, the other wheel at rest: the mean |rate error| over the last 2 s. */
+static double rate_error_under_torque_reversals(bool model_input)
+{
+    const double ticks_per_rad = 1200.0 / (2.0 * 3.14159265358979323846), amps_per_nm = 1.0 / (0.035 * 30.0);
+    wmr_wheel w = {0};
+    wmr_wheel_sample(&w, &DRIVE, 0, 0.0f, 0.0f);
+    double angle = 0.0, rate = 10.0, error_sum = 0.0, torque = 0.0;
+    for (int k = 1; k <= 3000; k++) {
+        double accel = DRIVE.accel_own_rad_s2_per_nm * torque - 2.0;
+        angle += rate * 1e-3 + 0.5 * accel * 1e-6;
+        rate += accel * 1e-3;
+        float input = model_input ? wmr_drive_acceleration(&DRIVE, (float)(torque * amps_per_nm), 0.0f) : 0.0f;
+        wmr_wheel_sample(&w, &DRIVE, (uint32_t)(int32_t)floor(angle * ticks_per_rad), 1e-3f, input);
+        if (k > 1000)
+            error_sum += fabs(wmr_wheel_rate_rad_s(&w, &DRIVE) - rate);
+        torque = (k / 50) % 2 ? -2.0 : 2.0;   /* the torque applied over the next step */
+    }
+    return error_sum / 2000.0;
+}
+
+static void test_rate_observer_takes_the_drive_torque_in(void)
+{
+    /* the coupling: the other wheel's torque turns this one backwards (yaw), its own forwards */
+    CHECK(fabs(wmr_drive_acceleration(&DRIVE, 1.0f, 0.0f) - 33.57 * 1.05) < 1e-3);
+    CHECK(fabs(wmr_drive_acceleration(&DRIVE, 0.0f, 1.0f) + 10.93 * 1.05) < 1e-3);
+    /* with the drive's acceleration as its input the estimate follows each torque reversal at once; without
+     * it, it lags by 70° (about 1 rad/s) */
+    double with_input = rate_error_under_torque_reversals(true), without = rate_error_under_torque_reversals(false);
+    printf("rate observer under ±2 N·m reversals at 10 Hz: mean |error| %.3f rad/s with the drive input, "
+           "%.3f without\n", with_input, without);
+    CHECK(with_input < 0.1);
+    CHECK(without > 0.7);
 }
 
 static void test_motor_model(void)
@@ -377,7 +413,7 @@ static void test_motor_model(void)
 /* --- the board contract -------------------------------------------------------------------------- */
 
 static const wmr_board_params PARAMS = {0, 1, 0, 0x1234ABCDu, WMR_CAP_TORQUE | WMR_CAP_DUTY, 100,
-                                        18.0f, 30.0f, 0.5f, {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f}};
+                                        18.0f, 30.0f, 0.5f, {1200.0f, 2.5f, 0.9f, 0.035f, 0.035f, 30.0f, 10.0f, 33.57f, -10.93f}};
 
 typedef struct {
     wmr_board board;
@@ -696,6 +732,7 @@ int main(int argc, char **argv)
     test_crc_and_cobs();
     test_decoder_rules();
     test_encoder_wraps_and_rate_observer();
+    test_rate_observer_takes_the_drive_torque_in();
     test_motor_model();
     test_boot_and_arming();
     test_watchdog_exactly_200_ms();

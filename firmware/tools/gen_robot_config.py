@@ -2,12 +2,18 @@
 """Write the firmware's robot constants header from config/robot.yaml and config/motor.yaml.
 
 The constants live in those two files only (docs/firmware.md "Configuration"); the firmware build
-generates build/wmr_robot_config.h from them, so they are never typed twice.
+generates build/wmr_robot_config.h from them, so they are never typed twice. The wheel accelerations
+per torque are derived by the project's own model (wmr_control.model, imported from this checkout),
+so their formula is not written twice either.
 Usage: gen_robot_config.py ROBOT_YAML MOTOR_YAML OUTPUT_H
 """
 import sys
+from pathlib import Path
 
 import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # the checkout's wmr_control
+from wmr_control.model import load_robot_params, wheel_acceleration_per_torque  # noqa: E402
 
 # firmware macro -> (file index, section, key)
 CONSTANTS = {
@@ -40,7 +46,10 @@ def main(argv: list[str]) -> int:
             print(f'error: {section}.{key} must be > 0, got {value!r}', file=sys.stderr)
             return 2
         lines.append(f'#define {macro} {value!r}f   /* {section}.{key} */')
-    lines += ['', '#endif', '']
+    own, other = wheel_acceleration_per_torque(load_robot_params(argv[1]))
+    lines += [f'#define WMR_WHEEL_ACCEL_OWN_RAD_S2_PER_NM {own!r}f   /* wheel_acceleration_per_torque(robot) */',
+              f'#define WMR_WHEEL_ACCEL_OTHER_RAD_S2_PER_NM {other!r}f',
+              '', '#endif', '']
     with open(argv[3], 'w', encoding='utf-8') as f:
         f.write('\n'.join(lines))
     return 0

@@ -191,6 +191,6 @@ def test_the_same_telemetry_rates_flags_and_motion(runs):
           f'final counts {firmware[-1].left_count}/{firmware[-1].right_count} vs {model[-1].left_count}/{model[-1].right_count}')
     assert model[-1].left_count > 200 and model[-1].right_count > 100    # the drive phases really moved the wheels
     assert worst_ticks <= 0.05 * model[-1].left_count + 3
-    # the observer's transient at the braking step (1.8 s, the current limit) is the worst; on average
-    # the estimate is within a few hundredths of a rad/s of the true rate
-    assert worst_rate < 1.5 and mean_rate < 0.2
+    # the observer takes the drive torques in (docs/firmware.md "Drive"), so even the braking step at the
+    # current limit (1.8 s) costs it only a few tenths of a rad/s; on average it is within 0.1 rad/s
+    assert worst_rate < 0.5 and mean_rate < 0.1

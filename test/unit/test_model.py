@@ -89,6 +89,17 @@ def test_actuated_channel_form(nu):
     np.testing.assert_allclose(x2a_dot, np.array(model.actuated_drift(P, *nu)) + G @ tau, rtol=1e-12, atol=1e-12)
 
 
+def test_wheel_acceleration_per_torque_is_the_plants_at_rest():
+    """The motor board's observer input (docs/firmware.md "Drive"): at rest (no friction, no tyre force)
+    1 N·m on the right wheel accelerates it by `own` and the left wheel by `other`, as the plant says."""
+    own, other = model.wheel_acceleration_per_torque(P)
+    v_dot, omega_dot, _ = model.body_acceleration(P, 0.0, 0.0, 0.0, 1.0, 0.0)
+    r, L = P.wheel_radius_m, P.half_track_m
+    assert (v_dot + L * omega_dot) / r == pytest.approx(own, rel=1e-12)
+    assert (v_dot - L * omega_dot) / r == pytest.approx(other, rel=1e-12)
+    assert own == pytest.approx(33.57, abs=0.01) and other == pytest.approx(-10.93, abs=0.01)
+
+
 def test_nominal_drift_is_the_drift_without_tyre_force():
     """f̂₀ = f with nominal friction and F_lat = 0: equal when there is no slip-producing speed."""
     v, w = 0.8, 0.0  # ω = 0 and η̇ = 0: no lateral force
