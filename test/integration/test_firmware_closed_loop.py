@@ -5,8 +5,8 @@ child processes started with the same seed and pose: the two boards are drop-ins
 
 The difference between the runs (docs/firmware.md "Closed loop"): the mock applies the commanded torque
 exactly and reports the plant's true wheel rates; the firmware makes the torque through the motor model
-and reports its observer's rates, and the controller's velocity loop through those rates chatters. Real time on a shared machine: the figures printed vary from run to
-run; the bound asserted is the mock-hardware loop's."""
+and reports its observer's rates (within a few hundredths of a rad/s). Real time on a shared machine:
+the figures printed vary from run to run; the bound asserted is the mock-hardware loop's."""
 import math
 import os
 import subprocess
@@ -79,9 +79,9 @@ def track_the_circle(tmp_path, board_command: list[str]) -> dict:
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    'open point (docs/firmware.md "Closed loop"): the torque chatters at the current limit in this loop '
-    '(the controller\'s velocity loop through the board\'s estimated rates), and on an overloaded machine '
-    'the emulator cannot keep real time; the deterministic comparison is test/unit/test_board_in_the_loop.py'))
+    'machine load (docs/firmware.md "Closed loop"): on an overloaded machine the emulator cannot keep real '
+    'time (it skips firmware execution, the bridge disarms on the telemetry gaps) and even the mock_board run '
+    'misses the bound; the deterministic comparison, without the load, is test/unit/test_board_in_the_loop.py'))
 def test_the_firmware_tracks_the_friction_circle_like_the_mock_board(tmp_path):
     build_firmware()
     mock = track_the_circle(tmp_path, [sys.executable, '-m', 'wmr_sim_stub.mock_board'])
