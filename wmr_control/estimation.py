@@ -160,7 +160,7 @@ class Estimate(NamedTuple):
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 def check_odometry(sample: OdometryInput) -> str:
@@ -178,7 +178,7 @@ def check_imu(sample: ImuInput) -> str:
         return 'IMU sample has a non-finite value'
     if not (sample.var_gyro > 0 and sample.var_accel > 0):
         return 'IMU covariance is missing or not positive'
-    if sample.roll_pitch is not None and max(abs(a) for a in sample.roll_pitch) > 0.5:
+    if sample.roll_pitch is not None and not (abs(sample.roll_pitch[0]) <= 0.5 and abs(sample.roll_pitch[1]) <= 0.5):
         return 'IMU roll/pitch above 0.5 rad: not a robot on its wheels'
     return ''
 
@@ -229,27 +229,25 @@ class LateralModel:
         self.inv_vs = 1.0 / robot.friction_smoothing
 
     def force(self, v: float, omega: float, eta_dot: float):
-        """Q_η and its partials (∂v, ∂ω, ∂η̇), all per the nominal model."""
-        L, lim, c = self.L, self.limit, self.c_over_limit
-        q = dq_v = dq_w = dq_e = 0.0
-        for vi, dvi_dw in ((v + L * omega, L), (v - L * omega, -L)):
-            s_sq = vi * vi + self.v0_sq
-            s = math.sqrt(s_sq)
-            u = c * eta_dot / s
-            t = math.tanh(u)
-            sech2 = 1.0 - t * t
-            q -= lim * t
-            dq_e -= lim * sech2 * c / s
-            du_dvi = -u * vi / s_sq
-            dq_v -= lim * sech2 * du_dvi
-            dq_w -= lim * sech2 * du_dvi * dvi_dw
+        """Q_η and its partials (∂v, ∂ω, ∂η̇), all per the nominal model (both wheels written out:
+        this runs twice per filter step)."""
+        L, lim, c, v0_sq = self.L, self.limit, self.c_over_limit, self.v0_sq
+        v_r, v_l = v + L * omega, v - L * omega
+        s_sq_r, s_sq_l = v_r * v_r + v0_sq, v_l * v_l + v0_sq
+        s_r, s_l = math.sqrt(s_sq_r), math.sqrt(s_sq_l)
+        u_r, u_l = c * eta_dot / s_r, c * eta_dot / s_l
+        t_r, t_l = math.tanh(u_r), math.tanh(u_l)
+        g_r, g_l = lim * (1.0 - t_r * t_r), lim * (1.0 - t_l * t_l)     # lim·sech²(u)
+        du_r, du_l = -u_r * v_r / s_sq_r, -u_l * v_l / s_sq_l          # ∂u/∂v_i
         tc = math.tanh(eta_dot * self.inv_vs)
-        q -= self.b_y * eta_dot + self.c_y * tc
-        dq_e -= self.b_y + self.c_y * self.inv_vs * (1.0 - tc * tc)
+        q = -lim * (t_r + t_l) - self.b_y * eta_dot - self.c_y * tc
+        dq_v = -(g_r * du_r + g_l * du_l)
+        dq_w = -L * (g_r * du_r - g_l * du_l)
+        dq_e = -c * (g_r / s_r + g_l / s_l) - self.b_y - self.c_y * self.inv_vs * (1.0 - tc * tc)
         return q, dq_v, dq_w, dq_e
 
 
-@dataclass
+@dataclass(slots=True)
 class _Record:
     """One event of the history: a step (odometry + IMU of t) or a fix, and the filter after it."""
 
@@ -298,18 +296,57 @@ class StateEstimator:
         self.innovations = {name: _RunningStats() for name in ('wheel_v', 'wheel_omega', 'gyro', 'accel_y', 'fix')}
         self.recent_fix_nis: list[float] = []
         self._identity = np.eye(N_STATES)
+        self._F = np.eye(N_STATES)            # the prediction's Jacobian, its sparse entries rewritten per step
+        self._F_T = self._F.T                 # a view: follows F
+        self._H_accel = np.zeros((N_STATES, 1))   # the accelerometer's gradient (a column), likewise rewritten
+        self._H_accel_flat, self._H_accel_T = self._H_accel[:, 0], self._H_accel.T   # views of it
+        self._linear_rows = self._linear_measurement_rows(robot.cg_offset_m)
         self._live = True
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
         self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
+        self._output_map, self._output_offset = self._output_covariance_map(robot.cg_offset_m, self.quantisation_variance)
         cfg = self.config
         self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2,
                            cfg.accel_model_m_s2 ** 2)
-        self._q_rates = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
-                                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
-                                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5,
-                                  cfg.force_scale_per_s])
+        rates = [cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
+                 cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
+                 cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]
+        # process noise per second, without and with the accelerometer driving v (§3.1)
+        self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self.reset()
+
+    @staticmethod
+    def _linear_measurement_rows(a: float) -> dict:
+        """Hᵀ (n × rows) of the linear measurements in the order of docs/estimation.md §3.2, as batches
+        of at most three: 'wheels' (v, ω), 'wheels+gyro' (v, ω, ω + b_g), 'rest' (v, ω, ξ − a ω = 0)."""
+        batches = {'wheels': ({V: 1.0}, {W: 1.0}), 'wheels+gyro': ({V: 1.0}, {W: 1.0}, {W: 1.0, BG: 1.0}),
+                   'rest': ({V: 1.0}, {W: 1.0}, {XI: 1.0, W: -a})}
+        rows = {}
+        for key, batch in batches.items():
+            Ht = np.zeros((N_STATES, len(batch)))
+            for r, entries in enumerate(batch):
+                for i, value in entries.items():
+                    Ht[i, r] = value
+            rows[key] = Ht
+        return rows
+
+    @staticmethod
+    def _output_covariance_map(a: float, quantisation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The output covariances as one linear map of P, (3, 3, 3, n²) applied to P flattened (row-major),
+        and its offset: [0] the pose covariance over (x, y, θ) plus `quantisation`, [1] the twist's over
+        (v, η̇, ω) with η̇ = ξ − a ω, [2][0][0] the sum of all of P (non-finite when any entry is)."""
+        pose = np.zeros((3, N_STATES))
+        pose[0, DX] = pose[1, DY] = pose[2, DTH] = 1.0
+        twist = np.zeros((3, N_STATES))
+        twist[0, V] = twist[2, W] = 1.0
+        twist[1, XI], twist[1, W] = 1.0, -a
+        total = np.zeros((9, N_STATES * N_STATES))
+        total[0] = 1.0
+        rows = np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
+        offset = np.zeros((3, 3, 3))
+        offset[0] = quantisation
+        return rows.reshape(3, 3, 3, N_STATES * N_STATES), offset
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -458,21 +495,21 @@ class StateEstimator:
         history = self._history
         prev, rec = history[i - 1], history[i]
         step = rec if rec.kind == 0 else self._next_step(i)
-        x, P = prev.state, prev.cov          # never modified in place: every update makes new arrays
         dt = rec.t - prev.t
-        omega_dot = 0.0
-        if dt > 0:
-            pose0, pose1 = prev.odom_pose, rec.odom_pose
+        if dt > 0:       # the prediction makes fresh arrays: the updates below work on them in place
             accel_x = step.accel_base[0] if step is not None and step.accel_base is not None else None
-            x, P = self.predict(x, P, dt, pose0, pose1, accel_x)
+            x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x)
+        else:            # a record's state and covariance are never changed once stored
+            x, P = prev.state.copy(), prev.cov.copy()
         if rec.kind == 0:
-            omega_dot = self._yaw_accel(i)
-            x, P = self._update_step(x, P, rec, omega_dot)
+            odom = rec.odom
+            accel_y = rec.accel_base[1] if rec.accel_base is not None else None
+            self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
+                                     rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, self._yaw_accel(i))
         else:
             x, P, rec.fix_result = self._update_fix(x, P, rec)
-            P = 0.5 * (P + P.T)        # round-off asymmetry of the scalar updates, removed at each fix
+            P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
-            x = x.copy()
             x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
         rec.state, rec.cov = x, P
 
@@ -495,31 +532,39 @@ class StateEstimator:
 
     def predict(self, x: np.ndarray, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
                 accel_x: float | None) -> tuple[np.ndarray, np.ndarray]:
-        """Propagate over dt with the encoder pose going from pose0 to pose1 (docs/estimation.md §3.1)."""
-        cfg = self.config
-        x_new, F = self.transition(x, dt, pose0, pose1, accel_x, jacobian=True)
-        q = self._q_rates * dt
+        """Propagate over dt with the encoder pose going from pose0 to pose1 (docs/estimation.md §3.1).
+        Returns new arrays; F is the preallocated Jacobian, whose sparse entries `_transition` rewrites."""
+        F = self._F
+        x_new = np.array(self._transition(x.tolist(), dt, pose0, pose1, accel_x, F))
+        P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
+        P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
-            q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
-        P_new = F @ P @ F.T
-        P_new.flat[::N_STATES + 1] += q
+            P_new[V, V] += (self.config.accel_noise_m_s2 * dt) ** 2
         return x_new, P_new
 
     def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
                    jacobian: bool = False):
         """The discrete state transition (exponential Euler on ξ, whose tyre mode is stiff at low speed);
         with `jacobian`, also ∂transition/∂x with the exponential-Euler factor φ held."""
+        F = self._identity.copy() if jacobian else None
+        out = np.array(self._transition(x.tolist(), dt, pose0, pose1, accel_x, F))
+        return (out, F) if jacobian else out
+
+    def _transition(self, x: list, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
+                    F: np.ndarray | None) -> list:
+        """`transition` on plain floats; writes every entry of F that can differ from the identity."""
         lat = self.lateral
         dth_o = wrap_angle(pose1[2] - pose0[2])
         th_o_mid = pose0[2] + 0.5 * dth_o
         dpx, dpy = pose1[0] - pose0[0], pose1[1] - pose0[1]
-        ds = dpx * math.cos(th_o_mid) + dpy * math.sin(th_o_mid)   # the encoder's forward travel
+        cos_o, sin_o = math.cos(th_o_mid), math.sin(th_o_mid)
+        ds = dpx * cos_o + dpy * sin_o            # the encoder's forward travel
         th_m = th_o_mid + x[DTH]
         c, s = math.cos(th_m), math.sin(th_m)
-        v, w, xi, k = float(x[V]), float(x[W]), float(x[XI]), float(x[K])
+        v, w, xi, k = x[V], x[W], x[XI], x[K]
         a = lat.a
         eta_dot = xi - a * w
-        out = x.copy()
+        out = list(x)
         lateral = eta_dot * dt
         out[DX] = x[DX] + ds * c - lateral * s - dpx
         out[DY] = x[DY] + ds * s + lateral * c - dpy
@@ -530,89 +575,103 @@ class StateEstimator:
         j = k * dq_e * lat.inv_m
         phi = _phi(j, dt)
         out[XI] = xi + phi * (k * q * lat.inv_m - w * v)
-        if not jacobian:
-            return out
-        F = self._identity.copy()
-        F[DX, DTH] = -ds * s - lateral * c
-        F[DY, DTH] = ds * c - lateral * s
-        F[DX, XI], F[DY, XI] = -dt * s, dt * c
-        F[DX, W], F[DY, W] = a * dt * s, -a * dt * c
-        if accel_x is not None:
-            F[V, W] = dt * (eta_dot - a * w + 2 * dx_m * w)
-            F[V, XI] = dt * w
-            F[V, BAX] = -dt
-        F[XI, V] = phi * (k * dq_v * lat.inv_m - w)
-        F[XI, W] = phi * (k * (dq_w - a * dq_e) * lat.inv_m - v)
-        F[XI, XI] = 1.0 + phi * j
-        F[XI, K] = phi * q * lat.inv_m
-        return out, F
+        if F is not None:
+            F[DX, DTH] = -ds * s - lateral * c
+            F[DY, DTH] = ds * c - lateral * s
+            F[DX, XI], F[DY, XI] = -dt * s, dt * c
+            F[DX, W], F[DY, W] = a * dt * s, -a * dt * c
+            if accel_x is not None:
+                F[V, W] = dt * (eta_dot - a * w + 2 * dx_m * w)
+                F[V, XI] = dt * w
+                F[V, BAX] = -dt
+            else:
+                F[V, W] = F[V, XI] = F[V, BAX] = 0.0
+            F[XI, V] = phi * (k * dq_v * lat.inv_m - w)
+            F[XI, W] = phi * (k * (dq_w - a * dq_e) * lat.inv_m - v)
+            F[XI, XI] = 1.0 + phi * j
+            F[XI, K] = phi * q * lat.inv_m
+        return out
 
     def accel_y_model(self, x: np.ndarray, omega_dot: float) -> tuple[float, np.ndarray]:
         """h(x) of the lateral accelerometer and its gradient (docs/estimation.md §3.2)."""
+        H = np.zeros(N_STATES)
+        return self._accel_y_model(x.tolist(), omega_dot, H), H
+
+    def _accel_y_model(self, x: list, omega_dot: float, H: np.ndarray) -> float:
+        """`accel_y_model` on plain floats, writing the gradient's non-zero entries into H."""
         lat = self.lateral
         dx_m, dy_m, _ = self.imu_offset
         v, w, xi, k = x[V], x[W], x[XI], x[K]
-        eta_dot = xi - lat.a * w
-        q, dq_v, dq_w, dq_e = lat.force(v, w, eta_dot)
-        h = k * q * lat.inv_m + (dx_m - lat.a) * omega_dot - dy_m * w * w + x[BAY]
-        H = np.zeros(N_STATES)
+        q, dq_v, dq_w, dq_e = lat.force(v, w, xi - lat.a * w)
         H[V] = k * dq_v * lat.inv_m
         H[W] = k * (dq_w - lat.a * dq_e) * lat.inv_m - 2 * dy_m * w
         H[XI] = k * dq_e * lat.inv_m
         H[K] = q * lat.inv_m
         H[BAY] = 1.0
-        return h, H
+        return k * q * lat.inv_m + (dx_m - lat.a) * omega_dot - dy_m * w * w + x[BAY]
 
-    def _apply(self, x, P, innovation, PH, S, name=None, consider=None):
-        """Scalar EKF update from PH = P Hᵀ and S = H P Hᵀ + R. States in `consider` are not corrected
-        (Schmidt-Kalman: their uncertainty still counts; the covariance is the Joseph form for that gain)."""
-        if not S > 0:
-            return x, P
-        K = PH / S
-        P = P - K[:, None] * PH[None, :]
-        if consider is not None:
-            # the Joseph form for the gain with K[consider] = 0 reduces to the standard update with the
-            # consider state's own variance reduction undone (docs/estimation.md §3.2)
-            P[consider, consider] += K[consider] * PH[consider]
-            K[consider] = 0.0
-        if name is not None and self._live:
-            self.innovations[name].add(innovation, S)
-        return x + K * innovation, P
+    def update_measurements(self, x: np.ndarray, P: np.ndarray, wheel_v: float, var_v: float, wheel_omega: float,
+                            var_omega: float, gyro_z: float | None, var_gyro: float, at_rest: bool,
+                            accel_y: float | None, var_accel: float, omega_dot: float) -> None:
+        """The measurements of one step, in place on x and P (docs/estimation.md §3.2).
 
-    def _scalar_update(self, x, P, innovation, H, R, name=None, consider=None):
-        PH = P @ H
-        return self._apply(x, P, innovation, PH, float(H @ PH) + R, name, consider)
+        The linear ones (wheel v, ω, gyro; standstill v, ω, η̇) have independent noises, so a sequence
+        of their scalar updates equals one batch update (`_linear_update`). The accelerometer is
+        nonlinear, so it follows, linearised at the updated state."""
+        m = self._model_var
+        xl = x.tolist()
+        if gyro_z is None:
+            self._linear_update(x, P, 'wheels', [wheel_v - xl[V], wheel_omega - xl[W]],
+                                (var_v + m[0], var_omega + m[1]), ('wheel_v', 'wheel_omega'))
+        else:
+            self._linear_update(x, P, 'wheels+gyro', [wheel_v - xl[V], wheel_omega - xl[W], gyro_z - xl[W] - xl[BG]],
+                                (var_v + m[0], var_omega + m[1], var_gyro + m[2]), ('wheel_v', 'wheel_omega', 'gyro'))
+        if at_rest:
+            xl = x.tolist()
+            zv = self.config.zero_velocity_m_s ** 2
+            self._linear_update(x, P, 'rest', [-xl[V], -xl[W], -(xl[XI] - self.lateral.a * xl[W])], (zv, zv, zv), ())
+        if accel_y is None:
+            return
+        cfg, H = self.config, self._H_accel
+        h = self._accel_y_model(x.tolist(), omega_dot, self._H_accel_flat)
+        lever = self.imu_offset[0] - self.lateral.a
+        R = var_accel + m[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
+        PH = P.dot(H)                                    # columns (n × 1): the rank-1 update is a dot
+        S_a = float(self._H_accel_T.dot(PH)[0, 0]) + R
+        if not S_a > 0:
+            return
+        gain = PH / S_a
+        P -= gain.dot(PH.T)
+        # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
+        # drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The Joseph form
+        # for the gain with gain[K] = 0 is the standard update with k's own variance reduction undone.
+        P[K, K] += gain[K, 0] * PH[K, 0]
+        gain[K, 0] = 0.0
+        innovation = accel_y - h
+        x += gain[:, 0] * innovation
+        if self._live:
+            self.innovations['accel_y'].add(innovation, S_a)
 
-    def _index_update(self, x, P, innovation, i, R, name=None):
-        """Scalar update of a measurement of x[i]."""
-        PH = P[:, i]
-        return self._apply(x, P, innovation, PH, PH[i] + R, name)
-
-    def _sum_update(self, x, P, innovation, i, j, weight_j, R, name=None):
-        """Scalar update of a measurement of x[i] + weight_j·x[j]."""
-        PH = P[:, i] + weight_j * P[:, j]
-        return self._apply(x, P, innovation, PH, PH[i] + weight_j * PH[j] + R, name)
-
-    def _update_step(self, x, P, rec: _Record, omega_dot: float):
-        cfg, odom = self.config, rec.odom
-        x, P = self._index_update(x, P, odom.v_m_s - x[V], V, odom.var_v + self._model_var[0], 'wheel_v')
-        x, P = self._index_update(x, P, odom.omega_rad_s - x[W], W, odom.var_omega + self._model_var[1], 'wheel_omega')
-        if rec.gyro_z is not None:
-            x, P = self._sum_update(x, P, rec.gyro_z - x[W] - x[BG], W, BG, 1.0, rec.var_gyro + self._model_var[2], 'gyro')
-        if rec.at_rest:
-            zv = cfg.zero_velocity_m_s ** 2
-            x, P = self._index_update(x, P, -x[V], V, zv)
-            x, P = self._index_update(x, P, -x[W], W, zv)
-            a = self.lateral.a
-            x, P = self._sum_update(x, P, -(x[XI] - a * x[W]), XI, W, -a, zv)
-        if rec.accel_base is not None:
-            h, H = self.accel_y_model(x, omega_dot)
-            lever = (self.imu_offset[0] - self.lateral.a)
-            R = rec.var_accel + self._model_var[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
-            # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF
-            # update drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k
-            x, P = self._scalar_update(x, P, rec.accel_base[1] - h, H, R, 'accel_y', consider=K)
-        return x, P
+    def _linear_update(self, x: np.ndarray, P: np.ndarray, batch: str, innovations: list, variances: tuple,
+                       names: tuple) -> None:
+        """Batch update, in place, of up to three linear measurements with independent noises (rows
+        `batch` of `_linear_rows`): equal to their scalar updates in sequence, in 8 array operations
+        instead of 15; S is inverted in plain floats and the statistics get the sequential innovations."""
+        Ht = self._linear_rows[batch]
+        PHt = P.dot(Ht)
+        S = Ht.T.dot(PHt).tolist()
+        for r, var in enumerate(variances):
+            S[r][r] += var
+        solved = _inverse_and_sequential(S, innovations)
+        if solved is None:
+            return
+        S_inv, sequential = solved
+        gain = PHt.dot(np.array(S_inv))
+        x += gain.dot(innovations)
+        P -= gain.dot(PHt.T)
+        if self._live:
+            for name, (e, var) in zip(names, sequential):
+                self.innovations[name].add(e, var)
 
     def _update_fix(self, x, P, rec: _Record):
         fix, pose = rec.fix, rec.odom_pose
@@ -701,19 +760,14 @@ class StateEstimator:
     # --- output -------------------------------------------------------------------------------
 
     def _estimate(self, rec: _Record) -> Estimate | None:
-        x, P = rec.state, rec.cov
-        if not math.isfinite(float(x.sum()) + float(P.sum())):   # any NaN or inf makes the sum non-finite
+        xl = rec.state.tolist()
+        mapped = self._output_map.dot(rec.cov.ravel())
+        if not math.isfinite(sum(xl) + mapped[2, 0, 0]):   # any NaN or inf in x or P makes its sum non-finite
             return None
+        mapped += self._output_offset
         pose = rec.odom_pose
-        a = self.lateral.a
-        # (v, η̇, ω) = T s with η̇ = ξ − a ω
-        pvv, pvx, pvw, pxx, pxw, pww = P[V, V], P[V, XI], P[V, W], P[XI, XI], P[XI, W], P[W, W]
-        twist = np.array([[pvv, pvx - a * pvw, pvw],
-                          [pvx - a * pvw, pxx - 2 * a * pxw + a * a * pww, pxw - a * pww],
-                          [pvw, pxw - a * pww, pww]])
-        return Estimate(rec.t, pose[0] + float(x[DX]), pose[1] + float(x[DY]), wrap_angle(pose[2] + float(x[DTH])),
-                        float(x[V]), float(x[W]), float(x[XI] - a * x[W]), P[:3, :3] + self.quantisation_variance,
-                        twist)
+        return Estimate(rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V], xl[W],
+                        xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1])
 
     @property
     def state(self) -> np.ndarray | None:
@@ -725,6 +779,37 @@ class StateEstimator:
 
     def mean_recent_fix_nis(self) -> float:
         return float(np.mean(self.recent_fix_nis)) if self.recent_fix_nis else math.nan
+
+
+def _inverse_and_sequential(S: list, innovations: list):
+    """S⁻¹ of a symmetric positive definite 2×2 or 3×3 S (lists of floats) by S = L D Lᵀ, and the
+    (innovation, variance) pairs (L⁻¹ν, D) that scalar updates over the same measurements in sequence
+    would see. None when S is not positive definite (no update then). Written out: it runs every step."""
+    d0 = S[0][0]
+    l10 = S[1][0] / d0
+    d1 = S[1][1] - l10 * S[1][0]
+    e0 = innovations[0]
+    e1 = innovations[1] - l10 * e0
+    if len(S) == 2:
+        if not (d0 > 0 and d1 > 0):
+            return None
+        i0, i1 = 1.0 / d0, 1.0 / d1
+        return [[i0 + l10 * l10 * i1, -l10 * i1], [-l10 * i1, i1]], ((e0, d0), (e1, d1))
+    l20 = S[2][0] / d0
+    l21 = (S[2][1] - l20 * S[1][0]) / d1
+    d2 = S[2][2] - l20 * S[2][0] - l21 * l21 * d1
+    if not (d0 > 0 and d1 > 0 and d2 > 0):
+        return None
+    e2 = innovations[2] - l20 * e0 - l21 * e1
+    i0, i1, i2 = 1.0 / d0, 1.0 / d1, 1.0 / d2
+    m10, m21 = -l10, -l21             # L⁻¹ below the diagonal
+    m20 = l21 * l10 - l20
+    s01 = m10 * i1 + m20 * m21 * i2
+    s02, s12 = m20 * i2, m21 * i2
+    S_inv = [[i0 + m10 * m10 * i1 + m20 * m20 * i2, s01, s02],
+             [s01, i1 + m21 * m21 * i2, s12],
+             [s02, s12, i2]]
+    return S_inv, ((e0, d0), (e1, d1), (e2, d2))
 
 
 def _phi(j: float, dt: float) -> float:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.offline import TRACE_FIELDS, imu_input, odometry_input, pose_fix, simulate_closed_loop
-from wmr_control.estimation import (BAY, K, N_STATES, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig
@@ -183,3 +183,90 @@ def test_estimates_are_consistent_over_20_seeds():
     low, high = 40.482 / 20, 83.298 / 20      # χ²(60) quantiles 0.025 and 0.975, over 20
     print(f"average NEES over 20 seeds {np.mean(per_seed):.2f} (bounds {low:.2f}-{high:.2f})")
     assert low < np.mean(per_seed) < high, (np.mean(per_seed), low, high)
+
+
+def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot):
+    """The filter step written the textbook way (docs/estimation.md §3.1-§3.2): dense F and H, one scalar
+    update per measurement in sequence, the Joseph form with the consider state's gain zeroed for the
+    accelerometer. Returns x, P and the (innovation, variance) of each named scalar update."""
+    cfg, m = est.config, est._model_var
+    x, F = est.transition(x, dt, pose0, pose1, None if accel is None else accel[0], jacobian=True)
+    q = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
+                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3, cfg.gyro_bias_rad2_s3,
+                  cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]) * dt
+    if accel is not None:
+        q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
+    P = F @ P @ F.T + np.diag(q)
+    rows = []
+
+    def row(**entries):
+        h = np.zeros(N_STATES)
+        for name, value in entries.items():
+            h[{'v': V, 'w': W, 'bg': BG, 'xi': XI}[name]] = value
+        return h
+    (v, var_v), (w, var_w) = wheel
+    measurements = [(row(v=1.0), v, var_v + m[0], 'wheel_v'), (row(w=1.0), w, var_w + m[1], 'wheel_omega')]
+    if gyro is not None:
+        measurements.append((row(w=1.0, bg=1.0), gyro[0], gyro[1] + m[2], 'gyro'))
+    if at_rest:
+        zv = cfg.zero_velocity_m_s ** 2
+        a = est.lateral.a
+        measurements += [(row(v=1.0), 0.0, zv, None), (row(w=1.0), 0.0, zv, None), (row(xi=1.0, w=-a), 0.0, zv, None)]
+    for h, z, r, name in measurements:
+        s = h @ P @ h + r
+        gain = P @ h / s
+        innovation = z - h @ x
+        x = x + gain * innovation
+        P = (np.eye(N_STATES) - np.outer(gain, h)) @ P
+        if name:
+            rows.append((name, innovation, s))
+    if accel is not None:
+        h_value, H = est.accel_y_model(x, omega_dot)
+        lever = est.imu_offset[0] - est.lateral.a
+        r = accel[2] + m[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
+        s = H @ P @ H + r
+        gain = P @ H / s
+        gain[K] = 0.0
+        x = x + gain * (accel[1] - h_value)
+        A = np.eye(N_STATES) - np.outer(gain, H)
+        P = A @ P @ A.T + r * np.outer(gain, gain)
+        rows.append(('accel_y', accel[1] - h_value, s))
+    return x, P, rows
+
+
+SCALE = np.array([5e-3, 5e-3, 2e-3, 3e-3, 3e-3, 5e-3, 1e-3, 3e-2, 3e-2, 0.1])   # σ of the random states
+
+
+@pytest.mark.parametrize('case', ['moving', 'no imu', 'at rest', 'no accelerometer'])
+def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
+    """predict + update_measurements (batched, in place, sparse) against `_reference_step`, to 1e-9."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        est = StateEstimator(ROBOT)
+        scale = SCALE.copy()
+        x = np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0]) + rng.normal(0, 1, N_STATES) * scale
+        if case == 'at rest':      # standing still for a while, as the standstill detector says
+            x[[V, W, XI]] = rng.normal(0, 1e-4, 3)
+            scale[[V, W, XI]] = 1e-4
+        A = rng.normal(size=(N_STATES, N_STATES)) * scale
+        P = A @ A.T + np.diag(scale ** 2) * 0.1
+        theta = rng.uniform(-math.pi, math.pi)
+        pose0 = (rng.normal(), rng.normal(), theta)
+        pose1 = (pose0[0] + 0.005 * math.cos(theta), pose0[1] + 0.005 * math.sin(theta), theta + 0.001)
+        wheel = ((x[V] + rng.normal(0, 1e-3), 1e-6), (x[W] + rng.normal(0, 1e-3), 4e-6))
+        gyro = None if case == 'no imu' else (x[W] + x[6] + rng.normal(0, 1e-3), 1e-6)
+        accel = None if case in ('no imu', 'no accelerometer') else (rng.normal(0, 0.3), rng.normal(0, 0.3), 1e-3)
+        at_rest = case == 'at rest'
+        omega_dot = rng.normal(0, 0.5)
+        x_ref, P_ref, rows = _reference_step(est, x, P, 0.005, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot)
+        x_fast, P_fast = est.predict(x, P, 0.005, pose0, pose1, None if accel is None else accel[0])
+        est.update_measurements(x_fast, P_fast, wheel[0][0], wheel[0][1], wheel[1][0], wheel[1][1],
+                                None if gyro is None else gyro[0], 0.0 if gyro is None else gyro[1], at_rest,
+                                None if accel is None else accel[1], 0.0 if accel is None else accel[2], omega_dot)
+        assert np.allclose(x_fast, x_ref, rtol=1e-9, atol=1e-12)
+        assert np.allclose(P_fast, P_ref, rtol=1e-9, atol=1e-9 * np.abs(P_ref).max())
+        for name, innovation, s in rows:      # the statistics see the innovations of the sequence
+            stats = est.innovations[name]
+            assert stats.n == 1
+            assert stats.sum == pytest.approx(innovation, rel=1e-9, abs=1e-15)
+            assert stats.sum_nis == pytest.approx(innovation ** 2 / s, rel=1e-9, abs=1e-15)
