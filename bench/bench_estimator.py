@@ -5,10 +5,11 @@ The offline closed loop (wmr_bringup/offline.py, proven equal to the lockstep gr
 outliers) and the state estimator feeds the controller. AFNNDSC, robust gains, 200 Hz, 1 s at rest
 before the reference starts (standstill calibration); errors are TRUE errors (ground truth) over the
 steady window (second half). Prints, per case and seed: the controller's max |e_x| / |e_y|, the
-estimator's position RMS / max and η̇ RMS, the filter's NEES over the fixes' (x, y, θ), and the median
-estimator step against the controller step of the same run.
+estimator's position RMS / max and η̇ RMS, the filter's NEES over the fixes' (x, y, θ), and the
+estimator step (median, p90; a step with a late fix includes its replay) against the controller step
+of the same run (the ratio is the figure to compare: the machine's speed varies 2-3x with its load).
 
-    .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick]
+    .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick] [--only lemniscate] [--table]
 """
 from __future__ import annotations
 
@@ -65,6 +66,7 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
             'est_rms': float(np.sqrt(np.mean(position ** 2))), 'est_max': float(position.max()),
             'eta_rms': float(np.sqrt(np.mean(lateral ** 2))), 'nees': float(np.mean(nees)),
             'estimator_us': statistics.median(timings['estimator']) * 1e6,
+            'estimator_p90_us': statistics.quantiles(timings['estimator'], n=10)[-1] * 1e6,
             'controller_us': statistics.median(timings['controller']) * 1e6}
 
 
@@ -95,28 +97,34 @@ def main() -> None:
     parser.add_argument('--seeds', type=int, default=3, help='seeds per case (the disturbance seeds 11/33 + k)')
     parser.add_argument('--quick', action='store_true', help='20 s runs instead of the trajectories\' own')
     parser.add_argument('--table', action='store_true', help="issue 11's table of sensor sets instead of the cases")
+    parser.add_argument('--only', default='', help='run only the cases whose label contains this (e.g. "lemniscate")')
     args = parser.parse_args()
     if args.table:
         table(args.seeds)
         return
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run')
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
-          f'{"NEES(3)":>7} {"est µs":>7} {"ctl µs":>7}')
+          f'{"NEES(3)":>7} {"est µs p50/p90":>14} {"ctl µs":>7} {"est/ctl":>7}')
     started = time.monotonic()
     for trajectory, scenario, start, fixes in CASES:
+        label = f'{trajectory} {scenario} {"10 Hz fixes" if fixes else "no fixes"}'
+        if args.only not in label:
+            continue
         base = 33 if trajectory == 'lemniscate' else 11
         rows = []
         for k in range(args.seeds):
             r = run_case(trajectory, scenario, start, fixes, base + k, 20.0 if args.quick else None)
             rows.append(r)
-            label = f'{trajectory} {scenario} {"10 Hz fixes" if fixes else "no fixes"}'
             print(f'{label:34} {base + k:4d} {r["max_e_x"] * 1e3:7.2f}mm {r["max_e_y"] * 1e3:7.2f}mm '
                   f'{r["est_rms"] * 1e3:6.2f}mm {r["est_max"] * 1e3:6.2f}mm {r["eta_rms"] * 1e3:7.2f} '
-                  f'{r["nees"]:7.2f} {r["estimator_us"]:7.0f} {r["controller_us"]:7.0f}', flush=True)
+                  f'{r["nees"]:7.2f} {r["estimator_us"]:6.0f} / {r["estimator_p90_us"]:5.0f} {r["controller_us"]:7.0f} '
+                  f'{r["estimator_us"] / r["controller_us"]:6.2f}x', flush=True)
         worst = max(max(r['max_e_x'], r['max_e_y']) for r in rows)
         print(f'{"":34} worst max error {worst * 1e3:.2f} mm, mean est RMS '
               f'{np.mean([r["est_rms"] for r in rows]) * 1e3:.2f} mm, mean η̇ RMS {np.mean([r["eta_rms"] for r in rows]) * 1e3:.2f} mm/s, '
-              f'estimator/controller step {np.median([r["estimator_us"] / r["controller_us"] for r in rows]):.2f}x')
+              f'estimator step median {np.median([r["estimator_us"] for r in rows]):.0f} µs '
+              f'(p90 {np.median([r["estimator_p90_us"] for r in rows]):.0f} µs), '
+              f'{np.median([r["estimator_us"] / r["controller_us"] for r in rows]):.2f}x the controller\'s')
     print(f'({time.monotonic() - started:.0f} s)')
 
 
