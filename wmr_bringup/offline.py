@@ -17,34 +17,19 @@ import time
 import numpy as np
 
 from wmr_bringup.metrics import Run
-from wmr_control.estimation import EstimatorConfig, ImuInput, OdometryInput, PoseFix, StateEstimator
+from wmr_control.estimation import EstimatorConfig, StateEstimator
 from wmr_control.geometry import PoseTwist
 from wmr_control.model import RobotParams
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import DensePoints
 from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
-from wmr_sim_stub.sensors import (FixReading, ImuReading, OdometryReading, RobotSensorConfig, RobotSensors,
-                                  lockstep_fix_hold_s)
+from wmr_sim_stub.sensors import RobotSensorConfig, RobotSensors, lockstep_fix_hold_s
 
 SENSOR_MODELS = ('ideal', 'robot')
 TRACE_FIELDS = ('t', 'x', 'y', 'yaw', 'v', 'omega', 'lateral_speed',
                 'est_x', 'est_y', 'est_yaw', 'est_v', 'est_omega', 'est_lateral_speed',
                 'var_x', 'var_y', 'var_yaw', 'var_lateral_speed')
-
-
-def odometry_input(reading: OdometryReading) -> OdometryInput:
-    return OdometryInput(*reading)
-
-
-def imu_input(reading: ImuReading) -> ImuInput:
-    return ImuInput(reading.gyro, reading.accel, (reading.roll_rad, reading.pitch_rad), reading.var_gyro,
-                    reading.var_accel)
-
-
-def pose_fix(reading: FixReading) -> PoseFix:
-    vp, vy = reading.var_position, reading.var_yaw
-    return PoseFix(reading.x_m, reading.y_m, reading.yaw_rad, (vp, 0.0, 0.0, 0.0, vp, 0.0, 0.0, 0.0, vy))
 
 
 def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, points: DensePoints, scenario: Scenario,
@@ -87,9 +72,9 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
         else:
             odom, imu, fixes = robot_model.read(sim)
             for fix in fixes:
-                filter_.add_fix(fix.stamp_s, pose_fix(fix))
+                filter_.add_fix(fix.stamp_s, fix.estimator_input())
             started = time.perf_counter()
-            estimate = filter_.step(t, odometry_input(odom), imu_input(imu) if estimator_imu else None)
+            estimate = filter_.step(t, odom, imu.estimator_input() if estimator_imu else None)
             if timings is not None:
                 timings.setdefault('estimator', []).append(time.perf_counter() - started)
             if isinstance(estimate, str):

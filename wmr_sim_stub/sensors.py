@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wmr_common.parameters import BOOL, FLOAT, Param
+from wmr_control.estimation import ImuInput, OdometryInput, PoseFix
 from wmr_control.model import RobotParams
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
 
@@ -110,20 +111,9 @@ class RobotSensorConfig:
         return cls(**{field_name: values[name] for name, field_name in SENSOR_FIELDS.items()})
 
 
-class OdometryReading(NamedTuple):
-    """What hw_bridge publishes on `odom`: encoder pose, twist from wheel rates, variances of v and ω."""
-
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    v_m_s: float
-    omega_rad_s: float
-    var_v: float
-    var_omega: float
-
-
 class ImuReading(NamedTuple):
-    """What imu_driver publishes on `imu/data`, in imu_link."""
+    """What imu_driver publishes on `imu/data`, in imu_link: the estimator's sample and the yaw and
+    attitude variances the driver reports besides (`estimator_input()` is the estimator's view)."""
 
     gyro: tuple[float, float, float]
     accel: tuple[float, float, float]
@@ -135,6 +125,10 @@ class ImuReading(NamedTuple):
     var_attitude: float
     var_yaw: float
 
+    def estimator_input(self) -> ImuInput:
+        """The sample as state_estimator reads it from imu/data (docs/estimation.md §3.3)."""
+        return ImuInput(self.gyro, self.accel, (self.roll_rad, self.pitch_rad), self.var_gyro, self.var_accel)
+
 
 class FixReading(NamedTuple):
     """A pose fix of base_link, stamped at its measurement time."""
@@ -145,6 +139,11 @@ class FixReading(NamedTuple):
     yaw_rad: float
     var_position: float
     var_yaw: float
+
+    def estimator_input(self) -> PoseFix:
+        """The fix as state_estimator reads it from localization/pose (to be added at `stamp_s`)."""
+        vp, vy = self.var_position, self.var_yaw
+        return PoseFix(self.x_m, self.y_m, self.yaw_rad, (vp, 0.0, 0.0, 0.0, vp, 0.0, 0.0, 0.0, vy))
 
 
 def lockstep_fix_hold_s(config: RobotSensorConfig, control_period_s: float) -> float:
@@ -185,14 +184,16 @@ class RobotSensors:
         self._fix_index = 0
         self._queued_fixes: list[tuple[float, FixReading]] = []
 
-    def read(self, sim) -> tuple[OdometryReading, ImuReading, list[FixReading]]:
+    def read(self, sim) -> tuple[OdometryInput, ImuReading, list[FixReading]]:
         """Odometry and IMU of the simulator's present time, and the fixes that arrive now."""
         t = sim.t
         dt = t - self._last_t if self._last_t is not None else sim.control_period_s
         self._last_t = t
         return self._odometry(sim, dt), self.imu(sim, dt), self._fixes(sim)
 
-    def _odometry(self, sim, dt: float) -> OdometryReading:
+    def _odometry(self, sim, dt: float) -> OdometryInput:
+        """What hw_bridge publishes on `odom`, as state_estimator reads it: encoder pose, twist from the
+        wheel rates and their variances."""
         s, c = sim.state, self.config
         left = math.floor(s.phi_left / self._tick_rad)
         right = math.floor(s.phi_right / self._tick_rad)
@@ -205,7 +206,7 @@ class RobotSensors:
         r, track = self.robot.wheel_radius_m, self.robot.track_width_m
         var_v = max((r * sigma) ** 2 / 2, 1e-12)
         var_omega = max(2 * (r * sigma / track) ** 2, 1e-12)
-        return OdometryReading(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, var_v, var_omega)
+        return OdometryInput(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, var_v, var_omega)
 
     def imu(self, sim, dt: float) -> ImuReading:
         """The HWT901B's reading of the simulator's present state, its bias walked over dt."""

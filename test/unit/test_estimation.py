@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from wmr_bringup.offline import TRACE_FIELDS, imu_input, odometry_input, pose_fix, simulate_closed_loop
+from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
 from wmr_control.estimation import (BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.model import load_robot_params
@@ -28,14 +28,14 @@ def drive(steps, seed=0, sensors=None, scenario='nominal', fixes_late_by=0, conf
         odom, imu, fixes = model.read(sim)
         late.extend((k + fixes_late_by, f) for f in fixes)
         for fix in [f for due, f in late if due <= k]:
-            est.add_fix(fix.stamp_s, pose_fix(fix))
+            est.add_fix(fix.stamp_s, fix.estimator_input())
         late = [(due, f) for due, f in late if due > k]
-        estimate = est.step(sim.t, odometry_input(odom), imu_input(imu))
+        estimate = est.step(sim.t, odom, imu.estimator_input())
         rows.append((sim.ground_truth(), estimate))
         tau = torque(sim.t) if torque else ((0.0, 0.0) if sim.t < 1.0 else (0.3 + 0.05 * math.sin(sim.t), 0.45))
         sim.step(*tau)
     for _, fix in late:    # what is still on its way arrives now
-        est.add_fix(fix.stamp_s, pose_fix(fix))
+        est.add_fix(fix.stamp_s, fix.estimator_input())
     return est, model, rows
 
 
@@ -122,10 +122,10 @@ def test_standstill_calibration_recovers_the_gyro_bias_and_the_tilt(with_attitud
     est = StateEstimator(ROBOT)
     for _ in range(400):   # 2 s at rest
         odom, imu, _ = model.read(sim)
-        sample = imu_input(imu)
+        sample = imu.estimator_input()
         if not with_attitude:
             sample = sample._replace(roll_pitch=None)
-        est.step(sim.t, odometry_input(odom), sample)
+        est.step(sim.t, odom, sample)
         sim.step(0.0, 0.0)
     assert est.calibration == 'calibrating'
     tol = 2e-3 if with_attitude else 5e-3     # the mean of 400 samples of 0.05° attitude or 0.01 g accelerometer noise
