@@ -11,7 +11,9 @@ reports the plant's true wheel rates; the firmware makes the torque through the 
 observer's estimate and reports the observer's rates. The measures of chatter: the fraction of
 TELEMETRY samples at the current limit and the torque's sign changes per second. The third run, the
 firmware with the plant's true rates given to the controller, separates the torque ripple the estimated
-rates cause from the one the model-based drive causes. The real-time version with ROS and the hw_bridge
+rates cause from the one the model-based drive causes; the fourth, the `mismatch` scenario (mass and
+inertia 25 % above the values the firmware's observer takes its model input from), shows that the
+model need not be exact. The real-time version with ROS and the hw_bridge
 node is test/integration/test_firmware_closed_loop.py."""
 import math
 
@@ -141,7 +143,10 @@ def runs():
     return {'mock_board': track(BoardFirmware(telemetry_hz=200, **options)),
             'firmware': track(EmulatedBoardFirmware(build_firmware(), **options)),
             'firmware, true rates to the controller': track(EmulatedBoardFirmware(build_firmware(), **options),
-                                                            true_rates=True)}
+                                                            true_rates=True),
+            # the observer's model input is the nominal robot's inertia: here the plant is 25 % heavier
+            'firmware, mismatch scenario': track(EmulatedBoardFirmware(build_firmware(), **{
+                **options, 'scenario': SCENARIOS['mismatch']}))}
 
 
 def test_both_boards_track_the_friction_circle_alike(runs):
