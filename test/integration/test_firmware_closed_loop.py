@@ -78,10 +78,6 @@ def track_the_circle(tmp_path, board_command: list[str]) -> dict:
     return result
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'machine load (docs/firmware.md "Closed loop"): on an overloaded machine the emulator cannot keep real '
-    'time (it skips firmware execution, the bridge disarms on the telemetry gaps) and even the mock_board run '
-    'misses the bound; the deterministic comparison, without the load, is test/unit/test_board_in_the_loop.py'))
 def test_the_firmware_tracks_the_friction_circle_like_the_mock_board(tmp_path):
     build_firmware()
     mock = track_the_circle(tmp_path, [sys.executable, '-m', 'wmr_sim_stub.mock_board'])
@@ -90,6 +86,13 @@ def test_the_firmware_tracks_the_friction_circle_like_the_mock_board(tmp_path):
           f'{mock["max"]:.3f} / {mock["last_5_s"]:.3f} m, firmware {firmware["max"]:.3f} / {firmware["last_5_s"]:.3f} m; '
           f'command timeouts {mock["timeouts"]} / {firmware["timeouts"]}, watchdog trips {mock["watchdog_trips"]} / '
           f'{firmware["watchdog_trips"]}, {firmware["skipped"] or "the emulator kept up with real time"}')
+    overload = [f'{name}: {evidence}' for name, run in (('mock_board', mock), ('firmware', firmware))
+                for evidence in (run['skipped'][:3] + [f'{run["timeouts"]} command timeouts'] * bool(run['timeouts'])
+                                 + [f'{run["watchdog_trips"]} watchdog trips'] * bool(run['watchdog_trips']))]
+    if overload:
+        # Real time was lost (docs/firmware.md "Closed loop"): the emulator skipped firmware execution or the
+        # bridge missed its deadlines, so the loop is not the one under test; the deterministic comparison,
+        # independent of load, is test/unit/test_board_in_the_loop.py.
+        pytest.xfail(f'the machine could not keep real time: {overload}')
     for name, run in (('mock_board', mock), ('firmware', firmware)):
         assert run['last_5_s'] < BOUND_M, f'{name}: {run}'
-        assert run['watchdog_trips'] == 0, f'{name}: the board watchdog tripped (an overloaded machine)'
