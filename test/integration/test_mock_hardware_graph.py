@@ -24,10 +24,12 @@ error, the bound test_mock_hardware_loop.py asserts for the same loop on raw odo
 are printed. Under the load this was written in (load average 9-16) odometry reached the controller
 0.4-0.9 s old and the loop went unstable, so the tracking bound is an expected failure (xfail, not
 strict) while the run itself (clean start, commands, finite estimates, scoring, SIGINT) is asserted.
+mock_board's ground truth on its own: the last test.
 """
 import math
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -42,6 +44,7 @@ from rclpy.qos import QoSProfile
 from support import ros_executor, spin_until
 
 from wmr_bringup.bag_analysis import analyze_bag
+from wmr_common.ros_time import ns_from_stamp
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime, pytest.mark.slow]
 RUN_S = 30.0                 # of the reference (a full lap of the circle)
@@ -165,3 +168,36 @@ def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
     m, e = analysis.metrics, analysis.estimator
     assert math.hypot(m.max_e_x_m, m.max_e_y_m) < BOUND_M
     assert e.max_position_m < BOUND_M
+
+
+def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):
+    """At rest at --initial-pose: ground_truth/odom in the namespace, frames odom -> base_link, the pose
+    given, stamped on the host clock (after the process started, not after its reception); SIGINT: exit 0
+    with the count of published truths. A refused rate: exit 2 with the reason."""
+    link = tmp_path / 'board'
+    started_ns = time.time_ns()
+    process = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link), '--ground-truth',
+                                '--namespace=robot1', '--initial-pose', '1.5', '-2.0', '0.5'],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with ros_executor() as executor:
+            received = []
+            listener = Node('listener', context=executor.context)
+            listener.create_subscription(Odometry, '/robot1/ground_truth/odom',
+                                         lambda m: received.append((m, time.time_ns())), QoSProfile(depth=10))
+            executor.add_node(listener)
+            assert spin_until(executor, lambda: received or process.poll() is not None, timeout_s=60)
+            assert received, process.communicate(timeout=10)[0]
+            message, received_ns = received[0]
+            assert started_ns < ns_from_stamp(message.header.stamp) <= received_ns
+            assert (message.header.frame_id, message.child_frame_id) == ('odom', 'base_link')
+            p, q = message.pose.pose.position, message.pose.pose.orientation
+            assert (p.x, p.y) == (1.5, -2.0) and 2 * math.atan2(q.z, q.w) == pytest.approx(0.5)
+    finally:
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=30)[0]
+    assert process.returncode == 0, output
+    assert int(output.split('ground_truth ')[1].split()[0]) >= 1, output
+    refused = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link), '--ground-truth',
+                              '--ground-truth-hz', '0'], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and 'ground truth rate must be a positive number' in refused.stdout
