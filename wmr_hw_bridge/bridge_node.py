@@ -32,7 +32,7 @@ from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
-from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_common.ros_time import ClockOffset, ns_from_stamp, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
@@ -106,6 +106,7 @@ class HwBridgeNode(Node):
         self.link = LinkManager(values['device'], values['baud'])
         self.core = BridgeCore(config, odometry, motor, self.link.send)
 
+        self.clock_offset = ClockOffset()   # sample times are steady-clock; stamps on the node clock
         self.odom_msg = Odometry()
         self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = values['odom_frame_id'], values['base_frame_id']
         self.odom_msg.pose.covariance = covariance_from_diagonal(values['pose_covariance_diagonal'])
@@ -196,7 +197,9 @@ class HwBridgeNode(Node):
         self.get_logger().warning(f'link to the board lost ({reason}); odometry stops')
 
     def _publish_sample(self, sample: WheelSample) -> None:
-        node_minus_steady_ns = self.get_clock().now().nanoseconds - time.monotonic_ns()
+        before_ns = time.monotonic_ns()
+        node_ns = self.get_clock().now().nanoseconds
+        node_minus_steady_ns = self.clock_offset.update(before_ns, node_ns, time.monotonic_ns())
         stamp = stamp_from_ns(round(sample.stamp_s * 1e9) + node_minus_steady_ns)
         estimate = sample.odometry
         odom = self.odom_msg
