@@ -5,10 +5,7 @@ Consumes `odom`, `imu/data`, `trajectory`, `estop`; publishes `cmd_wheel_effort`
 `controller/reset`. Each step is decided by wmr_control.supervisor (pure); this module only wires
 topics, parameters and timers to it. With `trigger: odom` (the default under sim time, required for
 lockstep) every odometry message is answered with a command stamped like it; a repeated stamp (the
-simulator resending a step) is answered with the same command without stepping again. A step that
-comes while a reference is being decoded is answered once the decoding is done, so the step that takes
-the reference is a function of sim time, not of the decoder thread's speed (docs/interfaces.md
-"Continuation").
+simulator resending a step) is answered with the same command without stepping again.
 """
 from __future__ import annotations
 
@@ -216,9 +213,6 @@ class ControllerNode(Node):
         pending = self._pending_ns
         if pending is None:
             return
-        self._finish_intake()
-        if self._intake is not None:
-            return   # a reference is being decoded: _poll_intake answers when it is in
         if not force and self._imu_ns is not None and self._imu_ns < pending:
             return
         self._pending_ns = None
@@ -240,12 +234,12 @@ class ControllerNode(Node):
     def _on_trajectory(self, serialized: bytes) -> None:
         """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
         so the executor goes on answering until it is taken in (_finish_intake): tracking the reference
-        in use, else with zero torque; with `trigger: odom` the step waits for it instead."""
+        in use, else with zero torque."""
         self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
         self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
 
     def _poll_intake(self) -> None:
-        """Take in a decoded reference; with `trigger: odom`, then answer the step that waited for it."""
+        """Take in a decoded reference; with `trigger: odom`, then answer a step held for the lack of one."""
         if self._finish_intake() and self.trigger == 'odom':
             self._step_when_inputs_are_in()
 

@@ -244,42 +244,6 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         assert spin_until(executor, lambda: controller.refused_trajectories == 2, timeout_s=60)
 
 
-def test_with_trigger_odom_a_step_during_the_decoding_of_a_reference_is_answered_once_it_is_in():
-    """Lockstep determinism (issue 15): the step that takes a reference must not depend on how fast the
-    decoder thread is, so with `trigger: odom` the controller answers that step only after the decode."""
-    with ros_executor() as executor:
-        context = executor.context
-        robot = FakeRobot(context)
-        robot.publishing = False   # odometry by hand, one step at a time
-        controller = ControllerNode(context=context, parameter_overrides=[Parameter('trigger', value='odom')])
-        publisher = robot.create_publisher(MultiDOFJointTrajectory, 'trajectory', REFERENCE_QOS)
-        for node in (robot, controller):
-            executor.add_node(node)
-        assert spin_until(executor, lambda: robot.odom_pub.get_subscription_count() and publisher.get_subscription_count(),
-                          timeout_s=20)
-
-        def step():
-            """Publish one odometry message; returns whether its step has been answered."""
-            robot.publishing = True
-            robot._publish()
-            robot.publishing = False
-            stamp_ns = robot.last_odom_ns
-            return lambda: any(ns_from_stamp(c.header.stamp) == stamp_ns for c in robot.commands)
-
-        publisher.publish(points_to_cdr(discretise(make_trajectory('circle'), 100.0)))
-        assert spin_until(executor, lambda: controller.supervisor.has_reference, timeout_s=30)
-        answered = step()
-        assert spin_until(executor, answered, timeout_s=10) and any(robot.commands[-1].effort)   # tracking
-        publisher.publish(points_to_cdr(discretise(make_trajectory('circle', duration_s=3000.0), 100.0)))
-        assert spin_until(executor, lambda: controller._intake is not None, timeout_s=30)
-        answered = step()
-        while controller._intake is not None:   # being decoded: that step is not answered yet
-            executor.spin_once(timeout_sec=0.005)
-            assert not answered() or controller._intake is None
-        assert spin_until(executor, answered, timeout_s=10)   # answered once the reference is in,
-        assert len(controller.supervisor._points.t) == 300_001   # taken at that very step
-
-
 def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():
     with ros_executor() as executor:
         robot, controller = timer_graph(executor)
