@@ -5,7 +5,8 @@ process (EventsExecutor, as deployed); this process drives it and counts what it
 interleaved round by round (--repeat), each measured over --window-s after a warm-up; printed: % of
 one core, CPU µs per control step, and the ratio to the floor of the same round; then medians.
 
-controller (trigger timer at 200 Hz, AFNNDSC; this process publishes odom at 200 Hz and the circle):
+controller (trigger timer at 200 Hz, AFNNDSC; this process publishes the circle and odom at 200 Hz on it, so
+that every step runs the whole control law):
   floor          bare node: the controller's subscriptions, a 200 Hz timer publishing the command
   floor+debug    the same, also publishing reference, tracking_error and state every step (the old messaging)
   debug 200 Hz   controller, debug outputs every step (the default), subscribed here (a recorder running)
@@ -47,9 +48,11 @@ from cpu_usage import CpuMeter  # noqa: E402
 from wmr_common.node_runtime import make_executor  # noqa: E402
 from wmr_common.ros_time import stamp_from_ns  # noqa: E402
 from wmr_common.wheel_command import WHEEL_JOINTS  # noqa: E402
+from wmr_control.geometry import yaw_to_quaternion  # noqa: E402
 
 RATE_HZ = 200.0
 WARM_UP_S = 4.0
+REFERENCE_DELAY_NS = 2_000_000_000   # the controller's reference starts this long after the driver (in the warm-up)
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DEBUG_TOPICS = ('controller/reference', 'controller/tracking_error', 'controller/state')
 
@@ -119,9 +122,9 @@ def bare_bridge(device: str, publish_rate_hz: float) -> None:
 
         def _poll(self) -> None:
             latest = None
-            for message in self.link.poll():
-                if isinstance(message, Telemetry):
-                    latest = message
+            for received in self.link.poll():
+                if isinstance(received.message, Telemetry):
+                    latest = received.message
             now = time.monotonic()
             if latest is not None and now >= self.next_publish:
                 self.next_publish = now + 1.0 / publish_rate_hz
@@ -143,7 +146,7 @@ class Driver(Node):
 
     def __init__(self, context, publishes: str, debug_subscribers: bool = False) -> None:
         super().__init__('bench_driver', context=context)
-        self.answers = 0
+        self.answers = self.driven = 0
         self.publishes = publishes
         if publishes == 'odom':
             from wmr_control.trajectories import discretise, make_trajectory  # noqa: PLC0415
@@ -152,10 +155,12 @@ class Driver(Node):
 
             self.pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
             self.msg = Odometry()
-            self.msg.pose.pose.position.x = 5.0
-            self.msg.pose.pose.orientation.z, self.msg.pose.pose.orientation.w = 0.7071067811865476, 0.7071067811865476
+            self.circle = make_trajectory('circle', duration_s=120.0)
+            # the reference starts at this stamp and the odometry follows it exactly, so the controller
+            # runs its whole control law on every step (a robot left behind would latch a tracking error)
+            self.start_ns = self.get_clock().now().nanoseconds + REFERENCE_DELAY_NS
             self.trajectory_pub = self.create_publisher(MultiDOFJointTrajectory, 'trajectory', LATCHED)
-            self.trajectory_pub.publish(trajectory_to_msg(discretise(make_trajectory('circle', duration_s=120.0), 100)))
+            self.trajectory_pub.publish(trajectory_to_msg(discretise(self.circle, 100), start_time_s=self.start_ns / 1e9))
             self.create_subscription(JointState, 'cmd_wheel_effort', self._on_answer, QoSProfile(depth=1000))
             if debug_subscribers:
                 from geometry_msgs.msg import Vector3Stamped  # noqa: PLC0415
@@ -169,9 +174,17 @@ class Driver(Node):
 
     def _on_answer(self, msg) -> None:
         self.answers += 1
+        self.driven += self.publishes == 'odom' and any(msg.effort)   # a step that ran the control law
 
     def publish(self) -> None:
-        self.msg.header.stamp = stamp_from_ns(self.get_clock().now().nanoseconds)
+        now_ns = self.get_clock().now().nanoseconds
+        self.msg.header.stamp = stamp_from_ns(now_ns)
+        if self.publishes == 'odom':
+            reference = self.circle.sample(min(max(0.0, (now_ns - self.start_ns) / 1e9), self.circle.duration_s))
+            pose, twist = self.msg.pose.pose, self.msg.twist.twist
+            pose.position.x, pose.position.y = reference.x, reference.y
+            _, _, pose.orientation.z, pose.orientation.w = yaw_to_quaternion(reference.yaw)
+            twist.linear.x, twist.angular.z = reference.speed, reference.yaw_rate
         self.pub.publish(self.msg)
 
 
@@ -203,12 +216,14 @@ def measure(command: list[str], publishes: str, window_s: float, debug_subscribe
         children.append(subject)
         drive(driver, executor, WARM_UP_S)
         meter = CpuMeter({'subject': subject.pid})
-        answers0, start = driver.answers, time.monotonic()
+        answers0, driven0, start = driver.answers, driver.driven, time.monotonic()
         meter.start(start)
         drive(driver, executor, window_s)
         now = time.monotonic()
         share, used = meter.share(now)['subject'], meter.used()['subject']
         answers = driver.answers - answers0
+        if publishes == 'odom' and '--bare-controller' not in command and driver.driven - driven0 < 0.95 * answers:
+            print(f'  note: only {driver.driven - driven0} of {answers} commands ran the control law', flush=True)
         if subject.poll() is not None:
             raise RuntimeError(f'{command} exited with {subject.returncode}')
         return share, 1e6 * used / max(answers, 1)

@@ -52,7 +52,7 @@ TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
 MAX_RATE_HZ = 5000.0
 MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
-INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for
+INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for (only then)
 REFERENCE_LIMITS = ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2')
 
 
@@ -170,7 +170,8 @@ class ControllerNode(Node):
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady)
+        # polls only while a reference is being decoded: an idle 100 Hz timer costs a wake-up per tick
+        self._intake_timer = self.create_timer(INTAKE_POLL_S, self._finish_intake, clock=steady, autostart=False)
 
     # --- parameters ---------------------------------------------------------------------------
 
@@ -235,6 +236,7 @@ class ControllerNode(Node):
         """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
         so the executor goes on answering, with zero torque, until it is taken in (_finish_intake)."""
         self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
+        self._intake_timer.reset()
         self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
 
     def _finish_intake(self) -> None:
@@ -242,6 +244,7 @@ class ControllerNode(Node):
         if intake is None or not intake.done():
             return
         self._intake = None
+        self._intake_timer.cancel()
         self.supervisor.intake = ''
         try:
             key, start_ns, points, sampler = intake.result()

@@ -543,8 +543,9 @@ class DenseSampler:
         return TrajectorySample(t, *(self._value(c, i, f) for c in range(1, len(self._columns))))
 
     def pose_and_rates(self, t: float) -> tuple[float, float, float, float, float]:
-        """(x, y, yaw, speed, yaw_rate) at time t: what a tracking controller takes."""
-        i, f = self._interval(require_number('t', t))
+        """(x, y, yaw, speed, yaw_rate) at time t: what a tracking controller takes (once per control
+        step: a float goes straight to _interval, whose range check also refuses NaN and ±inf)."""
+        i, f = self._interval(t if type(t) is float else require_number('t', t))
         value = self._value
         return value(1, i, f), value(2, i, f), value(3, i, f), value(9, i, f), value(6, i, f)
 
