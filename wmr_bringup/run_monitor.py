@@ -18,12 +18,25 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup.metrics import Run, join_on_stamps, pose_twist_row, rebuilt_reference
+from wmr_bringup.metrics import Run, join_on_stamps, rebuilt_reference
+from wmr_common.cdr_messages import odometry_from_cdr
 from wmr_common.ros_time import ns_from_stamp
 from wmr_common.wheel_command import wheel_torques_from_command
+from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 REBUILD_PERIOD_S = 0.25
+
+
+def _keep_row(rows: dict[int, tuple], serialized: bytes, pose_only: bool = False) -> None:
+    """rows[stamp] = metrics.pose_twist_row of a serialized Odometry (its pose alone if pose_only);
+    a malformed message is dropped, as every consumer of the run drops it."""
+    try:
+        msg = odometry_from_cdr(serialized)
+    except ValueError:
+        return
+    yaw = quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw)
+    rows[msg.stamp_ns] = (msg.x, msg.y, yaw) if pose_only else (msg.x, msg.y, yaw, msg.linear_x, msg.linear_y)
 
 
 class RunMonitor(Node):
@@ -39,18 +52,19 @@ class RunMonitor(Node):
         self._cache_key, self._reference, self._rebuilt_at = None, {}, -math.inf
         self.estimate: dict[int, tuple] = {}
         qos = QoSProfile(depth=1000)
-        self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos)
-        self.create_subscription(Odometry, measured_topic, self._on_measured, qos)
+        # Odometry raw, decoded field by field (wmr_common/cdr_messages.py): one per step on each topic
+        self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos, raw=True)
+        self.create_subscription(Odometry, measured_topic, self._on_measured, qos, raw=True)
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
-        self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos)
+        self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos, raw=True)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
                                  QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
 
-    def _on_measured(self, msg: Odometry) -> None:
-        self.measured[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
+    def _on_measured(self, serialized: bytes) -> None:
+        _keep_row(self.measured, serialized)
 
-    def _on_estimate(self, msg: Odometry) -> None:
-        self.estimate[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)
+    def _on_estimate(self, serialized: bytes) -> None:
+        _keep_row(self.estimate, serialized)
 
     def _on_command(self, msg: JointState) -> None:
         try:
@@ -58,8 +72,8 @@ class RunMonitor(Node):
         except ValueError:
             pass   # not a wheel command: sim_stub and the bridge refuse it too
 
-    def _on_marker(self, msg: Odometry) -> None:
-        self.markers[ns_from_stamp(msg.header.stamp)] = pose_twist_row(msg)[:3]
+    def _on_marker(self, serialized: bytes) -> None:
+        _keep_row(self.markers, serialized, pose_only=True)
 
     def _on_trajectory(self, serialized: bytes) -> None:
         try:   # decoded as the controller decodes it

@@ -27,10 +27,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import imu_from_cdr, odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
-from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_common.ros_time import NS_PER_S, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
 from wmr_control.gains import GAIN_PARAMETERS, PRESETS, gain_set
 from wmr_control.geometry import PoseTwist, quaternion_to_yaw, yaw_to_quaternion
@@ -160,9 +161,10 @@ class ControllerNode(Node):
         self.error_pub = self.create_publisher(Vector3Stamped, 'controller/tracking_error', reliable)
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+        # raw: the few fields a step reads, decoded from the bytes (wmr_common/cdr_messages.py)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data, raw=True)
         if values['use_imu']:
-            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
@@ -189,13 +191,13 @@ class ControllerNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def _on_odom(self, msg: Odometry) -> None:
-        stamp_ns = ns_from_stamp(msg.header.stamp)
-        p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+    def _on_odom(self, serialized: bytes) -> None:
         try:
+            msg = odometry_from_cdr(serialized)
+            stamp_ns = msg.stamp_ns
             self.supervisor.set_odometry(stamp_ns / NS_PER_S, PoseTwist(
-                p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, t.linear.y),
-                received_s=self._now_s())
+                msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
+                msg.linear_y), received_s=self._now_s())
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
@@ -219,11 +221,11 @@ class ControllerNode(Node):
         self._pending_ns = None
         self._step(pending)
 
-    def _on_imu(self, msg: Imu) -> None:
-        a = msg.linear_acceleration
-        stamp_ns = ns_from_stamp(msg.header.stamp)
+    def _on_imu(self, serialized: bytes) -> None:
         try:
-            self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.angular_velocity.z, a.x, a.y),
+            msg = imu_from_cdr(serialized)
+            stamp_ns = msg.stamp_ns
+            self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.gyro_z, msg.accel_x, msg.accel_y),
                                     received_s=self._now_s())
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)

@@ -26,10 +26,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
-from wmr_common.ros_time import NS_PER_S, ns_from_stamp
+from wmr_common.ros_time import NS_PER_S
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.path_smoothing import PLAN_PARAMETERS, PlanLimits, Reference, StartState, active_at, plan_time, plan_trajectory, splice
 from wmr_control.trajectories import (
@@ -139,12 +140,12 @@ class TrajectoryPublisher(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
         self._current: Reference | None = None   # what was last published, for splicing a plan into it
         self._last_plan = None                   # positions of the last accepted plan
-        self._odometry: dict[str, Odometry] = {}
+        self._odometry: dict[str, bytes] = {}   # the latest serialized Odometry per topic, decoded only for a plan
         self.plans_accepted = self.plans_refused = 0
         self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
         for topic in ODOMETRY_TOPICS:
             self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
-                                     qos_profile_sensor_data)
+                                     qos_profile_sensor_data, raw=True)
         self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, 'starting', HARDWARE_ID, {})
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_reference()
@@ -185,11 +186,14 @@ class TrajectoryPublisher(Node):
         """The robot's pose and forward speed from the freshest odometry (`odometry/filtered` first)."""
         frame_id = self.parameters['frame_id']
         for topic in ODOMETRY_TOPICS:
-            msg = self._odometry.get(topic)
-            if msg is None or msg.header.frame_id != frame_id or now_s - ns_from_stamp(msg.header.stamp) / NS_PER_S > ODOMETRY_TIMEOUT_S:
+            serialized = self._odometry.get(topic)
+            try:
+                msg = None if serialized is None else odometry_from_cdr(serialized)
+            except ValueError:
+                msg = None   # malformed: as if none had come
+            if msg is None or msg.frame_id != frame_id or now_s - msg.stamp_ns / NS_PER_S > ODOMETRY_TIMEOUT_S:
                 continue
-            p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            return StartState(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), max(msg.twist.twist.linear.x, 0.0))
+            return StartState(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), max(msg.linear_x, 0.0))
         return None
 
     def _on_plan(self, msg: Path) -> None:
