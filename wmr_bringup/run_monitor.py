@@ -19,8 +19,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_bringup.metrics import Run, join_on_stamps, rebuilt_reference
-from wmr_common.cdr_messages import odometry_from_cdr
-from wmr_common.ros_time import ns_from_stamp
+from wmr_common.cdr_messages import joint_state_from_cdr, odometry_from_cdr
 from wmr_common.wheel_command import wheel_torques_from_command
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.trajectory_msgs_codec import points_from_cdr
@@ -52,10 +51,10 @@ class RunMonitor(Node):
         self._cache_key, self._reference, self._rebuilt_at = None, {}, -math.inf
         self.estimate: dict[int, tuple] = {}
         qos = QoSProfile(depth=1000)
-        # Odometry raw, decoded field by field (wmr_common/cdr_messages.py): one per step on each topic
+        # raw, decoded field by field (wmr_common/cdr_messages.py): one message per step on each topic
         self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos, raw=True)
         self.create_subscription(Odometry, measured_topic, self._on_measured, qos, raw=True)
-        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos)
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, qos, raw=True)
         self.create_subscription(Odometry, 'controller/reference', self._on_marker, qos, raw=True)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
                                  QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
@@ -66,9 +65,10 @@ class RunMonitor(Node):
     def _on_estimate(self, serialized: bytes) -> None:
         _keep_row(self.estimate, serialized)
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, serialized: bytes) -> None:
         try:
-            self.command[ns_from_stamp(msg.header.stamp)] = wheel_torques_from_command(msg)
+            msg = joint_state_from_cdr(serialized)
+            self.command[msg.stamp_ns] = wheel_torques_from_command(msg)
         except ValueError:
             pass   # not a wheel command: sim_stub and the bridge refuse it too
 

@@ -1,10 +1,10 @@
-"""The fields a per-step consumer reads from serialized nav_msgs/Odometry and sensor_msgs/Imu (raw subscriptions).
+"""The fields a per-step consumer reads from serialized nav_msgs/Odometry, sensor_msgs/Imu and JointState (raw subscriptions).
 
 rclpy turns every message it takes into Python objects: an Odometry is 13 nested message objects and
 two 36-element numpy arrays, built twice over (defaults, then the received values), about 50 µs on an
 idle x86 core and 150 µs on a loaded one (docs/simulator.md, "Speed"), several times the cost of the
-step that reads five of its numbers. A node that only reads these fields subscribes with `raw=True`
-and decodes the bytes here: a few fixed-layout `struct` reads, no covariance copied.
+step that reads five of its numbers (a JointState costs 10-30 µs). A node that only reads these
+fields subscribes with `raw=True` and decodes the bytes here: a few `struct` reads, no covariance copied.
 
 The layout is XCDR1 little-endian as rmw_fastrtps writes it (the 4-byte encapsulation header, then
 the members in order, each aligned to its size counted from the end of that header). Anything else,
@@ -116,3 +116,53 @@ def imu_from_cdr(data: bytes) -> ImuFields:
         raise ValueError('IMU message is truncated')
     return ImuFields(stamp_ns, frame_id, *_QUATERNION.unpack_from(data, orientation),
                      *_VECTOR.unpack_from(data, gyro), *_VECTOR.unpack_from(data, accel))
+
+
+class JointStateFields(NamedTuple):
+    """sensor_msgs/JointState; `name` and `effort` as wheel_command.wheel_torques_from_command reads them."""
+
+    stamp_ns: int
+    frame_id: str
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+MAX_JOINTS = 64   # more names or values than this is not a joint state of this robot: refused
+
+
+def _count(data: bytes, offset: int, what: str) -> tuple[int, int]:
+    """A sequence length (u32, 4-aligned) at offset: (count, offset after it)."""
+    offset += -(offset - HEADER_BYTES) % 4
+    if offset + 4 > len(data):
+        raise ValueError(f'{what} message is truncated')
+    (count,) = _LENGTH.unpack_from(data, offset)
+    if count > MAX_JOINTS:
+        raise ValueError(f'{what} message has {count} entries in a sequence, more than {MAX_JOINTS}')
+    return count, offset + 4
+
+
+def _doubles(data: bytes, offset: int, what: str) -> tuple[tuple[float, ...], int]:
+    count, offset = _count(data, offset, what)
+    if count:
+        offset = _align8(offset)
+    end = offset + 8 * count
+    if end > len(data):
+        raise ValueError(f'{what} message is truncated')
+    return struct.unpack_from(f'<{count}d', data, offset), end
+
+
+def joint_state_from_cdr(data: bytes) -> JointStateFields:
+    """The fields of a serialized sensor_msgs/JointState (a raw subscription's bytes); ValueError if malformed."""
+    what = 'joint state'
+    stamp_ns, frame_id, offset = _header(data, what)
+    count, offset = _count(data, offset, what)
+    names = []
+    for _ in range(count):
+        name, offset = _string(data, offset, what)
+        names.append(name)
+    position, offset = _doubles(data, offset, what)
+    velocity, offset = _doubles(data, offset, what)
+    effort, _ = _doubles(data, offset, what)
+    return JointStateFields(stamp_ns, frame_id, tuple(names), position, velocity, effort)

@@ -28,11 +28,12 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import joint_state_from_cdr
 from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
-from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_common.ros_time import stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
@@ -122,7 +123,8 @@ class HwBridgeNode(Node):
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.estop_pub = self.create_publisher(Bool, 'estop', QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
+        # raw: decoded by wmr_common/cdr_messages.py, a fraction of rclpy's message objects' cost
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1), raw=True)
         self.create_service(Trigger, 'reset_estop', self._on_reset_estop)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / max(MIN_POLL_HZ, self.core.config.telemetry_hz), self._poll, clock=steady)
@@ -215,15 +217,16 @@ class HwBridgeNode(Node):
             self.joints_pub.publish(joints)
         self.odom_pub.publish(odom)
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, serialized: bytes) -> None:
         now = time.monotonic()
         try:
+            msg = joint_state_from_cdr(serialized)
             left, right = wheel_torques_from_command(msg)
         except ValueError as error:
             self.core.refuse_command(now)
             self._warn_refused(error)
             return
-        stamp_ns = ns_from_stamp(msg.header.stamp)
+        stamp_ns = msg.stamp_ns
         age_s = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9 if stamp_ns else None
         try:
             self.core.on_command(left, right, now, age_s)

@@ -29,10 +29,11 @@ from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import joint_state_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, STR, STR_LIST, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
-from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
+from wmr_common.ros_time import stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
@@ -127,7 +128,8 @@ class SimStubNode(Node):
                         if self.robot_sensors is not None and sensor_config.fix_rate_hz > 0 else None)
         self.joints_pub = self.create_publisher(JointState, 'joint_states', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1))
+        # raw: decoded by wmr_common/cdr_messages.py (rclpy's message objects cost more than the step's physics)
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1), raw=True)
         if self.end_after_reference_s >= 0:
             self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_reference, REFERENCE_QOS)
 
@@ -204,14 +206,15 @@ class SimStubNode(Node):
                 timer.cancel()
         self.finished = self.at_end == 'exit'
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, serialized: bytes) -> None:
         try:
+            msg = joint_state_from_cdr(serialized)
             torques = wheel_torques_from_command(msg)
         except ValueError as error:
             self.invalid_commands += 1
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
-        stamp_ns = ns_from_stamp(msg.header.stamp)
+        stamp_ns = msg.stamp_ns
         if not self.lockstep:
             self.command, self.command_stamp_ns = torques, stamp_ns or self.stamp_ns
         elif self.started and self.gate.command(stamp_ns):

@@ -15,6 +15,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -194,7 +195,7 @@ def test_a_reconnect_behind_a_failed_write_is_still_a_reconnect(tmp_path):
         r.board.disappear()
         time.sleep(0.05)   # the kernel hangs the old pty up asynchronously
         r.board.reappear()
-        r.bridge._on_command(JointState(name=WHEELS, effort=[0.5, 0.5]))   # the write fails: the port closes
+        r.bridge._on_command(serialize_message(JointState(name=WHEELS, effort=[0.5, 0.5])))   # the write fails: the port closes
         assert not r.bridge.link.connected
         r.bridge._poll()                                                     # ... and reopens at once
         assert r.bridge.link.connected and r.bridge.link.state().connects == 2

@@ -7,9 +7,10 @@ import random
 import pytest
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import Imu
+from sensor_msgs.msg import Imu, JointState
 
-from wmr_common.cdr_messages import imu_from_cdr, odometry_from_cdr
+from wmr_common.cdr_messages import imu_from_cdr, joint_state_from_cdr, odometry_from_cdr
+from wmr_common.wheel_command import wheel_torques_from_command
 
 # every string length modulo 8 for both frames moves the float64 members to another alignment
 FRAMES = ['', 'o', 'od', 'odo', 'odom', 'odom_', 'odom_x', 'odom_xy', 'odom_xyz', 'öd']
@@ -85,3 +86,40 @@ def test_malformed_buffers_are_value_errors_with_the_reason():
             odometry_from_cdr(bytes(data[:rng.randrange(len(data) + 1)]))
         except ValueError:
             pass
+
+
+@pytest.mark.parametrize('names', [[], ['left_wheel_joint', 'right_wheel_joint'], ['a'], ['ab', 'abc', 'abcd', 'é']])
+def test_joint_state_fields_are_rclpys_for_any_names_and_lengths(names):
+    rng = random.Random(len(names))
+    for frame_id in FRAMES:
+        msg = JointState(name=names)
+        msg.header.frame_id = frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 5
+        msg.position = [rng.random() for _ in range(rng.randrange(4))]
+        msg.velocity = [rng.random() for _ in range(rng.randrange(4))]
+        msg.effort = [rng.uniform(-2, 2) for _ in range(rng.randrange(4))]
+        fields = joint_state_from_cdr(serialize_message(msg))
+        assert fields == (3_000_000_005, frame_id, tuple(names), tuple(msg.position), tuple(msg.velocity),
+                          tuple(msg.effort))
+
+
+def test_a_decoded_joint_state_is_a_wheel_command_like_the_message():
+    msg = JointState(name=['right_wheel_joint', 'left_wheel_joint'], effort=[0.25, -0.5])
+    assert wheel_torques_from_command(joint_state_from_cdr(serialize_message(msg))) == wheel_torques_from_command(msg)
+    with pytest.raises(ValueError, match='lack'):
+        wheel_torques_from_command(joint_state_from_cdr(serialize_message(JointState(name=['x'], effort=[1.0]))))
+
+
+def test_malformed_joint_states_are_value_errors():
+    good = serialize_message(JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[0.1, 0.2]))
+    whole = joint_state_from_cdr(good)
+    refused = 0
+    for cut in range(len(good)):   # rclpy's buffer may end in padding: a cut there loses nothing
+        try:
+            assert joint_state_from_cdr(good[:cut]) == whole
+        except ValueError:
+            refused += 1
+    assert refused >= len(good) - 8
+    many = serialize_message(JointState(name=['j'] * 65))
+    with pytest.raises(ValueError, match='more than 64'):
+        joint_state_from_cdr(many)
