@@ -9,7 +9,7 @@ estimator's position RMS / max and η̇ RMS, the filter's NEES over the fixes' (
 estimator step (median, p90; a step with a late fix includes its replay) against the controller step
 of the same run (the ratio is the figure to compare: the machine's speed varies 2-3x with its load).
 
-    .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick] [--only lemniscate] [--table]
+    .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick] [--only lemniscate] [--set NAME=VALUE] [--table]
 """
 from __future__ import annotations
 
@@ -25,11 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from wmr_bringup.metrics import compute_metrics  # noqa: E402
 from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop  # noqa: E402
+from wmr_control.estimation import EstimatorConfig  # noqa: E402
 from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
 from wmr_sim_stub.plant import scenario_by_name  # noqa: E402
-from wmr_sim_stub.sensors import RobotSensorConfig  # noqa: E402
+from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s  # noqa: E402
 
 CASES = [  # (trajectory, scenario, start pose, fixes)
     ('circle', 'friction', (0.0, 0.0, 0.0), True),
@@ -43,15 +44,17 @@ COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
 def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
-             sensors: RobotSensorConfig | None = None, imu: bool = True):
+             sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None):
     robot = load_robot_params()
     reference = make_trajectory(trajectory) if duration_s is None else make_trajectory(trajectory, duration_s=duration_s)
     duration = reference.duration_s
     trace, timings = [], {}
+    sensors = sensors or RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0)
+    config = EstimatorConfig(fix_hold_s=lockstep_fix_hold_s(sensors, 0.005), **(estimator or {}))
     run = simulate_closed_loop(robot, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
                                scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
-                               robot_sensors=sensors or RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0),
-                               start_delay_s=1.0, trace=trace, timings=timings, estimator_imu=imu)
+                               robot_sensors=sensors, estimator=config, start_delay_s=1.0, trace=trace,
+                               timings=timings, estimator_imu=imu)
     window = (duration / 2, duration)
     metrics = compute_metrics(run, window)
     tr = np.array(trace)
@@ -98,11 +101,15 @@ def main() -> None:
     parser.add_argument('--quick', action='store_true', help='20 s runs instead of the trajectories\' own')
     parser.add_argument('--table', action='store_true', help="issue 11's table of sensor sets instead of the cases")
     parser.add_argument('--only', default='', help='run only the cases whose label contains this (e.g. "lemniscate")')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='an estimator.* value for these runs, e.g. force_scale_per_s=3e-3 (repeatable)')
     args = parser.parse_args()
     if args.table:
         table(args.seeds)
         return
-    print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run')
+    overrides = {name: float(value) for name, value in (item.split('=', 1) for item in args.set)}
+    print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run'
+          + (f'; estimator {overrides}' if overrides else ''))
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
           f'{"NEES(3)":>7} {"est µs p50/p90":>14} {"ctl µs":>7} {"est/ctl":>7}')
     started = time.monotonic()
@@ -113,7 +120,8 @@ def main() -> None:
         base = 33 if trajectory == 'lemniscate' else 11
         rows = []
         for k in range(args.seeds):
-            r = run_case(trajectory, scenario, start, fixes, base + k, 20.0 if args.quick else None)
+            r = run_case(trajectory, scenario, start, fixes, base + k, 20.0 if args.quick else None,
+                         estimator=overrides)
             rows.append(r)
             print(f'{label:34} {base + k:4d} {r["max_e_x"] * 1e3:7.2f}mm {r["max_e_y"] * 1e3:7.2f}mm '
                   f'{r["est_rms"] * 1e3:6.2f}mm {r["est_max"] * 1e3:6.2f}mm {r["eta_rms"] * 1e3:7.2f} '
