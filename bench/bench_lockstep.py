@@ -90,16 +90,23 @@ def graph_run(sim_s: float) -> None:
     from wmr_bringup.runner import RunOptions, run_tracking  # noqa: PLC0415
 
     options = RunOptions(controller='afnndsc', duration_s=sim_s)
-    factors, cpu_per_step = [], []
+    factors, steady, cpu_per_step = [], [], []
     for _ in range(2):
+        reports = []   # (wall, CPU, sim time) at each progress report: the steady state, start-up left out
         cpu = time.process_time()
-        result = run_tracking(options, progress=lambda line: None)
+        result = run_tracking(options, progress_period_s=1.0, progress=lambda line: reports.append(
+            (time.monotonic(), time.process_time(), float(line.split('t =')[1].split('/')[0]))))
         factors.append(result.duration_s / result.wall_s)
         cpu_per_step.append(1e6 * (time.process_time() - cpu) / len(result.run.t))
-    print(f'wmr run, one process, {sim_s:g} s sim: ' + ', '.join(f'{f:.1f}x' for f in factors) + ' real time '
-          '(wall includes start-up and the 1 s drain); CPU per step (start-up included) '
-          + ', '.join(f'{us:.0f}' for us in cpu_per_step) + f' µs = {5000 / min(cpu_per_step):.1f}x real time '
-          'on a core of its own')
+        if len(reports) >= 2:
+            (wall0, cpu0, t0), (wall1, cpu1, t1) = reports[0], reports[-1]
+            steady.append(((t1 - t0) / (wall1 - wall0), 1e6 * (cpu1 - cpu0) / ((t1 - t0) / PERIOD_S)))
+    print(f'wmr run, one process, {sim_s:g} s sim, load average {os.getloadavg()[0]:.1f}: '
+          + ', '.join(f'{f:.1f}x' for f in factors) + ' real time (wall includes start-up and the 1 s drain); '
+          'CPU per step (start-up included) ' + ', '.join(f'{us:.0f}' for us in cpu_per_step) + ' µs')
+    print('  steady state (between the first and the last progress report): '
+          + ', '.join(f'{factor:.1f}x real time, {us:.0f} µs CPU per step' for factor, us in steady)
+          + (f' = {5000 / min(us for _, us in steady):.1f}x real time on a core of its own' if steady else ''))
     profile = cProfile.Profile()
     profile.enable()
     result = run_tracking(options, progress=lambda line: None)
