@@ -155,9 +155,12 @@ class HwBridgeNode(Node):
         go out at publish_rate_hz. The link's counters are read only for diagnostics (state() copies
         them all), the health level every LEVEL_CHECK_PERIOD_S.
         """
-        now = time.monotonic()
         core, link = self.core, self.link
         messages = link.poll()
+        # read after the bytes: a receive time taken before them would be early by any preemption
+        # in between, and the board clock's minimum-delay mapping would keep that as its offset,
+        # stamping every later sample early (docs/hw_bridge.md "Stamps")
+        now = time.monotonic()
         connects = link.connects
         if connects != self._connects:         # the port (re)opened in this poll
             if core.connected:                 # the previous connection ended in a failed write

@@ -9,6 +9,7 @@ import time
 from contextlib import contextmanager
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
@@ -25,7 +26,7 @@ from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.model import load_robot_params
 from wmr_hw_bridge.bridge_core import Phase
 from wmr_hw_bridge.bridge_node import HwBridgeNode
-from wmr_hw_bridge.messages import Capability, ControlMode, WheelTorqueCommand
+from wmr_hw_bridge.messages import Capability, ControlMode, FaultFlag, StatusFlag, Telemetry, WheelTorqueCommand
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
 from wmr_sim_stub.mock_board import MockBoard
 
@@ -363,3 +364,41 @@ def test_parameters_are_validated_at_start_and_on_change(tmp_path):
         spin_for(executor, 0.2)
         status = bridge.diagnostics_status()
         assert status.level == DiagnosticStatus.ERROR and 'open failed' in status.message
+
+
+def test_a_poll_preempted_before_its_read_does_not_stamp_later_samples_early(tmp_path):
+    """The arrival time of a read is taken after it (issue 11): a poll that stalls before its bytes
+    arrive (a preemption on a loaded machine) must not make the minimum-delay clock mapping keep an
+    offset that stamps every later sample before it arrived. Seen in the mock-hardware graph at load 7:
+    odometry stamped 30 ms early, the estimator pairing it with IMU samples 30 ms too old, η̇ ran away."""
+    stall_s, period_s = 0.05, 0.005
+
+    class StallingLink:
+        """The board's frames as a link delivers them; the first poll stalls before its read."""
+        connects, connected = 0, False
+
+        def __init__(self, real) -> None:
+            self.polls, self.boot_s, self.real, self.state = 0, None, real, real.state   # the real link's (closed) state
+
+        def poll(self):
+            if self.polls == 0:
+                time.sleep(stall_s)          # preempted before the read: the frame is sampled after it
+                self.boot_s = time.monotonic()
+            board_s = time.monotonic() - self.boot_s
+            self.polls += 1
+            telemetry = Telemetry(round(board_s * 1e6), 0, 0, 0.0, 0.0, 0.0, 0.0, 24.0, StatusFlag(0), FaultFlag(0))
+            return [(telemetry, self.polls)]
+
+    with ros_executor() as executor:
+        bridge = HwBridgeNode(context=executor.context, parameter_overrides=[Parameter('device', value=str(tmp_path / 'none'))])
+        link, lags = StallingLink(bridge.link), []
+        bridge.link = link
+        bridge._publish_sample = lambda sample: lags.append(time.monotonic() - sample.stamp_s)   # arrival − stamp
+        for _ in range(60):
+            bridge._service_link()
+            time.sleep(period_s)
+        bridge.link = link.real
+    assert len(lags) >= 5, lags
+    # every frame is read at once after its board time: stamps lag their reads by the read alone,
+    # never by the stall (before the fix every lag was ≥ the 50 ms stall)
+    assert np.median(lags) < stall_s / 2, lags
