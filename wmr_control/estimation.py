@@ -39,6 +39,7 @@ STATE_NAMES = ('drift_x_m', 'drift_y_m', 'drift_yaw_rad', 'v_m_s', 'omega_rad_s'
                'gyro_bias_rad_s', 'accel_bias_x_m_s2', 'accel_bias_y_m_s2', 'lateral_force_scale')
 CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
+ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -276,6 +277,7 @@ class Counters:
         self.refused_imu = 0
         self.fixes_accepted = 0
         self.fixes_gated = 0
+        self.accel_gated = 0     # lateral accelerometer samples refused by the gate
         self.fixes_refused = 0
         self.fixes_late = 0
         self.resets = 0
@@ -640,6 +642,12 @@ class StateEstimator:
         S_a = float(self._H_accel_T.dot(PH)[0, 0]) + R
         if not S_a > 0:
             return
+        innovation = accel_y - h
+        if innovation * innovation > ACCEL_GATE_CHI2 * S_a:
+            # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
+            # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11)
+            self.counters.accel_gated += 1
+            return
         gain = PH / S_a
         P -= gain.dot(PH.T)
         # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
@@ -647,7 +655,6 @@ class StateEstimator:
         # for the gain with gain[K] = 0 is the standard update with k's own variance reduction undone.
         P[K, K] += gain[K, 0] * PH[K, 0]
         gain[K, 0] = 0.0
-        innovation = accel_y - h
         x += gain[:, 0] * innovation
         if self._live:
             self.innovations['accel_y'].add(innovation, S_a)

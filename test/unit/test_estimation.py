@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
-from wmr_control.estimation import (BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig
@@ -225,6 +225,8 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
         lever = est.imu_offset[0] - est.lateral.a
         r = accel[2] + m[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
         s = H @ P @ H + r
+        if (accel[1] - h_value) ** 2 > ACCEL_GATE_CHI2 * s:   # gated: no update
+            return x, P, rows
         gain = P @ H / s
         gain[K] = 0.0
         x = x + gain * (accel[1] - h_value)
@@ -270,3 +272,31 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
             assert stats.n == 1
             assert stats.sum == pytest.approx(innovation, rel=1e-9, abs=1e-15)
             assert stats.sum_nis == pytest.approx(innovation ** 2 / s, rel=1e-9, abs=1e-15)
+
+
+def test_a_lateral_force_the_tyre_model_cannot_explain_is_gated_and_eta_dot_stays_bounded():
+    """Issue 11 (the mock-hardware graph, replayed offline): IMU samples misaligned with the odometry
+    reported lateral forces beyond the nominal tyres' saturation, and the filter ran η̇ away to
+    0.4-0.56 m/s while the truth stayed within ±0.02 m/s. Here the plant turns steadily and the
+    accelerometer reports 3 m/s² more lateral force for 0.5 s: those samples are gated (counted), the
+    η̇ estimate stays within 5 mm/s of the truth (0.3 mm/s; without the gate 15 mm/s), and after them
+    the filter uses the accelerometer again."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT, EstimatorConfig())
+    worst, gated_during = 0.0, 0
+    for k in range(1600):
+        odom, imu, _ = model.read(sim)
+        sample = imu.estimator_input()
+        corrupted = 4.0 <= sim.t < 4.5
+        if corrupted:
+            sample = sample._replace(accel=(sample.accel[0], sample.accel[1] + 3.0, sample.accel[2]))
+        estimate = est.step(sim.t, odom, sample)
+        if sim.t >= 2.0:
+            worst = max(worst, abs(estimate.lateral_speed_m_s - sim.ground_truth().lateral_speed))
+        if corrupted:
+            gated_during = est.counters.accel_gated
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3, 0.45)))
+    assert worst < 0.005, worst
+    assert gated_during >= 0.9 * 0.5 / PERIOD           # (almost) every corrupted sample refused
+    assert est.counters.accel_gated - gated_during < 20  # the good ones after them are used again
