@@ -22,9 +22,15 @@ Bound: real time on a shared 2-core machine, where a late executor step lets the
 previous command for up to the staleness limits: BOUND_M = 0.2 m of true error and of estimator
 error, the bound test_mock_hardware_loop.py asserts for the same loop on raw odometry; the figures
 are printed. Under the load this was written in (load average 9-16) odometry reached the controller
-0.4-0.9 s old and the loop went unstable, so the tracking bound is an expected failure (xfail, not
-strict) while the run itself (clean start, commands, finite estimates, scoring, SIGINT) is asserted.
-mock_board's ground truth on its own: the last test.
+0.4-0.9 s old and the loop went unstable, so the true tracking bound is an expected failure (xfail, not
+strict) while the run itself (clean start, commands, finite estimates, scoring, SIGINT) is asserted,
+and so is the estimator's η̇ against the truth. Issue 11: η̇ had run away (RMS 168 mm/s, estimator max
+1.14 m at load 7) from hw_bridge stamping odometry 30 ms early (misaligned with the IMU) and the
+accelerometer update following forces its tyre model cannot explain; after both fixes, four runs at
+load 5-7: η̇ RMS 3.0 / 3.2 / 10.8 / 2.9 mm/s, estimator max 48 / 87 / 66 / 1902 mm, true max 54 / 102 /
+240 / 2030 mm. The fourth: the start drove a wheel past hw_bridge's 40 rad/s plausibility limit (the
+emulated plant has no back-EMF limit in torque mode), the refused steps rebaselined the counts and the
+lost ticks are a heading error no sensor here can see; the third: a controller stall.
 """
 import math
 import signal
@@ -160,9 +166,17 @@ def test_the_mock_hardware_graph_runs_is_scored_against_truth_and_stops_on_sigin
     assert analysis.estimator is not None and analysis.estimator.samples > (WINDOW[1] - WINDOW[0]) * 50
 
 
+def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_graph(graph_run):
+    """Encoders through hw_bridge + the emulated HWT901B through imu_driver: η̇ stays near the board's
+    truth (issue 11: it ran away to 0.4-0.56 m/s, RMS 168-736 mm/s; after the fixes 3-11 mm/s)."""
+    _, _, analysis, _ = graph_run
+    assert analysis.estimator.rms_lateral_speed_m_s < 0.05
+
+
 @pytest.mark.xfail(strict=False, reason=(
-    'real time on this shared VM: under load average 9-16 (5 helpers) odometry reached the controller '
-    '0.4-0.9 s old and the loop went unstable in every run seen while this was written; see the module doc'))
+    'real time on this shared VM: a stalled executor lets the robot run on an old command, and the start '
+    'can drive a wheel past hw_bridge\'s 40 rad/s plausibility limit, whose refusals lose encoder ticks '
+    '(a heading error the estimator cannot see without fixes); see the module doc'))
 def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
     _, _, analysis, _ = graph_run
     m, e = analysis.metrics, analysis.estimator
