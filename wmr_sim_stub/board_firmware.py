@@ -268,18 +268,24 @@ class BoardFirmware:
         self.record_event('watchdog_trip', f'last valid command at {self.last_valid_command_s:.6f} s', t_s)
 
     def _drive_torques(self) -> tuple[float, float]:
-        """The wheel torques the drives make this step: the targets (TORQUE), or in DUTY mode the motor
-        model's torque for the duty at the present wheel rate, limited like a current limit would."""
+        """The wheel torques the drives make this step, as the firmware's drive does (firmware/core/wmr_drive.c):
+        the current limit, then the bus voltage against the back-EMF at the present wheel rate (duty within
+        ±1). TORQUE: the target torque within both; DUTY: the motor model's torque for the duty, within the
+        current limit. So the mock robot cannot outrun the real motor's no-load rate (config/motor.yaml)."""
         if not self.armed:
             self.motor_torque_nm = (0.0, 0.0)
-        elif self.control_mode is ControlMode.TORQUE:
-            self.motor_torque_nm = self.targets
-        else:
-            wheels = self.sim.wheels()
-            limit = self.robot.torque_limit_nm
-            torques = [wheel_torque_nm(self.motor, duty * self.bus_voltage_v, rate)
-                       for duty, rate in zip(self.targets, (wheels.rate_left_rad_s, wheels.rate_right_rad_s))]
-            self.motor_torque_nm = tuple(min(max(torque, -limit), limit) for torque in torques)
+            return self.motor_torque_nm
+        wheels = self.sim.wheels()
+        limit, bus_v = self.robot.torque_limit_nm, self.bus_voltage_v
+        torques = []
+        for target, rate in zip(self.targets, (wheels.rate_left_rad_s, wheels.rate_right_rad_s)):
+            if self.control_mode is ControlMode.TORQUE:
+                torque = min(max(target, -limit), limit)
+                torque = min(max(torque, wheel_torque_nm(self.motor, -bus_v, rate)), wheel_torque_nm(self.motor, bus_v, rate))
+            else:
+                torque = min(max(wheel_torque_nm(self.motor, target * bus_v, rate), -limit), limit)
+            torques.append(torque)
+        self.motor_torque_nm = tuple(torques)
         return self.motor_torque_nm
 
     def _after_step(self, t_s: float) -> None:

@@ -22,15 +22,16 @@ Bound: real time on a shared 2-core machine, where a late executor step lets the
 previous command for up to the staleness limits: BOUND_M = 0.2 m of true error and of estimator
 error, the bound test_mock_hardware_loop.py asserts for the same loop on raw odometry; the figures
 are printed. Under the load this was written in (load average 9-16) odometry reached the controller
-0.4-0.9 s old and the loop went unstable, so the true tracking bound is an expected failure (xfail, not
-strict) while the run itself (clean start, commands, finite estimates, scoring, SIGINT) is asserted,
-and so is the estimator's η̇ against the truth. Issue 11: η̇ had run away (RMS 168 mm/s, estimator max
-1.14 m at load 7) from hw_bridge stamping odometry 30 ms early (misaligned with the IMU) and the
-accelerometer update following forces its tyre model cannot explain; after both fixes, four runs at
-load 5-7: η̇ RMS 3.0 / 3.2 / 10.8 / 2.9 mm/s, estimator max 48 / 87 / 66 / 1902 mm, true max 54 / 102 /
-240 / 2030 mm. The fourth: the start drove a wheel past hw_bridge's 40 rad/s plausibility limit (the
-emulated plant has no back-EMF limit in torque mode), the refused steps rebaselined the counts and the
-lost ticks are a heading error no sensor here can see; the third: a controller stall.
+0.4-0.9 s old and the loop went unstable: the tracking bound is therefore asserted unless the
+recorded control steps show a stall (a gap over STALL_EVIDENCE_S), which makes it an expected failure with
+the evidence; the run itself (clean start, commands, finite estimates, scoring, SIGINT) and the
+estimator's η̇ against the truth are always asserted. Issue 11: η̇ had run away (RMS 168 mm/s, estimator
+max 1.14 m at load 7) from hw_bridge stamping odometry 30 ms early (misaligned with the IMU) and the
+accelerometer update following forces its tyre model cannot explain. After both fixes a wheel could still
+pass hw_bridge's 40 rad/s plausibility limit at the start, because mock_board's torque mode had no
+back-EMF limit (its refused samples rebaselined the counts: lost ticks, a heading error no sensor here
+sees); mock_board's drive now limits the torque by the bus voltage as the firmware does. At load 1:
+true max 21.9 / 45.7 mm, estimator RMS 24.2 mm, η̇ RMS 1.9 mm/s (no fixes: encoders and IMU only).
 """
 import math
 import signal
@@ -56,8 +57,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.realtime, pytest.mark.slow]
 RUN_S = 30.0                 # of the reference (a full lap of the circle)
 WINDOW = (10.0, RUN_S)       # past the start at rest and its settling
 BOUND_M = 0.2
+STALL_EVIDENCE_S = 0.05      # 10 control periods without a step: the loop stalled
 START_POSE = (5.0, 0.0, math.pi / 2)   # where the circle starts
-START_DELAY_S = 2.0          # the estimator publishing to the reference's start (the robot at rest)
+START_DELAY_S = 6.0          # the estimator publishing to the reference's start (the robot at rest): trajectory_publisher
+#                              took 3 s to republish the 6001-point circle at load 1-2, and a reference that arrives after its
+#                              start makes the capture of a robot at rest part of the score
 # This VM's executors stall for 50 ms and more under load (test_mock_hardware_loop.py): staleness limits
 # of a few hundred ms keep the loop closed through them; 200 Hz telemetry (the control rate), debug
 # outputs at 20 Hz and a recorder of the scored topics only cost the least CPU. Given to every node after the launch's own files (the limits themselves are tested in
@@ -173,13 +177,17 @@ def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_gra
     assert analysis.estimator.rms_lateral_speed_m_s < 0.05
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'real time on this shared VM: a stalled executor lets the robot run on an old command, and the start '
-    'can drive a wheel past hw_bridge\'s 40 rad/s plausibility limit, whose refusals lose encoder ticks '
-    '(a heading error the estimator cannot see without fixes); see the module doc'))
 def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
+    """The true error and the estimator's error within BOUND_M, unless the control loop stalled: a gap of
+    over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a loaded machine,
+    not the graph under test), and the test is an expected failure with that evidence."""
     _, _, analysis, _ = graph_run
     m, e = analysis.metrics, analysis.estimator
+    steps = np.asarray(analysis.run.t)
+    steps = steps[(steps >= 0.0) & (steps <= RUN_S)]
+    worst_gap_s = float(np.max(np.diff(steps))) if len(steps) > 1 else math.inf
+    if worst_gap_s > STALL_EVIDENCE_S:
+        pytest.xfail(f'the control loop stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
     assert math.hypot(m.max_e_x_m, m.max_e_y_m) < BOUND_M
     assert e.max_position_m < BOUND_M
 

@@ -336,6 +336,24 @@ def test_duty_mode_drives_the_motor_model_torque():
     assert host.of(Telemetry)[-1].flags == StatusFlag.ARMED | StatusFlag.DUTY_MODE
 
 
+def test_torque_mode_is_limited_by_the_bus_voltage_against_the_back_emf():
+    """As the firmware's drive (firmware/core/wmr_drive.c): the current limit, then the duty within ±1, so the
+    mock robot cannot outrun the motor's no-load rate (22.9 rad/s at 24 V) as an ideal torque source would."""
+    host = Host()
+    host.send(Configure(ControlMode.TORQUE, 200, 500), Heartbeat(arm=True), WheelTorqueCommand(ROBOT.torque_limit_nm, -1.0))
+    host.run(0.001)
+    assert host.board.motor_torque_nm == pytest.approx((ROBOT.torque_limit_nm, -1.0), rel=1e-6)   # at rest
+    host.send(WheelTorqueCommand(ROBOT.torque_limit_nm, ROBOT.torque_limit_nm))
+    host.run(6.0, heartbeat_every_s=0.05)   # full torque forward for 6 s: the wheels reach the voltage limit
+    wheels = host.board.sim.wheels()
+    no_load_rad_s = 24.0 / (MOTOR.back_emf_v_s_per_rad * MOTOR.gear_ratio)
+    assert 0.8 * no_load_rad_s < wheels.rate_left_rad_s < no_load_rad_s
+    host.run(6.001, heartbeat_every_s=0.05)
+    assert host.board.motor_torque_nm[0] == pytest.approx(
+        wheel_torque_nm(MOTOR, 24.0, host.board.sim.wheels().rate_left_rad_s), rel=1e-3)
+    assert host.board.motor_torque_nm[0] < ROBOT.torque_limit_nm
+
+
 def test_spin_wheels_turns_the_encoders_by_exactly_the_revolutions():
     host = Host()
     host.run(0.1)
