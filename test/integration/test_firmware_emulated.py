@@ -9,17 +9,13 @@ import subprocess
 import sys
 import threading
 import time
-from contextlib import contextmanager
 from types import SimpleNamespace
 
 import pytest
 from firmware_support import FIRMWARE, build_firmware
-from rclpy.parameter import Parameter
-from support import ros_executor, spin_until
-from test_hw_bridge import Probe, call_reset, drive, drive_until, spin_for
+from support import ros_executor
+from test_hw_bridge import Probe, call_reset, connected, drive, drive_until, spin_for
 
-from wmr_hw_bridge.bridge_core import Phase
-from wmr_hw_bridge.bridge_node import HwBridgeNode
 from wmr_hw_bridge.framing import FrameDecoder
 from wmr_hw_bridge.messages import Hello, Ping, StatusFlag, Telemetry, decode_message, encode_message
 
@@ -64,22 +60,9 @@ class EmulatedBoardProcess:
         return ''.join(self.lines)
 
 
-@contextmanager
 def emulated_rig(tmp_path, *board_args: str, **params):
     """The firmware (run_emulated, a child process), hw_bridge and a probe on one executor, connected."""
-    board = EmulatedBoardProcess(tmp_path / LINK, *board_args)
-    try:
-        with ros_executor() as executor:
-            probe = Probe(executor.context)
-            overrides = [Parameter(k, value=v) for k, v in {'device': board.path, **params}.items()]
-            bridge = HwBridgeNode(context=executor.context, parameter_overrides=overrides)
-            executor.add_node(probe)
-            executor.add_node(bridge)
-            assert spin_until(executor, lambda: bridge.core.phase is Phase.READY and probe.odom
-                              and probe.cmd_pub.get_subscription_count() > 0, timeout_s=20)
-            yield SimpleNamespace(executor=executor, board=board, bridge=bridge, probe=probe)
-    finally:
-        board.stop()
+    return connected(EmulatedBoardProcess(tmp_path / LINK, *board_args), ready_timeout_s=20, **params)
 
 
 def armed(r) -> bool:

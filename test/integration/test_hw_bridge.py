@@ -90,10 +90,14 @@ def call_reset(rig):
     return future.result()
 
 
-@contextmanager
 def rig(tmp_path, board_options=None, **params):
     """Mock board (thread) behind a by-id style link, hw_bridge and a probe on one executor, connected."""
-    board = MockBoard(tmp_path / 'usb-wmr_motor_board-if00', **(board_options or {})).start()
+    return connected(MockBoard(tmp_path / 'usb-wmr_motor_board-if00', **(board_options or {})).start(), **params)
+
+
+@contextmanager
+def connected(board, ready_timeout_s: float = 10, **params):
+    """hw_bridge (params) and a probe on one executor, connected to a started board, which is stopped after."""
     try:
         with ros_executor() as executor:
             probe = Probe(executor.context)
@@ -102,7 +106,7 @@ def rig(tmp_path, board_options=None, **params):
             executor.add_node(probe)
             executor.add_node(bridge)
             assert spin_until(executor, lambda: bridge.core.phase is Phase.READY and probe.odom
-                              and probe.cmd_pub.get_subscription_count() > 0, timeout_s=10)
+                              and probe.cmd_pub.get_subscription_count() > 0, timeout_s=ready_timeout_s)
             yield SimpleNamespace(executor=executor, board=board, bridge=bridge, probe=probe)
     finally:
         board.stop()
