@@ -29,7 +29,7 @@ from wmr_control.estimation import EstimatorConfig  # noqa: E402
 from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
-from wmr_sim_stub.plant import scenario_by_name  # noqa: E402
+from wmr_sim_stub.plant import Scenario, scenario_by_name  # noqa: E402
 from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s  # noqa: E402
 
 CASES = [  # (trajectory, scenario, start pose, fixes)
@@ -37,9 +37,15 @@ CASES = [  # (trajectory, scenario, start pose, fixes)
     ('circle', 'friction', (0.0, 0.0, 0.0), False),
     ('circle', 'mismatch', (0.0, 0.0, 0.0), True),
     ('circle', 'mismatch', (0.0, 0.0, 0.0), False),
+    ('circle', 'grip_x0.7', (0.0, 0.0, 0.0), True),
+    ('circle', 'grip_x0.7', (0.0, 0.0, 0.0), False),
+    ('circle', 'grip_x1.3', (0.0, 0.0, 0.0), True),
+    ('circle', 'grip_x1.3', (0.0, 0.0, 0.0), False),
     ('lemniscate', 'friction', (0.0, -0.5, 0.0), True),
     ('lemniscate', 'friction', (0.0, -0.5, 0.0), False),
 ]
+TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and C_α scaled, nominal friction
+    Scenario('grip_x0.7', grip_scale=0.7), Scenario('grip_x1.3', grip_scale=1.3))}
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
@@ -52,7 +58,7 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     sensors = sensors or RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0)
     config = EstimatorConfig(fix_hold_s=lockstep_fix_hold_s(sensors, 0.005), **(estimator or {}))
     run = simulate_closed_loop(robot, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
-                               scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
+                               TYRE_SCENARIOS.get(scenario) or scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
                                robot_sensors=sensors, estimator=config, start_delay_s=1.0, trace=trace,
                                timings=timings, estimator_imu=imu)
     window = (duration / 2, duration)

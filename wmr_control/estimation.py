@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wmr_common.parameters import FLOAT, FLOAT_LIST, Param, check_fields
+from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, Param, check_fields
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import RobotParams
 
@@ -68,6 +68,8 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('rest_yaw_rate_rad_s', FLOAT, 0.03, 'standstill: odometry yaw rate below this', 'rad/s', gt=0, le=1e6),
     Param('rest_time_s', FLOAT, 0.1, 'standstill: for this long (then the biases are calibrated)', 's', gt=0, le=1e6),
     Param('fix_gate_chi2', FLOAT, CHI2_3_999, 'a fix whose χ²(3) distance is larger is refused (99.9 % quantile)', gt=0, le=1e6),
+    Param('fix_recovery_count', INT, 5, 'this many fixes gated in a row inflate the pose covariance (§3.7)',
+          ge=1, le=1000),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps resets the filter', 's', gt=0, le=10.0),
@@ -105,6 +107,7 @@ class EstimatorConfig:
     rest_yaw_rate_rad_s: float = _DEFAULTS['rest_yaw_rate_rad_s']
     rest_time_s: float = _DEFAULTS['rest_time_s']
     fix_gate_chi2: float = _DEFAULTS['fix_gate_chi2']
+    fix_recovery_count: int = _DEFAULTS['fix_recovery_count']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
     max_dt_s: float = _DEFAULTS['max_dt_s']
@@ -266,6 +269,7 @@ class _Record:
     cov: np.ndarray | None = None
     fix_result: str = ''
     counted: bool = False
+    gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
 
 
 class Counters:
@@ -277,6 +281,7 @@ class Counters:
         self.refused_imu = 0
         self.fixes_accepted = 0
         self.fixes_gated = 0
+        self.fix_recoveries = 0  # runs of fix_recovery_count gated fixes that inflated the pose covariance
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
         self.fixes_refused = 0
         self.fixes_late = 0
@@ -508,9 +513,13 @@ class StateEstimator:
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
             self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
                                      rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, self._yaw_accel(i))
+            rec.gated_run = prev.gated_run
         else:
             x, P, rec.fix_result = self._update_fix(x, P, rec)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
+            rec.gated_run = 0 if rec.fix_result.startswith('ok') else prev.gated_run + 1
+            if rec.gated_run >= self.config.fix_recovery_count:
+                self._inflate_pose(x, P, rec)
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
             x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
         rec.state, rec.cov = x, P
@@ -680,11 +689,25 @@ class StateEstimator:
             for name, (e, var) in zip(names, sequential):
                 self.innovations[name].add(e, var)
 
-    def _update_fix(self, x, P, rec: _Record):
+    @staticmethod
+    def _fix_innovation(x, rec: _Record) -> np.ndarray:
         fix, pose = rec.fix, rec.odom_pose
-        innovation = np.array([fix.x_m - (pose[0] + x[DX]), fix.y_m - (pose[1] + x[DY]),
-                               wrap_angle(fix.yaw_rad - (pose[2] + x[DTH]))])
-        R = np.array(fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
+        return np.array([fix.x_m - (pose[0] + x[DX]), fix.y_m - (pose[1] + x[DY]),
+                         wrap_angle(fix.yaw_rad - (pose[2] + x[DTH]))])
+
+    def _inflate_pose(self, x, P, rec: _Record) -> None:
+        """The safety net of an overconfident filter (docs/estimation.md §3.7), in place on P: after
+        fix_recovery_count fixes gated in a row, each pose variance grows by the square of the last gated
+        fix's innovation on that axis, so that a fix agreeing with it passes with Mahalanobis² <= 3."""
+        innovation = self._fix_innovation(x, rec)
+        for i in range(3):
+            P[i, i] += innovation[i] * innovation[i]
+        rec.gated_run = 0
+        rec.fix_result += '; recovery: pose covariance inflated'
+
+    def _update_fix(self, x, P, rec: _Record):
+        innovation = self._fix_innovation(x, rec)
+        R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
         S = P[:3, :3] + R
         try:
             S_inv = np.linalg.inv(S)
@@ -754,6 +777,10 @@ class StateEstimator:
                 self.innovations['fix'].add(math.sqrt(nis), 1.0)
             else:
                 self.counters.fixes_gated += 1
+                if rec.fix_result.endswith('inflated'):
+                    self.counters.fix_recoveries += 1
+                    self.counters.last_refusal = (f'{self.config.fix_recovery_count} fixes gated in a row: '
+                                                  f'pose covariance inflated (recovery {self.counters.fix_recoveries})')
 
     def _trim(self, t: float) -> None:
         history = self._history

@@ -49,18 +49,27 @@ class Scenario:
     friction_varies: bool = False        # friction_variation() instead of nominal friction
     mass_scale: float = 1.0              # plant m = scale × nominal (mismatch)
     inertia_scale: float = 1.0           # plant J = scale × nominal (mismatch)
+    grip_scale: float = 1.0              # plant μ and C_α = scale × the schedule's grip (other tyres)
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x [m], y [m], yaw [rad] of A
 
     def __post_init__(self) -> None:
         if not (self.torque_noise_std_nm >= 0 and self.disturbance_hold_s > 0
-                and self.mass_scale > 0 and self.inertia_scale > 0):
+                and self.mass_scale > 0 and self.inertia_scale > 0 and self.grip_scale > 0):
             raise ValueError(f'scenario {self.name}: noise must be >= 0, hold time and scales > 0')
         if len(self.initial_pose) != 3 or not all(math.isfinite(v) for v in self.initial_pose):
             raise ValueError(f'scenario {self.name}: initial_pose must be 3 finite numbers [x, y, yaw]')
 
     def friction_schedule(self):
         """t -> FrictionMultipliers for this scenario."""
-        return friction_variation if self.friction_varies else constant_friction
+        schedule = friction_variation if self.friction_varies else constant_friction
+        if self.grip_scale == 1.0:
+            return schedule
+        grip = self.grip_scale
+
+        def scaled(t: float) -> FrictionMultipliers:
+            k_b, k_c, k_g = schedule(t)
+            return k_b, k_c, k_g * grip
+        return scaled
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (

@@ -300,3 +300,38 @@ def test_a_lateral_force_the_tyre_model_cannot_explain_is_gated_and_eta_dot_stay
     assert worst < 0.005, worst
     assert gated_during >= 0.9 * 0.5 / PERIOD           # (almost) every corrupted sample refused
     assert est.counters.accel_gated - gated_during < 20  # the good ones after them are used again
+
+
+@pytest.mark.parametrize('recovery_count', [5, 1000])
+def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
+    """docs/estimation.md §3.7: the robot is carried 0.3 m aside (the filter is lost, far more confident
+    than its error): the first fix_recovery_count fixes are gated, then the pose covariance is inflated
+    (counted, reported), the next consistent fix is accepted and the estimate follows the fixes. Without
+    the safety net (a count no run reaches) every fix stays gated."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count))
+    cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
+    for k in range(1000):
+        odom, imu, _ = model.read(sim)
+        estimate = est.step(sim.t, odom, imu.estimator_input())
+        truth = sim.ground_truth()
+        if sim.t >= 2.0 and k % 20 == 0:           # 10 Hz fixes of where the robot really is now
+            est.add_fix(sim.t, PoseFix(truth.x + 0.3, truth.y, truth.yaw, cov))
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3, 0.45)))
+    error = math.hypot(estimate.x_m - (truth.x + 0.3), estimate.y_m - truth.y)
+    if recovery_count == 5:
+        assert est.counters.fix_recoveries == 1 and est.counters.fixes_gated == 5
+        assert est.counters.fixes_accepted == 30 - 5
+        assert 'pose covariance inflated' in est.counters.last_refusal
+        assert error < 0.02, error
+    else:
+        assert est.counters.fix_recoveries == 0 and est.counters.fixes_accepted == 0
+        assert error > 0.25
+
+
+def test_simulated_one_percent_outliers_never_trigger_the_recovery():
+    """1 % outliers of 0.4 m (the simulator's default) are gated one at a time: five in a row has a
+    probability of 1e-10 per fix, so the safety net (§3.7) stays unused over a whole run."""
+    est, _, _ = drive(12000, seed=3)
+    assert est.counters.fixes_gated >= 3 and est.counters.fix_recoveries == 0
