@@ -1,15 +1,21 @@
-"""The fields a per-step consumer reads from serialized nav_msgs/Odometry, sensor_msgs/Imu and JointState (raw subscriptions).
+"""Serialized nav_msgs/Odometry, sensor_msgs/Imu and JointState: decoders for raw subscriptions, encoders for raw publishing.
 
 rclpy turns every message it takes into Python objects: an Odometry is 13 nested message objects and
 two 36-element numpy arrays, built twice over (defaults, then the received values), about 50 µs on an
 idle x86 core and 150 µs on a loaded one (docs/simulator.md, "Speed"), several times the cost of the
 step that reads five of its numbers (a JointState costs 10-30 µs). A node that only reads these
-fields subscribes with `raw=True` and decodes the bytes here: a few `struct` reads, no covariance copied.
+fields subscribes with `raw=True` and decodes the bytes here: a few `struct` reads, the covariances as
+plain tuples. Publishing costs the same again (rclpy converts the message object to C, then
+serializes it): a node that publishes one kind of message every step keeps an encoder here, the
+serialized message built once with its fixed strings, and rewrites only the stamp and the numbers in
+place (`struct.pack_into`) before `publisher.publish(bytes)`, which is rclpy's publish_raw.
 
 The layout is XCDR1 little-endian as rmw_fastrtps writes it (the 4-byte encapsulation header, then
-the members in order, each aligned to its size counted from the end of that header). Anything else,
-a truncated buffer, a malformed string or a negative nanosecond count, is a ValueError with the
-reason, never a crash. Pure: no rclpy; tested byte for byte against rclpy's serialize_message.
+the members in order, each aligned to its size counted from the end of that header; the encoders
+write zero padding where rclpy leaves whatever its buffer held). Anything else, a truncated buffer,
+a malformed string or a negative nanosecond count, is a ValueError with the reason, never a crash;
+so is a value an encoder cannot write. Pure: no rclpy; tested byte for byte against rclpy's
+serialize_message.
 """
 from __future__ import annotations
 
@@ -25,12 +31,14 @@ _POSE = struct.Struct('<7d')            # position x y z, orientation x y z w
 _TWIST = struct.Struct('<6d')           # linear x y z, angular x y z
 _VECTOR = struct.Struct('<3d')
 _QUATERNION = struct.Struct('<4d')
-COVARIANCE_36_BYTES = 36 * 8
-COVARIANCE_9_BYTES = 9 * 8
+_COVARIANCE_36 = struct.Struct('<36d')
+_COVARIANCE_9 = struct.Struct('<9d')
+COVARIANCE_36_BYTES = _COVARIANCE_36.size
+COVARIANCE_9_BYTES = _COVARIANCE_9.size
 
 
 class OdometryFields(NamedTuple):
-    """nav_msgs/Odometry without its covariances."""
+    """nav_msgs/Odometry; the covariances row-major, 36 values each."""
 
     stamp_ns: int
     frame_id: str
@@ -48,10 +56,12 @@ class OdometryFields(NamedTuple):
     angular_x: float
     angular_y: float
     angular_z: float
+    pose_covariance: tuple[float, ...]
+    twist_covariance: tuple[float, ...]
 
 
 class ImuFields(NamedTuple):
-    """sensor_msgs/Imu without its covariances."""
+    """sensor_msgs/Imu; the covariances row-major, 9 values each."""
 
     stamp_ns: int
     frame_id: str
@@ -65,6 +75,9 @@ class ImuFields(NamedTuple):
     accel_x: float
     accel_y: float
     accel_z: float
+    orientation_covariance: tuple[float, ...]
+    angular_velocity_covariance: tuple[float, ...]
+    linear_acceleration_covariance: tuple[float, ...]
 
 
 def _header(data: bytes, what: str) -> tuple[int, str, int]:
@@ -103,7 +116,8 @@ def odometry_from_cdr(data: bytes) -> OdometryFields:
     if twist + _TWIST.size + COVARIANCE_36_BYTES > len(data):
         raise ValueError('odometry message is truncated')
     return OdometryFields(stamp_ns, frame_id, child_frame_id, *_POSE.unpack_from(data, pose),
-                          *_TWIST.unpack_from(data, twist))
+                          *_TWIST.unpack_from(data, twist), _COVARIANCE_36.unpack_from(data, pose + _POSE.size),
+                          _COVARIANCE_36.unpack_from(data, twist + _TWIST.size))
 
 
 def imu_from_cdr(data: bytes) -> ImuFields:
@@ -115,7 +129,10 @@ def imu_from_cdr(data: bytes) -> ImuFields:
     if accel + _VECTOR.size + COVARIANCE_9_BYTES > len(data):
         raise ValueError('IMU message is truncated')
     return ImuFields(stamp_ns, frame_id, *_QUATERNION.unpack_from(data, orientation),
-                     *_VECTOR.unpack_from(data, gyro), *_VECTOR.unpack_from(data, accel))
+                     *_VECTOR.unpack_from(data, gyro), *_VECTOR.unpack_from(data, accel),
+                     _COVARIANCE_9.unpack_from(data, orientation + _QUATERNION.size),
+                     _COVARIANCE_9.unpack_from(data, gyro + _VECTOR.size),
+                     _COVARIANCE_9.unpack_from(data, accel + _VECTOR.size))
 
 
 class JointStateFields(NamedTuple):
@@ -166,3 +183,179 @@ def joint_state_from_cdr(data: bytes) -> JointStateFields:
     velocity, offset = _doubles(data, offset, what)
     effort, _ = _doubles(data, offset, what)
     return JointStateFields(stamp_ns, frame_id, tuple(names), position, velocity, effort)
+
+
+# --- encoders -------------------------------------------------------------------------------------
+
+
+class _Template:
+    """Builds a serialized message member by member, recording where the per-message numbers go."""
+
+    def __init__(self) -> None:
+        self.buffer = bytearray(CDR_LITTLE_ENDIAN + b'\x00\x00')
+
+    def align(self, size: int) -> None:
+        self.buffer += bytes(-(len(self.buffer) - HEADER_BYTES) % size)
+
+    def stamp(self) -> int:
+        """A std_msgs/Header's stamp (zero until written): its offset."""
+        self.align(4)
+        offset = len(self.buffer)
+        self.buffer += bytes(_STAMP.size)
+        return offset
+
+    def string(self, text: str) -> None:
+        encoded = text.encode('utf-8')
+        if b'\x00' in encoded:
+            raise ValueError(f'{text!r} has a NUL character: not a CDR string')
+        self.align(4)
+        self.buffer += _LENGTH.pack(len(encoded) + 1) + encoded + b'\x00'
+
+    def count(self, count: int) -> None:
+        self.align(4)
+        self.buffer += _LENGTH.pack(count)
+
+    def doubles(self, count: int) -> int:
+        """count float64 (zero until written): their offset."""
+        if count:
+            self.align(8)
+        offset = len(self.buffer)
+        self.buffer += bytes(8 * count)
+        return offset
+
+
+def _pack_stamp(buffer: bytearray, offset: int, stamp_ns: int) -> None:
+    try:
+        _STAMP.pack_into(buffer, offset, *divmod(int(stamp_ns), NS_PER_S))
+    except (struct.error, TypeError, ValueError, OverflowError):
+        raise ValueError(f'stamp {stamp_ns!r} ns is not a time builtin_interfaces/Time holds (int32 seconds)') from None
+
+
+def _packed(layout: struct.Struct, values, what: str) -> bytes:
+    """values packed (all of them or nothing: a covariance is replaced whole or kept)."""
+    try:
+        return layout.pack(*values)
+    except (struct.error, TypeError) as error:   # a wrong count, a value that is not a number
+        raise ValueError(f'{what}: {error}') from None
+
+
+class OdometryEncoder:
+    """nav_msgs/Odometry between two fixed frames, serialized in place: encode() per message."""
+
+    def __init__(self, frame_id: str, child_frame_id: str, pose_covariance=(0.0,) * 36,
+                 twist_covariance=(0.0,) * 36) -> None:
+        template = _Template()
+        self._stamp = template.stamp()
+        template.string(frame_id)
+        template.string(child_frame_id)
+        self._pose = template.doubles(7)
+        self._pose_covariance = template.doubles(36)
+        self._twist = template.doubles(6)
+        self._twist_covariance = template.doubles(36)
+        self._buffer = template.buffer
+        self.set_covariances(pose_covariance, twist_covariance)
+
+    def set_covariances(self, pose_covariance, twist_covariance) -> None:
+        """The 6×6 row-major covariances (36 values each) of the messages encoded from now on."""
+        pose = _packed(_COVARIANCE_36, pose_covariance, 'odometry pose covariance')
+        twist = _packed(_COVARIANCE_36, twist_covariance, 'odometry twist covariance')
+        self._buffer[self._pose_covariance:self._pose_covariance + len(pose)] = pose
+        self._buffer[self._twist_covariance:self._twist_covariance + len(twist)] = twist
+
+    def encode(self, stamp_ns: int, x: float, y: float, z: float, qx: float, qy: float, qz: float, qw: float,
+               linear_x: float, linear_y: float, linear_z: float,
+               angular_x: float, angular_y: float, angular_z: float) -> bytes:
+        """The serialized message: pose (position, orientation quaternion) and twist, stamped stamp_ns."""
+        buffer = self._buffer
+        _pack_stamp(buffer, self._stamp, stamp_ns)
+        try:
+            _POSE.pack_into(buffer, self._pose, x, y, z, qx, qy, qz, qw)
+            _TWIST.pack_into(buffer, self._twist, linear_x, linear_y, linear_z, angular_x, angular_y, angular_z)
+        except struct.error as error:
+            raise ValueError(f'odometry: {error}') from None
+        return bytes(buffer)
+
+
+class ImuEncoder:
+    """sensor_msgs/Imu in a fixed frame, serialized in place: encode() per message."""
+
+    def __init__(self, frame_id: str, orientation_covariance=(0.0,) * 9, angular_velocity_covariance=(0.0,) * 9,
+                 linear_acceleration_covariance=(0.0,) * 9) -> None:
+        template = _Template()
+        self._stamp = template.stamp()
+        template.string(frame_id)
+        self._orientation = template.doubles(4)
+        self._orientation_covariance = template.doubles(9)
+        self._gyro = template.doubles(3)
+        self._gyro_covariance = template.doubles(9)
+        self._accel = template.doubles(3)
+        self._accel_covariance = template.doubles(9)
+        self._buffer = template.buffer
+        self.set_covariances(orientation_covariance, angular_velocity_covariance, linear_acceleration_covariance)
+
+    def set_covariances(self, orientation_covariance, angular_velocity_covariance,
+                        linear_acceleration_covariance) -> None:
+        """The 3×3 row-major covariances (9 values each) of the messages encoded from now on."""
+        blocks = ((self._orientation_covariance, _packed(_COVARIANCE_9, orientation_covariance, 'IMU orientation covariance')),
+                  (self._gyro_covariance, _packed(_COVARIANCE_9, angular_velocity_covariance, 'IMU angular velocity covariance')),
+                  (self._accel_covariance, _packed(_COVARIANCE_9, linear_acceleration_covariance,
+                                                   'IMU linear acceleration covariance')))
+        for offset, block in blocks:
+            self._buffer[offset:offset + len(block)] = block
+
+    def encode(self, stamp_ns: int, qx: float, qy: float, qz: float, qw: float,
+               gyro_x: float, gyro_y: float, gyro_z: float, accel_x: float, accel_y: float, accel_z: float) -> bytes:
+        """The serialized message: orientation quaternion, angular velocity, linear acceleration."""
+        buffer = self._buffer
+        _pack_stamp(buffer, self._stamp, stamp_ns)
+        try:
+            _QUATERNION.pack_into(buffer, self._orientation, qx, qy, qz, qw)
+            _VECTOR.pack_into(buffer, self._gyro, gyro_x, gyro_y, gyro_z)
+            _VECTOR.pack_into(buffer, self._accel, accel_x, accel_y, accel_z)
+        except struct.error as error:
+            raise ValueError(f'IMU: {error}') from None
+        return bytes(buffer)
+
+
+JOINT_ARRAYS = ('position', 'velocity', 'effort')
+
+
+class JointStateEncoder:
+    """sensor_msgs/JointState with fixed names, serialized in place: encode() per message.
+
+    `arrays` are those of JOINT_ARRAYS that carry one value per name; the others are empty (a
+    cmd_wheel_effort command has only efforts, interfaces.md)."""
+
+    def __init__(self, names, arrays=JOINT_ARRAYS, frame_id: str = '') -> None:
+        arrays = tuple(arrays)
+        if not set(arrays) <= set(JOINT_ARRAYS):
+            raise ValueError(f'joint state arrays {arrays} are not among {JOINT_ARRAYS}')
+        names = tuple(names)
+        if len(names) > MAX_JOINTS:
+            raise ValueError(f'{len(names)} joint names, more than {MAX_JOINTS}')
+        template = _Template()
+        self._stamp = template.stamp()
+        template.string(frame_id)
+        template.count(len(names))
+        for name in names:
+            template.string(name)
+        self._offsets = []
+        for array in JOINT_ARRAYS:
+            count = len(names) if array in arrays else 0
+            template.count(count)
+            offset = template.doubles(count)
+            if array in arrays:
+                self._offsets.append(offset)
+        self._values = struct.Struct(f'<{len(names)}d')
+        self._buffer = template.buffer
+
+    def encode(self, stamp_ns: int, *arrays) -> bytes:
+        """The serialized message: one sequence of values per array given at construction, in JOINT_ARRAYS order."""
+        buffer = self._buffer
+        if len(arrays) != len(self._offsets):
+            raise ValueError(f'joint state: {len(arrays)} arrays given, {len(self._offsets)} expected')
+        packed = [_packed(self._values, values, 'joint state') for values in arrays]
+        _pack_stamp(buffer, self._stamp, stamp_ns)
+        for offset, values in zip(self._offsets, packed):
+            buffer[offset:offset + len(values)] = values
+        return bytes(buffer)
