@@ -4,7 +4,8 @@ Message layout (interfaces.md "The trajectory message", docs/trajectories.md): h
 header.stamp = start time (zero: start when received), joint_names = ["base_link"]; per point one
 transform (x, y, yaw as a quaternion about z), one velocity (linear.x = ẋ, linear.y = ẏ,
 angular.z = θ̇, world frame) and one acceleration (linear.x = ẍ, linear.y = ÿ), and time_from_start.
-The trajectory publisher encodes with `trajectory_to_msg`; the controller takes the message as its
+The trajectory publisher publishes the serialized bytes of `points_to_cdr` and `path_to_cdr` (the same
+bytes rclpy makes of `trajectory_to_msg` / `trajectory_to_path`, built with numpy); the controller takes the message as its
 serialized bytes (a raw subscription: rclpy's own deserialization builds a Python object per point,
 62 s for 300,001 points) and decodes them with `points_from_cdr`, numpy views of the CDR buffer
 (docs/trajectories.md gives the figures), then samples it with `trajectories.interpolate`. A planner's
@@ -119,6 +120,40 @@ def points_to_cdr(points: DensePoints, frame_id: str = 'odom', start_time_s: flo
         first = body[:POINT_DTYPE.itemsize]
         body = first[0:4] + first[8:] + body[POINT_DTYPE.itemsize:]
     return CDR_LITTLE_ENDIAN + b'\x00\x00' + head + body
+
+
+def _pose_stamped_dtype(frame_field: bytes, start_mod8: int) -> np.dtype:
+    """One geometry_msgs/PoseStamped of a nav_msgs/Path starting `start_mod8` (0 or 4) bytes past an
+    8-byte boundary: stamp, frame_id (the CDR string `frame_field`), padding to 8, position, orientation."""
+    before = 8 + len(frame_field)
+    pad = -(start_mod8 + before) % 8
+    return np.dtype([('sec', '<i4'), ('nanosec', '<u4'), ('frame', f'S{len(frame_field)}'), ('_pad', f'V{pad}')
+                     if pad else ('_pad', 'V0'), ('position', '<f8', 3), ('orientation', '<f8', 4)])
+
+
+def path_to_cdr(points: DensePoints, frame_id: str = 'odom', start_time_s: float = 0.0) -> bytes:
+    """The serialized nav_msgs/Path of trajectory_to_path, built with numpy like points_to_cdr (the
+    message classes and rclpy's serialization take about a second for the 6,001 points of the circle)."""
+    sec, nanosec = _split_seconds(start_time_s)
+    head = struct.pack('<iI', sec, nanosec)
+    head += _cdr_string(len(head), frame_id)
+    head += struct.pack('<I', len(points.t))
+    frame = frame_id.encode() + b'\x00'
+    frame_field = struct.pack('<I', len(frame)) + frame   # every pose's header starts 4-aligned: no pad before it
+    if not (np.all(np.isfinite(points.t)) and np.all(points.t >= 0)):
+        raise ValueError('trajectory times must be finite and >= 0 s')
+    stamps = np.round((start_time_s + points.t) * NANOSECONDS).astype(np.int64)
+    # the first pose starts where the header ends (4 or 0 past 8); each pose ends 8-aligned, so the rest start at 0
+    parts = []
+    for index, start_mod8 in ((slice(0, 1), len(head) % 8), (slice(1, None), 0)):
+        table = np.zeros(len(points.t[index]), _pose_stamped_dtype(frame_field, start_mod8))
+        table['sec'], table['nanosec'] = np.divmod(stamps[index], NANOSECONDS)
+        table['frame'] = frame_field
+        table['position'][:, 0], table['position'][:, 1] = points.x[index], points.y[index]
+        table['orientation'][:, 2] = np.sin(points.yaw[index] / 2)
+        table['orientation'][:, 3] = np.cos(points.yaw[index] / 2)
+        parts.append(table.tobytes())
+    return CDR_LITTLE_ENDIAN + b'\x00\x00' + head + b''.join(parts)
 
 
 class _CdrReader:

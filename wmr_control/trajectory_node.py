@@ -44,7 +44,7 @@ from wmr_control.trajectories import (
     trajectory_class,
     waypoints_from_flat,
 )
-from wmr_control.trajectory_msgs_codec import plan_to_xy, stamp_to_seconds, trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import path_to_cdr, plan_to_xy, points_to_cdr, stamp_to_seconds
 
 NODE_NAME = 'trajectory_publisher'
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -172,8 +172,9 @@ class TrajectoryPublisher(Node):
     def _publish(self, reference: Reference, what: str, detail: str = '', followed: Reference | None = None) -> None:
         """Publish `reference`; `followed` (default: the same) is what the controller follows from now on."""
         points, start_s, frame_id = reference.points, reference.start_s, self.parameters['frame_id']
-        self._trajectory_pub.publish(trajectory_to_msg(points, frame_id, start_s))
-        self._path_pub.publish(trajectory_to_path(points, frame_id, start_s))
+        # serialized with numpy: the message classes took ~1-3 s for the circle's 6,001 points
+        self._trajectory_pub.publish(points_to_cdr(points, frame_id, start_s))
+        self._path_pub.publish(path_to_cdr(points, frame_id, start_s))
         self._current = reference if followed is None else followed
         duration_s = float(points.t[-1])
         summary = (f'published {what}: {len(points.t)} points over {duration_s:.3f} s, start {start_s:g} s, '

@@ -6,13 +6,15 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
+from nav_msgs.msg import Path
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_control import trajectories as tr
 from wmr_control.trajectories import (Circle, DenseSampler, Lemniscate, Line, WaypointPath, discretise, interpolate,
                                       load_waypoints, make_trajectory, sample_many, waypoints_from_flat,
                                       wrap_angle)
-from wmr_control.trajectory_msgs_codec import points_from_cdr, points_to_cdr, trajectory_to_msg, trajectory_to_path
+from wmr_control.trajectory_msgs_codec import (path_to_cdr, points_from_cdr, points_to_cdr, trajectory_to_msg,
+                                               trajectory_to_path)
 
 
 def decode(msg):
@@ -476,3 +478,14 @@ def test_the_numpy_encoder_gives_rclpys_bytes(frame_id):
     encoded = points_to_cdr(points, frame_id, 3.25)   # rclpy reads it back as trajectory_to_msg's message
     assert deserialize_message(encoded, MultiDOFJointTrajectory) == trajectory_to_msg(points, frame_id, 3.25)
     assert len(encoded) == len(serialize_message(trajectory_to_msg(points, frame_id, 3.25)))
+
+
+@pytest.mark.parametrize('frame_id', ['odom', 'map', 'a', 'map_frame', 'abcdefgh'])   # every padding after the strings
+@pytest.mark.parametrize('start_time_s', [0.0, 12.25])
+def test_the_numpy_path_encoder_gives_the_message_rclpy_serializes(frame_id, start_time_s):
+    # rclpy leaves CDR padding bytes uninitialised, so the bytes are compared through its deserializer
+    points = discretise(make_trajectory('room'), 100.0)
+    encoded = path_to_cdr(points, frame_id, start_time_s)
+    expected = trajectory_to_path(points, frame_id, start_time_s)
+    assert deserialize_message(encoded, Path) == expected
+    assert len(encoded) == len(serialize_message(expected))
