@@ -127,8 +127,8 @@ def _pose_stamped_dtype(frame_field: bytes, start_mod8: int) -> np.dtype:
     8-byte boundary: stamp, frame_id (the CDR string `frame_field`), padding to 8, position, orientation."""
     before = 8 + len(frame_field)
     pad = -(start_mod8 + before) % 8
-    return np.dtype([('sec', '<i4'), ('nanosec', '<u4'), ('frame', f'S{len(frame_field)}'), ('_pad', f'V{pad}')
-                     if pad else ('_pad', 'V0'), ('position', '<f8', 3), ('orientation', '<f8', 4)])
+    return np.dtype([('sec', '<i4'), ('nanosec', '<u4'), ('frame', f'S{len(frame_field)}'), ('_pad', f'V{pad}'),
+                     ('position', '<f8', 3), ('orientation', '<f8', 4)])
 
 
 def path_to_cdr(points: DensePoints, frame_id: str = 'odom', start_time_s: float = 0.0) -> bytes:
