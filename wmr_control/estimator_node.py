@@ -6,6 +6,9 @@ publishes `odometry/filtered` (pose of A in the world frame, twist with linear.y
 `odom` of t_k and, with `use_imu`, `imu/data` of t_k are in, whichever came first; fixes are queued
 on arrival and applied at their stamps (`estimator.fix_hold_s` makes that deterministic in lockstep).
 Every input is checked; a refused one is counted with its reason and never reaches the filter.
+`odom` and `imu/data` are taken and `odometry/filtered` is given as serialized bytes
+(wmr_common/cdr_messages.py): rclpy's conversion of those messages to Python objects and back cost
+most of the node's CPU (docs/robot.md §6).
 """
 from __future__ import annotations
 
@@ -21,10 +24,11 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import ImuFields, OdometryEncoder, OdometryFields, imu_from_cdr, odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
-from wmr_common.ros_time import NS_PER_S, ns_from_stamp, stamp_from_ns
+from wmr_common.ros_time import NS_PER_S, ns_from_stamp
 from wmr_control.estimation import (ESTIMATOR_PARAMETERS, EstimatorConfig, ImuInput, OdometryInput, PoseFix,
                                     StateEstimator, check_imu, check_odometry)
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
@@ -35,23 +39,24 @@ FUTURE_TOLERANCE_S = 0.5        # real time: a stamp further ahead of the node c
 PENDING_STEPS = 50              # lockstep: odometry/IMU stamps kept while waiting for the partner
 
 
-def roll_pitch_of(q) -> tuple[float, float]:
-    """Roll and pitch (ZYX Euler) of a geometry_msgs/Quaternion."""
-    roll = math.atan2(2 * (q.w * q.x + q.y * q.z), 1 - 2 * (q.x * q.x + q.y * q.y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (q.w * q.y - q.z * q.x))))
+def roll_pitch_of(x: float, y: float, z: float, w: float) -> tuple[float, float]:
+    """Roll and pitch (ZYX Euler) of the quaternion (x, y, z, w)."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     return roll, pitch
 
 
-def odometry_input(msg: Odometry) -> OdometryInput:
-    p, q, t, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist, msg.twist.covariance
-    return OdometryInput(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.angular.z, c[0], c[35])
+def odometry_input(msg: OdometryFields) -> OdometryInput:
+    c = msg.twist_covariance
+    return OdometryInput(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
+                         c[0], c[35])
 
 
-def imu_input(msg: Imu) -> ImuInput:
-    g, a = msg.angular_velocity, msg.linear_acceleration
-    has_attitude = msg.orientation_covariance[0] >= 0
+def imu_input(msg: ImuFields) -> ImuInput:
+    has_attitude = msg.orientation_covariance[0] >= 0   # -1: no orientation estimate (sensor_msgs/Imu)
     lac = msg.linear_acceleration_covariance
-    return ImuInput((g.x, g.y, g.z), (a.x, a.y, a.z), roll_pitch_of(msg.orientation) if has_attitude else None,
+    return ImuInput((msg.gyro_x, msg.gyro_y, msg.gyro_z), (msg.accel_x, msg.accel_y, msg.accel_z),
+                    roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw) if has_attitude else None,
                     msg.angular_velocity_covariance[8], max(lac[0], lac[4]))
 
 
@@ -113,15 +118,14 @@ class StateEstimatorNode(Node):
         self._odom: dict[int, OdometryInput] = {}
         self._imu: dict[int, ImuInput] = {}
         self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
-        self._answered: tuple[int, Odometry] | None = None
-        self.msg = Odometry()
-        self.msg.header.frame_id, self.msg.child_frame_id = self.world_frame, self.base_frame
+        self._answered: tuple[int, bytes] | None = None   # (stamp, serialized estimate) of the last step
+        self.encoder = OdometryEncoder(self.world_frame, self.base_frame)
         reliable = QoSProfile(depth=10)
         self.pub = self.create_publisher(Odometry, 'odometry/filtered', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data, raw=True)
         if self.use_imu:
-            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
+            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
         self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable)
         self.create_timer(period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -141,11 +145,15 @@ class StateEstimatorNode(Node):
                 return f'stamp is {ahead:.3f} s in the future'
         return ''
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, serialized: bytes) -> None:
         self._last_ns['odom'] = self.get_clock().now().nanoseconds
-        stamp_ns = ns_from_stamp(msg.header.stamp)
-        if msg.header.frame_id != self.world_frame or msg.child_frame_id != self.base_frame:
-            return self._refuse('odom', f'frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, '
+        try:
+            msg = odometry_from_cdr(serialized)
+        except ValueError as error:
+            return self._refuse('odom', str(error))
+        stamp_ns = msg.stamp_ns
+        if msg.frame_id != self.world_frame or msg.child_frame_id != self.base_frame:
+            return self._refuse('odom', f'frames {msg.frame_id!r} -> {msg.child_frame_id!r}, '
                                         f'expected {self.world_frame!r} -> {self.base_frame!r}')
         problem = self._stamp_problem(stamp_ns)
         if problem:
@@ -160,11 +168,15 @@ class StateEstimatorNode(Node):
         self._odom[stamp_ns] = sample
         self._step_when_ready(stamp_ns)
 
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_imu(self, serialized: bytes) -> None:
         self._last_ns['imu'] = self.get_clock().now().nanoseconds
-        stamp_ns = ns_from_stamp(msg.header.stamp)
-        if msg.header.frame_id != self.imu_frame:
-            return self._refuse('imu', f'frame {msg.header.frame_id!r}, expected {self.imu_frame!r}')
+        try:
+            msg = imu_from_cdr(serialized)
+        except ValueError as error:
+            return self._refuse('imu', str(error))
+        stamp_ns = msg.stamp_ns
+        if msg.frame_id != self.imu_frame:
+            return self._refuse('imu', f'frame {msg.frame_id!r}, expected {self.imu_frame!r}')
         problem = self._stamp_problem(stamp_ns)
         if problem:
             return self._refuse('imu', problem)
@@ -223,18 +235,12 @@ class StateEstimatorNode(Node):
     # --- outputs ------------------------------------------------------------------------------
 
     def _publish(self, stamp_ns: int, estimate) -> None:
-        msg = Odometry()
-        msg.header.frame_id, msg.child_frame_id = self.world_frame, self.base_frame
-        msg.header.stamp = stamp_from_ns(stamp_ns)
-        msg.pose.pose.position.x, msg.pose.pose.position.y = estimate.x_m, estimate.y_m
-        q = msg.pose.pose.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(estimate.yaw_rad)
-        t = msg.twist.twist
-        t.linear.x, t.linear.y, t.angular.z = estimate.v_m_s, estimate.lateral_speed_m_s, estimate.omega_rad_s
-        msg.pose.covariance = _covariance_6x6(estimate.pose_covariance)
-        msg.twist.covariance = _covariance_6x6(estimate.twist_covariance)
-        self.pub.publish(msg)
-        self._answered = (stamp_ns, msg)
+        encoder = self.encoder
+        encoder.set_covariances(_covariance_6x6(estimate.pose_covariance), _covariance_6x6(estimate.twist_covariance))
+        serialized = encoder.encode(stamp_ns, estimate.x_m, estimate.y_m, 0.0, *yaw_to_quaternion(estimate.yaw_rad),
+                                    estimate.v_m_s, estimate.lateral_speed_m_s, 0.0, 0.0, 0.0, estimate.omega_rad_s)
+        self.pub.publish(serialized)
+        self._answered = (stamp_ns, serialized)
         self.published += 1
 
     def diagnostics_status(self) -> DiagnosticStatus:

@@ -28,12 +28,12 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from wmr_common import diagnostics
-from wmr_common.cdr_messages import joint_state_from_cdr
+from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, joint_state_from_cdr
 from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
-from wmr_common.ros_time import ClockOffset, stamp_from_ns
+from wmr_common.ros_time import ClockOffset
 from wmr_common.wheel_command import WHEEL_JOINTS, wheel_torques_from_command
 from wmr_control.geometry import yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
@@ -108,11 +108,11 @@ class HwBridgeNode(Node):
         self.core = BridgeCore(config, odometry, motor, self.link.send)
 
         self.clock_offset = ClockOffset()   # sample times are steady-clock; stamps on the node clock
-        self.odom_msg = Odometry()
-        self.odom_msg.header.frame_id, self.odom_msg.child_frame_id = values['odom_frame_id'], values['base_frame_id']
-        self.odom_msg.pose.covariance = covariance_from_diagonal(values['pose_covariance_diagonal'])
-        self.odom_msg.twist.covariance = covariance_from_diagonal(values['twist_covariance_diagonal'])
-        self.joints_msg = JointState(name=list(WHEEL_JOINTS))
+        # odom and joint_states are written as bytes in place (wmr_common/cdr_messages.py): building and
+        # converting the message objects cost more than the rest of a sample's work
+        self.odom_encoder = OdometryEncoder(values['odom_frame_id'], values['base_frame_id'])
+        self._set_covariances(values)
+        self.joints_encoder = JointStateEncoder(WHEEL_JOINTS)
         self._estop_published: bool | None = None
         self._connects = 0   # the link's successful opens the core has been told about
         self.publish_period_s = 1.0 / values['publish_rate_hz']
@@ -136,8 +136,11 @@ class HwBridgeNode(Node):
     def _apply_change(self, values: dict, changed: set) -> None:
         if 'command_timeout_s' in changed:
             self.core.config = dataclasses.replace(self.core.config, command_timeout_s=values['command_timeout_s'])
-        self.odom_msg.pose.covariance = covariance_from_diagonal(values['pose_covariance_diagonal'])
-        self.odom_msg.twist.covariance = covariance_from_diagonal(values['twist_covariance_diagonal'])
+        self._set_covariances(values)
+
+    def _set_covariances(self, values: dict) -> None:
+        self.odom_encoder.set_covariances(covariance_from_diagonal(values['pose_covariance_diagonal']),
+                                          covariance_from_diagonal(values['twist_covariance_diagonal']))
 
     # --- the link -----------------------------------------------------------------------------
 
@@ -205,23 +208,16 @@ class HwBridgeNode(Node):
         before_ns = time.monotonic_ns()
         node_ns = self.get_clock().now().nanoseconds
         node_minus_steady_ns = self.clock_offset.update(before_ns, node_ns, time.monotonic_ns())
-        stamp = stamp_from_ns(round(sample.stamp_s * 1e9) + node_minus_steady_ns)
+        stamp_ns = round(sample.stamp_s * 1e9) + node_minus_steady_ns
         estimate = sample.odometry
-        odom = self.odom_msg
-        odom.header.stamp = stamp
-        odom.pose.pose.position.x, odom.pose.pose.position.y = estimate.x_m, estimate.y_m
-        q = odom.pose.pose.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(estimate.yaw_rad)
-        odom.twist.twist.linear.x = sample.linear_m_s   # linear.y stays 0: lateral slip is not measured
-        odom.twist.twist.angular.z = sample.angular_rad_s
         if self.joints_pub.get_subscription_count():   # the wheel states are for recording and display
-            joints = self.joints_msg
-            joints.header.stamp = stamp
-            joints.position = [estimate.left_wheel_rad, estimate.right_wheel_rad]
-            joints.velocity = [sample.left_rate_rad_s, sample.right_rate_rad_s]
-            joints.effort = [sample.left_effort_nm, sample.right_effort_nm]
-            self.joints_pub.publish(joints)
-        self.odom_pub.publish(odom)
+            self.joints_pub.publish(self.joints_encoder.encode(
+                stamp_ns, (estimate.left_wheel_rad, estimate.right_wheel_rad),
+                (sample.left_rate_rad_s, sample.right_rate_rad_s), (sample.left_effort_nm, sample.right_effort_nm)))
+        # linear.y stays 0: lateral slip is not measured
+        self.odom_pub.publish(self.odom_encoder.encode(
+            stamp_ns, estimate.x_m, estimate.y_m, 0.0, *yaw_to_quaternion(estimate.yaw_rad),
+            sample.linear_m_s, 0.0, 0.0, 0.0, 0.0, sample.angular_rad_s))
 
     def _on_command(self, serialized: bytes) -> None:
         now = time.monotonic()

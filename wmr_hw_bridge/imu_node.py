@@ -23,6 +23,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import ImuEncoder
 from wmr_common.health import Level
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, INT_LIST, STR, STR_LIST, Param, Schema
@@ -122,8 +123,9 @@ class ImuDriverNode(Node):
         self.port = SerialPort(values['device'], settings.baud)
         self.driver = WitImuDriver(self.port, settings)
 
-        self.imu_msg = Imu()
-        self.imu_msg.header.frame_id = values['frame_id']
+        # imu/data is written as bytes in place (wmr_common/cdr_messages.py), cheaper than a message object
+        self.imu_encoder = ImuEncoder(values['frame_id'])
+        self._orientation_xyzw = (0.0, 0.0, 0.0, 1.0)   # the last orientation the device gave (identity before)
         self.publish_orientation = values['publish_orientation']
         self._set_covariances(values)
         self._reported: tuple[Level, LinkPhase] | None = None
@@ -141,12 +143,10 @@ class ImuDriverNode(Node):
         self._set_covariances(values)
 
     def _set_covariances(self, values: dict) -> None:
-        msg = self.imu_msg
-        msg.orientation_covariance = (covariance_from_variances(values['orientation_covariance_diagonal'])
-                                      if self.publish_orientation else NO_ORIENTATION)
-        msg.angular_velocity_covariance = covariance_from_variances(values['angular_velocity_covariance_diagonal'])
-        msg.linear_acceleration_covariance = covariance_from_variances(
-            values['linear_acceleration_covariance_diagonal'])
+        self.imu_encoder.set_covariances(
+            covariance_from_variances(values['orientation_covariance_diagonal']) if self.publish_orientation
+            else NO_ORIENTATION, covariance_from_variances(values['angular_velocity_covariance_diagonal']),
+            covariance_from_variances(values['linear_acceleration_covariance_diagonal']))
 
     # --- the device ---------------------------------------------------------------------------
 
@@ -166,16 +166,13 @@ class ImuDriverNode(Node):
         if phase is not was:
             self._log_phase(phase)
         if samples:
-            msg = self.imu_msg
-            msg.header.stamp = self.get_clock().now().to_msg()
+            stamp_ns = self.get_clock().now().nanoseconds
             for sample in samples:
-                a, w = msg.linear_acceleration, msg.angular_velocity
-                a.x, a.y, a.z = sample.linear_acceleration_m_s2
-                w.x, w.y, w.z = sample.angular_velocity_rad_s
                 if sample.orientation_xyzw is not None:
-                    q = msg.orientation
-                    q.x, q.y, q.z, q.w = sample.orientation_xyzw
-                self.imu_pub.publish(msg)
+                    self._orientation_xyzw = sample.orientation_xyzw
+                self.imu_pub.publish(self.imu_encoder.encode(stamp_ns, *self._orientation_xyzw,
+                                                             *sample.angular_velocity_rad_s,
+                                                             *sample.linear_acceleration_m_s2))
         if (self.driver.health(time.monotonic())[0], phase) != self._reported:
             self._publish_diagnostics()
 

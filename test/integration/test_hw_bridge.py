@@ -22,6 +22,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from support import ros_executor, spin_until
 
+from wmr_common.cdr_messages import odometry_from_cdr
 from wmr_common.ros_time import ns_from_stamp
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.model import load_robot_params
@@ -364,7 +365,7 @@ def test_parameters_are_validated_at_start_and_on_change(tmp_path):
         result = bridge.set_parameters([Parameter('device', value='/dev/ttyACM1')])[0]
         assert not result.successful and 'fixed at start-up' in result.reason
         assert bridge.set_parameters([Parameter('twist_covariance_diagonal', value=[1e-2, 1e6, 1e6, 1e6, 1e6, 1e-2])])[0].successful
-        assert bridge.odom_msg.twist.covariance[0] == 1e-2
+        assert odometry_from_cdr(bridge.odom_encoder.encode(1, *[0.0] * 13)).twist_covariance[:8] == (1e-2, 0, 0, 0, 0, 0, 0, 1e6)
         # no board at that path: the bridge waits, never blocks, and says why
         spin_for(executor, 0.2)
         status = bridge.diagnostics_status()

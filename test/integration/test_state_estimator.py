@@ -142,3 +142,39 @@ def test_bad_input_is_refused_and_counted_never_crashes():
         status = {kv.key: kv.value for kv in node.diagnostics_status().values}
         assert status['refused_odom'] == '3' and status['refused_imu'] == '1' and status['fixes_refused'] == '1'
         assert 'non-finite' in status['last_refusal_odom'] and 'frame' in status['last_refusal_imu']
+
+
+def test_hostile_bytes_on_the_raw_inputs_are_refused_with_the_reason_never_crash():
+    """odom and imu/data are read as bytes: truncated, corrupted and random payloads are refused and
+    counted; the node then estimates from good input as before."""
+    import random  # noqa: PLC0415
+
+    from rclpy.parameter import Parameter  # noqa: PLC0415
+    from rclpy.serialization import serialize_message  # noqa: PLC0415
+
+    rng = random.Random(14)
+    good_odom, good_imu = serialize_message(_odometry(5_000_000)), serialize_message(_imu(5_000_000))
+    hostile = [b'\x00', b'\x00\x01\x00\x00', good_odom[:40], good_imu[:100], bytes(rng.randrange(256) for _ in range(300)),
+               good_odom[:12] + b'\xff\xff\xff\x7f' + good_odom[16:]]
+    with ros_executor() as executor:
+        node = StateEstimatorNode(context=executor.context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+        feeder = Node('feeder', context=executor.context)
+        for n in (node, feeder):
+            executor.add_node(n)
+        qos = QoSProfile(depth=20)
+        odom_pub, imu_pub = feeder.create_publisher(Odometry, 'odom', qos), feeder.create_publisher(Imu, 'imu/data', qos)
+        out = []
+        feeder.create_subscription(Odometry, 'odometry/filtered', out.append, qos)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        for count, data in enumerate(hostile, start=1):   # one at a time: the inputs' QoS keeps the last 5
+            odom_pub.publish(data)
+            imu_pub.publish(data)
+            assert spin_until(executor, lambda: node.refused['odom'] == node.refused['imu'] == count), node.refused
+        assert node.refused['fix'] == 0 and not out
+        assert node.reasons['odom'] == 'odometry message has a malformed string'   # the last one's reason
+        assert node.reasons['imu'] == 'IMU message has a malformed string'
+        odom_pub.publish(serialize_message(_odometry(10_000_000, x=0.5)))
+        imu_pub.publish(serialize_message(_imu(10_000_000)))
+        assert spin_until(executor, lambda: len(out) == 1)
+        assert out[0].header.frame_id == 'odom' and out[0].child_frame_id == 'base_link'
+        assert out[0].pose.pose.position.x == pytest.approx(0.5) and out[0].pose.covariance[14] == 1e6
