@@ -34,6 +34,7 @@ setup(
             'mock_board = wmr_sim_stub.mock_board:main',
             'imu_driver = wmr_hw_bridge.imu_node:main',
             'state_estimator = wmr_control.estimator_node:main',
+            'estimator_controller = wmr_control.estimator_controller:main',
         ],
     },
 )

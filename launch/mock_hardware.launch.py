@@ -33,7 +33,8 @@ def generate_launch_description():
     tracking = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false'),
-                          ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'true')])
+                          ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'true'),
+                          ('one_process', LaunchConfiguration('one_process'))])
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
                               description='path of the symbolic link to the mock board\'s pseudo-terminal'),
@@ -41,6 +42,9 @@ def generate_launch_description():
                               description='path of the symbolic link to the mock board\'s emulated HWT901B'),
         DeclareLaunchArgument('estimator', default_value='true', choices=['true', 'false'],
                               description='state_estimator (encoders + the emulated IMU) feeds the controller'),
+        DeclareLaunchArgument('one_process', default_value='false', choices=['true', 'false'],
+                              description='with the estimator: state_estimator and the controller in one process '
+                                          '(estimator_controller, one executor) instead of two'),
         DeclareLaunchArgument('scenario', default_value='friction', choices=list(SCENARIOS),
                               description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
     ]

@@ -40,6 +40,9 @@ def generate_launch_description():
         DeclareLaunchArgument('estimator', default_value='true', choices=['true', 'false'],
                               description='state_estimator between the sensors and the controller (false: the '
                                           'controller on raw wheel odometry, slip from slip_source)'),
+        DeclareLaunchArgument('one_process', default_value='false', choices=['true', 'false'],
+                              description='with the estimator: state_estimator and the controller in one process '
+                                          '(estimator_controller, one executor) instead of two'),
         DeclareLaunchArgument('slip_source', default_value='none', choices=['none', 'imu'],
                               description='without the estimator: lateral slip speed none, or the IMU observer'),
         DeclareLaunchArgument('localization_topic', default_value='localization/pose',
@@ -51,6 +54,7 @@ def generate_launch_description():
         launch_arguments=[('trigger', 'timer'), ('slip_source', LaunchConfiguration('slip_source')),
                           ('use_sim_time', 'false'), ('estimator', LaunchConfiguration('estimator')),
                           ('estimator_use_imu', LaunchConfiguration('use_imu')),
+                          ('one_process', LaunchConfiguration('one_process')),
                           ('localization_topic', LaunchConfiguration('localization_topic'))])
     bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
                   on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),

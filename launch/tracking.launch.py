@@ -4,8 +4,8 @@ Included first by sim.launch.py, mock_hardware.launch.py and robot.launch.py, wh
 the slip source, the clock and whether state_estimator stands between the sensors and the controller
 (`estimator`: the controller's odom is then odometry/filtered, slip_source odom, no IMU of its own;
 docs/estimation.md) for their robot through the include's launch arguments (`trigger`, `slip_source`,
-`use_sim_time`, `estimator`, `estimator_use_imu`, `start_time_s`, `fix_hold_s`, `localization_topic`:
-not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
+`use_sim_time`, `estimator`, `estimator_use_imu`, `one_process`, `start_time_s`, `fix_hold_s`,
+`localization_topic`: not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
 publishes `odom` in the namespace. Every node is required: when one exits (a refused parameter, a
 crash) the whole launch shuts down. An argument nobody declares is refused before anything starts.
 Parameters: config/trajectory.yaml, config/robot.yaml and config/controller.yaml from the installed
@@ -62,6 +62,26 @@ def generate_launch_description():
                               description='bag folder to create (must not exist or be empty; default: the launch time)'),
     ]
 
+    def estimator_and_controller(context):
+        """Behind the estimator the controller reads its estimate and no IMU of its own: two processes, or
+        with one_process one (estimator_controller, which fixes those controller parameters itself)."""
+        estimator_parameters = {'use_sim_time': use_sim_time,
+                                'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
+                                'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0')}
+        localization = [('localization/pose', LaunchConfiguration('localization_topic', default='localization/pose'))]
+        if LaunchConfiguration('one_process', default='false').perform(context) == 'true':
+            return [Node(package='wmr', executable='estimator_controller', namespace=namespace, output='screen',
+                         on_exit=required('estimator_controller'),
+                         parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
+                                     {'algorithm': LaunchConfiguration('algorithm'),
+                                      'gain_set': LaunchConfiguration('gain_set'), 'trigger': trigger},
+                                     estimator_parameters],
+                         remappings=localization)]
+        return [controller(None, {'use_imu': False, 'slip_source': 'odom'}, [('odom', 'odometry/filtered')]),
+                Node(package='wmr', executable='state_estimator', namespace=namespace, output='screen',
+                     on_exit=required('state_estimator'),
+                     parameters=[os.path.join(config, 'robot.yaml'), estimator_parameters], remappings=localization)]
+
     def controller(condition, extra, remappings):
         return Node(package='wmr', executable='controller', namespace=namespace, output='screen', condition=condition,
                     on_exit=required('controller'),
@@ -78,15 +98,7 @@ def generate_launch_description():
                          {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time,
                           'start_time_s': LaunchConfiguration('start_time_s', default='0.0')}]),
         controller(UnlessCondition(estimator), {}, []),
-        # behind the estimator the controller reads its estimate and no IMU of its own
-        controller(IfCondition(estimator), {'use_imu': False, 'slip_source': 'odom'}, [('odom', 'odometry/filtered')]),
-        Node(package='wmr', executable='state_estimator', namespace=namespace, output='screen',
-             condition=IfCondition(estimator), on_exit=required('state_estimator'),
-             parameters=[os.path.join(config, 'robot.yaml'),
-                         {'use_sim_time': use_sim_time,
-                          'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
-                          'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0')}],
-             remappings=[('localization/pose', LaunchConfiguration('localization_topic', default='localization/pose'))]),
+        OpaqueFunction(function=estimator_and_controller, condition=IfCondition(estimator)),
         Node(package='wmr', executable='recorder', namespace=namespace, output='screen',
              condition=IfCondition(LaunchConfiguration('record')), on_exit=required('recorder'),
              parameters=[{'output': text('record_output'), 'discovery_period_s': 0.1, 'use_sim_time': use_sim_time,

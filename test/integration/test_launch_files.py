@@ -201,9 +201,9 @@ SHOW_ARGS = {   # exactly what a user may set, with the defaults that really app
     'sim': {'sensors': 'ideal', 'fix_rate_hz': '10.0', **TRACKING_ARGUMENTS, 'scenario': 'friction', 'seed': '0',
             'lockstep': 'true', 'settle_s': '2.0', 'at_end': 'exit'},
     'mock_hardware': {'board_device': '/tmp/wmr-board', 'imu_device': '/tmp/wmr-imu', 'estimator': 'true',
-                      'scenario': 'friction', **TRACKING_ARGUMENTS},
+                      'one_process': 'false', 'scenario': 'friction', **TRACKING_ARGUMENTS},
     'robot': {'board_device': '/dev/wmr_board', 'imu_device': '/dev/wmr_imu', 'use_imu': 'true', 'estimator': 'true',
-              'slip_source': 'none', 'localization_topic': 'localization/pose', **TRACKING_ARGUMENTS},
+              'one_process': 'false', 'slip_source': 'none', 'localization_topic': 'localization/pose', **TRACKING_ARGUMENTS},
 }
 
 
@@ -270,18 +270,41 @@ def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
         launch('robot', slip_source='odom')    # wheel odometry cannot see lateral slip
 
 
-def node_class(executable: str) -> type:
-    """The rclpy Node subclass that the console script's module defines."""
+@pytest.mark.parametrize('name', ['robot', 'mock_hardware'])
+def test_one_process_runs_the_estimator_and_the_controller_in_one(launch, name):
+    """one_process:=true: estimator_controller instead of state_estimator + controller, with the files
+    and values of both (the controller's estimator wiring is the executable's own)."""
+    two = nodes_by_executable(launch(name, algorithm='dsc', localization_topic='amcl_pose') if name == 'robot'
+                              else launch(name, algorithm='dsc'))
+    one = nodes_by_executable(launch(name, algorithm='dsc', one_process='true', localization_topic='amcl_pose')
+                              if name == 'robot' else launch(name, algorithm='dsc', one_process='true'))
+    assert sorted(one) == sorted(set(two) - {'state_estimator', 'controller'} | {'estimator_controller'})
+    composed = one['estimator_controller']
+    assert [p.name for p in composed.parameter_files] == ['robot.yaml', 'controller.yaml']
+    assert composed.remappings == two['state_estimator'].remappings
+    merged = overrides(composed)
+    assert merged == {**overrides(two['state_estimator']),
+                      **{k: v for k, v in overrides(two['controller']).items() if k not in ('use_imu', 'slip_source')}}
+    assert merged['use_imu'] is True and merged['algorithm'] == 'dsc'
+    assert 'estimator_controller' not in nodes_by_executable(launch(name, estimator='false', one_process='true'))
+
+
+def make_nodes(executable: str):
+    """What builds the console script's nodes: its module's `make_nodes` (several nodes in one process), or
+    the one rclpy Node subclass the module defines; called with the node's cli_args and context, it gives a list."""
     module = importlib.import_module(console_scripts()[executable].split(':')[0])
+    if hasattr(module, 'make_nodes'):
+        return module.make_nodes
     [cls] = [c for _, c in inspect.getmembers(module, inspect.isclass)
              if issubclass(c, RclpyNode) and c.__module__ == module.__name__]
-    return cls
+    return lambda **kwargs: [cls(**kwargs)]
 
 
 CASES = [('sim', {}), ('sim', {'record': 'true', 'namespace': 'robot1'}), ('mock_hardware', {'record': 'true'}),
          ('sim', {'sensors': 'robot', 'fix_rate_hz': '0'}),
          ('robot', {'namespace': 'robot1', 'slip_source': 'imu', 'estimator': 'false'}),
-         ('robot', {'record': 'true', 'use_imu': 'false'}),
+         ('robot', {'record': 'true', 'use_imu': 'false'}), ('mock_hardware', {'one_process': 'true'}),
+         ('robot', {'one_process': 'true', 'namespace': 'robot1', 'use_imu': 'false'}),
          ('tracking', {'algorithm': 'afdsc', 'gain_set': 'robust', 'trajectory': 'room'})]
 
 
@@ -296,13 +319,24 @@ def test_every_node_accepts_the_parameters_its_launch_file_gives(launch, tmp_pat
     with ros_executor() as executor:
         for started in nodes_by_executable(context).values():
             command = started.command(tmp_path)
-            node = node_class(started.executable)(context=executor.context, cli_args=command[1:])
-            executor.add_node(node)
-            assert node.get_namespace() == started.namespace
-            undeclared = sorted(n for n in effective_parameters(started) if not node.has_parameter(n))
+            nodes = make_nodes(started.executable)(context=executor.context, cli_args=command[1:])
+            for node in nodes:
+                executor.add_node(node)
+                assert node.get_namespace() == started.namespace
+            undeclared = sorted(n for n in effective_parameters(started) if not any(node.has_parameter(n) for node in nodes))
             assert not undeclared, f'{started.executable} does not declare {undeclared}'
             for parameter, value in overrides(started).items():
-                assert node.get_parameter(parameter).value == value, (started.executable, parameter)
+                declaring = [node for node in nodes if node.has_parameter(parameter)]
+                if len(nodes) > 1 and parameter in ('use_imu', 'slip_source'):   # the estimator's; the controller's are fixed
+                    declaring = [node for node in declaring if node.get_name() == 'state_estimator']
+                assert declaring and all(node.get_parameter(parameter).value == value for node in declaring), \
+                    (started.executable, parameter)
+            if len(nodes) > 1:   # estimator_controller: the controller on the estimate, without an IMU of its own
+                controller = next(node for node in nodes if node.get_name() == 'controller')
+                assert controller.get_parameter('use_imu').value is False
+                assert controller.get_parameter('slip_source').value == 'odom'
+                assert controller.resolve_topic_name('odom') == f'{started.namespace.rstrip("/")}/odometry/filtered'
+                assert nodes[0].resolve_topic_name('odom') == f'{started.namespace.rstrip("/")}/odom'
 
 
 @pytest.mark.integration

@@ -85,6 +85,7 @@ NODES = {   # executable -> (module, extra --ros-args parameters given a scratch
     'recorder': ('wmr_bringup.recorder_node', lambda tmp: ['-p', f'output:={tmp / "bag"}']),
     'imu_driver': ('wmr_hw_bridge.imu_node', lambda tmp: ['-p', f'device:={tmp / "no-imu"}']),
     'hw_bridge': ('wmr_hw_bridge.bridge_node', lambda tmp: ['-p', f'device:={tmp / "board"}']),
+    'estimator_controller': ('wmr_control.estimator_controller', lambda tmp: []),   # two nodes, one executor
 }
 
 
