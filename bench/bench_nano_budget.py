@@ -14,7 +14,10 @@ Graph (one process each, as on the robot; docs/robot.md §6):
   hw_bridge, imu_driver on an emulated HWT901B (100 Hz; the emulator runs in this process, unconfined),
   state_estimator (when the package has it: wmr_control.estimator_node; then the controller tracks its
   `odometry/filtered` and it takes the IMU), trajectory_publisher (the circle), controller (timer
-  trigger, 200 Hz, AFNNDSC, robust gains), and with --record the recorder (every contract topic).
+  trigger, 200 Hz, AFNNDSC, robust gains; behind the estimator as tracking.launch.py sets it: no IMU
+  of its own, slip from the estimate), and with --record the recorder (every contract topic).
+  --one-process: state_estimator and controller as one process (estimator_controller, one executor,
+  one quota of 1/k for both: what one_process:=true starts).
 Without the estimator the imu_driver publishes to `imu_emulated/data`, which nothing consumes: the
 emulated IMU is static, and the controller (slip_source none, as in mock_hardware.launch.py) takes ω
 from the odometry; the driver's own CPU is what is measured.
@@ -25,7 +28,7 @@ command stamps), the command age when the board decodes it p50/p99 (stamp to `mo
 --log-commands`, both clocks of this host), and the odometry age (stamp to arrival here, this process
 unconfined). Compare k = 1 (no real limit) in the same session for a baseline.
 
-    sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--duration-s 60]
+    sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--one-process] [--duration-s 60]
 """
 from __future__ import annotations
 
@@ -170,7 +173,7 @@ def node_command(module: str, *ros_args: str) -> list[str]:
     return [sys.executable, '-m', module, '--ros-args', *ros_args]
 
 
-def graph(folder: Path, board: str, imu: str, record: bool) -> dict[str, list[str]]:
+def graph(folder: Path, board: str, imu: str, record: bool, one_process: bool) -> dict[str, list[str]]:
     """The processes after mock_board, by name."""
     p = lambda name, value: ['-p', f'{name}:={value}']  # noqa: E731
     imu_topic = 'imu/data' if HAS_ESTIMATOR else 'imu_emulated/data'
@@ -179,14 +182,19 @@ def graph(folder: Path, board: str, imu: str, record: bool) -> dict[str, list[st
         'imu_driver': node_command('wmr_hw_bridge.imu_node', *p('device', imu), *p('scan_bauds', '[115200]'),
                                    *p('output_rate_hz', IMU_HZ), '-r', f'imu/data:={imu_topic}'),
     }
-    controller_inputs = ['-r', 'odom:=odometry/filtered'] if HAS_ESTIMATOR else []
-    if HAS_ESTIMATOR:
+    # behind the estimator as tracking.launch.py wires it (estimator_controller fixes these itself)
+    behind_estimator = ['-r', 'odom:=odometry/filtered', *p('use_imu', 'false'), *p('slip_source', 'odom')]
+    if HAS_ESTIMATOR and not one_process:
         processes['state_estimator'] = node_command('wmr_control.estimator_node')
     # 120 s of circle (12,001 points): a 600 s one is a 9 MB message that a throttled controller takes
     # seconds to decode
     processes['trajectory_publisher'] = node_command('wmr_control.trajectory_node', *p('duration_s', 120.0))
-    processes['controller'] = node_command('wmr_control.controller_node', *p('trigger', 'timer'),
-                                           *p('rate_hz', CONTROL_HZ), *p('slip_source', 'none'), *controller_inputs)
+    control = (*p('trigger', 'timer'), *p('rate_hz', CONTROL_HZ))
+    if one_process:
+        processes['estimator_controller'] = node_command('wmr_control.estimator_controller', *control)
+    else:
+        processes['controller'] = node_command('wmr_control.controller_node', *control,
+                                               *(behind_estimator if HAS_ESTIMATOR else p('slip_source', 'none')))
     if record:
         processes['recorder'] = node_command('wmr_bringup.recorder_node', *p('output', folder / 'bag'))
     return processes
@@ -217,12 +225,13 @@ def run(args) -> None:
                 [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario', 'friction',
                  '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands'], stdout=log, text=True)
         groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, quota_us, args.period_us)
-        for name, command in graph(folder, str(board_path), str(imu.link), args.record).items():
+        for name, command in graph(folder, str(board_path), str(imu.link), args.record, args.one_process).items():
             children[name] = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
             groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
         print(f'k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
               f'({100 / args.k:.0f} % of a core, cgroup v{quota.version}); state_estimator '
-              f'{"included" if HAS_ESTIMATOR else "not in this package yet (left out)"}; recorder '
+              f'{"included" if HAS_ESTIMATOR else "not in this package yet (left out)"}'
+              f'{" (in one process with the controller)" if args.one_process else ""}; recorder '
               f'{"on" if args.record else "off"}; load average {os.getloadavg()[0]:.1f}', flush=True)
         deadline = time.monotonic() + START_TIMEOUT_S
         observer.recording = True
@@ -260,10 +269,10 @@ def run(args) -> None:
         executor.shutdown()
         rclpy.shutdown(context=context)
         quota.remove()
-    report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns)
+    report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns, start)
 
 
-def report(args, share, throttle, observer, board_log: Path, wall_minus_monotonic_ns: int) -> None:
+def report(args, share, throttle, observer, board_log: Path, wall_minus_monotonic_ns: int, start_s: float) -> None:
     print(f'{"process":<22} {"CPU % of a core":>16} {"throttled periods":>18}')
     for name, value in share.items():
         periods, throttled = throttle[name]
@@ -284,7 +293,7 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
     ages = []
     for line in board_log.read_text().splitlines():
         match = COMMAND_LINE.search(line)
-        if match:
+        if match and float(match.group(2)) >= start_s:   # a command of the start-up is no match for one of the window
             stamps = sent.get(float32_key(float(match.group(1))))
             if stamps:   # equal torques are matched in order of sending
                 stamp_monotonic_ns = stamps.popleft() - wall_minus_monotonic_ns
@@ -306,9 +315,13 @@ def main() -> None:
     parser.add_argument('--period-us', type=int, default=5000, help='cgroup quota period [µs] (quota >= 1000)')
     parser.add_argument('--duration-s', type=float, default=60.0)
     parser.add_argument('--record', action='store_true', help='with the recorder')
+    parser.add_argument('--one-process', action='store_true',
+                        help='state_estimator and controller in one process (estimator_controller)')
     args = parser.parse_args()
     if not (args.k >= 1 and args.period_us / args.k >= 1000):
         parser.error('need k >= 1 and a quota period / k >= 1000 µs (the kernel\'s smallest quota)')
+    if args.one_process and not HAS_ESTIMATOR:
+        parser.error('--one-process needs wmr_control.estimator_controller (the package has no estimator)')
     run(args)
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import sys
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
@@ -136,17 +137,18 @@ class StateEstimatorNode(Node):
         self.reasons[source] = reason
         self.get_logger().warning(f'{source} refused: {reason}', throttle_duration_sec=5.0)
 
-    def _stamp_problem(self, stamp_ns: int) -> str:
+    def _stamp_problem(self, stamp_ns: int, now_ns: int) -> str:
+        """'' or why a stamp is refused; now_ns: the node clock at the arrival."""
         if stamp_ns <= 0 and not self.sim_time:
             return 'stamp is zero'
         if not self.sim_time:
-            ahead = (stamp_ns - self.get_clock().now().nanoseconds) / NS_PER_S
+            ahead = (stamp_ns - now_ns) / NS_PER_S
             if ahead > FUTURE_TOLERANCE_S:
                 return f'stamp is {ahead:.3f} s in the future'
         return ''
 
     def _on_odom(self, serialized: bytes) -> None:
-        self._last_ns['odom'] = self.get_clock().now().nanoseconds
+        self._last_ns['odom'] = now_ns = self.get_clock().now().nanoseconds
         try:
             msg = odometry_from_cdr(serialized)
         except ValueError as error:
@@ -155,7 +157,7 @@ class StateEstimatorNode(Node):
         if msg.frame_id != self.world_frame or msg.child_frame_id != self.base_frame:
             return self._refuse('odom', f'frames {msg.frame_id!r} -> {msg.child_frame_id!r}, '
                                         f'expected {self.world_frame!r} -> {self.base_frame!r}')
-        problem = self._stamp_problem(stamp_ns)
+        problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('odom', problem)
         if self._answered is not None and stamp_ns == self._answered[0]:
@@ -169,7 +171,7 @@ class StateEstimatorNode(Node):
         self._step_when_ready(stamp_ns)
 
     def _on_imu(self, serialized: bytes) -> None:
-        self._last_ns['imu'] = self.get_clock().now().nanoseconds
+        self._last_ns['imu'] = now_ns = self.get_clock().now().nanoseconds
         try:
             msg = imu_from_cdr(serialized)
         except ValueError as error:
@@ -177,7 +179,7 @@ class StateEstimatorNode(Node):
         stamp_ns = msg.stamp_ns
         if msg.frame_id != self.imu_frame:
             return self._refuse('imu', f'frame {msg.frame_id!r}, expected {self.imu_frame!r}')
-        problem = self._stamp_problem(stamp_ns)
+        problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('imu', problem)
         sample = imu_input(msg)
@@ -188,11 +190,11 @@ class StateEstimatorNode(Node):
         self._step_when_ready(stamp_ns)
 
     def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
-        self._last_ns['fix'] = self.get_clock().now().nanoseconds
+        self._last_ns['fix'] = now_ns = self.get_clock().now().nanoseconds
         if msg.header.frame_id != self.world_frame:
             return self._refuse('fix', f'frame {msg.header.frame_id!r}, expected {self.world_frame!r}')
         stamp_ns = ns_from_stamp(msg.header.stamp)
-        problem = self._stamp_problem(stamp_ns)
+        problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('fix', problem)
         reason = self.filter.add_fix(stamp_ns / NS_PER_S, pose_fix(msg))
@@ -275,15 +277,15 @@ class StateEstimatorNode(Node):
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())
 
 
+_BLOCK_IN_6X6 = tuple(6 * row + column for row in (0, 1, 5) for column in (0, 1, 5))
+_UNKNOWN_6X6 = [UNKNOWN_VARIANCE if k in (14, 21, 28) else 0.0 for k in range(36)]   # z, roll, pitch
+
+
 def _covariance_6x6(block) -> list[float]:
     """A 6×6 row-major covariance with the 3×3 block on (0, 1, 5) and the rest unknown."""
-    cov = [0.0] * 36
-    index = (0, 1, 5)
-    for i in range(3):
-        for j in range(3):
-            cov[6 * index[i] + index[j]] = float(block[i][j])
-    for k in (2, 3, 4):
-        cov[7 * k] = UNKNOWN_VARIANCE
+    cov = _UNKNOWN_6X6.copy()
+    for index, value in zip(_BLOCK_IN_6X6, np.ravel(block).tolist()):
+        cov[index] = value
     return cov
 
 
