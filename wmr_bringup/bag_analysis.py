@@ -16,7 +16,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from wmr_bringup.bag_inspection import BagReport, scan_bag
 from wmr_bringup.metrics import (NS_PER_S, EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors,
-                                 interpolated_rows, join_on_stamps, pose_twist_row, rebuilt_reference)
+                                 interpolated_rows, join_on_stamps, pose_twist_row, rebuilt_reference,
+                                 stamped_odometry_row)
+from wmr_common.cdr_messages import joint_state_from_cdr
 from wmr_common.wheel_command import wheel_torques_from_command
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 
@@ -98,6 +100,24 @@ def _reference(rows: dict, notes: list[str]) -> tuple[dict, int]:
     return reference, min(recorded)
 
 
+def _odometry_row(rows: dict, data: bytes, pose_only: bool) -> None:
+    stamp_ns, row = stamped_odometry_row(data, pose_only)
+    rows[stamp_ns] = row
+
+
+def _command_row(rows: dict, data: bytes, _: bool) -> None:
+    msg = joint_state_from_cdr(data)
+    try:
+        rows[msg.stamp_ns] = wheel_torques_from_command(msg)
+    except ValueError:
+        pass   # not a wheel command
+
+
+# wmr_common/cdr_messages.py's decoders for the per-step topics: the generic mcap_ros2 decoder builds
+# every field of every message in Python (most of the analysis' time, docs/simulator.md "Speed")
+FAST_DECODERS = {'nav_msgs/msg/Odometry': _odometry_row, 'sensor_msgs/msg/JointState': _command_row}
+
+
 def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> BagAnalysis:
     """Metrics of the run recorded in a bag folder or a bare .mcap; ValueError says what is missing."""
     path = Path(path)
@@ -113,16 +133,23 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     def on_channel(channel, schema) -> None:
         name = next((n for n in by_length if _matches(channel.topic, n)), None)
         if name is not None:
-            decoders[channel.id] = (name, factory.decoder_for(channel.message_encoding, schema))
+            fast = FAST_DECODERS.get(schema.name) if schema is not None and channel.message_encoding == 'cdr' else None
+            decoders[channel.id] = (name, factory.decoder_for(channel.message_encoding, schema), fast)
 
     def on_message(channel, message) -> None:
         entry = decoders.get(channel.id)
         if entry is None or entry[1] is None:
             return
-        name, decode = entry
+        name, decode, fast = entry
         if name == TRAJECTORY_TOPIC:   # decoded later, as the controller decodes it
             rows[name][message.log_time] = bytes(message.data)
             return
+        if fast is not None and name != STATE_TOPIC:
+            try:   # the few fields read, straight from the bytes, as the run monitor reads them live
+                fast(rows[name], message.data, name == REFERENCE_TOPIC)
+                return
+            except ValueError:
+                pass   # not little-endian CDR as rmw_fastrtps writes it: the generic decoder's turn
         msg = decode(message.data)
         if name == STATE_TOPIC:
             if not layout and msg.layout.dim:

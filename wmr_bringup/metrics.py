@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from wmr_common.cdr_messages import odometry_from_cdr
 from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.trajectories import DenseSampler
 
@@ -163,6 +164,14 @@ def pose_twist_row(msg: Odometry) -> tuple[float, float, float, float, float]:
     """(x, y, yaw, v, lateral speed) of a nav_msgs/Odometry (an rclpy message or a decoded one)."""
     p, q, t = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
     return p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), t.linear.x, t.linear.y
+
+
+def stamped_odometry_row(serialized: bytes, pose_only: bool = False) -> tuple[int, tuple[float, ...]]:
+    """(stamp ns, pose_twist_row) of a serialized nav_msgs/Odometry, its pose alone if pose_only, read straight
+    from the CDR bytes (wmr_common/cdr_messages.py); ValueError if malformed."""
+    msg = odometry_from_cdr(serialized)
+    yaw = quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw)
+    return msg.stamp_ns, (msg.x, msg.y, yaw) if pose_only else (msg.x, msg.y, yaw, msg.linear_x, msg.linear_y)
 
 
 def join_on_stamps(measured: dict, reference: dict, command: dict, start_ns: int | None = None) -> Run:

@@ -18,10 +18,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from wmr_bringup.metrics import Run, join_on_stamps, rebuilt_reference
-from wmr_common.cdr_messages import joint_state_from_cdr, odometry_from_cdr
+from wmr_bringup.metrics import Run, join_on_stamps, rebuilt_reference, stamped_odometry_row
+from wmr_common.cdr_messages import joint_state_from_cdr
 from wmr_common.wheel_command import wheel_torques_from_command
-from wmr_control.geometry import quaternion_to_yaw
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 
 REBUILD_PERIOD_S = 0.25
@@ -31,11 +30,10 @@ def _keep_row(rows: dict[int, tuple], serialized: bytes, pose_only: bool = False
     """rows[stamp] = metrics.pose_twist_row of a serialized Odometry (its pose alone if pose_only);
     a malformed message is dropped, as every consumer of the run drops it."""
     try:
-        msg = odometry_from_cdr(serialized)
+        stamp_ns, row = stamped_odometry_row(serialized, pose_only)
     except ValueError:
         return
-    yaw = quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw)
-    rows[msg.stamp_ns] = (msg.x, msg.y, yaw) if pose_only else (msg.x, msg.y, yaw, msg.linear_x, msg.linear_y)
+    rows[stamp_ns] = row
 
 
 class RunMonitor(Node):
