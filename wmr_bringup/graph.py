@@ -65,6 +65,13 @@ class InProcessGraph:
     def alive(self) -> list[str]:
         return [node.get_name() for node in self.nodes]
 
+    def halt(self, name: str) -> None:
+        """Take the node of that name off the executor: no more callbacks (a simulator stops stepping);
+        stop() still destroys it."""
+        for node in self.nodes:
+            if node.get_name() == name and node in self.executor.get_nodes():
+                self.executor.remove_node(node)
+
     def stop(self) -> None:
         """Destroy the nodes in reverse order of creation (a recorder closes its bag on destroy)."""
         for node in reversed(self.nodes):

@@ -15,6 +15,7 @@ import time
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -48,6 +49,8 @@ class RunMonitor(Node):
         self.unexplained_markers = 0
         self._cache_key, self._reference, self._rebuilt_at = None, {}, -math.inf
         self.estimate: dict[int, tuple] = {}
+        self.end = Future()    # completed once the run's last step is seen (watch_for_end)
+        self._end_ns, self._end_any_later = None, False
         qos = QoSProfile(depth=1000)
         # raw, decoded field by field (wmr_common/cdr_messages.py): one message per step on each topic
         self.create_subscription(Odometry, 'odometry/filtered', self._on_estimate, qos, raw=True)
@@ -57,8 +60,28 @@ class RunMonitor(Node):
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory,
                                  QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
 
+    def watch_for_end(self, end_ns: int, any_later: bool = False) -> None:
+        """Complete `end` once the measurement and the command of step end_ns are in (any_later: once
+        any measurement at or after end_ns is: an observer in another process may lose messages)."""
+        self._end_ns, self._end_any_later = end_ns, any_later
+        self._check_end()
+
+    def at_end(self) -> bool:
+        end_ns = self._end_ns
+        if end_ns is None:
+            return False
+        if self._end_any_later:
+            return max(self.measured, default=-1) >= end_ns
+        return end_ns in self.command and end_ns in self.measured
+
+    def _check_end(self) -> None:
+        if not self.end.done() and self.at_end():
+            self.end.set_result(True)
+
     def _on_measured(self, serialized: bytes) -> None:
         _keep_row(self.measured, serialized)
+        if self._end_ns is not None:
+            self._check_end()
 
     def _on_estimate(self, serialized: bytes) -> None:
         _keep_row(self.estimate, serialized)
@@ -68,7 +91,9 @@ class RunMonitor(Node):
             msg = joint_state_from_cdr(serialized)
             self.command[msg.stamp_ns] = wheel_torques_from_command(msg)
         except ValueError:
-            pass   # not a wheel command: sim_stub and the bridge refuse it too
+            return   # not a wheel command: sim_stub and the bridge refuse it too
+        if self._end_ns is not None:
+            self._check_end()
 
     def _on_marker(self, serialized: bytes) -> None:
         _keep_row(self.markers, serialized, pose_only=True)

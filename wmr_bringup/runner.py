@@ -51,6 +51,9 @@ NODE_NAMES = {'wmr_control.trajectory_node': 'trajectory_publisher', 'wmr_contro
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 RUN_DEBUG_RATE_HZ = 20.0     # the controller's debug outputs in a run (docs/controller.md, "Debug outputs")
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
+# in one process the simulator stops at the last step and the rest of the graph (a recorder) only takes the
+# messages already sent: a short drain (the 1 s one stepped some 1,000 more steps nobody scores)
+IN_PROCESS_DRAIN_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -251,12 +254,12 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         foreign_graph()
         graph.start(simulator)
         next_report, last_step, last_count = time.monotonic() + progress_period_s, time.monotonic(), 0
-        if options.processes:   # another process may drop messages to this monitor: any later step ends the run
-            done = lambda: max(monitor.measured, default=-1) >= end_ns  # noqa: E731
-        else:                   # in one process the monitor sees every step
-            done = lambda: end_ns in monitor.command and end_ns in monitor.measured  # noqa: E731
+        # in one process the monitor sees every step; another process may drop messages to it: any later step ends the run
+        monitor.watch_for_end(end_ns, any_later=options.processes)
+        done = monitor.end.done
         while not done():
-            spin(executor, until=lambda: done() or time.monotonic() >= next_report, slice_s=0.05)
+            # the executor runs the graph's callbacks by itself in 50 ms slices, ended early by the last step
+            spin(executor, until=lambda: done() or time.monotonic() >= next_report, slice_s=0.05, wake=monitor.end)
             now = time.monotonic()
             count = len(monitor.command)
             if count != last_count:
@@ -275,7 +278,10 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
                     progress(f'  {options.controller}: t = {t:5.1f} / {duration_s:g} s sim  '
                              f'({t / (now - start):.1f}x real time)')
         wall = time.monotonic() - start
-        drained = time.monotonic() + DRAIN_S   # let a recorder receive the last step's messages too
+        if not options.processes:
+            graph.halt(NODE_NAMES[simulator.module])
+        # let a recorder receive the last step's messages too
+        drained = time.monotonic() + (DRAIN_S if options.processes else IN_PROCESS_DRAIN_S)
         spin(executor, until=lambda: time.monotonic() >= drained, slice_s=0.05)
         if graph is not None:
             graph.stop()       # a recorder closes its bag here

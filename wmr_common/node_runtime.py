@@ -1,8 +1,8 @@
 """How every executable of the package runs a node: init, spin, clean shutdown.
 
 The PyPI rclpy wheel's MultiThreadedExecutor is unusable (docs/interfaces.md, "Executors and middleware here"), so nodes spin on the
-EventsExecutor through a `spin_once(timeout_sec=...)` loop (its `spin()` delivers nothing there),
-or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
+EventsExecutor through a `spin_once(timeout_sec=...)` or `spin_until_future_complete(..., timeout_sec=...)`
+loop (its `spin()` delivers nothing there), or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
 
 Signals (docs/robot.md, "Stopping"): rclpy's own handlers shut the context down from inside the
 signal, under whatever callback is running, and raise KeyboardInterrupt into C++ frames; a second
@@ -22,6 +22,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from wmr_common.stop_signals import StopRequest
 
@@ -33,8 +34,15 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1) -> None:
+def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1,
+         wake: Future | None = None) -> None:
     """Spin in slices until shutdown or `until()` holds.
+
+    Without `wake`, one callback per `spin_once` and `until()` checked after each: exact, but the
+    Python loop around every callback costs some 20 µs (docs/simulator.md, "Speed"). With `wake`, the
+    executor runs callbacks on its own (`spin_until_future_complete`) for up to `slice_s` at a time and
+    `until()` is checked between slices: a callback that makes `until()` hold completes `wake` to end
+    the slice at once (after the callbacks already ready); anything else is seen within `slice_s`.
 
     When something else shuts the context down while a callback runs (rclpy's default signal
     handler, in a process that kept it), what that callback or the executor raises then (a publisher
@@ -44,7 +52,10 @@ def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0
     context = executor.context
     while context.ok() and not until():
         try:
-            executor.spin_once(timeout_sec=slice_s)
+            if wake is None:
+                executor.spin_once(timeout_sec=slice_s)
+            else:
+                executor.spin_until_future_complete(wake, timeout_sec=slice_s)
         except Exception:
             if context.ok():
                 raise
@@ -75,7 +86,9 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         for node in nodes:
             executor.add_node(node)
         try:
-            spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes))
+            # a stop request or a finished node is seen within a slice (0.1 s)
+            spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes),
+                 wake=Future())
         except ExternalShutdownException:
             pass
         return 0
