@@ -6,8 +6,11 @@ topics, a run that stalls) ends in `wmr: error: <reason>` and a non-zero exit, n
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from wmr_control.gains import PRESETS
@@ -97,6 +100,11 @@ def _add_domain_argument(parser: argparse.ArgumentParser) -> None:
                         help='ROS domain of the run (default: a free one, taken under a lock; ROS_DOMAIN_ID is not used)')
 
 
+def _add_jobs_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--jobs', type=_positive(int), default=None,
+                        help='runs side by side, each in a process of its own (default: one per core)')
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='wmr', description='Trajectory tracking runs, recordings and their analysis.')
     commands = parser.add_subparsers(dest='command', required=True)
@@ -110,10 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
     compare = commands.add_parser('compare', help='DSC, AFDSC and AFNNDSC on the same scenario, side by side')
     _add_run_arguments(compare, single=False)
     compare.add_argument('--output', type=Path, default=None, help='folder for the bags and plots')
+    _add_jobs_argument(compare)
     demo = commands.add_parser('demo', help='the paper experiment: compare on the circle with friction variation')
     demo.add_argument('--output', type=Path, default=None, help=f'folder (default: {DEMO_ROOT}/demo-<time>)')
     demo.add_argument('--processes', action='store_true')
     _add_domain_argument(demo)
+    _add_jobs_argument(demo)
     sweep = commands.add_parser('sweep', help='Monte Carlo over seeds x controllers x scenarios x trajectories, offline')
     sweep.add_argument('--trajectories', type=_names(_trajectory), default=['circle'],
                        help=f'comma-separated: {" | ".join(TRAJECTORY_NAMES)} | waypoint YAML files (default circle)')
@@ -177,18 +187,48 @@ def command_analyze(args) -> int:
     return 0
 
 
-def compare(args, output: Path | None) -> int:
-    from wmr_bringup.bag_analysis import analyze_bag
-    from wmr_bringup.plots import plot_analysis, plot_comparison
-    from wmr_bringup.report import metrics_table
-    from wmr_bringup.runner import run_tracking
+def _run_and_analyze(options):
+    """One run (in a worker process when runs go side by side): its result, and with a bag the bag's
+    analysis and the run's plots (<bag>-plots)."""
+    from wmr_bringup.runner import run_tracking  # noqa: PLC0415
+
+    result = run_tracking(options, progress=lambda line: None)
+    if options.record is None:
+        return result, None
+    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
+
+    analysis = analyze_bag(options.record)
+    plot_analysis(analysis, Path(options.record).parent / f'{options.controller}-plots')
+    return result, analysis
+
+
+def run_side_by_side(runs: list, jobs: int | None) -> list[tuple]:
+    """(result, analysis) of each run, in order; `jobs` runs at a time, each in a process of its own on its own
+    ROS domain (a run takes a free one under a lock; with a given --domain-id they go one after the other)."""
+    jobs = min(jobs or os.cpu_count() or 1, len(runs))
+    if jobs <= 1 or any(options.domain_id is not None for options in runs):
+        return [_run_and_analyze(options) for options in runs]
+    # spawned, not forked: each worker starts its own rclpy
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
+        return list(pool.map(_run_and_analyze, runs))
+
+
+def _comparison_runs(args, output: Path | None) -> list:
+    return [_options(args, controller, output / controller if output else None) for controller in ALGORITHMS]
+
+
+def _report_comparison(args, outcomes: list[tuple], output: Path | None) -> dict:
+    """Print a comparison's runs and table (and the bag check, the plots); its analyses by controller."""
+    from wmr_bringup.plots import plot_comparison  # noqa: PLC0415
+    from wmr_bringup.report import metrics_table  # noqa: PLC0415
 
     results = {}
-    for controller in ALGORITHMS:
-        options = _options(args, controller, output / controller if output else None)
-        print(f'{controller}: {options.trajectory}, scenario {options.scenario}, {options.gains} gains, {options.rate_hz:g} Hz')
-        results[controller] = run_tracking(options)
-        r = results[controller]
+    for result, _ in outcomes:
+        options, r = result.options, result
+        results[options.controller] = r
+        print(f'{options.controller}: {options.trajectory}, scenario {options.scenario}, {options.gains} gains, '
+              f'{options.rate_hz:g} Hz')
         print(f'  {len(r.run.t)} steps in {r.wall_s:.1f} s wall ({r.duration_s / r.wall_s:.1f}x real time)')
     paper_case = args.trajectory == 'circle' and args.scenario == 'friction'
     print()
@@ -199,20 +239,25 @@ def compare(args, output: Path | None) -> int:
     for controller, r in results.items():
         if r.estimator:
             print(f'{controller}: {r.estimator.summary()}')
-    if output:
-        analyses = {c: analyze_bag(r.bag) for c, r in results.items()}
-        agree = all(a.metrics == results[c].metrics for c, a in analyses.items())
-        print(f'metrics from the bags {"equal" if agree else "DIFFER from"} the live metrics above')
-        for controller, analysis in analyses.items():
-            plot_analysis(analysis, output / f'{controller}-plots')
-        for path in plot_comparison(analyses, output):
-            print(f'plot: {path}')
-        print(f'bags: {", ".join(str(r.bag) for r in results.values())}; per-run plots in {output}/<controller>-plots')
-    return 0
+    if not output:
+        return {}
+    analyses = {result.options.controller: analysis for result, analysis in outcomes}
+    agree = all(a.metrics == results[c].metrics for c, a in analyses.items())
+    print(f'metrics from the bags {"equal" if agree else "DIFFER from"} the live metrics above')
+    for path in plot_comparison(analyses, output):
+        print(f'plot: {path}')
+    print(f'bags: {", ".join(str(r.bag) for r in results.values())}; per-run plots in {output}/<controller>-plots')
+    return analyses
+
+
+def compare(args, output: Path | None) -> dict:
+    """DSC, AFDSC and AFNNDSC side by side (docs: README "The wmr command"); their analyses by controller."""
+    return _report_comparison(args, run_side_by_side(_comparison_runs(args, output), args.jobs), output)
 
 
 def command_compare(args) -> int:
-    return compare(args, args.output)
+    compare(args, args.output)
+    return 0
 
 
 def command_demo(args) -> int:
@@ -220,16 +265,18 @@ def command_demo(args) -> int:
     print(f'wmr demo: the paper\'s Table 4 experiment (circle, friction variation) through the ROS graph; '
           f'bags and plots in {output}')
     ideal = build_parser().parse_args(['compare'])
-    ideal.processes, ideal.domain_id = args.processes, args.domain_id
-    compare(ideal, output / 'ideal')
     robot = build_parser().parse_args(['compare', '--sensors', 'robot'])
-    robot.processes, robot.domain_id = args.processes, args.domain_id
+    for kind in (ideal, robot):
+        kind.processes, kind.domain_id = args.processes, args.domain_id
+    # the six runs go side by side (args.jobs at a time); then the two reports
+    outcomes = run_side_by_side(_comparison_runs(ideal, output / 'ideal') + _comparison_runs(robot, output / 'robot'),
+                                args.jobs)
+    _report_comparison(ideal, outcomes[:len(ALGORITHMS)], output / 'ideal')
     print()
-    compare(robot, output / 'robot')
-    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    analyses = _report_comparison(robot, outcomes[len(ALGORITHMS):], output / 'robot')
     from wmr_bringup.plots import plot_estimate  # noqa: PLC0415
 
-    print(f'plot: {plot_estimate(analyze_bag(output / "robot" / "afnndsc"), output)}')
+    print(f'plot: {plot_estimate(analyses["afnndsc"], output)}')
     return 0
 
 
