@@ -359,3 +359,15 @@ class JointStateEncoder:
         for offset, values in zip(self._offsets, packed):
             buffer[offset:offset + len(values)] = values
         return bytes(buffer)
+
+
+_CLOCK_BYTES = HEADER_BYTES + _STAMP.size
+
+
+def clock_to_cdr(stamp_ns: int) -> bytes:
+    """A serialized rosgraph_msgs/Clock (its one member, a builtin_interfaces/Time): what sim_stub publishes raw
+    on /clock every step."""
+    buffer = bytearray(_CLOCK_BYTES)
+    buffer[:2] = CDR_LITTLE_ENDIAN
+    _pack_stamp(buffer, HEADER_BYTES, stamp_ns)
+    return bytes(buffer)

@@ -27,7 +27,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
-from wmr_common.cdr_messages import imu_from_cdr, odometry_from_cdr
+from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, imu_from_cdr, odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
@@ -140,7 +140,10 @@ class ControllerNode(Node):
                                             supervisor_config(values))
         self.max_trajectory_points = values['max_trajectory_points']
 
-        self.command = JointState(name=list(WHEEL_JOINTS), effort=[0.0, 0.0])
+        # the outputs as CDR templates, published raw (wmr_common/cdr_messages.py; docs/simulator.md "Speed")
+        self._command_encoder = JointStateEncoder(WHEEL_JOINTS, arrays=('effort',))
+        self.command_torques = (0.0, 0.0)   # (left, right) N·m of the last command
+        self._command_cdr = None            # its serialized message, resent as it is
         self.debug_period_ns = debug_period_ns(values['debug_rate_hz'])
         self._build_debug_messages()
         self._debug_due_ns = None    # stamp from which the next debug outputs are due
@@ -204,7 +207,7 @@ class ControllerNode(Node):
         if self.trigger != 'odom':
             return
         if stamp_ns == self._answered_ns:
-            self.cmd_pub.publish(self.command)   # the simulator resent step t_k: the same answer
+            self.cmd_pub.publish(self._command_cdr)   # the simulator resent step t_k: the same answer
             return
         resent = stamp_ns == self._pending_ns
         self._pending_ns = stamp_ns
@@ -296,15 +299,14 @@ class ControllerNode(Node):
             self._pending_ns = stamp_ns
             self._report(result)
             return
-        stamp = stamp_from_ns(stamp_ns)
-        self.command.header.stamp = stamp
-        self.command.effort = [result.torque_left_nm, result.torque_right_nm]
-        self.cmd_pub.publish(self.command)
+        self.command_torques = (result.torque_left_nm, result.torque_right_nm)
+        self._command_cdr = self._command_encoder.encode(stamp_ns, self.command_torques)
+        self.cmd_pub.publish(self._command_cdr)
         self._answered_ns = stamp_ns
         self.steps += 1
         self._report(result)
         if result.reference is not None and self._debug_due(stamp_ns):
-            self._publish_debug(stamp, result)
+            self._publish_debug(stamp_ns, result)
 
     def _debug_due(self, stamp_ns: int) -> bool:
         """Debug outputs at debug_rate_hz, and always on the first step of a new or restarted reference,
@@ -323,31 +325,27 @@ class ControllerNode(Node):
 
     def _build_debug_messages(self) -> None:
         """The debug outputs' messages, built once and refilled on each publication."""
-        self.reference_msg = Odometry()
-        self.reference_msg.header.frame_id, self.reference_msg.child_frame_id = 'odom', 'base_link'
+        self._reference_encoder = OdometryEncoder('odom', 'base_link')
         self.error_msg = Vector3Stamped()
         self.error_msg.header.frame_id = 'odom'
         self.state_msg = Float64MultiArray()
         self.state_msg.layout.dim = [MultiArrayDimension(label=STATE_LAYOUT_LABEL, size=len(SIGNAL_NAMES),
                                                          stride=len(SIGNAL_NAMES))]
 
-    def _publish_debug(self, stamp, result) -> None:
+    def _publish_debug(self, stamp_ns: int, result) -> None:
         """controller/reference, and tracking_error and state of a step that ran the controller; each
         only while someone subscribes to it."""
         if self.reference_pub.get_subscription_count():
-            reference, msg = result.reference, self.reference_msg
-            msg.header.stamp = stamp
-            msg.pose.pose.position.x, msg.pose.pose.position.y = reference.x, reference.y
-            q = msg.pose.pose.orientation
-            q.x, q.y, q.z, q.w = yaw_to_quaternion(reference.yaw)
-            msg.twist.twist.linear.x, msg.twist.twist.angular.z = reference.v, reference.omega
-            self.reference_pub.publish(msg)
+            reference = result.reference
+            self.reference_pub.publish(self._reference_encoder.encode(
+                stamp_ns, reference.x, reference.y, 0.0, *yaw_to_quaternion(reference.yaw),
+                reference.v, 0.0, 0.0, 0.0, 0.0, reference.omega))
         if result.output is None or result.output.fault_reason:
             return
         signals = result.output.signals
         if self.error_pub.get_subscription_count():
             error = self.error_msg
-            error.header.stamp = stamp
+            error.header.stamp = stamp_from_ns(stamp_ns)
             # the contract's sign: reference minus measured
             error.vector.x, error.vector.y, error.vector.z = -signals.e_x_m, -signals.e_y_m, -signals.e_theta_rad
             self.error_pub.publish(error)

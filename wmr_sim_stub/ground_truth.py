@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
+from wmr_common.cdr_messages import OdometryEncoder
 from wmr_common.ros_time import stamp_from_ns
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 
@@ -32,6 +33,12 @@ def fill_odometry(msg: Odometry, stamp, reading: PoseTwist) -> None:
     q.x, q.y, q.z, q.w = yaw_to_quaternion(reading.yaw)
     msg.twist.twist.linear.x, msg.twist.twist.linear.y = reading.v, reading.lateral_speed
     msg.twist.twist.angular.z = reading.omega
+
+
+def odometry_to_cdr(encoder: OdometryEncoder, stamp_ns: int, reading: PoseTwist) -> bytes:
+    """The serialized Odometry fill_odometry would give (z, roll and pitch rates zero), for a raw publish."""
+    return encoder.encode(stamp_ns, reading.x, reading.y, 0.0, *yaw_to_quaternion(reading.yaw),
+                          reading.v, reading.lateral_speed, 0.0, 0.0, 0.0, reading.omega)
 
 
 class GroundTruthPublisher:

@@ -29,7 +29,7 @@ from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
-from wmr_common.cdr_messages import joint_state_from_cdr
+from wmr_common.cdr_messages import ImuEncoder, JointStateEncoder, OdometryEncoder, clock_to_cdr, joint_state_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, STR, STR_LIST, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
@@ -39,7 +39,7 @@ from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 from wmr_control.trajectory_msgs_codec import stamp_to_seconds
 from wmr_control.trajectory_node import REFERENCE_QOS
-from wmr_sim_stub.ground_truth import fill_odometry
+from wmr_sim_stub.ground_truth import odometry_to_cdr
 from wmr_sim_stub.lockstep import LockstepGate
 from wmr_sim_stub.plant import NOISE_PARAMETERS, SCENARIOS, SensorNoise, Simulator, scenario_by_name
 from wmr_sim_stub.sensors import (LATERAL_SPEED_UNKNOWN_VARIANCE, POSE_COVARIANCE_DIAGONAL, SENSOR_PARAMETERS,
@@ -238,30 +238,27 @@ class SimStubNode(Node):
     # --- messages -----------------------------------------------------------------------------
 
     def _build_messages(self, noise: SensorNoise) -> None:
-        """Preallocate the per-step messages (construction costs more than filling them)."""
-        self.clock_msg = ClockMsg()
-        self.odom_msg, self.truth_msg = Odometry(), Odometry()
-        for msg in (self.odom_msg, self.truth_msg):
-            msg.header.frame_id, msg.child_frame_id = 'odom', 'base_link'
+        """The per-step messages as CDR templates (wmr_common/cdr_messages.py), published raw: building and
+        converting rclpy messages cost more than the step's physics (docs/simulator.md, "Speed")."""
         pose_cov = [0.0] * 36
         pose_cov[0] = pose_cov[7] = noise.position_m ** 2
         pose_cov[35] = noise.yaw_rad ** 2
         twist_cov = [0.0] * 36
         twist_cov[0], twist_cov[7], twist_cov[35] = noise.speed_m_s ** 2, noise.lateral_speed_m_s ** 2, noise.yaw_rate_rad_s ** 2
-        self.odom_msg.pose.covariance, self.odom_msg.twist.covariance = pose_cov, twist_cov
-        self.imu_msg = Imu()
-        self.imu_msg.header.frame_id = 'imu_link'
-        self.imu_msg.orientation_covariance = [0.0] * 8 + [noise.yaw_rad ** 2]
-        self.imu_msg.angular_velocity_covariance = [0.0] * 8 + [noise.gyro_rad_s ** 2]
-        self.imu_msg.linear_acceleration_covariance = [noise.accel_m_s2 ** 2, 0.0, 0.0, 0.0, noise.accel_m_s2 ** 2,
-                                                       0.0, 0.0, 0.0, noise.accel_m_s2 ** 2]
-        self.joints_msg = JointState()
-        self.joints_msg.name = list(WHEEL_JOINTS)
+        orientation_cov = [0.0] * 8 + [noise.yaw_rad ** 2]
         if self.robot_sensors is not None:   # the robot's drivers' covariances (docs/simulator.md "Robot sensors")
-            self.odom_msg.pose.covariance = [POSE_COVARIANCE_DIAGONAL[i // 6] if i % 7 == 0 else 0.0 for i in range(36)]
+            pose_cov = [POSE_COVARIANCE_DIAGONAL[i // 6] if i % 7 == 0 else 0.0 for i in range(36)]
             config = self.robot_sensors.config
             c = config.attitude_noise_rad ** 2
-            self.imu_msg.orientation_covariance = [c, 0.0, 0.0, 0.0, c, 0.0, 0.0, 0.0, config.yaw_noise_rad ** 2]
+            orientation_cov = [c, 0.0, 0.0, 0.0, c, 0.0, 0.0, 0.0, config.yaw_noise_rad ** 2]
+        self._pose_covariance, self._orientation_covariance = pose_cov, orientation_cov
+        self.odom_encoder = OdometryEncoder('odom', 'base_link', pose_cov, twist_cov)
+        self.truth_encoder = OdometryEncoder('odom', 'base_link')
+        accel = noise.accel_m_s2 ** 2
+        self.imu_encoder = ImuEncoder('imu_link', orientation_cov, [0.0] * 8 + [noise.gyro_rad_s ** 2],
+                                      [accel, 0.0, 0.0, 0.0, accel, 0.0, 0.0, 0.0, accel])
+        self.joints_encoder = JointStateEncoder(WHEEL_JOINTS)
+        self._robot_variances = None   # (var v, var ω, var gyro, var accel) in the templates (robot sensors)
 
     def _publish_step(self, resend: bool = False) -> None:
         """/clock first, then the sensors, all stamped t_k (interfaces.md lockstep step 1).
@@ -272,66 +269,56 @@ class SimStubNode(Node):
         do not depend on who listens.
         """
         sim, stamp_ns = self.sim, self.stamp_ns
-        stamp = stamp_from_ns(stamp_ns)
         fixes = []
         if not resend:
             self._odometry, self._truth, self._imu, self._wheels = sim.odometry(), sim.ground_truth(), sim.imu(), sim.wheels()
             if self.robot_sensors is not None:
                 self._robot_odom, self._robot_imu, fixes = self.robot_sensors.read(sim)
         if self.clock_pub.get_subscription_count():
-            self.clock_msg.clock = stamp
-            self.clock_pub.publish(self.clock_msg)
+            self.clock_pub.publish(clock_to_cdr(stamp_ns))
         if self.truth_pub.get_subscription_count():
-            fill_odometry(self.truth_msg, stamp, self._truth)
-            self.truth_pub.publish(self.truth_msg)
+            self.truth_pub.publish(odometry_to_cdr(self.truth_encoder, stamp_ns, self._truth))
         if self.joints_pub.get_subscription_count():
             w = self._wheels
-            self.joints_msg.header.stamp = stamp
-            self.joints_msg.position = [w.angle_left_rad, w.angle_right_rad]
-            self.joints_msg.velocity = [w.rate_left_rad_s, w.rate_right_rad_s]
-            self.joints_msg.effort = [w.torque_left_nm, w.torque_right_nm]
-            self.joints_pub.publish(self.joints_msg)
+            self.joints_pub.publish(self.joints_encoder.encode(
+                stamp_ns, (w.angle_left_rad, w.angle_right_rad), (w.rate_left_rad_s, w.rate_right_rad_s),
+                (w.torque_left_nm, w.torque_right_nm)))
         if self.robot_sensors is not None:
-            self._fill_robot_sensors(stamp)
+            odom, imu = self._robot_odom, self._robot_imu
+            self._set_robot_variances(odom, imu)
             for fix in fixes:
                 self.fix_pub.publish(_fix_message(fix))
             if self.imu_pub.get_subscription_count():
-                self.imu_pub.publish(self.imu_msg)
+                self.imu_pub.publish(self.imu_encoder.encode(
+                    stamp_ns, *quaternion_from_euler(imu.roll_rad, imu.pitch_rad, imu.yaw_rad), *imu.gyro, *imu.accel))
+            odom_cdr = odometry_to_cdr(self.odom_encoder, stamp_ns, PoseTwist(
+                odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s, odom.omega_rad_s, 0.0))
         else:
-            fill_odometry(self.odom_msg, stamp, self._odometry)
             if self.imu_pub.get_subscription_count():
                 imu = self._imu
-                self.imu_msg.header.stamp = stamp
-                q = self.imu_msg.orientation
-                q.x, q.y, q.z, q.w = yaw_to_quaternion(imu.yaw)
-                self.imu_msg.angular_velocity.z = imu.gyro_z
-                a = self.imu_msg.linear_acceleration
-                a.x, a.y, a.z = imu.accel_x, imu.accel_y, imu.accel_z
-                self.imu_pub.publish(self.imu_msg)
-        self.odom_pub.publish(self.odom_msg)   # last: the controller computes on odom
+                self.imu_pub.publish(self.imu_encoder.encode(stamp_ns, *yaw_to_quaternion(imu.yaw), 0.0, 0.0,
+                                                             imu.gyro_z, imu.accel_x, imu.accel_y, imu.accel_z))
+            odom_cdr = odometry_to_cdr(self.odom_encoder, stamp_ns, self._odometry)
+        self.odom_pub.publish(odom_cdr)   # last: the controller computes on odom
         if self.lockstep and not resend:
             now = self._wall()
             # step 0 waits up to start_timeout_s for its answer: a controller answers once it is ready
             patience = self._wall_start + self.parameters['start_timeout_s'] if self.sim.steps == 0 else None
             self.gate.published(stamp_ns, now, patience)
 
-    def _fill_robot_sensors(self, stamp) -> None:
-        odom, imu = self._robot_odom, self._robot_imu
-        fill_odometry(self.odom_msg, stamp, PoseTwist(odom.x_m, odom.y_m, odom.yaw_rad, odom.v_m_s,
-                                                            odom.omega_rad_s, 0.0))
+    def _set_robot_variances(self, odom, imu) -> None:
+        """The robot sensors' reported variances into the odom and IMU templates, when they change."""
+        variances = (odom.var_v, odom.var_omega, imu.var_gyro, imu.var_accel)
+        if variances == self._robot_variances:
+            return
+        self._robot_variances = variances
         twist_cov = [0.0] * 36
         twist_cov[0], twist_cov[7], twist_cov[35] = odom.var_v, LATERAL_SPEED_UNKNOWN_VARIANCE, odom.var_omega
         twist_cov[14] = twist_cov[21] = twist_cov[28] = LATERAL_SPEED_UNKNOWN_VARIANCE
-        self.odom_msg.twist.covariance = twist_cov
-        msg = self.imu_msg
-        msg.header.stamp = stamp
-        q = msg.orientation
-        q.x, q.y, q.z, q.w = quaternion_from_euler(imu.roll_rad, imu.pitch_rad, imu.yaw_rad)
-        g, a = msg.angular_velocity, msg.linear_acceleration
-        g.x, g.y, g.z = imu.gyro
-        a.x, a.y, a.z = imu.accel
-        msg.angular_velocity_covariance = [imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro]
-        msg.linear_acceleration_covariance = [imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel]
+        self.odom_encoder.set_covariances(self._pose_covariance, twist_cov)
+        self.imu_encoder.set_covariances(
+            self._orientation_covariance, [imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro, 0.0, 0.0, 0.0, imu.var_gyro],
+            [imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel, 0.0, 0.0, 0.0, imu.var_accel])
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """Health of the simulator: counters of the handshake and achieved speed."""

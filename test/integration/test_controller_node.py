@@ -289,7 +289,7 @@ def test_lockstep_trajectory_end_stops_the_robot_with_an_error():
                                                trajectory_params=[Parameter('duration_s', value=2.0)])
         assert spin_until(executor, lambda: sim.sim.t >= 2.5, timeout_s=60)
         assert controller._last_result.reason == 'trajectory finished'
-        assert controller.command.effort.tolist() == [0.0, 0.0]
+        assert controller.command_torques == (0.0, 0.0)
         assert sim.gate.counters.missed == 0       # zero commands still answer every step
 
 

@@ -8,9 +8,11 @@ import random
 import pytest
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
-from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, imu_from_cdr,
+from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, clock_to_cdr,
+                                     imu_from_cdr,
                                      joint_state_from_cdr, odometry_from_cdr)
 from wmr_common.wheel_command import wheel_torques_from_command
 
@@ -246,3 +248,16 @@ def test_values_an_encoder_cannot_write_are_value_errors_and_leave_it_usable():
         JointStateEncoder(['l'], ('torque',))
     with pytest.raises(ValueError, match='more than 64'):
         JointStateEncoder(['j'] * 65)
+
+
+@pytest.mark.parametrize('stamp_ns', [0, 5_000_000, 60 * 1_000_000_000 + 999_999_999, (2**31 - 1) * 1_000_000_000])
+def test_clock_to_cdr_writes_rclpys_bytes(stamp_ns):
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+    assert_same_serialization(clock_to_cdr(stamp_ns), msg)
+
+
+def test_clock_to_cdr_refuses_a_stamp_a_time_cannot_hold():
+    for stamp_ns in (2**31 * 1_000_000_000, -2**31 * 1_000_000_000 - 1, 'one'):
+        with pytest.raises(ValueError, match='stamp'):
+            clock_to_cdr(stamp_ns)
