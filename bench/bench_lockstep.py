@@ -4,10 +4,11 @@ Default: steps per second of sim_stub answered by a trivial node (the floor of a
 one process (both nodes on one executor) and two processes (sim_stub as a child process), with the
 EventsExecutor (default) and the SingleThreadedExecutor. Usage: python bench/bench_lockstep.py [wall_s]
 
-`--run [sim_s]`: `wmr run` in one process (sim_stub + trajectory_publisher + controller + run monitor,
-AFNNDSC on the friction circle; issue target >= 8x real time), timed, then profiled once for a per-step
-breakdown (µs of CPU per control step by kind of work; the profiler inflates the Python parts, so the
-shares matter more than the sum). Run it with another checkout's venv for the figures before a change:
+`--run [sim_s] [--robot]`: `wmr run` in one process (sim_stub + trajectory_publisher + controller + run
+monitor, AFNNDSC on the friction circle; with --robot the robot sensors and state_estimator; issue target
+>= 8x real time), timed, then profiled once for a per-step breakdown (µs of CPU per control step by kind
+of work; the profiler inflates the Python parts, so the shares matter more than the sum). Run it with
+another checkout's venv for the figures before a change:
     /other/checkout/.venv/bin/python bench/bench_lockstep.py --run 20
 """
 import os
@@ -83,13 +84,13 @@ def breakdown(stats, steps: int) -> list[tuple[str, float]]:
     return [(name, 1e6 * t / steps) for name, t in totals.items()]
 
 
-def graph_run(sim_s: float) -> None:
+def graph_run(sim_s: float, sensors: str = 'ideal') -> None:
     import cProfile  # noqa: PLC0415
     import pstats  # noqa: PLC0415
 
     from wmr_bringup.runner import RunOptions, run_tracking  # noqa: PLC0415
 
-    options = RunOptions(controller='afnndsc', duration_s=sim_s)
+    options = RunOptions(controller='afnndsc', duration_s=sim_s, sensors=sensors)
     factors, steady, cpu_per_step = [], [], []
     for _ in range(2):
         reports = []   # (wall, CPU, sim time) at each progress report: the steady state, start-up left out
@@ -101,7 +102,7 @@ def graph_run(sim_s: float) -> None:
         if len(reports) >= 2:
             (wall0, cpu0, t0), (wall1, cpu1, t1) = reports[0], reports[-1]
             steady.append(((t1 - t0) / (wall1 - wall0), 1e6 * (cpu1 - cpu0) / ((t1 - t0) / PERIOD_S)))
-    print(f'wmr run, one process, {sim_s:g} s sim, load average {os.getloadavg()[0]:.1f}: '
+    print(f'wmr run, one process, {sensors} sensors, {sim_s:g} s sim, load average {os.getloadavg()[0]:.1f}: '
           + ', '.join(f'{f:.1f}x' for f in factors) + ' real time (wall includes start-up and the 1 s drain); '
           'CPU per step (start-up included) ' + ', '.join(f'{us:.0f}' for us in cpu_per_step) + ' µs')
     print('  steady state (between the first and the last progress report): '
@@ -121,8 +122,8 @@ def graph_run(sim_s: float) -> None:
 
 def main() -> None:
     if '--run' in sys.argv:
-        rest = sys.argv[sys.argv.index('--run') + 1:]
-        graph_run(float(rest[0]) if rest else 20.0)
+        rest = [a for a in sys.argv[sys.argv.index('--run') + 1:] if a != '--robot']
+        graph_run(float(rest[0]) if rest else 20.0, 'robot' if '--robot' in sys.argv else 'ideal')
         return
     wall_s = float(sys.argv[1]) if len(sys.argv) > 1 else 5.0
     print(f'lockstep sim_stub + answering node, {PERIOD_S * 1e3:g} ms steps (200 Hz), {wall_s:g} s windows')
