@@ -22,7 +22,6 @@ pose fixes, applied at their stamps by replaying a short history (exact), Mahala
 """
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -161,12 +160,14 @@ class Estimate(NamedTuple):
 
 
 def _finite(*values: float) -> bool:
-    return all(map(math.isfinite, values))
+    """All finite: their sum is (one call on the common path); only a non-finite sum, which finite
+    values can also overflow to, looks at each value."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 def check_odometry(sample: OdometryInput) -> str:
     """'' when usable, else the reason it is refused."""
-    if not _finite(*sample):
+    if not (math.isfinite(sum(sample)) or all(map(math.isfinite, sample))):
         return 'odometry has a non-finite value'
     if not (sample.var_v > 0 and sample.var_omega > 0):
         return 'odometry twist covariance is missing or not positive (v, ω variances must be > 0)'
@@ -174,8 +175,8 @@ def check_odometry(sample: OdometryInput) -> str:
 
 
 def check_imu(sample: ImuInput) -> str:
-    values = (*sample.gyro, *sample.accel, *(sample.roll_pitch or ()), sample.var_gyro, sample.var_accel)
-    if len(sample.gyro) != 3 or len(sample.accel) != 3 or not _finite(*values):
+    if len(sample.gyro) != 3 or len(sample.accel) != 3 or not _finite(
+            *sample.gyro, *sample.accel, *(sample.roll_pitch or ()), sample.var_gyro, sample.var_accel):
         return 'IMU sample has a non-finite value'
     if not (sample.var_gyro > 0 and sample.var_accel > 0):
         return 'IMU covariance is missing or not positive'
@@ -187,9 +188,12 @@ def check_imu(sample: ImuInput) -> str:
 def check_fix(fix: PoseFix) -> str:
     if len(fix.covariance) != 9 or not _finite(fix.x_m, fix.y_m, fix.yaw_rad, *fix.covariance):
         return 'fix has a non-finite value or no 3×3 covariance'
-    c = np.array(fix.covariance, dtype=float).reshape(3, 3)
-    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-15):
-        return 'fix covariance is not symmetric'
+    cov = fix.covariance
+    for i, j in ((1, 3), (2, 6), (5, 7)):     # np.allclose(c, cᵀ, rtol=1e-6, atol=1e-15) on the three pairs
+        a, b = cov[i], cov[j]
+        if abs(a - b) > 1e-15 + 1e-6 * min(abs(a), abs(b)):
+            return 'fix covariance is not symmetric'
+    c = np.array(cov, dtype=float).reshape(3, 3)
     try:
         np.linalg.cholesky(c)
     except np.linalg.LinAlgError:
@@ -197,15 +201,13 @@ def check_fix(fix: PoseFix) -> str:
     return ''
 
 
-def level_rotation(roll: float, pitch: float):
-    """Ry(pitch)·Rx(roll) as a function on 3-vectors: imu_link → the level frame (yaw dropped)."""
+def level(tilt: tuple[float, float], accel, gyro) -> tuple[float, float, float]:
+    """The specific force's level x, y and the gyro's level z under R = Ry(pitch)·Rx(roll), tilt =
+    (roll, pitch): imu_link → the level frame, yaw dropped (docs/estimation.md §3.3)."""
+    roll, pitch = tilt
     cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-
-    def rotate(u):
-        uy = cr * u[1] - sr * u[2]
-        uz = sr * u[1] + cr * u[2]
-        return (cp * u[0] + sp * uz, uy, -sp * u[0] + cp * uz)
-    return rotate
+    return (cp * accel[0] + sp * (sr * accel[1] + cr * accel[2]), cr * accel[1] - sr * accel[2],
+            -sp * gyro[0] + cp * (sr * gyro[1] + cr * gyro[2]))
 
 
 def tilt_from_specific_force(f: tuple[float, float, float]) -> tuple[float, float]:
@@ -262,6 +264,7 @@ class _Record:
     var_accel: float
     at_rest: bool
     fix: PoseFix | None
+    omega_dot: float = 0.0          # ω̇ from the wheel yaw rates of this step and the one before (exogenous)
     state: np.ndarray | None = None
     cov: np.ndarray | None = None
     fix_result: str = ''
@@ -300,17 +303,20 @@ class StateEstimator:
         self._identity = np.eye(N_STATES)
         self._F = np.eye(N_STATES)            # the prediction's Jacobian, its sparse entries rewritten per step
         self._F_T = self._F.T                 # a view: follows F
-        self._H_accel = np.zeros((N_STATES, 1))   # the accelerometer's gradient (a column), likewise rewritten
-        self._H_accel_flat, self._H_accel_T = self._H_accel[:, 0], self._H_accel.T   # views of it
-        self._linear_rows = self._linear_measurement_rows(robot.cg_offset_m)
+        self._wheel_rows, self._gyro_rows, self._imu_rows, self._rest_rows = self._measurement_rows(robot.cg_offset_m)
+        self._H_accel = self._imu_rows[0][:, 3]   # the accelerometer's gradient: a view of its column, rewritten per step
         self._live = True
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
         self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
-        self._output_map, self._output_offset = self._output_covariance_map(robot.cg_offset_m, self.quantisation_variance)
+        self._quantisation_diagonal = tuple(np.diag(self.quantisation_variance).tolist())
+        self._output_map = self._output_covariance_map(robot.cg_offset_m)
         cfg = self.config
-        self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2,
-                           cfg.accel_model_m_s2 ** 2)
+        self._accel_noise_var = cfg.accel_noise_m_s2 ** 2       # the accelerometer x as v's input (§3.1)
+        self._attitude_var_accel = (self.gravity * cfg.attitude_noise_rad) ** 2   # g σ_att on the levelled force
+        self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2)
+        lever = robot.imu_offset_m[0] - robot.cg_offset_m     # the ω̇ of the lateral force acts at d_x − a
+        self._accel_model_var = cfg.accel_model_m_s2 ** 2 + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
         rates = [cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]
@@ -319,25 +325,26 @@ class StateEstimator:
         self.reset()
 
     @staticmethod
-    def _linear_measurement_rows(a: float) -> dict:
-        """Hᵀ (n × rows) of the linear measurements in the order of docs/estimation.md §3.2, as batches
-        of at most three: 'wheels' (v, ω), 'wheels+gyro' (v, ω, ω + b_g), 'rest' (v, ω, ξ − a ω = 0)."""
-        batches = {'wheels': ({V: 1.0}, {W: 1.0}), 'wheels+gyro': ({V: 1.0}, {W: 1.0}, {W: 1.0, BG: 1.0}),
-                   'rest': ({V: 1.0}, {W: 1.0}, {XI: 1.0, W: -a})}
-        rows = {}
-        for key, batch in batches.items():
+    def _measurement_rows(a: float) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """(Hᵀ, H) (Hᵀ: n × rows; H a view of it) of the batches of docs/estimation.md §3.2: wheels (v, ω);
+        wheels and gyro (v, ω, ω + b_g); the same and the accelerometer (its column rewritten per step); at
+        rest (v, ω, ξ − a ω)."""
+        wheels, gyro, rest = ({V: 1.0}, {W: 1.0}), ({W: 1.0, BG: 1.0},), ({V: 1.0}, {W: 1.0}, {XI: 1.0, W: -a})
+        batches = []
+        for batch in (wheels, wheels + gyro, wheels + gyro + ({},), rest):
             Ht = np.zeros((N_STATES, len(batch)))
             for r, entries in enumerate(batch):
                 for i, value in entries.items():
                     Ht[i, r] = value
-            rows[key] = Ht
-        return rows
+            batches.append((Ht, Ht.T))
+        return tuple(batches)
 
     @staticmethod
-    def _output_covariance_map(a: float, quantisation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The output covariances as one linear map of P, (3, 3, 3, n²) applied to P flattened (row-major),
-        and its offset: [0] the pose covariance over (x, y, θ) plus `quantisation`, [1] the twist's over
-        (v, η̇, ω) with η̇ = ξ − a ω, [2][0][0] the sum of all of P (non-finite when any entry is)."""
+    def _output_covariance_map(a: float) -> np.ndarray:
+        """The output covariances as one linear map of P, (3, 3, 3, n²) applied to P flattened (row-major):
+        [0] the pose covariance over (x, y, θ) (the encoder quantisation is added to its diagonal), [1]
+        the twist's over (v, η̇, ω) with η̇ = ξ − a ω, [2][0][0] the sum of all of P (non-finite when any
+        entry is)."""
         pose = np.zeros((3, N_STATES))
         pose[0, DX] = pose[1, DY] = pose[2, DTH] = 1.0
         twist = np.zeros((3, N_STATES))
@@ -346,9 +353,7 @@ class StateEstimator:
         total = np.zeros((9, N_STATES * N_STATES))
         total[0] = 1.0
         rows = np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
-        offset = np.zeros((3, 3, 3))
-        offset[0] = quantisation
-        return rows.reshape(3, 3, 3, N_STATES * N_STATES), offset
+        return rows.reshape(3, 3, 3, N_STATES * N_STATES)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -356,6 +361,8 @@ class StateEstimator:
         """Forget everything (a new run): the next step initialises the filter on its odometry."""
         self._history: list[_Record] = []
         self._pending_fixes: list[tuple[float, PoseFix]] = []
+        self._next_fix_due = math.inf                    # the earliest t_f + fix_hold_s of the pending fixes
+        self._last_step: _Record | None = None
         self._rest_since: float | None = None
         self._last_counts_pose: tuple | None = None
         self._tilt_sum = [0.0, 0.0, 0.0]
@@ -398,8 +405,11 @@ class StateEstimator:
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
+        last = self._last_step
+        omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,
-                         at_rest, None)
+                         at_rest, None, omega_dot)
+        self._last_step = record
         if not history:
             record.state, record.cov = self._initial(odom)
             history.append(record)
@@ -430,6 +440,7 @@ class StateEstimator:
             self.counters.fixes_late += 1
             return f'fix is older than the history ({self._history[-1].t - t_f:.3f} s)'
         self._pending_fixes.append((t_f, fix))
+        self._next_fix_due = min(self._next_fix_due, t_f + self.config.fix_hold_s)
         if self._history:
             self._release_fixes(self._history[-1].t)
         return ''
@@ -465,19 +476,13 @@ class StateEstimator:
             self._tilt_n += 1
             self.tilt = (self._tilt_sum[0] / self._tilt_n, self._tilt_sum[1] / self._tilt_n)
             self.calibration = 'calibrating'
-        tilt = imu.roll_pitch if imu.roll_pitch is not None else self.tilt
-        var_accel = imu.var_accel
-        if tilt is None:
-            return None, self._gyro_z_level(imu.gyro, (0.0, 0.0)), imu.var_gyro, var_accel
-        rotate = level_rotation(*tilt)
-        f = rotate(imu.accel)
         if imu.roll_pitch is not None:
-            var_accel += (self.gravity * self.config.attitude_noise_rad) ** 2
-        return (f[0], f[1]), rotate(imu.gyro)[2], imu.var_gyro, var_accel
-
-    @staticmethod
-    def _gyro_z_level(gyro, tilt) -> float:
-        return level_rotation(*tilt)(gyro)[2]
+            f_x, f_y, gyro_z = level(imu.roll_pitch, imu.accel, imu.gyro)
+            return (f_x, f_y), gyro_z, imu.var_gyro, imu.var_accel + self._attitude_var_accel
+        if self.tilt is None:      # not levelled yet: the gyro as mounted, no accelerometer
+            return None, imu.gyro[2], imu.var_gyro, imu.var_accel
+        f_x, f_y, gyro_z = level(self.tilt, imu.accel, imu.gyro)
+        return (f_x, f_y), gyro_z, imu.var_gyro, imu.var_accel
 
     # --- the filter ---------------------------------------------------------------------------
 
@@ -498,18 +503,18 @@ class StateEstimator:
         prev, rec = history[i - 1], history[i]
         step = rec if rec.kind == 0 else self._next_step(i)
         dt = rec.t - prev.t
-        if dt > 0:       # the prediction makes fresh arrays: the updates below work on them in place
+        if dt > 0:       # the prediction makes a fresh P: the updates below work on it in place
             accel_x = step.accel_base[0] if step is not None and step.accel_base is not None else None
             x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x)
         else:            # a record's state and covariance are never changed once stored
-            x, P = prev.state.copy(), prev.cov.copy()
+            x, P = prev.state.tolist(), prev.cov.copy()
         if rec.kind == 0:
             odom = rec.odom
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
-            self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
-                                     rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, self._yaw_accel(i))
+            x = self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
+                                         rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
         else:
-            x, P, rec.fix_result = self._update_fix(x, P, rec)
+            x, P, rec.fix_result = self._update_fix(np.array(x), P, rec)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
             x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
@@ -521,27 +526,17 @@ class StateEstimator:
                 return rec
         return None
 
-    def _yaw_accel(self, i: int) -> float:
-        """ω̇ over the last interval from the wheel yaw rates (exogenous to the filter)."""
-        history = self._history
-        j = i - 1
-        while j >= 0 and history[j].kind != 0:
-            j -= 1
-        if j < 0:
-            return 0.0
-        dt = history[i].t - history[j].t
-        return (history[i].odom.omega_rad_s - history[j].odom.omega_rad_s) / dt if dt > 0 else 0.0
-
     def predict(self, x: np.ndarray, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
-                accel_x: float | None) -> tuple[np.ndarray, np.ndarray]:
+                accel_x: float | None) -> tuple[list, np.ndarray]:
         """Propagate over dt with the encoder pose going from pose0 to pose1 (docs/estimation.md §3.1).
-        Returns new arrays; F is the preallocated Jacobian, whose sparse entries `_transition` rewrites."""
+        Returns the state as a list of floats (what the measurements read) and a new P; F is the
+        preallocated Jacobian, whose sparse entries `_transition` rewrites."""
         F = self._F
-        x_new = np.array(self._transition(x.tolist(), dt, pose0, pose1, accel_x, F))
+        x_new = self._transition(x.tolist(), dt, pose0, pose1, accel_x, F)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
         P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
-            P_new[V, V] += (self.config.accel_noise_m_s2 * dt) ** 2
+            P_new[V, V] += self._accel_noise_var * (dt * dt)
         return x_new, P_new
 
     def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
@@ -612,73 +607,78 @@ class StateEstimator:
         H[BAY] = 1.0
         return k * q * lat.inv_m + (dx_m - lat.a) * omega_dot - dy_m * w * w + x[BAY]
 
-    def update_measurements(self, x: np.ndarray, P: np.ndarray, wheel_v: float, var_v: float, wheel_omega: float,
+    def update_measurements(self, x: list, P: np.ndarray, wheel_v: float, var_v: float, wheel_omega: float,
                             var_omega: float, gyro_z: float | None, var_gyro: float, at_rest: bool,
-                            accel_y: float | None, var_accel: float, omega_dot: float) -> None:
-        """The measurements of one step, in place on x and P (docs/estimation.md §3.2).
+                            accel_y: float | None, var_accel: float, omega_dot: float) -> np.ndarray:
+        """The measurements of one step: returns the updated state, P is updated in place
+        (docs/estimation.md §3.2, §3.6).
 
-        The linear ones (wheel v, ω, gyro; standstill v, ω, η̇) have independent noises, so a sequence
-        of their scalar updates equals one batch update (`_linear_update`). The accelerometer is
-        nonlinear, so it follows, linearised at the updated state."""
+        At rest the standstill pseudo-measurements come first (a batch of three). Then wheel v, ω, the
+        gyro and the lateral accelerometer are one batch update, the accelerometer linearised at the
+        state before it (the usual EKF step: a step's measurements linearised at the prior); it equals
+        their scalar updates in sequence, the accelerometer last, gated on the variance its scalar
+        update would see, and k a consider parameter for it."""
         m = self._model_var
-        xl = x.tolist()
-        if gyro_z is None:
-            self._linear_update(x, P, 'wheels', [wheel_v - xl[V], wheel_omega - xl[W]],
-                                (var_v + m[0], var_omega + m[1]), ('wheel_v', 'wheel_omega'))
-        else:
-            self._linear_update(x, P, 'wheels+gyro', [wheel_v - xl[V], wheel_omega - xl[W], gyro_z - xl[W] - xl[BG]],
-                                (var_v + m[0], var_omega + m[1], var_gyro + m[2]), ('wheel_v', 'wheel_omega', 'gyro'))
-        if at_rest:
-            xl = x.tolist()
+        if at_rest:     # first, so that the accelerometer at rest is linearised at zero velocity and calibrates b_ay
             zv = self.config.zero_velocity_m_s ** 2
-            self._linear_update(x, P, 'rest', [-xl[V], -xl[W], -(xl[XI] - self.lateral.a * xl[W])], (zv, zv, zv), ())
+            x = self._batch_update(x, P, self._rest_rows, [-x[V], -x[W], -(x[XI] - self.lateral.a * x[W])],
+                                   (zv, zv, zv), ()).tolist()
+        innovations = [wheel_v - x[V], wheel_omega - x[W]]
+        if gyro_z is None:
+            return self._batch_update(x, P, self._wheel_rows, innovations, (var_v + m[0], var_omega + m[1]),
+                                      ('wheel_v', 'wheel_omega'))
+        innovations.append(gyro_z - x[W] - x[BG])
         if accel_y is None:
-            return
-        cfg, H = self.config, self._H_accel
-        h = self._accel_y_model(x.tolist(), omega_dot, self._H_accel_flat)
-        lever = self.imu_offset[0] - self.lateral.a
-        R = var_accel + m[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
-        PH = P.dot(H)                                    # columns (n × 1): the rank-1 update is a dot
-        S_a = float(self._H_accel_T.dot(PH)[0, 0]) + R
-        if not S_a > 0:
-            return
-        innovation = accel_y - h
-        if innovation * innovation > ACCEL_GATE_CHI2 * S_a:
-            # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
-            # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11)
-            self.counters.accel_gated += 1
-            return
-        gain = PH / S_a
-        P -= gain.dot(PH.T)
-        # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
-        # drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The Joseph form
-        # for the gain with gain[K] = 0 is the standard update with k's own variance reduction undone.
-        P[K, K] += gain[K, 0] * PH[K, 0]
-        gain[K, 0] = 0.0
-        x += gain[:, 0] * innovation
-        if self._live:
-            self.innovations['accel_y'].add(innovation, S_a)
+            return self._batch_update(x, P, self._gyro_rows, innovations,
+                                      (var_v + m[0], var_omega + m[1], var_gyro + m[2]), ('wheel_v', 'wheel_omega', 'gyro'))
+        innovations.append(accel_y - self._accel_y_model(x, omega_dot, self._H_accel))   # (writes its column of the rows)
+        return self._batch_update(x, P, self._imu_rows, innovations,
+                                  (var_v + m[0], var_omega + m[1], var_gyro + m[2], var_accel + self._accel_model_var),
+                                  ('wheel_v', 'wheel_omega', 'gyro', 'accel_y'))
 
-    def _linear_update(self, x: np.ndarray, P: np.ndarray, batch: str, innovations: list, variances: tuple,
-                       names: tuple) -> None:
-        """Batch update, in place, of up to three linear measurements with independent noises (rows
-        `batch` of `_linear_rows`): equal to their scalar updates in sequence, in 8 array operations
-        instead of 15; S is inverted in plain floats and the statistics get the sequential innovations."""
-        Ht = self._linear_rows[batch]
+    def _batch_update(self, x: list, P: np.ndarray, rows: tuple, innovations: list, variances: tuple,
+                      names: tuple) -> np.ndarray:
+        """Batch update of 2-4 measurements with independent noises, `rows` = (Hᵀ, H), of the state x
+        (returned as a new array) and P (in place): equal to their scalar updates in sequence. With S = H P Hᵀ + R = L D Lᵀ (in plain floats) and
+        W = D^(-1/2) L⁻¹, the columns of P Hᵀ Wᵀ are the scalar updates' P_(r−1) h_r / √d_r, so
+        x += (P Hᵀ Wᵀ)(W ν) and P −= (P Hᵀ Wᵀ)(P Hᵀ Wᵀ)ᵀ: the sequence's own arithmetic, without S⁻¹
+        (an explicit inverse loses ~3 digits here). The pivots d_r and L⁻¹ν are the innovations and
+        variances of that sequence, for the statistics and the accelerometer's gate. A fourth row is
+        the accelerometer: gated on its sequential χ²(1), k a consider parameter."""
+        Ht, H = rows
         PHt = P.dot(Ht)
-        S = Ht.T.dot(PHt).tolist()
-        for r, var in enumerate(variances):
-            S[r][r] += var
-        solved = _inverse_and_sequential(S, innovations)
+        solved = _whitening(H.dot(PHt).tolist(), variances, innovations)
         if solved is None:
-            return
-        S_inv, sequential = solved
-        gain = PHt.dot(np.array(S_inv))
-        x += gain.dot(innovations)
-        P -= gain.dot(PHt.T)
+            return np.array(x)
+        Wt, white, sequential = solved
+        consider = len(white) == 4
+        if consider and not white[3] * white[3] <= ACCEL_GATE_CHI2:   # (its pivot not positive: column 3 is 0)
+            # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
+            # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11); counted
+            # once per sample (a replay decides again, silently)
+            self.counters.accel_gated += self._live
+            consider, names, white[3] = False, names[:3], 0.0
+            for row in Wt:
+                row[3] = 0.0
+        elif consider and Wt[3][3] == 0.0:
+            consider, names = False, names[:3]
+        PHw = PHt.dot(np.array(Wt))
+        x_new = PHw.dot(white)
+        x_new += x
+        P -= PHw.dot(PHw.T)
+        if consider:
+            # k is a consider parameter for the accelerometer: it sees the product k·Q(η̇), whose EKF
+            # update drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The
+            # Joseph form for the last scalar update's gain with its k entry zeroed is the standard
+            # update with that update's change of k and of k's own variance undone.
+            c = float(PHw[K, 3])
+            x_new[K] -= c * white[3]
+            P[K, K] += c * c
         if self._live:
+            stats = self.innovations
             for name, (e, var) in zip(names, sequential):
-                self.innovations[name].add(e, var)
+                stats[name].add(e, var)
+        return x_new
 
     def _update_fix(self, x, P, rec: _Record):
         fix, pose = rec.fix, rec.odom_pose
@@ -701,13 +701,13 @@ class StateEstimator:
     # --- fixes: history and replay ------------------------------------------------------------
 
     def _release_fixes(self, t_now: float) -> None:
-        if not self._pending_fixes:
+        """Insert the fixes due by t_now (t_f + fix_hold_s <= t_now) and replay the history from the earliest."""
+        if self._next_fix_due > t_now + 1e-9:      # the common case: nothing due, one comparison
             return
         hold = self.config.fix_hold_s
-        ready = [(t_f, fix) for t_f, fix in self._pending_fixes if t_f + hold <= t_now + 1e-9 and t_f <= t_now + 1e-9]
-        if not ready:
-            return
+        ready = [(t_f, fix) for t_f, fix in self._pending_fixes if t_f + hold <= t_now + 1e-9]
         self._pending_fixes = [p for p in self._pending_fixes if p not in ready]
+        self._next_fix_due = min((t_f + hold for t_f, _ in self._pending_fixes), default=math.inf)
         earliest = None
         for t_f, fix in sorted(ready, key=lambda p: p[0]):
             index = self._insert_fix(t_f, fix)
@@ -728,7 +728,9 @@ class StateEstimator:
         if not history or t_f < history[0].t:
             self.counters.fixes_late += 1
             return None
-        index = bisect.bisect_right([(r.t, r.kind) for r in history], (t_f, 1))
+        index = len(history)           # bisect_right on (t, kind) from the end, where late fixes land
+        while index > 1 and (history[index - 1].t, history[index - 1].kind) > (t_f, 1):
+            index -= 1
         before = history[index - 1]
         if before.t == t_f:
             pose = before.odom_pose
@@ -769,9 +771,13 @@ class StateEstimator:
     def _estimate(self, rec: _Record) -> Estimate | None:
         xl = rec.state.tolist()
         mapped = self._output_map.dot(rec.cov.ravel())
-        if not math.isfinite(sum(xl) + mapped[2, 0, 0]):   # any NaN or inf in x or P makes its sum non-finite
+        if not math.isfinite(sum(xl) + mapped.item(2, 0, 0)):   # any NaN or inf in x or P makes its sum non-finite
             return None
-        mapped += self._output_offset
+        pose_cov = mapped[0]
+        q = self._quantisation_diagonal
+        pose_cov[0, 0] += q[0]
+        pose_cov[1, 1] += q[1]
+        pose_cov[2, 2] += q[2]
         pose = rec.odom_pose
         return Estimate(rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V], xl[W],
                         xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1])
@@ -788,35 +794,51 @@ class StateEstimator:
         return float(np.mean(self.recent_fix_nis)) if self.recent_fix_nis else math.nan
 
 
-def _inverse_and_sequential(S: list, innovations: list):
-    """S⁻¹ of a symmetric positive definite 2×2 or 3×3 S (lists of floats) by S = L D Lᵀ, and the
+def _whitening(S: list, variances: tuple, innovations: list):
+    """For S + diag(variances), symmetric 2×2, 3×3 or 4×4 (lists of floats; only its lower triangle is
+    read), = L D Lᵀ: Wᵀ with W = D^(-1/2) L⁻¹ (so S⁻¹ = Wᵀ W), the whitened innovations W ν, and the
     (innovation, variance) pairs (L⁻¹ν, D) that scalar updates over the same measurements in sequence
-    would see. None when S is not positive definite (no update then). Written out: it runs every step."""
-    d0 = S[0][0]
-    l10 = S[1][0] / d0
-    d1 = S[1][1] - l10 * S[1][0]
+    would see. None unless the first three pivots are positive (no update then); a fourth pivot that is
+    not gets a zero column (that row is not applied). Written out, each size extending the one before:
+    it runs every step."""
+    row0, row1 = S[0], S[1]
+    d0 = row0[0] + variances[0]
+    s10 = row1[0]
+    l10 = s10 / d0
+    d1 = row1[1] + variances[1] - l10 * s10
+    if not (d0 > 0 and d1 > 0):
+        return None
     e0 = innovations[0]
     e1 = innovations[1] - l10 * e0
+    i0, i1 = 1.0 / math.sqrt(d0), 1.0 / math.sqrt(d1)
+    m10 = -l10                          # L⁻¹ below the diagonal
     if len(S) == 2:
-        if not (d0 > 0 and d1 > 0):
-            return None
-        i0, i1 = 1.0 / d0, 1.0 / d1
-        return [[i0 + l10 * l10 * i1, -l10 * i1], [-l10 * i1, i1]], ((e0, d0), (e1, d1))
-    l20 = S[2][0] / d0
-    l21 = (S[2][1] - l20 * S[1][0]) / d1
-    d2 = S[2][2] - l20 * S[2][0] - l21 * l21 * d1
-    if not (d0 > 0 and d1 > 0 and d2 > 0):
+        return [[i0, m10 * i1], [0.0, i1]], [e0 * i0, e1 * i1], ((e0, d0), (e1, d1))
+    s20, s21, s22 = S[2][:3]
+    l20 = s20 / d0
+    l21 = (s21 - l20 * s10) / d1
+    d2 = s22 + variances[2] - l20 * s20 - l21 * l21 * d1
+    if not d2 > 0:
         return None
     e2 = innovations[2] - l20 * e0 - l21 * e1
-    i0, i1, i2 = 1.0 / d0, 1.0 / d1, 1.0 / d2
-    m10, m21 = -l10, -l21             # L⁻¹ below the diagonal
+    i2 = 1.0 / math.sqrt(d2)
+    m21 = -l21
     m20 = l21 * l10 - l20
-    s01 = m10 * i1 + m20 * m21 * i2
-    s02, s12 = m20 * i2, m21 * i2
-    S_inv = [[i0 + m10 * m10 * i1 + m20 * m20 * i2, s01, s02],
-             [s01, i1 + m21 * m21 * i2, s12],
-             [s02, s12, i2]]
-    return S_inv, ((e0, d0), (e1, d1), (e2, d2))
+    if len(S) == 3:
+        return ([[i0, m10 * i1, m20 * i2], [0.0, i1, m21 * i2], [0.0, 0.0, i2]], [e0 * i0, e1 * i1, e2 * i2],
+                ((e0, d0), (e1, d1), (e2, d2)))
+    s30, s31, s32, s33 = S[3]
+    l30 = s30 / d0
+    l31 = (s31 - l30 * s10) / d1
+    l32 = (s32 - l30 * s20 - l31 * l21 * d1) / d2
+    d3 = s33 + variances[3] - l30 * s30 - l31 * l31 * d1 - l32 * l32 * d2
+    e3 = innovations[3] - l30 * e0 - l31 * e1 - l32 * e2
+    i3 = 1.0 / math.sqrt(d3) if d3 > 0 else 0.0
+    m32 = -l32
+    m31 = l32 * l21 - l31
+    m30 = -(l30 + m31 * l10 + m32 * l20)
+    return ([[i0, m10 * i1, m20 * i2, m30 * i3], [0.0, i1, m21 * i2, m31 * i3], [0.0, 0.0, i2, m32 * i3],
+             [0.0, 0.0, 0.0, i3]], [e0 * i0, e1 * i1, e2 * i2, e3 * i3], ((e0, d0), (e1, d1), (e2, d2), (e3, d3)))
 
 
 def _phi(j: float, dt: float) -> float:
