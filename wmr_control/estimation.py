@@ -145,6 +145,9 @@ class PoseFix(NamedTuple):
     covariance: tuple
 
 
+_new_tuple = tuple.__new__   # a NamedTuple from a tuple without its keyword-parsing __new__ (the per-step output)
+
+
 class Estimate(NamedTuple):
     """The filter's output at time t: pose, body twist (lateral = η̇) and covariances."""
 
@@ -303,8 +306,10 @@ class StateEstimator:
         self._identity = np.eye(N_STATES)
         self._F = np.eye(N_STATES)            # the prediction's Jacobian, its sparse entries rewritten per step
         self._F_T = self._F.T                 # a view: follows F
-        self._wheel_rows, self._gyro_rows, self._imu_rows, self._rest_rows = self._measurement_rows(robot.cg_offset_m)
-        self._H_accel = self._imu_rows[0][:, 3]   # the accelerometer's gradient: a view of its column, rewritten per step
+        self._wheel_rows, self._gyro_rows, self._rest_rows = self._measurement_rows(robot.cg_offset_m)
+        self._H_accel = np.zeros((N_STATES, 1))   # the accelerometer's gradient (a column), rewritten per step
+        self._H_accel_flat, self._H_accel_T = self._H_accel[:, 0], self._H_accel.T   # views of it
+        self._gyro_names = ('wheel_v', 'wheel_omega', 'gyro')
         self._live = True
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
@@ -326,12 +331,11 @@ class StateEstimator:
 
     @staticmethod
     def _measurement_rows(a: float) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-        """(Hᵀ, H) (Hᵀ: n × rows; H a view of it) of the batches of docs/estimation.md §3.2: wheels (v, ω);
-        wheels and gyro (v, ω, ω + b_g); the same and the accelerometer (its column rewritten per step); at
-        rest (v, ω, ξ − a ω)."""
+        """(Hᵀ, H) (Hᵀ: n × rows; H a view of it) of the linear batches of docs/estimation.md §3.2: wheels
+        (v, ω); wheels and gyro (v, ω, ω + b_g); at rest (v, ω, ξ − a ω)."""
         wheels, gyro, rest = ({V: 1.0}, {W: 1.0}), ({W: 1.0, BG: 1.0},), ({V: 1.0}, {W: 1.0}, {XI: 1.0, W: -a})
         batches = []
-        for batch in (wheels, wheels + gyro, wheels + gyro + ({},), rest):
+        for batch in (wheels, wheels + gyro, rest):
             Ht = np.zeros((N_STATES, len(batch)))
             for r, entries in enumerate(batch):
                 for i, value in entries.items():
@@ -570,7 +574,8 @@ class StateEstimator:
             out[V] = v + dt * (accel_x - x[BAX] + w * eta_dot + dx_m * w * w)
         q, dq_v, dq_w, dq_e = lat.force(v, w, eta_dot)
         j = k * dq_e * lat.inv_m
-        phi = _phi(j, dt)
+        z = j * dt             # φ = (e^{j dt} − 1)/j, the exponential-Euler factor (dt at j = 0)
+        phi = dt * (1.0 + 0.5 * z) if abs(z) < 1e-6 else math.expm1(z) / j
         out[XI] = xi + phi * (k * q * lat.inv_m - w * v)
         if F is not None:
             F[DX, DTH] = -ds * s - lateral * c
@@ -613,72 +618,85 @@ class StateEstimator:
         """The measurements of one step: returns the updated state, P is updated in place
         (docs/estimation.md §3.2, §3.6).
 
-        At rest the standstill pseudo-measurements come first (a batch of three). Then wheel v, ω, the
-        gyro and the lateral accelerometer are one batch update, the accelerometer linearised at the
-        state before it (the usual EKF step: a step's measurements linearised at the prior); it equals
-        their scalar updates in sequence, the accelerometer last, gated on the variance its scalar
-        update would see, and k a consider parameter for it."""
+        The linear ones (wheel v, ω, gyro; at rest the standstill v, ω, η̇) are one batch update. The
+        accelerometer is nonlinear and follows as a scalar update linearised at the state they updated
+        (at low speed its model is steep in v, which the wheels measure: linearised at the prior
+        instead, the no-fix error of the mismatch circle grew by ~5 mm, docs/estimation.md §3.6)."""
         m = self._model_var
-        if at_rest:     # first, so that the accelerometer at rest is linearised at zero velocity and calibrates b_ay
-            zv = self.config.zero_velocity_m_s ** 2
-            x = self._batch_update(x, P, self._rest_rows, [-x[V], -x[W], -(x[XI] - self.lateral.a * x[W])],
-                                   (zv, zv, zv), ()).tolist()
         innovations = [wheel_v - x[V], wheel_omega - x[W]]
-        if gyro_z is None:
-            return self._batch_update(x, P, self._wheel_rows, innovations, (var_v + m[0], var_omega + m[1]),
-                                      ('wheel_v', 'wheel_omega'))
-        innovations.append(gyro_z - x[W] - x[BG])
-        if accel_y is None:
-            return self._batch_update(x, P, self._gyro_rows, innovations,
-                                      (var_v + m[0], var_omega + m[1], var_gyro + m[2]), ('wheel_v', 'wheel_omega', 'gyro'))
-        innovations.append(accel_y - self._accel_y_model(x, omega_dot, self._H_accel))   # (writes its column of the rows)
-        return self._batch_update(x, P, self._imu_rows, innovations,
-                                  (var_v + m[0], var_omega + m[1], var_gyro + m[2], var_accel + self._accel_model_var),
-                                  ('wheel_v', 'wheel_omega', 'gyro', 'accel_y'))
+        variances = [var_v + m[0], var_omega + m[1]]
+        names: tuple = ('wheel_v', 'wheel_omega')
+        rows = self._wheel_rows
+        if gyro_z is not None:
+            innovations.append(gyro_z - x[W] - x[BG])
+            variances.append(var_gyro + m[2])
+            names, rows = self._gyro_names, self._gyro_rows
+        x = self._batch_update(x, P, rows, innovations, variances, names)
+        if at_rest:
+            xl = x.tolist()
+            zv = self.config.zero_velocity_m_s ** 2
+            x = self._batch_update(xl, P, self._rest_rows, [-xl[V], -xl[W], -(xl[XI] - self.lateral.a * xl[W])],
+                                   (zv, zv, zv), ())
+        if accel_y is not None:
+            self._accel_update(x, P, accel_y, var_accel, omega_dot)
+        return x
 
-    def _batch_update(self, x: list, P: np.ndarray, rows: tuple, innovations: list, variances: tuple,
+    def _batch_update(self, x: list, P: np.ndarray, rows: tuple, innovations: list, variances,
                       names: tuple) -> np.ndarray:
-        """Batch update of 2-4 measurements with independent noises, `rows` = (Hᵀ, H), of the state x
-        (returned as a new array) and P (in place): equal to their scalar updates in sequence. With S = H P Hᵀ + R = L D Lᵀ (in plain floats) and
-        W = D^(-1/2) L⁻¹, the columns of P Hᵀ Wᵀ are the scalar updates' P_(r−1) h_r / √d_r, so
-        x += (P Hᵀ Wᵀ)(W ν) and P −= (P Hᵀ Wᵀ)(P Hᵀ Wᵀ)ᵀ: the sequence's own arithmetic, without S⁻¹
-        (an explicit inverse loses ~3 digits here). The pivots d_r and L⁻¹ν are the innovations and
-        variances of that sequence, for the statistics and the accelerometer's gate. A fourth row is
-        the accelerometer: gated on its sequential χ²(1), k a consider parameter."""
+        """Batch update of 2-3 linear measurements with independent noises, `rows` = (Hᵀ, H), of the state
+        x (returned as a new array) and P (in place): equal to their scalar updates in sequence. With
+        S = H P Hᵀ + R = L D Lᵀ (in plain floats) and W = D^(-1/2) L⁻¹, the columns of P Hᵀ Wᵀ are the
+        scalar updates' P_(r−1) h_r / √d_r, so x += (P Hᵀ Wᵀ)(W ν) and P −= (P Hᵀ Wᵀ)(P Hᵀ Wᵀ)ᵀ: the
+        sequence's own arithmetic, without S⁻¹ (an explicit inverse loses digits here). The pivots d_r
+        and L⁻¹ν are the innovations and variances of that sequence, for the statistics."""
         Ht, H = rows
         PHt = P.dot(Ht)
         solved = _whitening(H.dot(PHt).tolist(), variances, innovations)
         if solved is None:
             return np.array(x)
         Wt, white, sequential = solved
-        consider = len(white) == 4
-        if consider and not white[3] * white[3] <= ACCEL_GATE_CHI2:   # (its pivot not positive: column 3 is 0)
-            # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
-            # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11); counted
-            # once per sample (a replay decides again, silently)
-            self.counters.accel_gated += self._live
-            consider, names, white[3] = False, names[:3], 0.0
-            for row in Wt:
-                row[3] = 0.0
-        elif consider and Wt[3][3] == 0.0:
-            consider, names = False, names[:3]
         PHw = PHt.dot(np.array(Wt))
         x_new = PHw.dot(white)
         x_new += x
         P -= PHw.dot(PHw.T)
-        if consider:
-            # k is a consider parameter for the accelerometer: it sees the product k·Q(η̇), whose EKF
-            # update drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The
-            # Joseph form for the last scalar update's gain with its k entry zeroed is the standard
-            # update with that update's change of k and of k's own variance undone.
-            c = float(PHw[K, 3])
-            x_new[K] -= c * white[3]
-            P[K, K] += c * c
         if self._live:
-            stats = self.innovations
-            for name, (e, var) in zip(names, sequential):
-                stats[name].add(e, var)
+            self._add_statistics(names, sequential)
         return x_new
+
+    def _accel_update(self, x: np.ndarray, P: np.ndarray, accel_y: float, var_accel: float, omega_dot: float) -> None:
+        """The lateral accelerometer's scalar update, in place, linearised at x (docs/estimation.md §3.2):
+        gated on its χ²(1), k a consider parameter."""
+        H = self._H_accel
+        innovation = accel_y - self._accel_y_model(x.tolist(), omega_dot, self._H_accel_flat)
+        PH = P.dot(H)                                    # a column (n × 1): the rank-1 update is a dot
+        S_a = float(self._H_accel_T.dot(PH)[0, 0]) + var_accel + self._accel_model_var
+        if not S_a > 0:
+            return
+        if innovation * innovation > ACCEL_GATE_CHI2 * S_a:
+            # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
+            # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11); counted
+            # once per sample (a replay decides again, silently)
+            self.counters.accel_gated += self._live
+            return
+        scale = 1.0 / math.sqrt(S_a)
+        PH *= scale                                      # P h / √S: the whitened column
+        white = innovation * scale
+        x += PH[:, 0] * white
+        P -= PH.dot(PH.T)
+        # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
+        # drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The Joseph form for
+        # the gain with its k entry zeroed is the standard update with its change of k and of k's own
+        # variance undone.
+        c = float(PH[K, 0])
+        x[K] -= c * white
+        P[K, K] += c * c
+        if self._live:
+            self._add_statistics(('accel_y',), ((innovation, S_a),))
+
+    def _add_statistics(self, names: tuple, sequential) -> None:
+        innovations = self.innovations
+        for name, (e, var) in zip(names, sequential):
+            innovations[name].add(e, var)
 
     def _update_fix(self, x, P, rec: _Record):
         fix, pose = rec.fix, rec.odom_pose
@@ -779,8 +797,8 @@ class StateEstimator:
         pose_cov[1, 1] += q[1]
         pose_cov[2, 2] += q[2]
         pose = rec.odom_pose
-        return Estimate(rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V], xl[W],
-                        xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1])
+        return _new_tuple(Estimate, (rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V],
+                                     xl[W], xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1]))
 
     @property
     def state(self) -> np.ndarray | None:
@@ -794,13 +812,11 @@ class StateEstimator:
         return float(np.mean(self.recent_fix_nis)) if self.recent_fix_nis else math.nan
 
 
-def _whitening(S: list, variances: tuple, innovations: list):
-    """For S + diag(variances), symmetric 2×2, 3×3 or 4×4 (lists of floats; only its lower triangle is
-    read), = L D Lᵀ: Wᵀ with W = D^(-1/2) L⁻¹ (so S⁻¹ = Wᵀ W), the whitened innovations W ν, and the
+def _whitening(S: list, variances, innovations: list):
+    """For S + diag(variances), symmetric 2×2 or 3×3 (lists of floats; only its lower triangle is read),
+    = L D Lᵀ: Wᵀ with W = D^(-1/2) L⁻¹ (so S⁻¹ = Wᵀ W), the whitened innovations W ν, and the
     (innovation, variance) pairs (L⁻¹ν, D) that scalar updates over the same measurements in sequence
-    would see. None unless the first three pivots are positive (no update then); a fourth pivot that is
-    not gets a zero column (that row is not applied). Written out, each size extending the one before:
-    it runs every step."""
+    would see. None unless S is positive definite (no update then). Written out: it runs every step."""
     row0, row1 = S[0], S[1]
     d0 = row0[0] + variances[0]
     s10 = row1[0]
@@ -814,7 +830,7 @@ def _whitening(S: list, variances: tuple, innovations: list):
     m10 = -l10                          # L⁻¹ below the diagonal
     if len(S) == 2:
         return [[i0, m10 * i1], [0.0, i1]], [e0 * i0, e1 * i1], ((e0, d0), (e1, d1))
-    s20, s21, s22 = S[2][:3]
+    s20, s21, s22 = S[2]
     l20 = s20 / d0
     l21 = (s21 - l20 * s10) / d1
     d2 = s22 + variances[2] - l20 * s20 - l21 * l21 * d1
@@ -822,31 +838,9 @@ def _whitening(S: list, variances: tuple, innovations: list):
         return None
     e2 = innovations[2] - l20 * e0 - l21 * e1
     i2 = 1.0 / math.sqrt(d2)
-    m21 = -l21
     m20 = l21 * l10 - l20
-    if len(S) == 3:
-        return ([[i0, m10 * i1, m20 * i2], [0.0, i1, m21 * i2], [0.0, 0.0, i2]], [e0 * i0, e1 * i1, e2 * i2],
-                ((e0, d0), (e1, d1), (e2, d2)))
-    s30, s31, s32, s33 = S[3]
-    l30 = s30 / d0
-    l31 = (s31 - l30 * s10) / d1
-    l32 = (s32 - l30 * s20 - l31 * l21 * d1) / d2
-    d3 = s33 + variances[3] - l30 * s30 - l31 * l31 * d1 - l32 * l32 * d2
-    e3 = innovations[3] - l30 * e0 - l31 * e1 - l32 * e2
-    i3 = 1.0 / math.sqrt(d3) if d3 > 0 else 0.0
-    m32 = -l32
-    m31 = l32 * l21 - l31
-    m30 = -(l30 + m31 * l10 + m32 * l20)
-    return ([[i0, m10 * i1, m20 * i2, m30 * i3], [0.0, i1, m21 * i2, m31 * i3], [0.0, 0.0, i2, m32 * i3],
-             [0.0, 0.0, 0.0, i3]], [e0 * i0, e1 * i1, e2 * i2, e3 * i3], ((e0, d0), (e1, d1), (e2, d2), (e3, d3)))
-
-
-def _phi(j: float, dt: float) -> float:
-    """(e^{j dt} − 1)/j: the exponential-Euler factor (dt at j = 0)."""
-    z = j * dt
-    if abs(z) < 1e-6:
-        return dt * (1.0 + 0.5 * z)
-    return math.expm1(z) / j
+    return ([[i0, m10 * i1, m20 * i2], [0.0, i1, -l21 * i2], [0.0, 0.0, i2]], [e0 * i0, e1 * i1, e2 * i2],
+            ((e0, d0), (e1, d1), (e2, d2)))
 
 
 class _RunningStats:

@@ -187,8 +187,7 @@ def test_estimates_are_consistent_over_20_seeds():
 
 def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot):
     """The filter step written the textbook way (docs/estimation.md §3.1-§3.2): dense F and H, one scalar
-    update per measurement in sequence (the standstill ones, wheels, gyro, the accelerometer linearised at
-    the state before the wheels), the Joseph form with the consider state's gain zeroed for the
+    update per measurement in sequence, the Joseph form with the consider state's gain zeroed for the
     accelerometer. Returns x, P and the (innovation, variance) of each named scalar update."""
     cfg, m = est.config, est._model_var
     x, F = est.transition(x, dt, pose0, pose1, None if accel is None else accel[0], jacobian=True)
@@ -205,37 +204,35 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
         for name, value in entries.items():
             h[{'v': V, 'w': W, 'bg': BG, 'xi': XI}[name]] = value
         return h
-
-    def scalar_update(x, P, h, innovation, r):
-        s = h @ P @ h + r
-        gain = P @ h / s
-        return x + gain * innovation, (np.eye(N_STATES) - np.outer(gain, h)) @ P, s
-    if at_rest:
-        zv = cfg.zero_velocity_m_s ** 2
-        for h in (row(v=1.0), row(w=1.0), row(xi=1.0, w=-est.lateral.a)):
-            x, P, _ = scalar_update(x, P, h, 0.0 - h @ x, zv)
-    x_lin = x.copy()
     (v, var_v), (w, var_w) = wheel
     measurements = [(row(v=1.0), v, var_v + m[0], 'wheel_v'), (row(w=1.0), w, var_w + m[1], 'wheel_omega')]
     if gyro is not None:
         measurements.append((row(w=1.0, bg=1.0), gyro[0], gyro[1] + m[2], 'gyro'))
+    if at_rest:
+        zv = cfg.zero_velocity_m_s ** 2
+        a = est.lateral.a
+        measurements += [(row(v=1.0), 0.0, zv, None), (row(w=1.0), 0.0, zv, None), (row(xi=1.0, w=-a), 0.0, zv, None)]
     for h, z, r, name in measurements:
+        s = h @ P @ h + r
+        gain = P @ h / s
         innovation = z - h @ x
-        x, P, s = scalar_update(x, P, h, innovation, r)
-        rows.append((name, innovation, s))
+        x = x + gain * innovation
+        P = (np.eye(N_STATES) - np.outer(gain, h)) @ P
+        if name:
+            rows.append((name, innovation, s))
     if accel is not None:
-        h_value, H = est.accel_y_model(x_lin, omega_dot)
-        innovation = accel[1] - h_value - H @ (x - x_lin)      # linearised at x_lin
+        h_value, H = est.accel_y_model(x, omega_dot)
         lever = est.imu_offset[0] - est.lateral.a
         r = accel[2] + cfg.accel_model_m_s2 ** 2 + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
         s = H @ P @ H + r
-        if innovation ** 2 <= ACCEL_GATE_CHI2 * s:   # else gated: no update
-            gain = P @ H / s
-            gain[K] = 0.0
-            x = x + gain * innovation
-            A = np.eye(N_STATES) - np.outer(gain, H)
-            P = A @ P @ A.T + r * np.outer(gain, gain)
-            rows.append(('accel_y', innovation, s))
+        if (accel[1] - h_value) ** 2 > ACCEL_GATE_CHI2 * s:   # gated: no update
+            return x, P, rows
+        gain = P @ H / s
+        gain[K] = 0.0
+        x = x + gain * (accel[1] - h_value)
+        A = np.eye(N_STATES) - np.outer(gain, H)
+        P = A @ P @ A.T + r * np.outer(gain, gain)
+        rows.append(('accel_y', accel[1] - h_value, s))
     return x, P, rows
 
 
