@@ -223,7 +223,7 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     if accel is not None:
         h_value, H = est.accel_y_model(x, omega_dot)
         lever = est.imu_offset[0] - est.lateral.a
-        r = accel[2] + m[3] + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
+        r = accel[2] + cfg.accel_model_m_s2 ** 2 + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
         s = H @ P @ H + r
         if (accel[1] - h_value) ** 2 > ACCEL_GATE_CHI2 * s:   # gated: no update
             return x, P, rows
@@ -241,7 +241,7 @@ SCALE = np.array([5e-3, 5e-3, 2e-3, 3e-3, 3e-3, 5e-3, 1e-3, 3e-2, 3e-2, 0.1])   
 
 @pytest.mark.parametrize('case', ['moving', 'no imu', 'at rest', 'no accelerometer'])
 def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
-    """predict + update_measurements (batched, in place, sparse) against `_reference_step`, to 1e-9."""
+    """predict + update_measurements (batched, whitened, sparse) against `_reference_step`, to 1e-9."""
     rng = np.random.default_rng(7)
     for _ in range(20):
         est = StateEstimator(ROBOT)
@@ -262,7 +262,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
         omega_dot = rng.normal(0, 0.5)
         x_ref, P_ref, rows = _reference_step(est, x, P, 0.005, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot)
         x_fast, P_fast = est.predict(x, P, 0.005, pose0, pose1, None if accel is None else accel[0])
-        est.update_measurements(x_fast, P_fast, wheel[0][0], wheel[0][1], wheel[1][0], wheel[1][1],
+        x_fast = est.update_measurements(x_fast, P_fast, wheel[0][0], wheel[0][1], wheel[1][0], wheel[1][1],
                                 None if gyro is None else gyro[0], 0.0 if gyro is None else gyro[1], at_rest,
                                 None if accel is None else accel[1], 0.0 if accel is None else accel[2], omega_dot)
         assert np.allclose(x_fast, x_ref, rtol=1e-9, atol=1e-12)
