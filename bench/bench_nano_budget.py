@@ -25,8 +25,10 @@ from the odometry; the driver's own CPU is what is measured.
 Printed after --duration-s (default 60) of tracking: CPU per process (% of one core, and how often
 its quota throttled it), the control loop's step period p50/p99/max and missed steps (from the
 command stamps), the command age when the board decodes it p50/p99 (stamp to `mock_board
---log-commands`, both clocks of this host), and the odometry age (stamp to arrival here, this process
-unconfined). Compare k = 1 (no real limit) in the same session for a baseline.
+--log-commands`, both clocks of this host; matched by torque value, so only for commands of a torque
+sent once: zero and saturated torques repeat), the odometry age (stamp to arrival here, this process
+unconfined), and the last diagnostics message of every node (why a controller gives zero torque).
+Compare k = 1 (no real limit) in the same session for a baseline.
 
     sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--one-process] [--duration-s 60]
 """
@@ -52,6 +54,7 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 110))
 
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -146,12 +149,19 @@ class Observer(Node):
         self.commands: list[tuple[int, float]] = []   # (stamp ns, left torque)
         self.odom_age_ms: list[float] = []
         self.recording = False
+        self.statuses: dict[str, tuple[int, str]] = {}   # the latest diagnostics (level, message) per status name
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000))
+        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, QoSProfile(depth=100))
         self.create_subscription(Odometry, odom_topic, self._on_odom, QoSProfile(depth=1000))
 
     def _on_command(self, msg) -> None:
         if self.recording and len(msg.effort) == 2:
             self.commands.append((ns_from_stamp(msg.header.stamp), msg.effort[0]))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            self.statuses[status.name] = (int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
+                                          else int(status.level), status.message)
 
     def _on_odom(self, msg) -> None:
         if self.recording:
@@ -290,22 +300,29 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
     for stamp, left in observer.commands:
         if left != 0.0:   # zero torque (the bridge sends zeros of its own too) cannot be told apart
             sent.setdefault(float32_key(left), deque()).append(stamp)
+    # only a torque sent once identifies its command: a repeated one (saturated at the limit) would pair
+    # a command with a later copy whenever one is lost on the wire
+    sent = {key: stamps for key, stamps in sent.items() if len(stamps) == 1}
     ages = []
     for line in board_log.read_text().splitlines():
         match = COMMAND_LINE.search(line)
         if match and float(match.group(2)) >= start_s:   # a command of the start-up is no match for one of the window
             stamps = sent.get(float32_key(float(match.group(1))))
-            if stamps:   # equal torques are matched in order of sending
+            if stamps:
                 stamp_monotonic_ns = stamps.popleft() - wall_minus_monotonic_ns
                 ages.append(float(match.group(2)) * 1e3 - stamp_monotonic_ns / 1e6)
     zero = sum(1 for _, left in observer.commands if left == 0.0)
     print(f'command age at the board: p50 {percentile(ages, 0.5):.2f} ms, p99 {percentile(ages, 0.99):.2f} ms, '
-          f'max {max(ages, default=float("nan")):.2f} ms over {len(ages)} commands matched '
-          f'({sum(map(len, sent.values()))} not seen on the wire); {zero} commands were zero torque (not matched)')
+          f'max {max(ages, default=float("nan")):.2f} ms over {len(ages)} commands matched (of those whose torque '
+          f'was sent once; {sum(map(len, sent.values()))} of them not seen on the wire); {zero} commands were zero '
+          f'torque (not matched)')
     odom = observer.odom_age_ms
     print(f'odometry age on arrival (unconfined observer): p50 {percentile(odom, 0.5):.2f} ms, '
           f'p99 {percentile(odom, 0.99):.2f} ms over {len(odom)} messages '
           f'({len(odom) / args.duration_s:.0f}/s)')
+    levels = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+    print('last diagnostics: ' + '; '.join(f'{name} {levels.get(level, level)} {message!r}'
+                                           for name, (level, message) in sorted(observer.statuses.items())))
     print(f'load average {os.getloadavg()[0]:.1f} at the end')
 
 
