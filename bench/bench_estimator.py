@@ -113,7 +113,7 @@ def main() -> None:
     if args.table:
         table(args.seeds)
         return
-    overrides = {name: float(value) for name, value in (item.split('=', 1) for item in args.set)}
+    overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split("=", 1) for item in args.set)}
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run'
           + (f'; estimator {overrides}' if overrides else ''))
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '

@@ -69,6 +69,13 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('fix_gate_chi2', FLOAT, CHI2_3_999, 'a fix whose χ²(3) distance is larger is refused (99.9 % quantile)', gt=0, le=1e6),
     Param('fix_recovery_count', INT, 5, 'this many fixes gated in a row inflate the pose covariance (§3.7)',
           ge=1, le=1000),
+    Param('force_scale_adapt_fixes', INT, 20, 'fixes in the window of the mean innovation that adapts k\'s process noise (§3.9)',
+          ge=1, le=10000),
+    Param('force_scale_adapt_target', FLOAT, 6.0, 'the window\'s χ²(3) statistic above which k\'s process noise grows (§3.9)',
+          gt=0, le=1e6),
+    Param('force_scale_adapt_gain', FLOAT, 0.1, 'change of ln(k noise scale) per accepted fix per unit of statistic/target − 1; 0: off (§3.9)',
+          ge=0, le=10.0),
+    Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps resets the filter', 's', gt=0, le=10.0),
@@ -107,6 +114,10 @@ class EstimatorConfig:
     rest_time_s: float = _DEFAULTS['rest_time_s']
     fix_gate_chi2: float = _DEFAULTS['fix_gate_chi2']
     fix_recovery_count: int = _DEFAULTS['fix_recovery_count']
+    force_scale_adapt_fixes: int = _DEFAULTS['force_scale_adapt_fixes']
+    force_scale_adapt_target: float = _DEFAULTS['force_scale_adapt_target']
+    force_scale_adapt_gain: float = _DEFAULTS['force_scale_adapt_gain']
+    force_scale_adapt_max: float = _DEFAULTS['force_scale_adapt_max']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
     max_dt_s: float = _DEFAULTS['max_dt_s']
@@ -276,6 +287,8 @@ class _Record:
     fix_result: str = ''
     counted: bool = False
     gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
+    fix_mean: tuple = (0.0, 0.0, 0.0)   # exponentially weighted mean of the accepted fixes' innovations (§3.9)
+    log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
 
 
 class Counters:
@@ -331,6 +344,8 @@ class StateEstimator:
                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]
         # process noise per second, without and with the accelerometer driving v (§3.1)
+        self._k_noise_rate = cfg.force_scale_per_s
+        self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self.reset()
 
@@ -515,6 +530,8 @@ class StateEstimator:
         if dt > 0:       # the prediction makes a fresh P: the updates below work on it in place
             accel_x = step.accel_base[0] if step is not None and step.accel_base is not None else None
             x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x)
+            if prev.log_k_noise_scale:
+                P[K, K] += self._k_noise_rate * math.expm1(prev.log_k_noise_scale) * dt
         else:            # a record's state and covariance are never changed once stored
             x, P = prev.state.tolist(), prev.cov.copy()
         if rec.kind == 0:
@@ -523,8 +540,9 @@ class StateEstimator:
             x = self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
                                          rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
             rec.gated_run = prev.gated_run
+            rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
         else:
-            x, P, rec.fix_result = self._update_fix(np.array(x), P, rec)
+            x, P, rec.fix_result = self._update_fix(np.array(x), P, rec, prev)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
             rec.gated_run = 0 if rec.fix_result.startswith('ok') else prev.gated_run + 1
             if rec.gated_run >= self.config.fix_recovery_count:
@@ -723,7 +741,8 @@ class StateEstimator:
         rec.gated_run = 0
         rec.fix_result += '; recovery: pose covariance inflated'
 
-    def _update_fix(self, x, P, rec: _Record):
+    def _update_fix(self, x, P, rec: _Record, prev: _Record):
+        rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
         innovation = self._fix_innovation(x, rec)
         R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
         S = P[:3, :3] + R
@@ -734,10 +753,32 @@ class StateEstimator:
         d2 = float(innovation @ S_inv @ innovation)
         if d2 > self.config.fix_gate_chi2:
             return x, P, f'gated (Mahalanobis² {d2:.1f})'
+        self._adapt_k_noise(rec, innovation, S_inv)
         K = P[:, :3] @ S_inv
         x = x + K @ innovation
         P = P - K @ P[:3, :]
         return x, P, f'ok {d2:.4f}'
+
+    def _adapt_k_noise(self, rec: _Record, innovation: np.ndarray, S_inv: np.ndarray) -> None:
+        """Covariance matching on k's process noise (docs/estimation.md §3.9), on rec: the accepted fixes'
+        innovations are averaged (exponential window of N fixes, weight β = 1/N); for a consistent filter
+        the mean m is zero-mean with covariance ≈ S β/(2 − β), so z = (2 − β)/β · mᵀ S⁻¹ m is χ²(3), mean
+        3. Each fix moves ln(scale) by gain · (z / target − 1), bounded to [0, ln max]: a persistent
+        innovation (k lagging a changing grip) raises k's random walk, a consistent filter lowers it."""
+        cfg = self.config
+        beta = 1.0 / cfg.force_scale_adapt_fixes
+        mean = (1.0 - beta) * np.array(rec.fix_mean) + beta * innovation
+        rec.fix_mean = tuple(mean.tolist())
+        if not cfg.force_scale_adapt_gain:
+            return
+        z = (2.0 - beta) / beta * float(mean @ S_inv @ mean)
+        step = cfg.force_scale_adapt_gain * (z / cfg.force_scale_adapt_target - 1.0)
+        rec.log_k_noise_scale = min(max(rec.log_k_noise_scale + step, 0.0), self._log_k_noise_max)
+
+    @property
+    def k_noise_scale(self) -> float:
+        """The factor on `force_scale_per_s` now (§3.9): 1 when the fixes are consistent."""
+        return math.exp(self._history[-1].log_k_noise_scale) if self._history else 1.0
 
     # --- fixes: history and replay ------------------------------------------------------------
 
