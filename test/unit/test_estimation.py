@@ -335,3 +335,54 @@ def test_simulated_one_percent_outliers_never_trigger_the_recovery():
     probability of 1e-10 per fix, so the safety net (§3.7) stays unused over a whole run."""
     est, _, _ = drive(12000, seed=3)
     assert est.counters.fixes_gated >= 3 and est.counters.fix_recoveries == 0
+
+
+def _drift_then_consistent_fixes(late_by_steps, steps=10000):
+    """The turning plant with 10 Hz fixes (σ 2 cm, 1 cm yaw) that, for 2-10 s, wander ±3 cm about the truth
+    with a 3 s period (what a k lagging a changing grip makes the filter see), then are only the truth plus
+    their white noise. Each fix reaches the filter late_by_steps after its stamp. Returns the filter and
+    its k noise scale at 10 s and at the end."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT)
+    rng = np.random.default_rng(5)
+    cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
+    queued, scale_at_10_s = [], None
+    for k in range(steps):
+        odom, imu, _ = model.read(sim)
+        est.step(sim.t, odom, imu.estimator_input())
+        truth = sim.ground_truth()
+        if sim.t >= 2.0 and k % 20 == 0:
+            wander = 0.03 * math.sin(2 * math.pi * sim.t / 3.0) if sim.t < 10.0 else 0.0
+            noise = rng.normal(0.0, (0.02, 0.02, 0.01))
+            queued.append((k + late_by_steps, sim.t, PoseFix(truth.x + wander + noise[0], truth.y - wander + noise[1],
+                                                            truth.yaw + noise[2], cov)))
+        for _, t_f, fix in [q for q in queued if q[0] <= k]:
+            est.add_fix(t_f, fix)
+        queued = [q for q in queued if q[0] > k]
+        if scale_at_10_s is None and sim.t >= 10.0:
+            scale_at_10_s = est.k_noise_scale
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3, 0.45)))
+    return est, scale_at_10_s, est.k_noise_scale
+
+
+def test_k_process_noise_rises_under_persistent_fix_innovations_and_falls_back_when_consistent():
+    """docs/estimation.md §3.9: fixes that keep disagreeing the same way for seconds (their windowed mean
+    innovation is far from a consistent filter's χ²(3)) raise k's process noise by orders of magnitude;
+    consistent fixes bring it back to its configured value. The adaptation lives in the history records:
+    fixes delivered 16 steps late (replayed) give bit-identical states, covariances and scales."""
+    on_time, rising, final = _drift_then_consistent_fixes(0)
+    assert rising > 30.0, rising
+    assert final < 1.5, final                # from >30: back to (about) the configured noise
+    assert on_time.counters.fixes_gated <= 2
+    late, rising_late, final_late = _drift_then_consistent_fixes(16)
+    assert (rising_late, final_late) == (rising, final)
+    assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
+
+
+def test_k_process_noise_stays_put_with_consistent_fixes():
+    """The simulator's own fixes of the turning plant (consistent with the filter) leave the scale at 1
+    nearly all the time: the adaptation costs a consistent filter nothing."""
+    est, _, _ = drive(6000, seed=2)
+    assert est.counters.fixes_accepted > 200
+    assert est.k_noise_scale < 2.0, est.k_noise_scale
