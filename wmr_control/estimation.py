@@ -71,7 +71,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
           ge=1, le=1000),
     Param('force_scale_adapt_fixes', INT, 20, 'fixes in the window of the mean innovation that adapts k\'s process noise (§3.9)',
           ge=1, le=10000),
-    Param('force_scale_adapt_target', FLOAT, 4.0, 'the window\'s χ²(3) statistic above which k\'s process noise grows (§3.9)',
+    Param('force_scale_adapt_target', FLOAT, 6.0, 'the window\'s χ²(3) statistic above which k\'s process noise grows (§3.9)',
           gt=0, le=1e6),
     Param('force_scale_adapt_gain', FLOAT, 0.1, 'change of ln(k noise scale) per accepted fix per unit of statistic/target − 1; 0: off (§3.9)',
           ge=0, le=10.0),

@@ -374,7 +374,7 @@ def test_k_process_noise_rises_under_persistent_fix_innovations_and_falls_back_w
     on_time, rising, final = _drift_then_consistent_fixes(0)
     assert rising > 30.0, rising
     assert final < 1.5, final                # from >30: back to (about) the configured noise
-    assert on_time.counters.fixes_gated <= 2
+    assert on_time.counters.fixes_gated < 10 < on_time.counters.fixes_accepted   # 480 fixes
     late, rising_late, final_late = _drift_then_consistent_fixes(16)
     assert (rising_late, final_late) == (rising, final)
     assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
