@@ -236,11 +236,12 @@ class LateralModel:
         self.b_y = robot.viscous_friction[2]
         self.c_y = robot.coulomb_friction[2]
         self.inv_vs = 1.0 / robot.friction_smoothing
+        self._constants = (self.L, self.limit, self.c_over_limit, self.v0_sq, self.b_y, self.c_y, self.inv_vs)
 
     def force(self, v: float, omega: float, eta_dot: float):
         """Q_η and its partials (∂v, ∂ω, ∂η̇), all per the nominal model (both wheels written out:
         this runs twice per filter step)."""
-        L, lim, c, v0_sq = self.L, self.limit, self.c_over_limit, self.v0_sq
+        L, lim, c, v0_sq, b_y, c_y, inv_vs = self._constants
         v_r, v_l = v + L * omega, v - L * omega
         s_sq_r, s_sq_l = v_r * v_r + v0_sq, v_l * v_l + v0_sq
         s_r, s_l = math.sqrt(s_sq_r), math.sqrt(s_sq_l)
@@ -248,11 +249,11 @@ class LateralModel:
         t_r, t_l = math.tanh(u_r), math.tanh(u_l)
         g_r, g_l = lim * (1.0 - t_r * t_r), lim * (1.0 - t_l * t_l)     # lim·sech²(u)
         du_r, du_l = -u_r * v_r / s_sq_r, -u_l * v_l / s_sq_l          # ∂u/∂v_i
-        tc = math.tanh(eta_dot * self.inv_vs)
-        q = -lim * (t_r + t_l) - self.b_y * eta_dot - self.c_y * tc
+        tc = math.tanh(eta_dot * inv_vs)
+        q = -lim * (t_r + t_l) - b_y * eta_dot - c_y * tc
         dq_v = -(g_r * du_r + g_l * du_l)
         dq_w = -L * (g_r * du_r - g_l * du_l)
-        dq_e = -c * (g_r / s_r + g_l / s_l) - self.b_y - self.c_y * self.inv_vs * (1.0 - tc * tc)
+        dq_e = -c * (g_r / s_r + g_l / s_l) - b_y - c_y * inv_vs * (1.0 - tc * tc)
         return q, dq_v, dq_w, dq_e
 
 
@@ -314,6 +315,7 @@ class StateEstimator:
         self._wheel_rows, self._gyro_rows, self._rest_rows = self._measurement_rows(robot.cg_offset_m)
         self._H_accel = np.zeros((N_STATES, 1))   # the accelerometer's gradient (a column), rewritten per step
         self._H_accel_flat, self._H_accel_T = self._H_accel[:, 0], self._H_accel.T   # views of it
+        self._H_accel[BAY, 0] = 1.0
         self._gyro_names = ('wheel_v', 'wheel_omega', 'gyro')
         self._live = True
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
@@ -606,20 +608,22 @@ class StateEstimator:
     def accel_y_model(self, x: np.ndarray, omega_dot: float) -> tuple[float, np.ndarray]:
         """h(x) of the lateral accelerometer and its gradient (docs/estimation.md §3.2)."""
         H = np.zeros(N_STATES)
+        H[BAY] = 1.0
         return self._accel_y_model(x.tolist(), omega_dot, H), H
 
     def _accel_y_model(self, x: list, omega_dot: float, H: np.ndarray) -> float:
-        """`accel_y_model` on plain floats, writing the gradient's non-zero entries into H."""
+        """`accel_y_model` on plain floats, writing the gradient's state-dependent entries into H (its
+        b_ay entry is 1, written once)."""
         lat = self.lateral
+        a, inv_m = lat.a, lat.inv_m
         dx_m, dy_m, _ = self.imu_offset
         v, w, xi, k = x[V], x[W], x[XI], x[K]
-        q, dq_v, dq_w, dq_e = lat.force(v, w, xi - lat.a * w)
-        H[V] = k * dq_v * lat.inv_m
-        H[W] = k * (dq_w - lat.a * dq_e) * lat.inv_m - 2 * dy_m * w
-        H[XI] = k * dq_e * lat.inv_m
-        H[K] = q * lat.inv_m
-        H[BAY] = 1.0
-        return k * q * lat.inv_m + (dx_m - lat.a) * omega_dot - dy_m * w * w + x[BAY]
+        q, dq_v, dq_w, dq_e = lat.force(v, w, xi - a * w)
+        H[V] = k * dq_v * inv_m
+        H[W] = k * (dq_w - a * dq_e) * inv_m - 2 * dy_m * w
+        H[XI] = k * dq_e * inv_m
+        H[K] = q * inv_m
+        return k * q * inv_m + (dx_m - a) * omega_dot - dy_m * w * w + x[BAY]
 
     def update_measurements(self, x: list, P: np.ndarray, wheel_v: float, var_v: float, wheel_omega: float,
                             var_omega: float, gyro_z: float | None, var_gyro: float, at_rest: bool,
