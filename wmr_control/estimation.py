@@ -499,7 +499,7 @@ class StateEstimator:
 
     def _initial(self, odom: OdometryInput):
         cfg = self.config
-        x = np.zeros(N_STATES)
+        x = [0.0] * N_STATES
         x[V], x[W], x[K] = odom.v_m_s, odom.omega_rad_s, 1.0
         x[XI] = self.lateral.a * odom.omega_rad_s
         sx, sy, sth = cfg.initial_pose_std
@@ -518,7 +518,7 @@ class StateEstimator:
             accel_x = step.accel_base[0] if step is not None and step.accel_base is not None else None
             x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x)
         else:            # a record's state and covariance are never changed once stored
-            x, P = prev.state.tolist(), prev.cov.copy()
+            x, P = prev.state, prev.cov.copy()
         if rec.kind == 0:
             odom = rec.odom
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
@@ -531,7 +531,9 @@ class StateEstimator:
             rec.gated_run = 0 if rec.fix_result.startswith('ok') else prev.gated_run + 1
             if rec.gated_run >= self.config.fix_recovery_count:
                 self._inflate_pose(x, P, rec)
+            x = x.tolist()
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
+            x = list(x)                # (a fresh list: the one it came from may be a stored record's)
             x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
         rec.state, rec.cov = x, P
 
@@ -541,13 +543,13 @@ class StateEstimator:
                 return rec
         return None
 
-    def predict(self, x: np.ndarray, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
+    def predict(self, x: list, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
                 accel_x: float | None) -> tuple[list, np.ndarray]:
-        """Propagate over dt with the encoder pose going from pose0 to pose1 (docs/estimation.md §3.1).
-        Returns the state as a list of floats (what the measurements read) and a new P; F is the
-        preallocated Jacobian, whose sparse entries `_transition` rewrites."""
+        """Propagate the state (a list of floats, as the records keep it) and P over dt with the encoder
+        pose going from pose0 to pose1 (docs/estimation.md §3.1). Returns a new list and a new P; F is
+        the preallocated Jacobian, whose sparse entries `_transition` rewrites."""
         F = self._F
-        x_new = self._transition(x.tolist(), dt, pose0, pose1, accel_x, F)
+        x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
         P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
@@ -609,25 +611,23 @@ class StateEstimator:
         """h(x) of the lateral accelerometer and its gradient (docs/estimation.md §3.2)."""
         H = np.zeros(N_STATES)
         H[BAY] = 1.0
-        return self._accel_y_model(x.tolist(), omega_dot, H), H
+        return self._accel_y_model(x.tolist(), omega_dot, H)[0], H
 
     def _accel_y_model(self, x: list, omega_dot: float, H: np.ndarray) -> float:
         """`accel_y_model` on plain floats, writing the gradient's state-dependent entries into H (its
-        b_ay entry is 1, written once)."""
+        b_ay entry is 1, written once). Returns h and those entries (∂v, ∂ω, ∂ξ, ∂k)."""
         lat = self.lateral
         a, inv_m = lat.a, lat.inv_m
         dx_m, dy_m, _ = self.imu_offset
         v, w, xi, k = x[V], x[W], x[XI], x[K]
         q, dq_v, dq_w, dq_e = lat.force(v, w, xi - a * w)
-        H[V] = k * dq_v * inv_m
-        H[W] = k * (dq_w - a * dq_e) * inv_m - 2 * dy_m * w
-        H[XI] = k * dq_e * inv_m
-        H[K] = q * inv_m
-        return k * q * inv_m + (dx_m - a) * omega_dot - dy_m * w * w + x[BAY]
+        gradient = (k * dq_v * inv_m, k * (dq_w - a * dq_e) * inv_m - 2 * dy_m * w, k * dq_e * inv_m, q * inv_m)
+        H[V], H[W], H[XI], H[K] = gradient
+        return k * q * inv_m + (dx_m - a) * omega_dot - dy_m * w * w + x[BAY], gradient
 
     def update_measurements(self, x: list, P: np.ndarray, wheel_v: float, var_v: float, wheel_omega: float,
                             var_omega: float, gyro_z: float | None, var_gyro: float, at_rest: bool,
-                            accel_y: float | None, var_accel: float, omega_dot: float) -> np.ndarray:
+                            accel_y: float | None, var_accel: float, omega_dot: float) -> list:
         """The measurements of one step: returns the updated state, P is updated in place
         (docs/estimation.md §3.2, §3.6).
 
@@ -646,18 +646,17 @@ class StateEstimator:
             names, rows = self._gyro_names, self._gyro_rows
         x = self._batch_update(x, P, rows, innovations, variances, names)
         if at_rest:
-            xl = x.tolist()
             zv = self.config.zero_velocity_m_s ** 2
-            x = self._batch_update(xl, P, self._rest_rows, [-xl[V], -xl[W], -(xl[XI] - self.lateral.a * xl[W])],
+            x = self._batch_update(x, P, self._rest_rows, [-x[V], -x[W], -(x[XI] - self.lateral.a * x[W])],
                                    (zv, zv, zv), ())
         if accel_y is not None:
-            self._accel_update(x, P, accel_y, var_accel, omega_dot)
+            x = self._accel_update(x, P, accel_y, var_accel, omega_dot)
         return x
 
     def _batch_update(self, x: list, P: np.ndarray, rows: tuple, innovations: list, variances,
-                      names: tuple) -> np.ndarray:
+                      names: tuple) -> list:
         """Batch update of 2-3 linear measurements with independent noises, `rows` = (Hᵀ, H), of the state
-        x (returned as a new array) and P (in place): equal to their scalar updates in sequence. With
+        x (returned as a new list) and P (in place): equal to their scalar updates in sequence. With
         S = H P Hᵀ + R = L D Lᵀ (in plain floats) and W = D^(-1/2) L⁻¹, the columns of P Hᵀ Wᵀ are the
         scalar updates' P_(r−1) h_r / √d_r, so x += (P Hᵀ Wᵀ)(W ν) and P −= (P Hᵀ Wᵀ)(P Hᵀ Wᵀ)ᵀ: the
         sequence's own arithmetic, without S⁻¹ (an explicit inverse loses digits here). The pivots d_r
@@ -666,45 +665,44 @@ class StateEstimator:
         PHt = P.dot(Ht)
         solved = _whitening(H.dot(PHt).tolist(), variances, innovations)
         if solved is None:
-            return np.array(x)
+            return x
         Wt, white, sequential = solved
         PHw = PHt.dot(np.array(Wt))
-        x_new = PHw.dot(white)
-        x_new += x
         P -= PHw.dot(PHw.T)
         if self._live:
             self._add_statistics(names, sequential)
-        return x_new
+        return [a + b for a, b in zip(PHw.dot(white).tolist(), x)]
 
-    def _accel_update(self, x: np.ndarray, P: np.ndarray, accel_y: float, var_accel: float, omega_dot: float) -> None:
-        """The lateral accelerometer's scalar update, in place, linearised at x (docs/estimation.md §3.2):
-        gated on its χ²(1), k a consider parameter."""
+    def _accel_update(self, x: list, P: np.ndarray, accel_y: float, var_accel: float, omega_dot: float) -> list:
+        """The lateral accelerometer's scalar update linearised at x (docs/estimation.md §3.2): returns the
+        new state, P is updated in place; gated on its χ²(1), k a consider parameter."""
         H = self._H_accel
-        innovation = accel_y - self._accel_y_model(x.tolist(), omega_dot, self._H_accel_flat)
+        value, (h_v, h_w, h_xi, h_k) = self._accel_y_model(x, omega_dot, self._H_accel_flat)
+        innovation = accel_y - value
         PH = P.dot(H)                                    # a column (n × 1): the rank-1 update is a dot
-        S_a = float(self._H_accel_T.dot(PH)[0, 0]) + var_accel + self._accel_model_var
+        Ph = PH.T.tolist()[0]
+        S_a = h_v * Ph[V] + h_w * Ph[W] + h_xi * Ph[XI] + h_k * Ph[K] + Ph[BAY] + var_accel + self._accel_model_var
         if not S_a > 0:
-            return
+            return x
         if innovation * innovation > ACCEL_GATE_CHI2 * S_a:
             # a lateral force the nominal tyre model cannot explain (beyond its saturation, or an IMU
             # sample misaligned with the odometry): refused, so it cannot drag η̇ away (issue 11); counted
             # once per sample (a replay decides again, silently)
             self.counters.accel_gated += self._live
-            return
-        scale = 1.0 / math.sqrt(S_a)
-        PH *= scale                                      # P h / √S: the whitened column
-        white = innovation * scale
-        x += PH[:, 0] * white
+            return x
+        PH *= 1.0 / math.sqrt(S_a)                       # P h / √S: the whitened column
         P -= PH.dot(PH.T)
         # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
         # drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The Joseph form for
-        # the gain with its k entry zeroed is the standard update with its change of k and of k's own
-        # variance undone.
-        c = float(PH[K, 0])
-        x[K] -= c * white
-        P[K, K] += c * c
+        # the gain with its k entry zeroed is the standard update with k left as it was and k's own
+        # variance reduction undone.
+        P[K, K] += Ph[K] * Ph[K] / S_a
+        gain = innovation / S_a
+        x_new = [a + b * gain for a, b in zip(x, Ph)]
+        x_new[K] = x[K]
         if self._live:
             self._add_statistics(('accel_y',), ((innovation, S_a),))
+        return x_new
 
     def _add_statistics(self, names: tuple, sequential) -> None:
         innovations = self.innovations
@@ -818,7 +816,7 @@ class StateEstimator:
     # --- output -------------------------------------------------------------------------------
 
     def _estimate(self, rec: _Record) -> Estimate | None:
-        xl = rec.state.tolist()
+        xl = rec.state
         mapped = self._output_map.dot(rec.cov.ravel())
         if not math.isfinite(sum(xl) + mapped.item(2, 0, 0)):   # any NaN or inf in x or P makes its sum non-finite
             return None
@@ -833,7 +831,7 @@ class StateEstimator:
 
     @property
     def state(self) -> np.ndarray | None:
-        return self._history[-1].state if self._history else None
+        return np.array(self._history[-1].state) if self._history else None
 
     @property
     def covariance(self) -> np.ndarray | None:

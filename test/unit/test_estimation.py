@@ -261,7 +261,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
         at_rest = case == 'at rest'
         omega_dot = rng.normal(0, 0.5)
         x_ref, P_ref, rows = _reference_step(est, x, P, 0.005, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot)
-        x_fast, P_fast = est.predict(x, P, 0.005, pose0, pose1, None if accel is None else accel[0])
+        x_fast, P_fast = est.predict(x.tolist(), P, 0.005, pose0, pose1, None if accel is None else accel[0])
         x_fast = est.update_measurements(x_fast, P_fast, wheel[0][0], wheel[0][1], wheel[1][0], wheel[1][1],
                                 None if gyro is None else gyro[0], 0.0 if gyro is None else gyro[1], at_rest,
                                 None if accel is None else accel[1], 0.0 if accel is None else accel[2], omega_dot)
