@@ -32,7 +32,7 @@ from wmr_bringup.experiment import NOISE_SEEDS, reference, start_pose, steady_wi
 from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors
 from wmr_bringup.run_monitor import RunMonitor
-from wmr_common.node_runtime import make_executor, spin
+from wmr_common.node_runtime import CallbackSlices, make_executor, spin
 from wmr_common.ros_domain import claim_domain, environment_domain_id
 from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
@@ -257,9 +257,11 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         # in one process the monitor sees every step; another process may drop messages to it: any later step ends the run
         monitor.watch_for_end(end_ns, any_later=options.processes)
         done = monitor.end.done
+        # the executor runs the graph's callbacks by itself in 50 ms slices, the last ended by the last step
+        slices = CallbackSlices(monitor, 0.05)
+        monitor.end.add_done_callback(lambda _: slices.end_slice())
         while not done():
-            # the executor runs the graph's callbacks by itself in 50 ms slices, ended early by the last step
-            spin(executor, until=lambda: done() or time.monotonic() >= next_report, slice_s=0.05, wake=monitor.end)
+            spin(executor, until=lambda: done() or time.monotonic() >= next_report, slices=slices)
             now = time.monotonic()
             count = len(monitor.command)
             if count != last_count:

@@ -18,6 +18,7 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -34,15 +35,36 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1,
-         wake: Future | None = None) -> None:
-    """Spin in slices until shutdown or `until()` holds.
+class CallbackSlices:
+    """Lets the executor run callbacks by itself (`spin_until_future_complete`) in slices of `slice_s`.
 
-    Without `wake`, one callback per `spin_once` and `until()` checked after each: exact, but the
-    Python loop around every callback costs some 20 µs (docs/simulator.md, "Speed"). With `wake`, the
-    executor runs callbacks on its own (`spin_until_future_complete`) for up to `slice_s` at a time and
-    `until()` is checked between slices: a callback that makes `until()` hold completes `wake` to end
-    the slice at once (after the callbacks already ready); anything else is seen within `slice_s`.
+    A `spin_once` per callback costs some 20 µs of Python around each (docs/simulator.md, "Speed").
+    The EventsExecutor's own timeout ends a slice only when it is idle, never while callbacks keep
+    coming (a lockstep graph), so a steady timer on `node` ends each slice; `end_slice()` ends the
+    current one at once (after the callbacks already ready), e.g. from a callback that makes the
+    caller's condition hold.
+    """
+
+    def __init__(self, node: Node, slice_s: float) -> None:
+        self.slice_s = slice_s
+        self._slice = Future()
+        node.create_timer(slice_s, self.end_slice, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def end_slice(self) -> None:
+        if not self._slice.done():
+            self._slice.set_result(True)
+
+    def run(self, executor) -> None:
+        self._slice = Future()
+        executor.spin_until_future_complete(self._slice, timeout_sec=self.slice_s)
+
+
+def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1,
+         slices: CallbackSlices | None = None) -> None:
+    """Spin until shutdown or `until()` holds.
+
+    Without `slices`, one callback per `spin_once` (at most `slice_s` of waiting) and `until()` checked
+    after each: exact. With `slices`, `until()` is checked between slices (see CallbackSlices).
 
     When something else shuts the context down while a callback runs (rclpy's default signal
     handler, in a process that kept it), what that callback or the executor raises then (a publisher
@@ -52,10 +74,10 @@ def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0
     context = executor.context
     while context.ok() and not until():
         try:
-            if wake is None:
+            if slices is None:
                 executor.spin_once(timeout_sec=slice_s)
             else:
-                executor.spin_until_future_complete(wake, timeout_sec=slice_s)
+                slices.run(executor)
         except Exception:
             if context.ok():
                 raise
@@ -88,7 +110,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         try:
             # a stop request or a finished node is seen within a slice (0.1 s)
             spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes),
-                 wake=Future())
+                 slices=CallbackSlices(nodes[0], 0.1) if nodes else None)
         except ExternalShutdownException:
             pass
         return 0
