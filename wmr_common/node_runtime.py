@@ -1,8 +1,8 @@
 """How every executable of the package runs a node: init, spin, clean shutdown.
 
 The PyPI rclpy wheel's MultiThreadedExecutor is unusable (docs/interfaces.md, "Executors and middleware here"), so nodes spin on the
-EventsExecutor through a `spin_once(timeout_sec=...)` loop (its `spin()` delivers nothing there),
-or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
+EventsExecutor through a `spin_once(timeout_sec=...)` or `spin_until_future_complete(..., timeout_sec=...)`
+loop (its `spin()` delivers nothing there), or on the SingleThreadedExecutor when WMR_EXECUTOR=single.
 
 Signals (docs/robot.md, "Stopping"): rclpy's own handlers shut the context down from inside the
 signal, under whatever callback is running, and raise KeyboardInterrupt into C++ frames; a second
@@ -18,10 +18,12 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from wmr_common.stop_signals import StopRequest
 
@@ -33,8 +35,36 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1) -> None:
-    """Spin in slices until shutdown or `until()` holds.
+class CallbackSlices:
+    """Lets the executor run callbacks by itself (`spin_until_future_complete`) in slices of `slice_s`.
+
+    A `spin_once` per callback costs some 20 µs of Python around each (docs/simulator.md, "Speed").
+    The EventsExecutor's own timeout ends a slice only when it is idle, never while callbacks keep
+    coming (a lockstep graph), so a steady timer on `node` ends each slice; `end_slice()` ends the
+    current one at once (after the callbacks already ready), e.g. from a callback that makes the
+    caller's condition hold.
+    """
+
+    def __init__(self, node: Node, slice_s: float) -> None:
+        self.slice_s = slice_s
+        self._slice = Future()
+        node.create_timer(slice_s, self.end_slice, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def end_slice(self) -> None:
+        if not self._slice.done():
+            self._slice.set_result(True)
+
+    def run(self, executor) -> None:
+        self._slice = Future()
+        executor.spin_until_future_complete(self._slice, timeout_sec=self.slice_s)
+
+
+def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1,
+         slices: CallbackSlices | None = None) -> None:
+    """Spin until shutdown or `until()` holds.
+
+    Without `slices`, one callback per `spin_once` (at most `slice_s` of waiting) and `until()` checked
+    after each: exact. With `slices`, `until()` is checked between slices (see CallbackSlices).
 
     When something else shuts the context down while a callback runs (rclpy's default signal
     handler, in a process that kept it), what that callback or the executor raises then (a publisher
@@ -44,7 +74,10 @@ def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0
     context = executor.context
     while context.ok() and not until():
         try:
-            executor.spin_once(timeout_sec=slice_s)
+            if slices is None:
+                executor.spin_once(timeout_sec=slice_s)
+            else:
+                slices.run(executor)
         except Exception:
             if context.ok():
                 raise
@@ -75,7 +108,9 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         for node in nodes:
             executor.add_node(node)
         try:
-            spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes))
+            # a stop request or a finished node is seen within a slice (0.1 s)
+            spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes),
+                 slices=CallbackSlices(nodes[0], 0.1) if nodes else None)
         except ExternalShutdownException:
             pass
         return 0
