@@ -38,6 +38,7 @@ CONTRACT_TOPICS = ('trajectory', 'planned_path', 'odom', 'imu/data', 'ground_tru
                    'cmd_wheel_effort', 'cmd_vel', 'controller/reference', 'controller/tracking_error',
                    'controller/state', 'estop', 'diagnostics', '/clock',
                    'odometry/filtered', 'localization/pose')   # interfaces.md "State estimation"
+FULL_CHECK_PERIOD_S = 1.0         # wall period of checking the QoS of a recorded topic's publishers when their number stays
 TYPE_DESCRIPTION_TIMEOUT_S = 5.0   # wall wait for a publisher's ~/get_type_description before asking again
 PARAMETERS = Schema('recorder', (
     Param('output', STR, '', 'bag folder to create (required; must not exist, or be an empty folder)'),
@@ -124,6 +125,7 @@ class RecorderNode(Node):
         self.bag = BagWriter(p['output'], compression=p['compression'], max_file_size_bytes=p['max_file_size_bytes'],
                              max_file_duration_ns=round(p['max_file_duration_s'] * 1e9), custom_data=run_description)
         self.subscriptions_by_topic: dict[str, object] = {}
+        self._publisher_checks: dict[str, tuple[int, float]] = {}   # topic -> (publishers, wall time) of the last check
         self.problems: dict[str, str] = {}             # topic -> why it is not (fully) recorded
         self._pending_descriptions: dict[str, tuple[object, float]] = {}   # topic -> (future, wall start)
         self._description_clients: dict[str, object] = {}
@@ -236,6 +238,13 @@ class RecorderNode(Node):
                                f'{qos.durability.name.lower()})')
 
     def _check_new_publishers(self, topic: str) -> None:
+        # the publishers' details (a QoS object each) when their number changed, else once a second: at
+        # a discovery period of 0.1 s (wmr run) fetching them every time was a tenth of a recorded run's CPU
+        count, now = self.count_publishers(topic), time.monotonic()
+        last = self._publisher_checks.get(topic)
+        if last is not None and last[0] == count and now - last[1] < FULL_CHECK_PERIOD_S:
+            return
+        self._publisher_checks[topic] = (count, now)
         requested = self.subscriptions_by_topic[topic].qos_profile
         for info in self.get_publishers_info_by_topic(topic):
             if not accepts(requested, info.qos_profile):
