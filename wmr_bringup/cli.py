@@ -10,7 +10,7 @@ import multiprocessing
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from wmr_control.gains import PRESETS
@@ -209,9 +209,15 @@ def run_side_by_side(runs: list, jobs: int | None) -> list[tuple]:
     jobs = min(jobs or os.cpu_count() or 1, len(runs))
     if jobs <= 1 or any(options.domain_id is not None for options in runs):
         return [_run_and_analyze(options) for options in runs]
+    print(f'{len(runs)} runs, {jobs} at a time')
     # spawned, not forked: each worker starts its own rclpy
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
-        return list(pool.map(_run_and_analyze, runs))
+        futures = {pool.submit(_run_and_analyze, options): options for options in runs}
+        for done, future in enumerate(as_completed(futures), start=1):
+            options, (result, _) = futures[future], future.result()
+            print(f'  [{done}/{len(runs)}] {options.controller}, {options.sensors} sensors: '
+                  f'{result.duration_s / result.wall_s:.1f}x real time', flush=True)
+        return [future.result() for future in futures]
 
 
 def _comparison_runs(args, output: Path | None) -> list:
