@@ -259,7 +259,8 @@ class StateEstimatorNode(Node):
             level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
         values = {'published': self.published, 'steps': c.steps, 'calibration': f.calibration,
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
-                  'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,
+                  'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
+                  'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,
                   'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
                   'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,
                   'mean_nis_recent_fixes': f'{f.mean_recent_fix_nis():.3f}',

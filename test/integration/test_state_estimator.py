@@ -66,6 +66,7 @@ def test_graph_is_deterministic_and_tracks_within_2_cm(two_runs):
     assert errors_a.max_position_m < 0.02 and errors_a.rms_lateral_speed_m_s < 0.005
     assert status['calibration'] == 'calibrated'
     assert int(status['fixes_accepted']) >= 100 and int(status['refused_odom']) == 0
+    assert int(status['fix_recoveries']) == 0      # 1 % outliers never gate fix_recovery_count fixes in a row
 
 
 def test_graph_reproduces_the_offline_loop(two_runs):
