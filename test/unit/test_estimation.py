@@ -375,8 +375,8 @@ def test_k_process_noise_rises_under_persistent_fix_innovations_and_falls_back_w
     assert rising > 30.0, rising
     assert final < 1.5, final                # from >30: back to (about) the configured noise
     assert on_time.counters.fixes_gated < 10 < on_time.counters.fixes_accepted   # 480 fixes
-    late, rising_late, final_late = _drift_then_consistent_fixes(16)
-    assert (rising_late, final_late) == (rising, final)
+    late, _, final_late = _drift_then_consistent_fixes(16)    # (at 10 s its last fixes are still on their way)
+    assert final_late == final
     assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
 
 
