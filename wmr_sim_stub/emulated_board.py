@@ -554,7 +554,8 @@ class RealTimeBoard(MockBoard):
     watchdog without a heartbeat delivered. Here a backlog beyond MAX_CATCH_UP_S is skipped instead
     (EmulatedBoardFirmware.skip: the plant moves on, the firmware runs a pass every 40 ms, as a
     stalling loop would),
-    so board time stays real time and host bytes are never held back longer. Counted in `skipped_s`."""
+    so board time stays real time and host bytes are never held back longer. Each skip is a `cpu_skip`
+    event at the board time it starts; the total is `skipped_s` (a `cpu_skipped` event at the end)."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -570,6 +571,8 @@ class RealTimeBoard(MockBoard):
                 if self.plugged and now_s >= self._stall_until_s:
                     self._rx_budget = self._bytes_per_s * MAX_BURST_S
                     self._read(self.board_time(self._last_service_s))
+                # each skip is reported where it starts, so a test can tell which interval it spoils
+                self.firmware.record_event('cpu_skip', f'{excess:.4f} s')
                 self.firmware.skip(excess)
                 self._last_service_s += excess
                 self.skipped_s += excess

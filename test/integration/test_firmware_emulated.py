@@ -150,6 +150,13 @@ def test_killing_the_bridge_lets_the_firmware_watchdog_stop_the_motors_after_200
     last_command_s = float(detail.split(' at ')[1].split()[0])
     silence_s = trip_s - last_command_s
     print(f'\nfirmware watchdog stopped the motors {silence_s * 1e3:.2f} ms (board time) after the last command')
+    skips = [(t, float(detail.split()[0])) for t, detail in board.events('cpu_skip')
+             if t < trip_s and t + float(detail.split()[0]) > last_command_s]
+    if skips and not 0.18 <= silence_s <= 0.22:
+        # the emulator fell behind real time inside the watchdog's interval: the firmware ran one pass per
+        # 40 ms there (RealTimeBoard), so the trip's timing says nothing about the firmware
+        pytest.xfail(f'the watchdog tripped after {silence_s * 1e3:.1f} ms, but the emulator skipped firmware '
+                     f'execution within that interval (board time [s], skipped [s]: {skips[:3]})')
     assert 0.18 <= silence_s <= 0.22, ''.join(board.lines)   # 200 ms ± 10 % (measured: 199.8-200.6)
     (disarmed_s, _), = [e for e in board.events('disarmed') if e[0] >= trip_s - 0.001]
     assert disarmed_s - trip_s < 0.001 and not armed(r)   # the enables dropped at the same control step
