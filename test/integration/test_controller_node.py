@@ -40,7 +40,10 @@ NAMESPACE = '/robot1'
 def lockstep_graph(executor, algorithm, scenario='friction', controller_params=(), trajectory_params=()):
     """sim_stub + trajectory_publisher + controller + run monitor under one namespace, in one process."""
     context = executor.context
-    nodes = [SimStubNode(context=context, namespace=NAMESPACE, parameter_overrides=[Parameter('scenario', value=scenario)]),
+    # a loaded machine stalls one process for a second and more: the lockstep wait must outlast that, or a step
+    # is missed (zero torque) and the run is no longer the offline loop's
+    nodes = [SimStubNode(context=context, namespace=NAMESPACE, parameter_overrides=[
+                 Parameter('scenario', value=scenario), Parameter('lockstep_timeout_s', value=10.0)]),
              TrajectoryPublisher(context=context, namespace=NAMESPACE, parameter_overrides=SIM_TIME + list(trajectory_params)),
              ControllerNode(context=context, namespace=NAMESPACE, parameter_overrides=SIM_TIME + [
                  Parameter('algorithm', value=algorithm), *controller_params]),
