@@ -272,6 +272,7 @@ class StateEstimatorNode(Node):
             values['gyro_bias_rad_s'] = f'{state[6]:.6f}'
             values['accel_bias_m_s2'] = f'{state[7]:.5f} {state[8]:.5f}'
             values['lateral_force_scale'] = f'{state[9]:.4f}'
+            values['force_scale_noise_factor'] = f'{f.k_noise_scale:.3g}'   # docs/estimation.md §3.9
         return diagnostics.status(level, 'state_estimator', message, 'wmr_state_estimator', values)
 
     def _publish_diagnostics(self) -> None:

@@ -67,6 +67,7 @@ def test_graph_is_deterministic_and_tracks_within_2_cm(two_runs):
     assert status['calibration'] == 'calibrated'
     assert int(status['fixes_accepted']) >= 100 and int(status['refused_odom']) == 0
     assert int(status['fix_recoveries']) == 0      # 1 % outliers never gate fix_recovery_count fixes in a row
+    assert 1.0 <= float(status['force_scale_noise_factor']) < 2.0   # consistent fixes: k's noise barely adapted
 
 
 def test_graph_reproduces_the_offline_loop(two_runs):
