@@ -24,13 +24,13 @@ from nav_msgs.msg import Path
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
+from wmr_common.cdr_messages import CDR_LITTLE_ENDIAN
 from wmr_control.geometry import yaw_to_quaternion
 from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectories import DensePoints
 
 JOINT_NAME = 'base_link'
 NANOSECONDS = 1_000_000_000
-CDR_LITTLE_ENDIAN = b'\x00\x01'   # the encapsulation header's representation id (XCDR1, little-endian)
 # One point with one transform, one velocity, one acceleration, starting 8-byte aligned (every point
 # after the first: each ends on an 8-byte boundary): each sequence length (u32) is padded to 8 before
 # its float64 members.

@@ -18,25 +18,15 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from wmr_common.cdr_messages import OdometryEncoder
-from wmr_common.ros_time import stamp_from_ns
 from wmr_control.geometry import PoseTwist, yaw_to_quaternion
 
 TOPIC = 'ground_truth/odom'
 DEFAULT_RATE_HZ = 200.0   # the controller's rate: `wmr analyze` interpolates the truth at every control step
 
 
-def fill_odometry(msg: Odometry, stamp, reading: PoseTwist) -> None:
-    """Stamp, pose and body twist (linear.y = the lateral slip speed η̇) of an Odometry message."""
-    msg.header.stamp = stamp
-    msg.pose.pose.position.x, msg.pose.pose.position.y = reading.x, reading.y
-    q = msg.pose.pose.orientation
-    q.x, q.y, q.z, q.w = yaw_to_quaternion(reading.yaw)
-    msg.twist.twist.linear.x, msg.twist.twist.linear.y = reading.v, reading.lateral_speed
-    msg.twist.twist.angular.z = reading.omega
-
-
 def odometry_to_cdr(encoder: OdometryEncoder, stamp_ns: int, reading: PoseTwist) -> bytes:
-    """The serialized Odometry fill_odometry would give (z, roll and pitch rates zero), for a raw publish."""
+    """The serialized Odometry of a reading: stamp, pose, body twist (linear.y = the lateral slip speed η̇;
+    z and the roll and pitch rates zero), for a raw publish."""
     return encoder.encode(stamp_ns, reading.x, reading.y, 0.0, *yaw_to_quaternion(reading.yaw),
                           reading.v, reading.lateral_speed, 0.0, 0.0, 0.0, reading.omega)
 
@@ -63,8 +53,7 @@ class GroundTruthPublisher:
             rclpy.try_shutdown(context=self.context)
             raise
         self.publisher = self.node.create_publisher(Odometry, TOPIC, QoSProfile(depth=10))
-        self.msg = Odometry()
-        self.msg.header.frame_id, self.msg.child_frame_id = 'odom', 'base_link'
+        self.encoder = OdometryEncoder('odom', 'base_link')
         self._next_s = -math.inf
         self.published = 0
 
@@ -75,8 +64,7 @@ class GroundTruthPublisher:
         late = self.period_s <= t_sim_s - self._next_s   # catching up: restart the grid here
         self._next_s = (t_sim_s if late else self._next_s) + self.period_s
         now_ns = self.node.get_clock().now().nanoseconds
-        fill_odometry(self.msg, stamp_from_ns(now_ns - round((board_now_s - t_sim_s) * 1e9)), truth)
-        self.publisher.publish(self.msg)
+        self.publisher.publish(odometry_to_cdr(self.encoder, now_ns - round((board_now_s - t_sim_s) * 1e9), truth))
         self.published += 1
         return True
 

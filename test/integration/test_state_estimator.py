@@ -103,22 +103,27 @@ def _imu(stamp_ns, frame='imu_link'):
     return msg
 
 
+def _estimator_and_feeder(executor, depth: int):
+    """A state_estimator on sim time and a feeder node with odom and imu/data publishers and the estimates
+    it receives (a list), both on `executor`."""
+    from rclpy.parameter import Parameter  # noqa: PLC0415
+
+    node = StateEstimatorNode(context=executor.context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    feeder = Node('feeder', context=executor.context)
+    for n in (node, feeder):
+        executor.add_node(n)
+    qos = QoSProfile(depth=depth)
+    out = []
+    feeder.create_subscription(Odometry, 'odometry/filtered', out.append, qos)
+    return node, feeder, feeder.create_publisher(Odometry, 'odom', qos), feeder.create_publisher(Imu, 'imu/data', qos), out
+
+
 def test_bad_input_is_refused_and_counted_never_crashes():
     """Wrong frames, missing covariances, NaN and a fix that is not positive definite: refused with the
     reason; good input after it still gives an estimate; lockstep waits for the IMU of each stamp."""
     with ros_executor() as executor:
-        from rclpy.parameter import Parameter  # noqa: PLC0415
-
-        node = StateEstimatorNode(context=executor.context, parameter_overrides=[Parameter('use_sim_time', value=True)])
-        feeder = Node('feeder', context=executor.context)
-        for n in (node, feeder):
-            executor.add_node(n)
-        qos = QoSProfile(depth=10)
-        odom_pub = feeder.create_publisher(Odometry, 'odom', qos)
-        imu_pub = feeder.create_publisher(Imu, 'imu/data', qos)
-        fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', qos)
-        out = []
-        feeder.create_subscription(Odometry, 'odometry/filtered', out.append, qos)
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10)
+        fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=10))
         assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
         odom_pub.publish(_odometry(5_000_000, frame='map'))
         odom_pub.publish(_odometry(5_000_000, var=0.0))
@@ -151,7 +156,6 @@ def test_hostile_bytes_on_the_raw_inputs_are_refused_with_the_reason_never_crash
     counted; the node then estimates from good input as before."""
     import random  # noqa: PLC0415
 
-    from rclpy.parameter import Parameter  # noqa: PLC0415
     from rclpy.serialization import serialize_message  # noqa: PLC0415
 
     rng = random.Random(14)
@@ -159,14 +163,7 @@ def test_hostile_bytes_on_the_raw_inputs_are_refused_with_the_reason_never_crash
     hostile = [b'\x00', b'\x00\x01\x00\x00', good_odom[:40], good_imu[:100], bytes(rng.randrange(256) for _ in range(300)),
                good_odom[:12] + b'\xff\xff\xff\x7f' + good_odom[16:]]
     with ros_executor() as executor:
-        node = StateEstimatorNode(context=executor.context, parameter_overrides=[Parameter('use_sim_time', value=True)])
-        feeder = Node('feeder', context=executor.context)
-        for n in (node, feeder):
-            executor.add_node(n)
-        qos = QoSProfile(depth=20)
-        odom_pub, imu_pub = feeder.create_publisher(Odometry, 'odom', qos), feeder.create_publisher(Imu, 'imu/data', qos)
-        out = []
-        feeder.create_subscription(Odometry, 'odometry/filtered', out.append, qos)
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=20)
         assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
         for count, data in enumerate(hostile, start=1):   # one at a time: the inputs' QoS keeps the last 5
             odom_pub.publish(data)
