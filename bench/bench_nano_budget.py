@@ -30,7 +30,13 @@ sent once: zero and saturated torques repeat), the odometry age (stamp to arriva
 unconfined), and the last diagnostics message of every node (why a controller gives zero torque).
 Compare k = 1 (no real limit) in the same session for a baseline.
 
-    sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--one-process] [--duration-s 60]
+--trace finds where the missed steps come from: every node runs under bench/gc_trace.py (each cyclic-GC
+collection with its CLOCK_MONOTONIC start and length), the quota's throttled time of every process is
+sampled every 10 ms, and each gap in the controller's steps is printed with what happened around it
+(the GC pauses and throttling of each process, the `odometry/filtered` gap). It also prints the timer's
+lateness (a step's stamp after its slot of the 200 Hz grid) and the GC pauses per process.
+
+    sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--one-process] [--duration-s 60] [--trace]
 """
 from __future__ import annotations
 
@@ -69,6 +75,7 @@ CONTROL_HZ = 200.0
 TELEMETRY_HZ = 500
 IMU_HZ = 100.0
 START_TIMEOUT_S = 60.0
+THROTTLE_SAMPLE_S = 0.01   # --trace: how often the quota's throttled time is read
 COMMAND_LINE = re.compile(r'command WheelTorqueCommand\(left_nm=([^,]+),.* monotonic ([0-9.]+)')
 HAS_ESTIMATOR = importlib.util.find_spec('wmr_control.estimator_node') is not None
 
@@ -78,9 +85,13 @@ HAS_ESTIMATOR = importlib.util.find_spec('wmr_control.estimator_node') is not No
 class CpuQuota:
     """One cgroup per process with a CPU quota, on cgroup v2 (cpu.max) or v1 (cpu.cfs_*)."""
 
+    # per version: the file of a group's CPU weight, its default (a nice-0 process's) and its maximum
+    WEIGHT = {1: ('cpu.shares', 1024, 262144), 2: ('cpu.weight', 100, 10000)}
+
     def __init__(self, root: Path, version: int) -> None:
         self.root, self.version = root, version
         self.groups: list[Path] = []
+        self.weight_per_process = 1.0   # of a nice-0 process's, for the parent group (see confine)
 
     @staticmethod
     def find() -> CpuQuota:
@@ -118,12 +129,23 @@ class CpuQuota:
             (group / 'cpu.cfs_quota_us').write_text(str(quota_us))
         (group / 'cgroup.procs').write_text(str(pid))
         self.groups.append(group)
+        # The parent group competes with the machine's other processes as ONE entity of the default
+        # weight: left so, all the graph's processes together would weigh as much as one process of
+        # another program. Weighed per process, each weighs as it would without the cgroups.
+        name, default, maximum = self.WEIGHT[self.version]
+        weight = min(maximum, round(default * self.weight_per_process * len(self.groups)))
+        (self.root / name).write_text(str(weight))
         return group
 
     def throttled(self, group: Path) -> tuple[int, int]:
         """(periods, periods throttled) so far."""
         stat = dict(line.split() for line in (group / 'cpu.stat').read_text().splitlines())
         return int(stat['nr_periods']), int(stat['nr_throttled'])
+
+    def throttled_s(self, group: Path) -> float:
+        """Time the quota has held the group back so far [s]."""
+        stat = dict(line.split() for line in (group / 'cpu.stat').read_text().splitlines())
+        return int(stat['throttled_usec']) / 1e6 if 'throttled_usec' in stat else int(stat['throttled_time']) / 1e9
 
     def remove(self) -> None:
         for group in reversed(self.groups):
@@ -148,6 +170,7 @@ class Observer(Node):
         super().__init__('nano_budget_observer', context=context)
         self.commands: list[tuple[int, float]] = []   # (stamp ns, left torque)
         self.odom_age_ms: list[float] = []
+        self.odom_stamps_ns: list[int] = []
         self.recording = False
         self.statuses: dict[str, tuple[int, str]] = {}   # the latest diagnostics (level, message) per status name
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000))
@@ -165,7 +188,9 @@ class Observer(Node):
 
     def _on_odom(self, msg) -> None:
         if self.recording:
-            self.odom_age_ms.append((self.get_clock().now().nanoseconds - ns_from_stamp(msg.header.stamp)) / 1e6)
+            stamp_ns = ns_from_stamp(msg.header.stamp)
+            self.odom_stamps_ns.append(stamp_ns)
+            self.odom_age_ms.append((self.get_clock().now().nanoseconds - stamp_ns) / 1e6)
 
 
 def percentile(values: list[float], fraction: float) -> float:
@@ -181,6 +206,12 @@ def float32_key(value: float) -> bytes:
 
 def node_command(module: str, *ros_args: str) -> list[str]:
     return [sys.executable, '-m', module, '--ros-args', *ros_args]
+
+
+def gc_traced(command: list[str], gc_log: Path) -> list[str]:
+    """`python -m module ...` run under bench/gc_trace.py, which writes its collections to `gc_log`."""
+    assert command[1] == '-m'
+    return [command[0], str(REPO / 'bench' / 'gc_trace.py'), str(gc_log), *command[2:]]
 
 
 def graph(folder: Path, board: str, imu: str, record: bool, one_process: bool) -> dict[str, list[str]]:
@@ -212,12 +243,15 @@ def graph(folder: Path, board: str, imu: str, record: bool, one_process: bool) -
 
 def run(args) -> None:
     quota = CpuQuota.find()
+    quota.weight_per_process = args.weight
     quota_us = round(args.period_us / args.k)
     from wmr_hw_bridge.wit_protocol import OutputContent  # noqa: PLC0415
     from wmr_sim_stub.emulated_imu import EmulatedImu  # noqa: PLC0415
 
     folder = Path(tempfile.mkdtemp(prefix='wmr_nano_'))
     board_log = folder / 'board.log'
+    traced = (lambda command, name: gc_traced(command, folder / f'gc_{name}.tsv')) if args.trace \
+        else (lambda command, name: command)
     children: dict[str, subprocess.Popen] = {}
     groups: dict[str, Path] = {}
     context = Context()
@@ -231,12 +265,13 @@ def run(args) -> None:
     try:
         board_path = folder / 'usb-wmr_motor_board-if00'
         with open(board_log, 'w') as log:
-            children['mock_board'] = subprocess.Popen(
-                [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario', 'friction',
-                 '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands'], stdout=log, text=True)
+            board = [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario',
+                     'friction', '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands']
+            children['mock_board'] = subprocess.Popen(traced(board, 'mock_board'), stdout=log, text=True)
         groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, quota_us, args.period_us)
         for name, command in graph(folder, str(board_path), str(imu.link), args.record, args.one_process).items():
-            children[name] = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+            children[name] = subprocess.Popen(traced(command, name), stdout=subprocess.DEVNULL,
+                                              stderr=subprocess.STDOUT)
             groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
         print(f'k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
               f'({100 / args.k:.0f} % of a core, cgroup v{quota.version}); state_estimator '
@@ -257,8 +292,15 @@ def run(args) -> None:
         throttle0 = {name: quota.throttled(group) for name, group in groups.items()}
         start = time.monotonic()
         meter.start(start)
-        while time.monotonic() - start < args.duration_s:
-            executor.spin_once(timeout_sec=0.05)
+        # with --trace: (monotonic s, throttled s per group, run-queue wait s of each main thread)
+        throttle_samples: list[tuple[float, list[float], list[float]]] = []
+        sampled = 0.0
+        while (now := time.monotonic()) - start < args.duration_s:
+            if args.trace and now - sampled >= THROTTLE_SAMPLE_S:
+                sampled = now
+                throttle_samples.append((now, [quota.throttled_s(group) for group in groups.values()],
+                                         [run_delay_s(child.pid) for child in children.values()]))
+            executor.spin_once(timeout_sec=THROTTLE_SAMPLE_S if args.trace else 0.05)
         share = meter.share(time.monotonic())
         throttle = {name: tuple(b - a for a, b in zip(throttle0[name], quota.throttled(group)))
                     for name, group in groups.items()}
@@ -280,6 +322,9 @@ def run(args) -> None:
         rclpy.shutdown(context=context)
         quota.remove()
     report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns, start)
+    if args.trace:
+        report_trace(observer, wall_minus_monotonic_ns, list(groups), throttle_samples,
+                     {name: folder / f'gc_{name}.tsv' for name in children})
 
 
 def report(args, share, throttle, observer, board_log: Path, wall_minus_monotonic_ns: int, start_s: float) -> None:
@@ -326,12 +371,98 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
     print(f'load average {os.getloadavg()[0]:.1f} at the end')
 
 
+def run_delay_s(pid: int) -> float:
+    """Time the process's main thread has waited runnable for a CPU so far [s] (/proc/<pid>/schedstat):
+    the quota's throttling and the machine's other load both."""
+    try:
+        return int(Path(f'/proc/{pid}/schedstat').read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return float('nan')
+
+
+def read_gc_log(path: Path) -> list[tuple[float, float, int]]:
+    """(start monotonic s, duration s, generation) of each collection bench/gc_trace.py recorded."""
+    if not path.exists():
+        return []
+    return [(float(start), float(duration), int(generation))
+            for start, duration, generation, _ in (line.split('\t') for line in path.read_text().splitlines())]
+
+
+def grid_lateness_ns(stamps_ns: list[int], period_ns: int) -> list[int]:
+    """How late each timer step came after its slot: the timer's grid phase is the one that makes the
+    steps least late on average (rcl keeps a timer on its grid, skipping slots it is late for). A stamp
+    read a little before the phase found (by up to 1/20 of a period) counts as on time, not as a period late."""
+    import numpy as np  # noqa: PLC0415
+    early = period_ns // 20
+    phases = np.asarray(stamps_ns, dtype=np.int64) % period_ns
+    candidates = np.arange(0, period_ns, period_ns // 500)
+    best = min(candidates, key=lambda phase: int(((phases - phase + early) % period_ns).sum()))
+    return [int(v) for v in (phases - best + early) % period_ns - early]
+
+
+def report_trace(observer, wall_minus_monotonic_ns: int, names: list[str], samples, gc_logs: dict[str, Path]) -> None:
+    """Each gap in the control steps with what happened around it (--trace); GC pauses per process."""
+    import bisect  # noqa: PLC0415
+    period_ns = round(1e9 / CONTROL_HZ)
+    stamps = [stamp for stamp, _ in observer.commands]
+    lateness_ms = [ns / 1e6 for ns in grid_lateness_ns(stamps, period_ns)]
+    print(f'timer lateness after its slot: p50 {percentile(lateness_ms, 0.5):.2f} ms, p99 '
+          f'{percentile(lateness_ms, 0.99):.2f} ms, max {max(lateness_ms):.2f} ms (a step later than '
+          f'{period_ns / 1e6:g} ms skips its slot)')
+    collections = {name: read_gc_log(path) for name, path in gc_logs.items()}
+    sample_times = [t for t, _, _ in samples]
+    for name, events in collections.items():
+        window = [(start, duration, generation) for start, duration, generation in events
+                  if sample_times and sample_times[0] <= start <= sample_times[-1]]
+        if window:
+            longest = {g: max((d for _, d, gen in window if gen == g), default=0.0) * 1e3 for g in range(3)}
+            print(f'GC {name:<21} {len(window):>5} collections in the window (gen 0/1/2: '
+                  + '/'.join(str(sum(1 for _, _, gen in window if gen == g)) for g in range(3))
+                  + f'), longest gen 0/1/2 {longest[0]:.2f}/{longest[1]:.2f}/{longest[2]:.2f} ms, total '
+                  f'{sum(d for _, d, _ in window) * 1e3:.1f} ms')
+
+    def delta(index: int, t0: float, t1: float, which: int) -> float:
+        i0 = max(0, bisect.bisect_right(sample_times, t0) - 1)
+        i1 = min(len(samples) - 1, bisect.bisect_left(sample_times, t1))
+        return samples[i1][which][index] - samples[i0][which][index]
+
+    odom = [s / 1e9 for s in observer.odom_stamps_ns]
+    print('missed steps, each gap: start in the run, gap, slots missed, the late step\'s lateness; around the gap '
+          '(from a period before it): quota throttling and run-queue wait (throttled + machine) per process [ms], '
+          'GC pauses, the largest `odometry/filtered` stamp gap [ms]')
+    first = stamps[0]
+    slots = [(stamp - late_ms * 1e6 - first) / period_ns for stamp, late_ms in zip(stamps, lateness_ms)]
+    for i, (a, b) in enumerate(zip(stamps, stamps[1:])):
+        missed = round(slots[i + 1] - slots[i]) - 1
+        if missed <= 0:
+            continue
+        t0 = (a - wall_minus_monotonic_ns) / 1e9 - period_ns / 1e9
+        t1 = (b - wall_minus_monotonic_ns) / 1e9
+        throttled = {name: 1e3 * delta(j, t0, t1, 1) for j, name in enumerate(names)}
+        waited = {name: 1e3 * delta(j, t0, t1, 2) for j, name in enumerate(names)}
+        pauses = [f'{name} gen{generation} {duration * 1e3:.1f}' for name, events in collections.items()
+                  for start, duration, generation in events if start + duration >= t0 and start <= t1]
+        w0, w1 = (a / 1e9) - period_ns / 1e9, b / 1e9
+        inside = odom[bisect.bisect_left(odom, w0):bisect.bisect_right(odom, w1)]
+        odom_gap = max((y - x for x, y in zip(inside, inside[1:])), default=float('nan')) * 1e3
+        print(f'  t {(a - first) / 1e9:6.2f} s: gap {(b - a) / 1e6:6.1f} ms, {missed} missed, late '
+              f'{lateness_ms[i + 1]:.1f} ms; throttled '
+              + ' '.join(f'{name} {value:.1f}/{waited[name]:.1f}' for name, value in throttled.items()
+                         if value >= 0.5 or waited[name] >= 0.5)
+              + f'; GC {", ".join(pauses) or "none"}; odom gap {odom_gap:.1f}')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--k', type=float, default=4.0, help='slow-down: each process gets 1/k of a core')
     parser.add_argument('--period-us', type=int, default=5000, help='cgroup quota period [µs] (quota >= 1000)')
     parser.add_argument('--duration-s', type=float, default=60.0)
     parser.add_argument('--record', action='store_true', help='with the recorder')
+    parser.add_argument('--weight', type=float, default=1.0,
+                        help="each process's CPU weight against the machine's other processes, in nice-0 processes "
+                             '(1: as without the cgroups; more stands for a Nano that runs nothing else)')
+    parser.add_argument('--trace', action='store_true',
+                        help='print what happened around each missed step (GC pauses, throttling; see above)')
     parser.add_argument('--one-process', action='store_true',
                         help='state_estimator and controller in one process (estimator_controller)')
     args = parser.parse_args()
