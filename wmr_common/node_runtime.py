@@ -13,6 +13,7 @@ SIGINT/SIGTERM arrives meanwhile.
 """
 from __future__ import annotations
 
+import gc
 import os
 import sys
 from typing import Callable, Sequence
@@ -90,6 +91,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
     A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
     cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback.
     A node ends the process by setting its `finished` attribute (sim_stub at the end of a run).
+    Once the nodes are built, the objects so far are frozen out of the cyclic GC (gc.freeze).
     A stop requested while the nodes are being built takes effect once they are built. Once the
     nodes are destroyed, SIGINT/SIGTERM are ignored: the caller is expected to exit with the result.
     """
@@ -107,6 +109,10 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
+        # The start-up's objects (rclpy, numpy, message types, the nodes: some 40,000) are kept for
+        # good: frozen, no later cyclic-GC collection traverses them (a full one costs 16-26 ms of CPU
+        # per node otherwise, k times that under a 1/k CPU quota; docs/robot.md §6).
+        gc.freeze()
         try:
             # a stop request or a finished node is seen within a slice (0.1 s)
             spin(executor, until=lambda: bool(stop) or any(getattr(node, 'finished', False) for node in nodes),
