@@ -57,7 +57,6 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / 'bench'))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 110))
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -69,6 +68,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from cpu_usage import CpuMeter  # noqa: E402
 from wmr_common.node_runtime import make_executor  # noqa: E402
+from wmr_common.ros_domain import claim_domain  # noqa: E402
 from wmr_common.ros_time import ns_from_stamp  # noqa: E402
 
 CONTROL_HZ = 200.0
@@ -119,10 +119,13 @@ class CpuQuota:
                          + ('; '.join(tried) or 'neither a cgroup v2 mount with the cpu controller nor a v1 cpu mount')
                          + '. Run as root on a host (or a container with a writable /sys/fs/cgroup).')
 
-    def confine(self, name: str, pid: int, quota_us: int, period_us: int) -> Path:
+    def confine(self, name: str, pid: int, quota_us: int | None, period_us: int) -> Path:
+        """A group of its own for `pid`, with at most quota_us of CPU per period_us (None: no quota)."""
         group = self.root / name
         group.mkdir()
-        if self.version == 2:
+        if quota_us is None:
+            pass
+        elif self.version == 2:
             (group / 'cpu.max').write_text(f'{quota_us} {period_us}')
         else:
             (group / 'cpu.cfs_period_us').write_text(str(period_us))
@@ -148,6 +151,7 @@ class CpuQuota:
         return int(stat['throttled_usec']) / 1e6 if 'throttled_usec' in stat else int(stat['throttled_time']) / 1e9
 
     def remove(self) -> None:
+        (self.root.parent / 'cgroup.procs').write_text(str(os.getpid()))   # out of its group (see run)
         for group in reversed(self.groups):
             for _ in range(50):
                 try:
@@ -173,6 +177,7 @@ class Observer(Node):
         self.odom_stamps_ns: list[int] = []
         self.recording = False
         self.statuses: dict[str, tuple[int, str]] = {}   # the latest diagnostics (level, message) per status name
+        self.controller_steps: list[tuple[int, int]] = []   # (stamp ns, its `steps` counter) of its diagnostics
         self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000))
         self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, QoSProfile(depth=100))
         self.create_subscription(Odometry, odom_topic, self._on_odom, QoSProfile(depth=1000))
@@ -183,6 +188,10 @@ class Observer(Node):
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
+            if self.recording and status.name == 'controller':
+                steps = next((kv.value for kv in status.values if kv.key == 'steps'), None)
+                if steps is not None:
+                    self.controller_steps.append((ns_from_stamp(msg.header.stamp), int(steps)))
             self.statuses[status.name] = (int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
                                           else int(status.level), status.message)
 
@@ -242,6 +251,11 @@ def graph(folder: Path, board: str, imu: str, record: bool, one_process: bool) -
 
 
 def run(args) -> None:
+    # the domain held under its lock (wmr_common/ros_domain.py) for the whole run: a `wmr run`, `make test`
+    # or another bench that takes a free domain then never joins this graph
+    explicit = os.environ.get('ROS_DOMAIN_ID')
+    domain = claim_domain(int(explicit) if explicit else None, wait_s=120.0)
+    os.environ['ROS_DOMAIN_ID'] = str(domain.domain_id)
     quota = CpuQuota.find()
     quota.weight_per_process = args.weight
     quota_us = round(args.period_us / args.k)
@@ -263,6 +277,8 @@ def run(args) -> None:
                       content=OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE)
     imu.angular_velocity_rad_s = (0.0, 0.0, 0.0)
     try:
+        # this process (the observer, the emulated IMU) weighs like the graph's processes, without a quota
+        quota.confine('bench', os.getpid(), None, args.period_us)
         board_path = folder / 'usb-wmr_motor_board-if00'
         with open(board_log, 'w') as log:
             board = [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario',
@@ -273,7 +289,7 @@ def run(args) -> None:
             children[name] = subprocess.Popen(traced(command, name), stdout=subprocess.DEVNULL,
                                               stderr=subprocess.STDOUT)
             groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
-        print(f'k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
+        print(f'ROS domain {domain.domain_id} (held); k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
               f'({100 / args.k:.0f} % of a core, cgroup v{quota.version}); state_estimator '
               f'{"included" if HAS_ESTIMATOR else "not in this package yet (left out)"}'
               f'{" (in one process with the controller)" if args.one_process else ""}; recorder '
@@ -341,6 +357,14 @@ def report(args, share, throttle, observer, board_log: Path, wall_minus_monotoni
     print(f'control steps: {len(stamps)} in {args.duration_s:g} s (expected {expected}); step period p50 '
           f'{percentile(steps_ms, 0.5):.2f} ms, p99 {percentile(steps_ms, 0.99):.2f} ms, max {max(steps_ms):.2f} ms; '
           f'missed steps {missed}')
+    counted = observer.controller_steps
+    if len(counted) >= 2:
+        # the controller's own count: a step published but not received here (a lagging observer) is no miss
+        (first_ns, first_steps), (last_ns, last_steps) = counted[0], counted[-1]
+        print(f'the controller\'s own step counter (its diagnostics): {last_steps - first_steps} steps in '
+              f'{(last_ns - first_ns) / 1e9:.2f} s, {round((last_ns - first_ns) / period_ns) - (last_steps - first_steps)} '
+              f'missed (±1); received here over that time: '
+              f'{sum(1 for stamp in stamps if first_ns < stamp <= last_ns)}')
     sent: dict[bytes, deque] = {}   # torque (as the board decodes it) -> stamps, in order
     for stamp, left in observer.commands:
         if left != 0.0:   # zero torque (the bridge sends zeros of its own too) cannot be told apart
@@ -390,14 +414,16 @@ def read_gc_log(path: Path) -> list[tuple[float, float, int]]:
 
 def grid_lateness_ns(stamps_ns: list[int], period_ns: int) -> list[int]:
     """How late each timer step came after its slot: the timer's grid phase is the one that makes the
-    steps least late on average (rcl keeps a timer on its grid, skipping slots it is late for). A stamp
-    read a little before the phase found (by up to 1/20 of a period) counts as on time, not as a period late."""
+    steps least late on average (rcl keeps a timer on its grid, skipping slots it is late for), moved so
+    that the quickest 1 % are on time. A stamp read a little before the phase found (by up to 1/20 of a
+    period) is early, not a period late."""
     import numpy as np  # noqa: PLC0415
     early = period_ns // 20
     phases = np.asarray(stamps_ns, dtype=np.int64) % period_ns
     candidates = np.arange(0, period_ns, period_ns // 500)
     best = min(candidates, key=lambda phase: int(((phases - phase + early) % period_ns).sum()))
-    return [int(v) for v in (phases - best + early) % period_ns - early]
+    lateness = (phases - best + early) % period_ns - early
+    return [int(v) for v in lateness - np.percentile(lateness, 1)]   # the quickest steps as on time
 
 
 def report_trace(observer, wall_minus_monotonic_ns: int, names: list[str], samples, gc_logs: dict[str, Path]) -> None:
