@@ -304,6 +304,8 @@ def run(args) -> None:
                                  f'{len(observer.commands)} commands seen)')
         observer.commands.clear()
         observer.odom_age_ms.clear()
+        observer.odom_stamps_ns.clear()
+        observer.controller_steps.clear()
         meter = CpuMeter({name: child.pid for name, child in children.items()})
         throttle0 = {name: quota.throttled(group) for name, group in groups.items()}
         start = time.monotonic()
