@@ -415,17 +415,16 @@ def read_gc_log(path: Path) -> list[tuple[float, float, int]]:
 
 
 def grid_lateness_ns(stamps_ns: list[int], period_ns: int) -> list[int]:
-    """How late each timer step came after its slot: the timer's grid phase is the one that makes the
-    steps least late on average (rcl keeps a timer on its grid, skipping slots it is late for), moved so
-    that the quickest 1 % are on time. A stamp read a little before the phase found (by up to 1/20 of a
-    period) is early, not a period late."""
+    """How late each timer step came after its slot of the timer's grid (rcl keeps a timer on its grid,
+    skipping the slots it is late for). The grid's phase is where most steps come (the fullest 1/100 of
+    a period, less one such bin); a step up to 1/10 of a period before it is early, not a period late."""
     import numpy as np  # noqa: PLC0415
-    early = period_ns // 20
+    bin_ns = period_ns // 100
     phases = np.asarray(stamps_ns, dtype=np.int64) % period_ns
-    candidates = np.arange(0, period_ns, period_ns // 500)
-    best = min(candidates, key=lambda phase: int(((phases - phase + early) % period_ns).sum()))
-    lateness = (phases - best + early) % period_ns - early
-    return [int(v) for v in lateness - np.percentile(lateness, 1)]   # the quickest steps as on time
+    fullest = int(np.argmax(np.bincount(phases // bin_ns, minlength=100)))
+    phase = (fullest - 1) * bin_ns
+    early = period_ns // 10
+    return [int(v) for v in (phases - phase + early) % period_ns - early]
 
 
 def report_trace(observer, wall_minus_monotonic_ns: int, names: list[str], samples, gc_logs: dict[str, Path]) -> None:
