@@ -110,7 +110,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
         for node in nodes:
             executor.add_node(node)
         # The start-up's objects (rclpy, numpy, message types, the nodes: some 40,000) are kept for
-        # good: frozen, no later cyclic-GC collection traverses them (a full one costs 16-26 ms of CPU
+        # good: frozen, no later cyclic-GC collection traverses them (a full one costs 11-30 ms of CPU
         # per node otherwise, k times that under a 1/k CPU quota; docs/robot.md §6).
         gc.freeze()
         try:
