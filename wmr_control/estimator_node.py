@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 import sys
+from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -27,7 +29,7 @@ from sensor_msgs.msg import Imu
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import ImuFields, OdometryEncoder, OdometryFields, imu_from_cdr, odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
-from wmr_common.parameters import BOOL, FLOAT, STR, Param, Schema, group_values
+from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, ns_from_stamp
 from wmr_control.estimation import (ESTIMATOR_PARAMETERS, EstimatorConfig, ImuInput, OdometryInput, PoseFix,
@@ -47,24 +49,58 @@ def roll_pitch_of(x: float, y: float, z: float, w: float) -> tuple[float, float]
     return roll, pitch
 
 
-def odometry_input(msg: OdometryFields) -> OdometryInput:
+class UnknownCovariance(NamedTuple):
+    """The variances used where a message's covariance is 0, ROS's "unknown" (docs/estimation.md §3.5)."""
+
+    var_v: float
+    var_omega: float
+    var_gyro: float
+    var_accel: float
+    var_fix: tuple[float, float, float]     # x, y, yaw
+
+
+def odometry_input(msg: OdometryFields, unknown: UnknownCovariance) -> tuple[OdometryInput, bool]:
+    """The filter's sample and whether a twist variance was 0 (unknown: the documented default used)."""
     c = msg.twist_covariance
+    var_v, var_omega = c[0], c[35]
+    defaulted = var_v == 0 or var_omega == 0
+    if defaulted:
+        var_v, var_omega = var_v or unknown.var_v, var_omega or unknown.var_omega
     return OdometryInput(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
-                         c[0], c[35])
+                         var_v, var_omega), defaulted
 
 
-def imu_input(msg: ImuFields) -> ImuInput:
+def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | str, bool]:
+    """The filter's sample (or why it cannot be one) and whether a variance was 0 (unknown: default used).
+
+    sensor_msgs/Imu: covariance[0] = -1 means "no estimate" of that quantity: without an attitude the
+    filter levels with the standstill tilt (§3.3); without a gyro or an accelerometer the sample is refused."""
+    if msg.angular_velocity_covariance[0] == -1 or msg.linear_acceleration_covariance[0] == -1:
+        return 'IMU reports no angular velocity or no linear acceleration (covariance[0] = -1): set use_imu false', False
     has_attitude = msg.orientation_covariance[0] >= 0   # -1: no orientation estimate (sensor_msgs/Imu)
     lac = msg.linear_acceleration_covariance
+    var_gyro, var_accel = msg.angular_velocity_covariance[8], max(lac[0], lac[4])
+    defaulted = var_gyro == 0 or var_accel == 0
+    if defaulted:
+        var_gyro, var_accel = var_gyro or unknown.var_gyro, var_accel or unknown.var_accel
     return ImuInput((msg.gyro_x, msg.gyro_y, msg.gyro_z), (msg.accel_x, msg.accel_y, msg.accel_z),
                     roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw) if has_attitude else None,
-                    msg.angular_velocity_covariance[8], max(lac[0], lac[4]))
+                    var_gyro, var_accel), defaulted
 
 
-def pose_fix(msg: PoseWithCovarianceStamped) -> PoseFix:
+_FIX_BLOCK = (0, 1, 5, 6, 7, 11, 30, 31, 35)    # (x, y, yaw) rows and columns of the 6×6 pose covariance
+
+
+def pose_fix(msg: PoseWithCovarianceStamped, unknown: UnknownCovariance) -> tuple[PoseFix, bool]:
+    """The filter's fix and whether an axis's variance was unknown (0 with its whole row 0): the default used."""
     p, q, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.pose.covariance
-    return PoseFix(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w),
-                   tuple(c[i] for i in (0, 1, 5, 6, 7, 11, 30, 31, 35)))
+    cov = [c[i] for i in _FIX_BLOCK]
+    defaulted = False
+    for axis in range(3):
+        if all(cov[3 * axis + j] == 0 for j in range(3)):
+            cov[4 * axis] = unknown.var_fix[axis]
+            defaulted = True
+    return PoseFix(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), tuple(cov)), defaulted
 
 
 FRAMES = ('world_frame', 'base_frame', 'imu_frame')
@@ -92,6 +128,14 @@ PARAMETERS = Schema('state_estimator', (
     Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)'),
     Param('silence_timeout_s', FLOAT, 0.2, 'an input older than this is reported silent', 's', gt=0, le=60.0),
     Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
+    Param('imu_wait_s', FLOAT, 0.5, 'sim time: wall wait for the IMU sample stamped like an odometry sample, while the '
+          'IMU is stamped like odom (§3.5)', 's', gt=0, le=60.0),
+    Param('unknown_covariance.odom_twist', FLOAT_LIST, (1e-3, 1e-3), 'variances [v m²/s², ω rad²/s²] used where the '
+          'odom twist covariance is 0 (ROS: unknown); hw_bridge\'s default', length=2, gt=0, le=1e6),
+    Param('unknown_covariance.gyro_rad2_s2', FLOAT, 1e-5, 'gyro z variance used where imu/data\'s is 0 (unknown); '
+          'the accelerometer\'s: estimator.accel_noise_m_s2 squared', 'rad²/s²', gt=0, le=1e6),
+    Param('unknown_covariance.fix', FLOAT_LIST, (2.5e-3, 2.5e-3, 2.5e-3), 'variances [x m², y m², yaw rad²] used '
+          'where a fix\'s covariance row is 0 (unknown)', length=3, gt=0, le=1e6),
     *ESTIMATOR_PARAMETERS,
     *ROBOT_PARAMETERS,
 ), checks=(_check_frames, estimator_config, robot_params))
@@ -109,15 +153,26 @@ class StateEstimatorNode(Node):
         self.world_frame, self.base_frame, self.imu_frame = (values[name] for name in FRAMES)
         self.use_imu = values['use_imu']
         self.silence_s = values['silence_timeout_s']
+        self.imu_wait_ns = round(values['imu_wait_s'] * NS_PER_S)
+        self.unknown = UnknownCovariance(*values['unknown_covariance.odom_twist'], values['unknown_covariance.gyro_rad2_s2'],
+                                         values['estimator.accel_noise_m_s2'] ** 2, tuple(values['unknown_covariance.fix']))
         period = values['diagnostics_period_s']
         robot, config = robot_params(values), estimator_config(values)
         self.filter = StateEstimator(robot, config)
 
         self.refused = {'odom': 0, 'imu': 0, 'fix': 0}
         self.reasons = {'odom': '', 'imu': '', 'fix': ''}
+        self.defaulted = {'odom': 0, 'imu': 0, 'fix': 0}     # messages whose covariance was unknown (0)
+        self.imu_waits_expired = 0
         self.published = 0
         self._odom: dict[int, OdometryInput] = {}
-        self._imu: dict[int, ImuInput] = {}
+        self._odom_arrival_ns: dict[int, int] = {}        # steady-clock ns at which each waiting odom came
+        self._imu: dict[int, ImuInput | None] = {}        # None: an IMU sample of that stamp came and was refused
+        # sim time: whether the IMU is stamped like odom (then the step of t waits for the IMU of t, §3.5)
+        self._imu_like_odom = True
+        self._newest_imu_ns: int | None = None
+        self._recent_odom_ns: deque[int] = deque(maxlen=PENDING_STEPS)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
         self._answered: tuple[int, bytes] | None = None   # (stamp, serialized estimate) of the last step
         self.encoder = OdometryEncoder(self.world_frame, self.base_frame)
@@ -128,7 +183,9 @@ class StateEstimatorNode(Node):
         if self.use_imu:
             self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
         self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable)
-        self.create_timer(period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(period, self._publish_diagnostics, clock=self._steady)
+        if self.use_imu and self.sim_time:
+            self.create_timer(min(0.05, values['imu_wait_s'] / 2), self._step_waiting, clock=self._steady)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -136,6 +193,12 @@ class StateEstimatorNode(Node):
         self.refused[source] += 1
         self.reasons[source] = reason
         self.get_logger().warning(f'{source} refused: {reason}', throttle_duration_sec=5.0)
+
+    def _default_used(self, source: str) -> None:
+        if not self.defaulted[source]:
+            self.get_logger().warning(f'{source}: covariance 0 (unknown, ROS convention): using the defaults of '
+                                      f'unknown_covariance.* (docs/estimation.md §3.5); counted in diagnostics')
+        self.defaulted[source] += 1
 
     def _stamp_problem(self, stamp_ns: int, now_ns: int) -> str:
         """'' or why a stamp is refused; now_ns: the node clock at the arrival."""
@@ -163,12 +226,23 @@ class StateEstimatorNode(Node):
         if self._answered is not None and stamp_ns == self._answered[0]:
             self.pub.publish(self._answered[1])     # a resent step: the same answer
             return
-        sample = odometry_input(msg)
+        sample, defaulted = odometry_input(msg, self.unknown)
         reason = check_odometry(sample)
         if reason:
             return self._refuse('odom', reason)
+        if defaulted:
+            self._default_used('odom')
+        if self.use_imu and self.sim_time:
+            if stamp_ns not in self._odom:      # (a resend while waiting does not restart the wait)
+                self._odom_arrival_ns[stamp_ns] = self._steady.now().nanoseconds
+                self._recent_odom_ns.append(stamp_ns)
+                newest_imu = self._newest_imu_ns
+                if newest_imu is not None and newest_imu > stamp_ns and stamp_ns not in self._imu:
+                    self._imu_like_odom = False     # the IMU passed this stamp without a sample at it
+            self._odom[stamp_ns] = sample
+            return self._step_waiting()
         self._odom[stamp_ns] = sample
-        self._step_when_ready(stamp_ns)
+        self._step(stamp_ns)
 
     def _on_imu(self, serialized: bytes) -> None:
         self._last_ns['imu'] = now_ns = self.get_clock().now().nanoseconds
@@ -182,12 +256,21 @@ class StateEstimatorNode(Node):
         problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('imu', problem)
-        sample = imu_input(msg)
-        reason = check_imu(sample)
+        sample, defaulted = imu_input(msg, self.unknown)
+        reason = sample if isinstance(sample, str) else check_imu(sample)
         if reason:
-            return self._refuse('imu', reason)
-        self._imu[stamp_ns] = sample
-        self._step_when_ready(stamp_ns)
+            self._refuse('imu', reason)
+            sample = None              # sim time: the sample of this stamp came; its step does not wait for it
+        elif defaulted:
+            self._default_used('imu')
+        if self.sim_time:
+            self._note_imu_stamp(stamp_ns)
+        if sample is not None or self.sim_time:
+            self._imu[stamp_ns] = sample
+            while len(self._imu) > PENDING_STEPS:
+                del self._imu[min(self._imu)]
+        if self.sim_time:
+            self._step_waiting()
 
     def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
         self._last_ns['fix'] = now_ns = self.get_clock().now().nanoseconds
@@ -197,42 +280,75 @@ class StateEstimatorNode(Node):
         problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('fix', problem)
-        reason = self.filter.add_fix(stamp_ns / NS_PER_S, pose_fix(msg))
+        fix, defaulted = pose_fix(msg, self.unknown)
+        reason = self.filter.add_fix(stamp_ns / NS_PER_S, fix)
         if reason:
             self.reasons['fix'] = reason
+        elif defaulted:
+            self._default_used('fix')
 
-    def _step_when_ready(self, stamp_ns: int) -> None:
-        """Under sim time the step of t waits for both odometry and IMU of t; in real time the newest
-        odometry steps with the newest IMU sample not after it."""
-        if stamp_ns not in self._odom:
-            self._drop_old()
-            return
+    # --- stepping -------------------------------------------------------------------------------
+
+    def _note_imu_stamp(self, stamp_ns: int) -> None:
+        """Sim time: learn whether the IMU is stamped like odom. An IMU sample that passes an odometry
+        stamp it had no sample at (another rate, an offset) shows it is not; one at an odometry stamp
+        with none skipped since the last IMU sample shows it is."""
+        previous = self._newest_imu_ns
+        if previous is None or stamp_ns > previous:
+            skipped = any(previous is not None and previous < t < stamp_ns for t in self._recent_odom_ns)
+            if skipped:
+                self._imu_like_odom = False
+            elif stamp_ns in self._recent_odom_ns:
+                self._imu_like_odom = True
+            self._newest_imu_ns = stamp_ns
+
+    def _step_waiting(self) -> None:
+        """Sim time with an IMU: step the waiting odometry stamps in order. The step of t takes the IMU
+        sample of t when it is in; it waits for it only while the IMU is stamped like odom, no newer
+        odometry or IMU sample has come and for at most imu_wait_s of wall time; otherwise it takes the
+        newest IMU sample before t (docs/estimation.md §3.5). Lockstep stays deterministic with an IMU
+        stamped like odom and never stalls with one that is not (another rate, an offset, silent)."""
+        while self._odom:
+            stamp_ns = min(self._odom)
+            if stamp_ns not in self._imu:
+                newer = (len(self._odom) > 1 or not self._imu_like_odom
+                         or (self._newest_imu_ns is not None and self._newest_imu_ns > stamp_ns))
+                if not newer:
+                    waited = self._steady.now().nanoseconds - self._odom_arrival_ns[stamp_ns]
+                    if waited < self.imu_wait_ns:
+                        return
+                    self.imu_waits_expired += 1
+                    self._imu_like_odom = False
+            self._step(stamp_ns)
+
+    def _step(self, stamp_ns: int) -> None:
+        """Step the filter with the odometry of stamp_ns and the IMU sample of that stamp, else the newest
+        one before it (none in the store: wheels only); older stored samples are dropped."""
         imu = None
         if self.use_imu:
-            if self.sim_time:
-                if stamp_ns not in self._imu:
-                    self._drop_old()
-                    return
-                imu = self._imu.pop(stamp_ns)
+            if stamp_ns in self._imu:
+                imu = self._imu[stamp_ns]
             else:
-                earlier = [s for s in self._imu if s <= stamp_ns]
+                earlier = [s for s in self._imu if s < stamp_ns]
                 imu = self._imu[max(earlier)] if earlier else None
-                for s in earlier:
-                    del self._imu[s]
         odom = self._odom.pop(stamp_ns)
+        self._odom_arrival_ns.pop(stamp_ns, None)
         self._drop_old(stamp_ns)
         result = self.filter.step(stamp_ns / NS_PER_S, odom, imu)
         if isinstance(result, str):
             return self._refuse('odom', result)
         self._publish(stamp_ns, result)
 
-    def _drop_old(self, done_ns: int | None = None) -> None:
+    def _drop_old(self, done_ns: int) -> None:
+        """Forget the samples up to done_ns (an odometry sample older than a step is refused by the filter
+        anyway) and keep the stores bounded."""
         for store in (self._odom, self._imu):
-            if done_ns is not None:
-                for s in [s for s in store if s < done_ns]:
-                    del store[s]
+            for s in [s for s in store if s <= done_ns]:
+                del store[s]
             while len(store) > PENDING_STEPS:
                 del store[min(store)]
+        for s in [s for s in self._odom_arrival_ns if s not in self._odom]:
+            del self._odom_arrival_ns[s]
 
     # --- outputs ------------------------------------------------------------------------------
 
@@ -257,12 +373,18 @@ class StateEstimatorNode(Node):
             level, message = DiagnosticStatus.WARN, 'IMU silent: wheels only'
         elif f.calibration == 'waiting for rest':
             level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
+        elif any(self.defaulted.values()):
+            level, message = DiagnosticStatus.WARN, ('covariance unknown (0) on ' + ', '.join(
+                name for name, count in self.defaulted.items() if count) + ': defaults used')
         values = {'published': self.published, 'steps': c.steps, 'calibration': f.calibration,
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
                   'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
                   'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,
                   'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
                   'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,
+                  **{f'unknown_covariance_{name}': count for name, count in self.defaulted.items()},
+                  'imu_waits_expired': self.imu_waits_expired,
+                  'imu_stamped_like_odom': self._imu_like_odom if self.sim_time and self.use_imu else 'n/a',
                   'mean_nis_recent_fixes': f'{f.mean_recent_fix_nis():.3f}',
                   **{f'innovation_{name}': stats.summary() for name, stats in f.innovations.items()},
                   **{f'last_refusal_{name}': reason for name, reason in self.reasons.items() if reason},

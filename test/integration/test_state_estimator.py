@@ -93,22 +93,23 @@ def _odometry(stamp_ns, frame='odom', var=1e-4, x=0.0):
     return msg
 
 
-def _imu(stamp_ns, frame='imu_link'):
+def _imu(stamp_ns, frame='imu_link', var=1e-3):
     msg = Imu()
     msg.header.stamp, msg.header.frame_id = stamp_from_ns(stamp_ns), frame
     msg.orientation.w = 1.0
     msg.linear_acceleration.z = 9.81
-    msg.angular_velocity_covariance = [1e-6] * 9
-    msg.linear_acceleration_covariance = [1e-3] * 9
+    msg.angular_velocity_covariance = [var * 1e-3] * 9
+    msg.linear_acceleration_covariance = [var] * 9
     return msg
 
 
-def _estimator_and_feeder(executor, depth: int):
-    """A state_estimator on sim time and a feeder node with odom and imu/data publishers and the estimates
-    it receives (a list), both on `executor`."""
+def _estimator_and_feeder(executor, depth: int, **parameters):
+    """A state_estimator on sim time (and `parameters`) and a feeder node with odom and imu/data publishers
+    and the estimates it receives (a list), both on `executor`."""
     from rclpy.parameter import Parameter  # noqa: PLC0415
 
-    node = StateEstimatorNode(context=executor.context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    overrides = [Parameter('use_sim_time', value=True)] + [Parameter(k, value=v) for k, v in parameters.items()]
+    node = StateEstimatorNode(context=executor.context, parameter_overrides=overrides)
     feeder = Node('feeder', context=executor.context)
     for n in (node, feeder):
         executor.add_node(n)
@@ -122,11 +123,11 @@ def test_bad_input_is_refused_and_counted_never_crashes():
     """Wrong frames, missing covariances, NaN and a fix that is not positive definite: refused with the
     reason; good input after it still gives an estimate; lockstep waits for the IMU of each stamp."""
     with ros_executor() as executor:
-        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10)
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, imu_wait_s=60.0)
         fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=10))
         assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
         odom_pub.publish(_odometry(5_000_000, frame='map'))
-        odom_pub.publish(_odometry(5_000_000, var=0.0))
+        odom_pub.publish(_odometry(5_000_000, var=-1e-4))
         nan = _odometry(5_000_000)
         nan.twist.twist.linear.x = math.nan
         odom_pub.publish(nan)
@@ -177,3 +178,93 @@ def test_hostile_bytes_on_the_raw_inputs_are_refused_with_the_reason_never_crash
         assert spin_until(executor, lambda: len(out) == 1)
         assert out[0].header.frame_id == 'odom' and out[0].child_frame_id == 'base_link'
         assert out[0].pose.pose.position.x == pytest.approx(0.5) and out[0].pose.covariance[14] == 1e6
+
+
+def _fix(stamp_ns, x=0.0, frame='odom', variance=0.0):
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp, msg.header.frame_id = stamp_from_ns(stamp_ns), frame
+    msg.pose.pose.position.x = x
+    msg.pose.pose.orientation.w = 1.0
+    msg.pose.covariance = [variance if i in (0, 7, 35) else 0.0 for i in range(36)]
+    return msg
+
+
+def test_unknown_covariances_use_the_documented_defaults_counted_not_refused():
+    """ROS's "all zeros = unknown" (diff_drive_controller's default twist covariance, many IMU drivers,
+    a motion-capture pose): the node estimates with the unknown_covariance.* defaults and counts each,
+    instead of refusing every message (which would stop the robot); negative stays refused."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10)
+        fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=10))
+        assert spin_until(executor, lambda: node.count_publishers('odom') and node.count_publishers('localization/pose')
+                          and feeder.count_subscribers('odometry/filtered'))
+        for k in range(1, 31):
+            imu = _imu(k * 10_000_000, var=0.0)
+            if k > 15:
+                imu.orientation_covariance[0] = -1.0      # no attitude: levelled with the standstill tilt
+            imu_pub.publish(imu)
+            odom_pub.publish(_odometry(k * 10_000_000, var=0.0, x=0.001 * (k > 20)))
+            if k == 10:
+                fix_pub.publish(_fix(k * 10_000_000, x=0.002))
+            assert spin_until(executor, lambda: len(out) == k), (k, node.refused, node.reasons)
+        status = {kv.key: kv.value for kv in node.diagnostics_status().values}
+        assert status['refused_odom'] == status['refused_imu'] == status['fixes_refused'] == '0', status
+        assert int(status['unknown_covariance_odom']) == 30 and int(status['unknown_covariance_imu']) == 30
+        assert status['unknown_covariance_fix'] == '1' and status['fixes_accepted'] == '1'
+        assert node.diagnostics_status().message == 'covariance unknown (0) on odom, imu, fix: defaults used'
+        last = out[-1]
+        assert last.twist.covariance[0] > 0 and last.pose.covariance[0] > 0
+        assert all(math.isfinite(v) for v in (last.pose.pose.position.x, *last.pose.covariance, *last.twist.covariance))
+        assert abs(last.pose.pose.position.x - 0.001) < 0.005 and status['calibration'] == 'calibrated'
+        odom_pub.publish(_odometry(40_000_000, var=-1.0))
+        assert spin_until(executor, lambda: node.refused['odom'] == 1)
+        assert 'covariance' in node.reasons['odom']
+
+
+def _feed_lockstep(executor, node, odom_pub, imu_pub, out, imu_stamps, steps=40):
+    """Publish as a lockstep simulator would: per step k the IMU samples stamped up to t_k (+ its offset),
+    then odom t_k, and wait for the estimate of t_k before the next step. Returns the estimates' stamps."""
+    imu_stamps = list(imu_stamps)
+    for k in range(1, steps + 1):
+        t_ns = k * 5_000_000
+        while imu_stamps and imu_stamps[0] <= t_ns + 1_000_000:
+            imu_pub.publish(_imu(imu_stamps.pop(0)))
+        odom_pub.publish(_odometry(t_ns))
+        assert spin_until(executor, lambda: len(out) == k, timeout_s=20), f'no estimate of step {k}: stalled'
+    return [e.header.stamp.sec * 10 ** 9 + e.header.stamp.nanosec for e in out]
+
+
+@pytest.mark.parametrize('imu_period_ns, offset_ns, expired', [
+    (20_000_000, 0, 1),         # 50 Hz IMU beside 200 Hz odom: the first step waits once, then never
+    (5_000_000, 1_000_000, 0),  # the same rate, stamped 1 ms after odom
+    (5_000_000, -1_000_000, 1),  # ... and 1 ms before it
+    (2_500_000, 0, 0),          # 400 Hz: a sample at every odometry stamp (waited for: deterministic)
+    (None, 0, 1),               # use_imu true but no IMU at all
+])
+def test_sim_time_never_stalls_on_an_imu_not_stamped_like_odom(imu_period_ns, offset_ns, expired):
+    """Lockstep waits for the IMU sample of t only while the IMU is stamped like odom: an IMU at another
+    rate, with an offset or silent costs at most one bounded wait (imu_wait_s), never a stall."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=50, imu_wait_s=0.3)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        stamps = [] if imu_period_ns is None else range(imu_period_ns + offset_ns, 10 ** 9, imu_period_ns)
+        published = _feed_lockstep(executor, node, odom_pub, imu_pub, out, stamps)
+        assert published == [k * 5_000_000 for k in range(1, 41)]
+        assert node.imu_waits_expired == expired
+        assert node._imu_like_odom == (imu_period_ns == 2_500_000)
+        assert node.refused == {'odom': 0, 'imu': 0, 'fix': 0}
+
+
+def test_sim_time_an_imu_sample_refused_at_a_stamp_does_not_hold_its_step():
+    """An IMU sample of t that came but is refused (NaN) releases the step of t at once, wheels only."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, imu_wait_s=60.0)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        for k in (1, 2, 3):
+            imu = _imu(k * 5_000_000)
+            if k == 2:
+                imu.angular_velocity.z = math.nan
+            imu_pub.publish(imu)
+            odom_pub.publish(_odometry(k * 5_000_000))
+            assert spin_until(executor, lambda: len(out) == k), k
+        assert node.refused['imu'] == 1 and 'non-finite' in node.reasons['imu'] and node.imu_waits_expired == 0
