@@ -1,4 +1,4 @@
-"""Serialized nav_msgs/Odometry, sensor_msgs/Imu and JointState: decoders for raw subscriptions, encoders for raw publishing.
+"""Serialized nav_msgs/Odometry, sensor_msgs/Imu, JointState and PoseWithCovarianceStamped: decoders for raw subscriptions, encoders for raw publishing.
 
 rclpy turns every message it takes into Python objects: an Odometry is 13 nested message objects and
 two 36-element numpy arrays, built twice over (defaults, then the received values), about 50 µs on an
@@ -60,6 +60,21 @@ class OdometryFields(NamedTuple):
     twist_covariance: tuple[float, ...]
 
 
+class PoseWithCovarianceFields(NamedTuple):
+    """geometry_msgs/PoseWithCovarianceStamped; the covariance row-major, 36 values."""
+
+    stamp_ns: int
+    frame_id: str
+    x: float
+    y: float
+    z: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+    covariance: tuple[float, ...]
+
+
 class ImuFields(NamedTuple):
     """sensor_msgs/Imu; the covariances row-major, 9 values each."""
 
@@ -118,6 +133,16 @@ def odometry_from_cdr(data: bytes) -> OdometryFields:
     return OdometryFields(stamp_ns, frame_id, child_frame_id, *_POSE.unpack_from(data, pose),
                           *_TWIST.unpack_from(data, twist), _COVARIANCE_36.unpack_from(data, pose + _POSE.size),
                           _COVARIANCE_36.unpack_from(data, twist + _TWIST.size))
+
+
+def pose_with_covariance_from_cdr(data: bytes) -> PoseWithCovarianceFields:
+    """The fields of a serialized geometry_msgs/PoseWithCovarianceStamped; ValueError if malformed."""
+    stamp_ns, frame_id, offset = _header(data, 'pose')
+    pose = _align8(offset)
+    if pose + _POSE.size + COVARIANCE_36_BYTES > len(data):
+        raise ValueError('pose message is truncated')
+    return PoseWithCovarianceFields(stamp_ns, frame_id, *_POSE.unpack_from(data, pose),
+                                    _COVARIANCE_36.unpack_from(data, pose + _POSE.size))
 
 
 def imu_from_cdr(data: bytes) -> ImuFields:

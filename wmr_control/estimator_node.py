@@ -6,9 +6,10 @@ publishes `odometry/filtered` (pose of A in the world frame, twist with linear.y
 `odom` of t_k and, with `use_imu`, `imu/data` of t_k are in, whichever came first; fixes are queued
 on arrival and applied at their stamps (`estimator.fix_hold_s` makes that deterministic in lockstep).
 Every input is checked; a refused one is counted with its reason and never reaches the filter.
-`odom` and `imu/data` are taken and `odometry/filtered` is given as serialized bytes
-(wmr_common/cdr_messages.py): rclpy's conversion of those messages to Python objects and back cost
-most of the node's CPU (docs/robot.md §6).
+`odom`, `imu/data` and `localization/pose` are taken and `odometry/filtered` is given as serialized
+bytes (wmr_common/cdr_messages.py): rclpy's conversion of those messages to Python objects and back cost
+most of the node's CPU (docs/robot.md §6), and a malformed message is then refused with the decoder's
+reason and counted instead of dropped by rclpy unseen.
 """
 from __future__ import annotations
 
@@ -27,11 +28,12 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from wmr_common import diagnostics
-from wmr_common.cdr_messages import ImuFields, OdometryEncoder, OdometryFields, imu_from_cdr, odometry_from_cdr
+from wmr_common.cdr_messages import (ImuFields, OdometryEncoder, OdometryFields, PoseWithCovarianceFields, imu_from_cdr,
+                                      odometry_from_cdr, pose_with_covariance_from_cdr)
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
-from wmr_common.ros_time import NS_PER_S, ns_from_stamp
+from wmr_common.ros_time import NS_PER_S
 from wmr_control.estimation import (ESTIMATOR_PARAMETERS, EstimatorConfig, ImuInput, OdometryInput, PoseFix,
                                     StateEstimator, check_imu, check_odometry)
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
@@ -91,16 +93,16 @@ def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | st
 _FIX_BLOCK = (0, 1, 5, 6, 7, 11, 30, 31, 35)    # (x, y, yaw) rows and columns of the 6×6 pose covariance
 
 
-def pose_fix(msg: PoseWithCovarianceStamped, unknown: UnknownCovariance) -> tuple[PoseFix, bool]:
+def pose_fix(msg: PoseWithCovarianceFields, unknown: UnknownCovariance) -> tuple[PoseFix, bool]:
     """The filter's fix and whether an axis's variance was unknown (0 with its whole row 0): the default used."""
-    p, q, c = msg.pose.pose.position, msg.pose.pose.orientation, msg.pose.covariance
+    c = msg.covariance
     cov = [c[i] for i in _FIX_BLOCK]
     defaulted = False
     for axis in range(3):
         if all(cov[3 * axis + j] == 0 for j in range(3)):
             cov[4 * axis] = unknown.var_fix[axis]
             defaulted = True
-    return PoseFix(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), tuple(cov)), defaulted
+    return PoseFix(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), tuple(cov)), defaulted
 
 
 FRAMES = ('world_frame', 'base_frame', 'imu_frame')
@@ -125,7 +127,7 @@ PARAMETERS = Schema('state_estimator', (
     Param('world_frame', STR, 'odom', 'frame of odom, fixes and the estimate', non_empty=True),
     Param('base_frame', STR, 'base_link', 'body frame (child of the estimate)', non_empty=True),
     Param('imu_frame', STR, 'imu_link', 'frame_id of imu/data', non_empty=True),
-    Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step)'),
+    Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step, §3.5)'),
     Param('silence_timeout_s', FLOAT, 0.2, 'an input older than this is reported silent', 's', gt=0, le=60.0),
     Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
     Param('imu_wait_s', FLOAT, 0.5, 'sim time: wall wait for the IMU sample stamped like an odometry sample, while the '
@@ -182,7 +184,7 @@ class StateEstimatorNode(Node):
         self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data, raw=True)
         if self.use_imu:
             self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
-        self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable)
+        self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable, raw=True)
         self.create_timer(period, self._publish_diagnostics, clock=self._steady)
         if self.use_imu and self.sim_time:
             self.create_timer(min(0.05, values['imu_wait_s'] / 2), self._step_waiting, clock=self._steady)
@@ -272,11 +274,15 @@ class StateEstimatorNode(Node):
         if self.sim_time:
             self._step_waiting()
 
-    def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
+    def _on_fix(self, serialized: bytes) -> None:
         self._last_ns['fix'] = now_ns = self.get_clock().now().nanoseconds
-        if msg.header.frame_id != self.world_frame:
-            return self._refuse('fix', f'frame {msg.header.frame_id!r}, expected {self.world_frame!r}')
-        stamp_ns = ns_from_stamp(msg.header.stamp)
+        try:
+            msg = pose_with_covariance_from_cdr(serialized)
+        except ValueError as error:
+            return self._refuse('fix', str(error))
+        if msg.frame_id != self.world_frame:
+            return self._refuse('fix', f'frame {msg.frame_id!r}, expected {self.world_frame!r}')
+        stamp_ns = msg.stamp_ns
         problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('fix', problem)

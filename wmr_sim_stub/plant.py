@@ -92,7 +92,7 @@ def scenario_by_name(name: str) -> Scenario:
 NOISE_UNITS = {'position_m': 'm', 'yaw_rad': 'rad', 'speed_m_s': 'm/s', 'yaw_rate_rad_s': 'rad/s',
                'lateral_speed_m_s': 'm/s', 'gyro_rad_s': 'rad/s', 'accel_m_s2': 'm/s²'}
 NOISE_PARAMETERS = tuple(Param(f'noise.{f}', FLOAT, 0.0, f'sensor noise σ of {f}', unit,
-                               ge=0) for f, unit in NOISE_UNITS.items())
+                               ge=0, le=1e3) for f, unit in NOISE_UNITS.items())
 """The sensor noise parameters (σ of each channel; 0: perfect), checked by SensorNoise."""
 
 

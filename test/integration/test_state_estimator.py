@@ -165,14 +165,19 @@ def test_hostile_bytes_on_the_raw_inputs_are_refused_with_the_reason_never_crash
                good_odom[:12] + b'\xff\xff\xff\x7f' + good_odom[16:]]
     with ros_executor() as executor:
         node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=20)
-        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=20))
+        assert spin_until(executor, lambda: node.count_publishers('odom') and node.count_publishers('localization/pose')
+                          and feeder.count_subscribers('odometry/filtered'))
         for count, data in enumerate(hostile, start=1):   # one at a time: the inputs' QoS keeps the last 5
             odom_pub.publish(data)
             imu_pub.publish(data)
-            assert spin_until(executor, lambda: node.refused['odom'] == node.refused['imu'] == count), node.refused
-        assert node.refused['fix'] == 0 and not out
+            fix_pub.publish(data)
+            assert spin_until(executor, lambda: node.refused['odom'] == node.refused['imu'] == node.refused['fix'] == count), \
+                node.refused
+        assert not out and node.filter.counters.fixes_refused == 0
         assert node.reasons['odom'] == 'odometry message has a malformed string'   # the last one's reason
         assert node.reasons['imu'] == 'IMU message has a malformed string'
+        assert node.reasons['fix'] == 'pose message has a malformed string'
         odom_pub.publish(serialize_message(_odometry(10_000_000, x=0.5)))
         imu_pub.publish(serialize_message(_imu(10_000_000)))
         assert spin_until(executor, lambda: len(out) == 1)

@@ -9,9 +9,11 @@ import pytest
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import Imu, JointState
 
 from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, clock_to_cdr,
+                                      pose_with_covariance_from_cdr,
                                      imu_from_cdr,
                                      joint_state_from_cdr, odometry_from_cdr)
 from wmr_common.wheel_command import wheel_torques_from_command
@@ -62,6 +64,23 @@ def test_imu_fields_are_rclpys_for_every_string_alignment(frame_id):
     assert imu_from_cdr(serialize_message(msg)) == (7_999_999_999, frame_id, *values, tuple(msg.orientation_covariance),
                                                     tuple(msg.angular_velocity_covariance),
                                                     tuple(msg.linear_acceleration_covariance))
+
+
+@pytest.mark.parametrize('frame_id', FRAMES)
+def test_pose_with_covariance_fields_are_rclpys_for_every_string_alignment(frame_id):
+    rng = random.Random(frame_id)
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = -3, 123_456_789
+    values = [rng.uniform(-10, 10) for _ in range(7)]
+    p = msg.pose.pose
+    p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = values
+    msg.pose.covariance = [rng.random() for _ in range(36)]
+    data = serialize_message(msg)
+    assert pose_with_covariance_from_cdr(data) == (-3 * 1_000_000_000 + 123_456_789, frame_id, *values,
+                                                   tuple(msg.pose.covariance))
+    with pytest.raises(ValueError, match='pose message is truncated'):
+        pose_with_covariance_from_cdr(data[:-1])
 
 
 def test_non_finite_values_pass_through_for_the_consumer_to_refuse():
