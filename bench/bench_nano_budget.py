@@ -28,7 +28,10 @@ command stamps), the command age when the board decodes it p50/p99 (stamp to `mo
 --log-commands`, both clocks of this host; matched by torque value, so only for commands of a torque
 sent once: zero and saturated torques repeat), the odometry age (stamp to arrival here, this process
 unconfined), and the last diagnostics message of every node (why a controller gives zero torque).
-Compare k = 1 (no real limit) in the same session for a baseline.
+Compare k = 1 (no real limit) in the same session for a baseline. The graph takes precedence over the
+machine's other work (--weight, default 40 nice-0 processes' weight per process), as on a Nano that runs
+only it; the quota still holds each process to 1/k of a core. The ROS domain (ROS_DOMAIN_ID, else a free
+one) is held under wmr_common/ros_domain.py's lock, so that no `wmr run` or test suite joins the graph.
 
 --trace finds where the missed steps come from: every node runs under bench/gc_trace.py (each cyclic-GC
 collection with its CLOCK_MONOTONIC start and length), the quota's throttled time of every process is
@@ -37,6 +40,7 @@ sampled every 10 ms, and each gap in the controller's steps is printed with what
 lateness (a step's stamp after its slot of the 200 Hz grid) and the GC pauses per process.
 
     sudo .venv/bin/python bench/bench_nano_budget.py [--k 4] [--record] [--one-process] [--duration-s 60] [--trace]
+        [--weight 40]
 """
 from __future__ import annotations
 
@@ -91,7 +95,7 @@ class CpuQuota:
     def __init__(self, root: Path, version: int) -> None:
         self.root, self.version = root, version
         self.groups: list[Path] = []
-        self.weight_per_process = 1.0   # of a nice-0 process's, for the parent group (see confine)
+        self.weight_per_process = 1.0   # in nice-0 processes, for the parent group (see confine)
 
     @staticmethod
     def find() -> CpuQuota:
@@ -134,7 +138,9 @@ class CpuQuota:
         self.groups.append(group)
         # The parent group competes with the machine's other processes as ONE entity of the default
         # weight: left so, all the graph's processes together would weigh as much as one process of
-        # another program. Weighed per process, each weighs as it would without the cgroups.
+        # another program. Weighed per process (weight_per_process 1), each weighs as it would without
+        # the cgroups; more gives the graph precedence over the machine's other work (the kernel's
+        # maximum caps it).
         name, default, maximum = self.WEIGHT[self.version]
         weight = min(maximum, round(default * self.weight_per_process * len(self.groups)))
         (self.root / name).write_text(str(weight))
@@ -485,9 +491,10 @@ def main() -> None:
     parser.add_argument('--period-us', type=int, default=5000, help='cgroup quota period [µs] (quota >= 1000)')
     parser.add_argument('--duration-s', type=float, default=60.0)
     parser.add_argument('--record', action='store_true', help='with the recorder')
-    parser.add_argument('--weight', type=float, default=1.0,
-                        help="each process's CPU weight against the machine's other processes, in nice-0 processes "
-                             '(1: as without the cgroups; more stands for a Nano that runs nothing else)')
+    parser.add_argument('--weight', type=float, default=40.0,
+                        help="each process's CPU weight against the machine's other processes, in nice-0 processes: "
+                             'the default gives the graph precedence, as on a Nano that runs only it; 1: as '
+                             'ordinary processes (as without the cgroups)')
     parser.add_argument('--trace', action='store_true',
                         help='print what happened around each missed step (GC pauses, throttling; see above)')
     parser.add_argument('--one-process', action='store_true',
