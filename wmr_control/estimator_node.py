@@ -109,7 +109,7 @@ FRAMES = ('world_frame', 'base_frame', 'imu_frame')
 
 
 def _check_frames(values: dict) -> None:
-    for name in FRAMES:
+    for name in (*FRAMES, 'odom_frame'):
         if values[name].startswith('/') or ' ' in values[name]:
             raise ValueError(f'{name} must be a frame id without a leading slash or spaces, got {values[name]!r}')
 
@@ -124,7 +124,10 @@ def robot_params(values: dict) -> RobotParams:
 
 
 PARAMETERS = Schema('state_estimator', (
-    Param('world_frame', STR, 'odom', 'frame of odom, fixes and the estimate', non_empty=True),
+    Param('world_frame', STR, 'odom', 'frame of the fixes and the estimate (and of odom unless odom_frame is set)',
+          non_empty=True),
+    Param('odom_frame', STR, '', "frame_id of odom when it is not world_frame (e.g. 'odom' with fixes and the estimate "
+          "in 'map', §3.5); empty: world_frame"),
     Param('base_frame', STR, 'base_link', 'body frame (child of the estimate)', non_empty=True),
     Param('imu_frame', STR, 'imu_link', 'frame_id of imu/data', non_empty=True),
     Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step, §3.5)'),
@@ -153,6 +156,7 @@ class StateEstimatorNode(Node):
         values = self.parameters.values
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self.world_frame, self.base_frame, self.imu_frame = (values[name] for name in FRAMES)
+        self.odom_frame = values['odom_frame'] or self.world_frame
         self.use_imu = values['use_imu']
         self.silence_s = values['silence_timeout_s']
         self.imu_wait_ns = round(values['imu_wait_s'] * NS_PER_S)
@@ -176,6 +180,7 @@ class StateEstimatorNode(Node):
         self._recent_odom_ns: deque[int] = deque(maxlen=PENDING_STEPS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
+        self._accepted_ns = {'odom': None, 'imu': None}               # ... of the last one not refused
         self._answered: tuple[int, bytes] | None = None   # (stamp, serialized estimate) of the last step
         self.encoder = OdometryEncoder(self.world_frame, self.base_frame)
         reliable = QoSProfile(depth=10)
@@ -219,9 +224,9 @@ class StateEstimatorNode(Node):
         except ValueError as error:
             return self._refuse('odom', str(error))
         stamp_ns = msg.stamp_ns
-        if msg.frame_id != self.world_frame or msg.child_frame_id != self.base_frame:
+        if msg.frame_id != self.odom_frame or msg.child_frame_id != self.base_frame:
             return self._refuse('odom', f'frames {msg.frame_id!r} -> {msg.child_frame_id!r}, '
-                                        f'expected {self.world_frame!r} -> {self.base_frame!r}')
+                                        f'expected {self.odom_frame!r} -> {self.base_frame!r}')
         problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('odom', problem)
@@ -234,6 +239,7 @@ class StateEstimatorNode(Node):
             return self._refuse('odom', reason)
         if defaulted:
             self._default_used('odom')
+        self._accepted_ns['odom'] = now_ns
         if self.use_imu and self.sim_time:
             if stamp_ns not in self._odom:      # (a resend while waiting does not restart the wait)
                 self._odom_arrival_ns[stamp_ns] = self._steady.now().nanoseconds
@@ -263,8 +269,10 @@ class StateEstimatorNode(Node):
         if reason:
             self._refuse('imu', reason)
             sample = None              # sim time: the sample of this stamp came; its step does not wait for it
-        elif defaulted:
-            self._default_used('imu')
+        else:
+            self._accepted_ns['imu'] = now_ns
+            if defaulted:
+                self._default_used('imu')
         if self.sim_time:
             self._note_imu_stamp(stamp_ns)
         if sample is not None or self.sim_time:
@@ -370,13 +378,20 @@ class StateEstimatorNode(Node):
     def diagnostics_status(self) -> DiagnosticStatus:
         f, c = self.filter, self.filter.counters
         now = self.get_clock().now().nanoseconds
-        silent = [name for name in (('odom', 'imu') if self.use_imu else ('odom',))
-                  if self._last_ns[name] is None or (now - self._last_ns[name]) / NS_PER_S > self.silence_s]
+        sources = ('odom', 'imu') if self.use_imu else ('odom',)
+        silent, refused = ([name for name in sources if times[name] is None or (now - times[name]) / NS_PER_S > self.silence_s]
+                           for times in (self._last_ns, self._accepted_ns))
         level, message = DiagnosticStatus.OK, 'estimating'
         if 'odom' in silent:
             level, message = DiagnosticStatus.ERROR, 'no odometry' if self._last_ns['odom'] is None else 'odometry silent'
+        elif 'odom' in refused:      # it comes, but every sample is refused: nothing is estimated
+            level, message = DiagnosticStatus.ERROR, f'odometry refused: {self.reasons["odom"]}'
         elif silent:
             level, message = DiagnosticStatus.WARN, 'IMU silent: wheels only'
+        elif refused:
+            level, message = DiagnosticStatus.WARN, f'IMU refused: {self.reasons["imu"]}: wheels only'
+        elif self.refused['fix'] and not c.fixes_accepted:
+            level, message = DiagnosticStatus.WARN, f'fixes refused: {self.reasons["fix"]}'
         elif f.calibration == 'waiting for rest':
             level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
         elif any(self.defaulted.values()):

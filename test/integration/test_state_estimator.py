@@ -2,6 +2,7 @@
 import math
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -139,6 +140,8 @@ def test_bad_input_is_refused_and_counted_never_crashes():
         assert spin_until(executor, lambda: node.refused['odom'] >= 3 and node.refused['imu'] >= 1
                           and node.filter.counters.fixes_refused >= 1)
         assert not out
+        status = node.diagnostics_status()     # every odometry sample refused: nothing is estimated, and it says so
+        assert status.level == DiagnosticStatus.ERROR and status.message.startswith('odometry refused: ')
         for k in (1, 2, 3):
             odom_pub.publish(_odometry(k * 10_000_000))
             spin_until(executor, lambda: False, timeout_s=0.05)
@@ -273,3 +276,43 @@ def test_sim_time_an_imu_sample_refused_at_a_stamp_does_not_hold_its_step():
             odom_pub.publish(_odometry(k * 5_000_000))
             assert spin_until(executor, lambda: len(out) == k), k
         assert node.refused['imu'] == 1 and 'non-finite' in node.reasons['imu'] and node.imu_waits_expired == 0
+
+
+def test_fixes_in_map_with_odometry_in_odom_give_the_estimate_in_map():
+    """A localiser in `map` (AMCL, slam_toolbox) beside wheel odometry in `odom`: with world_frame map and
+    odom_frame odom the filter's pose offset absorbs map -> odom (docs/estimation.md §3.5). The first fix,
+    2.2 m and 0.5 rad away, is gated until the lost-filter net (§3.7) lets the fixes pull the estimate over;
+    then the odometry's motion is carried into map along the map heading."""
+    offset_x, offset_y, offset_yaw = 2.0, 1.0, 0.5
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, world_frame='map',
+                                                                     odom_frame='odom')
+        fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=10))
+        assert spin_until(executor, lambda: node.count_publishers('odom') and node.count_publishers('localization/pose')
+                          and feeder.count_subscribers('odometry/filtered'))
+        x_odom = 0.0
+        for k in range(1, 301):
+            t_ns = k * 5_000_000
+            moving = k > 150
+            x_odom += 0.0005 if moving else 0.0       # 0.1 m/s along odom's x
+            odom = _odometry(t_ns, x=x_odom)
+            odom.twist.twist.linear.x = 0.1 if moving else 0.0
+            imu_pub.publish(_imu(t_ns))
+            odom_pub.publish(odom)
+            if k % 10 == 0:
+                fix = _fix(t_ns, frame='map', variance=4e-4)
+                fix.pose.pose.position.x = offset_x + x_odom * math.cos(offset_yaw)
+                fix.pose.pose.position.y = offset_y + x_odom * math.sin(offset_yaw)
+                fix.pose.pose.orientation.z, fix.pose.pose.orientation.w = math.sin(offset_yaw / 2), math.cos(offset_yaw / 2)
+                fix_pub.publish(fix)
+            assert spin_until(executor, lambda: len(out) == k), (k, node.refused, node.reasons)
+        last = out[-1]
+        assert last.header.frame_id == 'map' and node.refused == {'odom': 0, 'imu': 0, 'fix': 0}
+        c = node.filter.counters
+        assert c.fix_recoveries >= 1 and c.fixes_accepted >= 20
+        assert last.pose.pose.position.x == pytest.approx(offset_x + x_odom * math.cos(offset_yaw), abs=0.01)
+        assert last.pose.pose.position.y == pytest.approx(offset_y + x_odom * math.sin(offset_yaw), abs=0.01)
+        assert 2 * math.atan2(last.pose.pose.orientation.z, last.pose.pose.orientation.w) == pytest.approx(offset_yaw, abs=0.01)
+        fix_pub.publish(_fix(301 * 5_000_000, frame='odom', variance=4e-4))
+        assert spin_until(executor, lambda: node.refused['fix'] == 1)
+        assert node.reasons['fix'] == "frame 'odom', expected 'map'"
