@@ -78,7 +78,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
-    Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps resets the filter', 's', gt=0, le=10.0),
+    Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
 _DEFAULTS = {p.name[len('estimator.'):]: p.default for p in ESTIMATOR_PARAMETERS}
@@ -383,8 +383,10 @@ class StateEstimator:
 
     # --- lifecycle ----------------------------------------------------------------------------
 
-    def reset(self) -> None:
-        """Forget everything (a new run): the next step initialises the filter on its odometry."""
+    def reset(self, keep_calibration: bool = False) -> None:
+        """Forget everything (a new run): the next step initialises the filter on its odometry.
+        keep_calibration (a gap in the same run): the tilt and the calibration state stay."""
+        self._restart_from: tuple | None = None       # (state, covariance, gap s) carried over a gap
         self._history: list[_Record] = []
         self._pending_fixes: list[tuple[float, PoseFix]] = []
         self._next_fix_due = math.inf                    # the earliest t_f + fix_hold_s of the pending fixes
@@ -393,8 +395,9 @@ class StateEstimator:
         self._last_counts_pose: tuple | None = None
         self._tilt_sum = [0.0, 0.0, 0.0]
         self._tilt_n = 0
-        self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
-        self.calibration = 'waiting for rest'
+        if not keep_calibration:
+            self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
+            self.calibration = 'waiting for rest'
         self.last_estimate: Estimate | None = None
 
     # --- inputs -------------------------------------------------------------------------------
@@ -425,9 +428,11 @@ class StateEstimator:
                 return self.counters.last_refusal
             elif t == last_t:
                 return self.last_estimate            # the same step again (a resend)
-            elif t - last_t > self.config.max_dt_s:
+            elif t - last_t > self.config.max_dt_s:     # a gap in the same run: restart the motion (§3.5)
                 self.counters.resets += 1
-                self.reset()
+                last = history[-1]
+                self.reset(keep_calibration=True)
+                self._restart_from = (last.state, last.cov, t - last_t)
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
@@ -438,6 +443,9 @@ class StateEstimator:
         self._last_step = record
         if not history:
             record.state, record.cov = self._initial(odom)
+            if self._restart_from is not None:
+                self._carry_over(record.state, record.cov, *self._restart_from)
+                self._restart_from = None
             history.append(record)
         else:
             history.append(record)
@@ -522,6 +530,22 @@ class StateEstimator:
                      cfg.initial_gyro_bias_rad_s ** 2, cfg.initial_accel_bias_m_s2 ** 2,
                      cfg.initial_accel_bias_m_s2 ** 2, cfg.initial_force_scale_std ** 2])
         return x, P
+
+    _CARRIED = [DX, DY, DTH, BG, BAX, BAY, K]     # what a gap in the odometry does not change (§3.5)
+
+    def _carry_over(self, x: list, P: np.ndarray, last_x: list, last_P: np.ndarray, gap_s: float) -> None:
+        """After a gap longer than max_dt_s: x, P (initialised on the odometry after it) take the pose
+        offset, the biases and k from before the gap, their covariance grown by the process noise over
+        the gap and the pose offset's by the last lateral slip over it (the encoder counts are absolute,
+        so the offset is still the true pose minus the encoder pose but for the slip in the gap)."""
+        carried = self._CARRIED
+        for i in carried:
+            x[i] = last_x[i]
+        block = np.ix_(carried, carried)
+        P[block] = last_P[block] + np.diag(self._Q_per_s[False].diagonal()[carried]) * gap_s
+        slip = (last_x[XI] - self.lateral.a * last_x[W]) * gap_s
+        P[DX, DX] += slip ** 2
+        P[DY, DY] += slip ** 2
 
     def _process(self, i: int) -> None:
         """Recompute record i from record i − 1 (prediction to its time, then its measurements)."""

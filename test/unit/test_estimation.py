@@ -386,3 +386,37 @@ def test_k_process_noise_stays_put_with_consistent_fixes():
     est, _, _ = drive(6000, seed=2)
     assert est.counters.fixes_accepted > 200
     assert est.k_noise_scale < 2.0, est.k_noise_scale
+
+
+def test_a_gap_restarts_the_motion_but_keeps_the_pose_offset_biases_and_calibration():
+    """A silence longer than max_dt_s in the same run (a USB hiccup, a stalled process): the encoder counts
+    are absolute, so the pose offset learnt from the fixes, the biases, k and the standstill tilt stay;
+    only v, ω and ξ start again from the odometry (docs/estimation.md §3.5). Before, the filter forgot it
+    all: the estimate jumped back to the encoder pose and the tilt waited for the next standstill."""
+    est = StateEstimator(ROBOT, EstimatorConfig(initial_pose_std=(0.05, 0.05, 0.05)))   # the fixes set the offset
+    tilt = (0.03, -0.02)
+    gravity = (-9.81 * math.sin(tilt[1]), 9.81 * math.sin(tilt[0]) * math.cos(tilt[1]), 9.81 * math.cos(tilt[0]) * math.cos(tilt[1]))
+    imu = ImuInput((0.0, 0.0, 0.001), gravity, None, 1e-6, 1e-3)    # no attitude: levelled with the standstill tilt
+    fix_cov = (1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4)
+    t, x = 0.0, 0.0
+    for k in range(400):                       # 1 s at rest, then 1 s at 0.1 m/s; a fix 2 cm / -1 cm off every 0.1 s
+        t = round(0.005 * (k + 1), 6)
+        v = 0.1 if k >= 200 else 0.0
+        x += v * 0.005
+        est.step(t, OdometryInput(x, 0.0, 0.0, v, 0.0, 1e-6, 1e-6), imu)
+        if k % 20 == 19:
+            assert est.add_fix(t, PoseFix(x + 0.02, -0.01, 0.0, fix_cov)) == ''
+    before = est.step(t, OdometryInput(x, 0.0, 0.0, 0.1, 0.0, 1e-6, 1e-6), imu)
+    state_before, tilt_before, var_x_before = est.state, est.tilt, est.covariance[0, 0]
+    assert est.calibration == 'calibrated' and tilt_before == pytest.approx(tilt, abs=1e-6)
+    assert before.x_m - x == pytest.approx(0.02, abs=0.003) and before.y_m == pytest.approx(-0.01, abs=0.003)
+    x += 0.1 * 0.6
+    after = est.step(t + 0.6, OdometryInput(x, 0.0, 0.0, 0.1, 0.0, 1e-6, 1e-6), imu)
+    assert est.counters.resets == 1 and len(est._history) == 1
+    assert after.x_m - x == pytest.approx(state_before[0], abs=1e-12)     # the offset carried over
+    assert after.y_m == pytest.approx(state_before[1], abs=1e-12)
+    assert est.state[[BG, K]] == pytest.approx(state_before[[BG, K]], abs=1e-12)
+    assert est.calibration == 'calibrated' and est.tilt == tilt_before
+    assert est.covariance[0, 0] > var_x_before                                     # grown by the gap
+    est.step(0.1, OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6), imu)        # the clock jumped back: a new run
+    assert est.counters.resets == 2 and est.calibration == 'waiting for rest' and est.tilt is None
