@@ -124,10 +124,10 @@ def robot_params(values: dict) -> RobotParams:
 
 
 PARAMETERS = Schema('state_estimator', (
-    Param('world_frame', STR, 'odom', 'frame of the fixes and the estimate (and of odom unless odom_frame is set)',
+    Param('world_frame', STR, 'odom', "frame of the fixes and the estimate ('map' for a localiser in map, §3.5)",
           non_empty=True),
-    Param('odom_frame', STR, '', "frame_id of odom when it is not world_frame (e.g. 'odom' with fixes and the estimate "
-          "in 'map', §3.5); empty: world_frame"),
+    Param('odom_frame', STR, 'odom', 'frame_id of the wheel odometry (REP-105 odom; may differ from world_frame, §3.5)',
+          non_empty=True),
     Param('base_frame', STR, 'base_link', 'body frame (child of the estimate)', non_empty=True),
     Param('imu_frame', STR, 'imu_link', 'frame_id of imu/data', non_empty=True),
     Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step, §3.5)'),
@@ -156,7 +156,7 @@ class StateEstimatorNode(Node):
         values = self.parameters.values
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self.world_frame, self.base_frame, self.imu_frame = (values[name] for name in FRAMES)
-        self.odom_frame = values['odom_frame'] or self.world_frame
+        self.odom_frame = values['odom_frame']
         self.use_imu = values['use_imu']
         self.silence_s = values['silence_timeout_s']
         self.imu_wait_ns = round(values['imu_wait_s'] * NS_PER_S)

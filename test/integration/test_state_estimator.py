@@ -279,14 +279,13 @@ def test_sim_time_an_imu_sample_refused_at_a_stamp_does_not_hold_its_step():
 
 
 def test_fixes_in_map_with_odometry_in_odom_give_the_estimate_in_map():
-    """A localiser in `map` (AMCL, slam_toolbox) beside wheel odometry in `odom`: with world_frame map and
-    odom_frame odom the filter's pose offset absorbs map -> odom (docs/estimation.md §3.5). The first fix,
+    """A localiser in `map` (AMCL, slam_toolbox) beside wheel odometry in `odom`: with world_frame map (and
+    odom_frame's default odom) the filter's pose offset absorbs map -> odom (docs/estimation.md §3.5). The first fix,
     2.2 m and 0.5 rad away, is gated until the lost-filter net (§3.7) lets the fixes pull the estimate over;
     then the odometry's motion is carried into map along the map heading."""
     offset_x, offset_y, offset_yaw = 2.0, 1.0, 0.5
     with ros_executor() as executor:
-        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, world_frame='map',
-                                                                     odom_frame='odom')
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, world_frame='map')
         fix_pub = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', QoSProfile(depth=10))
         assert spin_until(executor, lambda: node.count_publishers('odom') and node.count_publishers('localization/pose')
                           and feeder.count_subscribers('odometry/filtered'))
