@@ -136,11 +136,16 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
             fast = FAST_DECODERS.get(schema.name) if schema is not None and channel.message_encoding == 'cdr' else None
             decoders[channel.id] = (name, factory.decoder_for(channel.message_encoding, schema), fast)
 
+    odometry_kept: list = []   # (channel, message) of `odom`: decoded only when the bag has no ground truth
+
     def on_message(channel, message) -> None:
-        entry = decoders.get(channel.id)
-        if entry is None or entry[1] is None:
+        name, decode, fast = decoders[channel.id]
+        if name == MEASURED_TOPICS[1]:
+            odometry_kept.append((channel, message))
             return
-        name, decode, fast = entry
+        decode_message(name, decode, fast, message)
+
+    def decode_message(name, decode, fast, message) -> None:
         if name == TRAJECTORY_TOPIC:   # decoded later, as the controller decodes it
             rows[name][message.log_time] = bytes(message.data)
             return
@@ -166,9 +171,13 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
             rows[name][_stamp_ns(msg)] = pose_twist_row(msg)
 
     try:
-        report = scan_bag(path, on_channel, on_message)
+        # only the needed topics' messages are built and decoded (not /clock, imu/data, joint_states, ...)
+        report = scan_bag(path, on_channel, on_message, wanted=lambda channel: decoders.get(channel.id, (0, None))[1] is not None)
     except (OSError, KeyError) as error:
         raise ValueError(f'{path}: not a readable bag ({error})') from None
+    if not rows[MEASURED_TOPICS[0]]:
+        for channel, message in odometry_kept:
+            decode_message(*decoders[channel.id], message)
     notes = []
     if report.truncated:
         notes.append(f'bag truncated (recorder stopped without closing it): {report.message_count} messages '

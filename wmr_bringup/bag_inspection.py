@@ -6,12 +6,16 @@ Pure: no rclpy.
 from __future__ import annotations
 
 import os
+import struct
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 
 import yaml
-from mcap.records import Channel, Chunk, Footer, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Message, Schema
 
 from wmr_bringup.bag_writer import (
     MCAP_TRUNCATION_ERRORS,
@@ -101,36 +105,126 @@ def _bag_files(path: Path) -> tuple[list[Path], dict | None]:
     return listed + unlisted, metadata
 
 
-def _scan_file(path: Path, on_channel, on_message) -> FileReport:
-    """Read one MCAP front to back with mcap's non-seeking StreamReader, up to a truncation.
+MAGIC = b'\x89MCAP0\r\n'
+RECORD_SIZE_LIMIT = 4 * 2**30           # mcap's StreamReader's default: a longer record is taken as corrupt
+_RECORD = struct.Struct('<BQ')          # opcode, length
+_MESSAGE = struct.Struct('<HIQQ')       # channel id, sequence, log time, publish time
+_CHUNK = struct.Struct('<QQQII')        # start time, end time, uncompressed size, uncompressed crc, compression length
+_LENGTH8 = struct.Struct('<Q')
+
+
+def _read_exactly(stream, size: int) -> bytes:
+    data = stream.read(size)
+    if len(data) < size:
+        raise EndOfFile()
+    return data
+
+
+def _chunk_content(body: bytes) -> bytes:
+    """The records of a Chunk record's body, decompressed."""
+    _, _, uncompressed_size, _, compression_length = _CHUNK.unpack_from(body)
+    offset = _CHUNK.size
+    compression = body[offset:offset + compression_length].decode('utf-8')
+    offset += compression_length
+    (data_length,) = _LENGTH8.unpack_from(body, offset)
+    data = body[offset + 8:offset + 8 + data_length]
+    if len(data) < data_length:
+        raise EndOfFile()
+    if compression == 'zstd':
+        import zstandard  # noqa: PLC0415 (mcap's own optional dependencies)
+        return zstandard.decompress(data, uncompressed_size)
+    if compression == 'lz4':
+        import lz4.frame  # noqa: PLC0415
+        return lz4.frame.decompress(data)
+    if compression:
+        raise UnsupportedCompressionError(compression)
+    return data
+
+
+def _scan_file(path: Path, on_channel, on_message, wanted) -> tuple[FileReport, dict[str, int], TimeSpan]:
+    """Read one MCAP front to back, up to a truncation: its report, messages per topic and log-time span.
 
     A chunk is handed on only once it has been read whole, so a file cut anywhere yields exactly
-    the messages of its complete chunks. (mcap's make_reader/SeekingReader first reads the footer
-    and fails on such a file; its NonSeekingReader yields the complete chunks, then raises.)
+    the messages of its complete chunks (mcap's make_reader/SeekingReader first reads the footer and
+    fails on such a file). The records are walked here rather than with mcap's StreamReader, which
+    builds every record and every message field by field in Python (most of a bag analysis' time,
+    docs/simulator.md "Speed"): a message is built and handed to `on_message` only when `wanted(channel)`,
+    the others are only counted; the message indexes and summary records are skipped.
     """
     size = path.stat().st_size
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    readable = message_count = 0
+    wanted_ids: set[int] = set()
+    tallies: dict[int, list[int]] = {}   # channel id: [messages, first log time, last log time]
+    readable = 0
     complete, stopped_by = False, ''
+
+    def record(opcode: int, data: bytes, start: int, end: int) -> None:
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, start)
+            tally = tallies.get(channel_id)
+            if tally is None:
+                channel = channels[channel_id]   # a message of an unknown channel: KeyError, not a readable bag
+                tallies[channel_id] = [1, log_time, log_time]
+            else:
+                tally[0] += 1
+                if log_time < tally[1]:
+                    tally[1] = log_time
+                elif log_time > tally[2]:
+                    tally[2] = log_time
+            if channel_id in wanted_ids:
+                on_message(channels[channel_id], Message(channel_id=channel_id, log_time=log_time,
+                                                         data=data[start + _MESSAGE.size:end],
+                                                         publish_time=publish_time, sequence=sequence))
+        elif opcode == Opcode.SCHEMA:
+            schema = Schema.read(ReadDataStream(BytesIO(data[start:end])))
+            schemas[schema.id] = schema
+        elif opcode == Opcode.CHANNEL:
+            channel = Channel.read(ReadDataStream(BytesIO(data[start:end])))
+            channels[channel.id] = channel
+            on_channel(channel, schemas.get(channel.schema_id))
+            if wanted(channel):
+                wanted_ids.add(channel.id)
+            else:
+                wanted_ids.discard(channel.id)
+
     with open(path, 'rb') as stream:
         try:
-            for record in StreamReader(stream, emit_chunks=True).records:
-                for inner in breakup_chunk(record) if isinstance(record, Chunk) else (record,):
-                    if isinstance(inner, Schema):
-                        schemas[inner.id] = inner
-                    elif isinstance(inner, Channel):
-                        channels[inner.id] = inner
-                        on_channel(inner, schemas.get(inner.schema_id))
-                    elif isinstance(inner, Message):
-                        on_message(channels[inner.channel_id], inner)
-                        message_count += 1
-                complete = complete or isinstance(record, Footer)
+            magic = _read_exactly(stream, len(MAGIC))
+            if magic != MAGIC:
+                raise InvalidMagic(magic)
+            while not complete:
+                opcode, length = _RECORD.unpack(_read_exactly(stream, _RECORD.size))
+                if length > RECORD_SIZE_LIMIT:
+                    raise RecordLengthLimitExceeded(opcode, length, RECORD_SIZE_LIMIT)
+                body = _read_exactly(stream, length)
+                if opcode == Opcode.CHUNK:
+                    content, offset = _chunk_content(body), 0
+                    while offset < len(content):
+                        inner, inner_length = _RECORD.unpack_from(content, offset)
+                        start = offset + _RECORD.size
+                        offset = start + inner_length
+                        if offset > len(content):
+                            raise EndOfFile()
+                        record(inner, content, start, offset)
+                elif opcode in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+                    record(opcode, body, 0, length)
+                complete = opcode == Opcode.FOOTER
                 readable = stream.tell()
+            if _read_exactly(stream, len(MAGIC)) != MAGIC:
+                raise InvalidMagic(MAGIC)
             readable = stream.tell()
         except MCAP_TRUNCATION_ERRORS as error:
             stopped_by = f'{type(error).__name__} {error}'.strip() + f' after byte {readable} of {size}'
-    return FileReport(path, size, readable, message_count, complete, stopped_by)
+    counts: dict[str, int] = {}
+    span = TimeSpan()
+    for channel_id, (count, first, last) in tallies.items():
+        topic = channels[channel_id].topic
+        counts[topic] = counts.get(topic, 0) + count
+        span.add(first)
+        span.add(last)
+    report = FileReport(path, size, readable, sum(counts.values()), complete, stopped_by)
+    return report, counts, span
 
 
 def inspect_bag(path: str | os.PathLike) -> BagReport:
@@ -167,9 +261,10 @@ def recover_bag(source: str | os.PathLike, destination: str | os.PathLike, compr
         return scan_bag(source, copy_channel, copy_message)
 
 
-def scan_bag(path: str | os.PathLike, also_on_channel=None, also_on_message=None) -> BagReport:
-    """inspect_bag, also handing every channel `(channel, schema)` and message `(channel, message)` to
-    the callbacks (mcap records; a message's `data` is its CDR bytes): how readers of a bag see it."""
+def scan_bag(path: str | os.PathLike, also_on_channel=None, also_on_message=None, wanted=None) -> BagReport:
+    """inspect_bag, also handing every channel `(channel, schema)` and every message `(channel, message)`
+    of the channels for which `wanted(channel)` holds (all by default) to the callbacks (mcap records; a
+    message's `data` is its CDR bytes): how readers of a bag see it."""
     path = Path(path)
     files, metadata = _bag_files(path)
     topic_types: dict[str, str] = {}
@@ -183,14 +278,18 @@ def scan_bag(path: str | os.PathLike, also_on_channel=None, also_on_message=None
         if also_on_channel is not None:
             also_on_channel(channel, schema)
 
-    def on_message(channel: Channel, message: Message) -> None:
-        counts[channel.topic] += 1
-        span.add(message.log_time)
-        if also_on_message is not None:
-            also_on_message(channel, message)
-
-    reports = tuple(_scan_file(file, on_channel, on_message) for file in files)
-    return BagReport(path=path, files=reports, topic_types=topic_types, topic_message_counts=counts,
+    if also_on_message is None:
+        wanted = lambda channel: False  # noqa: E731
+    elif wanted is None:
+        wanted = lambda channel: True  # noqa: E731
+    reports = []
+    for file in files:
+        report, file_counts, file_span = _scan_file(file, on_channel, also_on_message, wanted)
+        reports.append(report)
+        for topic, count in file_counts.items():
+            counts[topic] += count
+        span.merge(file_span)
+    return BagReport(path=path, files=tuple(reports), topic_types=topic_types, topic_message_counts=counts,
                      start_ns=span.start_ns, end_ns=span.end_ns,
                      metadata_message_count=None if metadata is None else metadata['message_count'],
                      custom_data=dict((metadata or {}).get('custom_data') or {}))

@@ -203,6 +203,16 @@ def _run_and_analyze(options):
     return result, analysis
 
 
+# CPU per simulated second of a run by sensor model, relative (docs/simulator.md "Speed": a robot-sensor
+# run, with its state estimator, takes about twice an ideal one)
+RELATIVE_WORK = {'ideal': 1.0, 'robot': 2.0}
+
+
+def _expected_work(options) -> float:
+    """A run's expected CPU, relative: to schedule the longest runs first."""
+    return RELATIVE_WORK[options.sensors] * (options.duration_s or options.reference().duration_s)
+
+
 def run_side_by_side(runs: list, jobs: int | None) -> list[tuple]:
     """(result, analysis) of each run, in order; `jobs` runs at a time, each in a process of its own on its own
     ROS domain (a run takes a free one under a lock; with a given --domain-id they go one after the other)."""
@@ -210,14 +220,16 @@ def run_side_by_side(runs: list, jobs: int | None) -> list[tuple]:
     if jobs <= 1 or any(options.domain_id is not None for options in runs):
         return [_run_and_analyze(options) for options in runs]
     print(f'{len(runs)} runs, {jobs} at a time')
+    # the longest first, so that the last ones to finish are short and no worker idles long at the end
+    longest_first = sorted(range(len(runs)), key=lambda i: _expected_work(runs[i]), reverse=True)
     # spawned, not forked: each worker starts its own rclpy
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
-        futures = {pool.submit(_run_and_analyze, options): options for options in runs}
-        for done, future in enumerate(as_completed(futures), start=1):
-            options, (result, _) = futures[future], future.result()
-            print(f'  [{done}/{len(runs)}] {options.controller}, {options.sensors} sensors: '
+        futures = {i: pool.submit(_run_and_analyze, runs[i]) for i in longest_first}
+        for done, future in enumerate(as_completed(futures.values()), start=1):
+            result, _ = future.result()
+            print(f'  [{done}/{len(runs)}] {result.options.controller}, {result.options.sensors} sensors: '
                   f'{result.duration_s / result.wall_s:.1f}x real time', flush=True)
-        return [future.result() for future in futures]
+        return [futures[i].result() for i in range(len(runs))]
 
 
 def _comparison_runs(args, output: Path | None) -> list:

@@ -21,6 +21,8 @@ import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from wmr_common.node_runtime import SimClockFeed
+
 STOP_TIMEOUT_S = 15.0
 
 
@@ -44,11 +46,12 @@ class NodeSpec:
 
 
 class InProcessGraph:
-    """Every node on the caller's executor."""
+    """Every node on the caller's executor, the use_sim_time ones on one `/clock` subscription (SimClockFeed)."""
 
     def __init__(self, specs: list[NodeSpec], executor, namespace: str | None = None) -> None:
         self.executor, self.namespace = executor, namespace
         self.nodes: list[Node] = []
+        self.clock_feed = SimClockFeed()
         for spec in specs:
             self.start(spec)
 
@@ -60,6 +63,7 @@ class InProcessGraph:
             self.stop()
             raise
         self.nodes.append(node)
+        self.clock_feed.adopt(node)
         self.executor.add_node(node)
 
     def alive(self) -> list[str]:

@@ -152,7 +152,8 @@ def run_description(options: RunOptions, duration_s: float) -> dict[str, str]:
 def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> list[NodeSpec]:
     """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
     sim_time = {'use_sim_time': True}
-    trajectory_params = {'trajectory': options.trajectory, **sim_time}
+    # no planner joins a run's graph (it has a domain of its own): no plan and odometry subscriptions
+    trajectory_params = {'trajectory': options.trajectory, 'plans': False, **sim_time}
     if takes_duration(options.trajectory):
         trajectory_params['duration_s'] = float(duration_s)
     robot_sensors = options.sensors == 'robot'

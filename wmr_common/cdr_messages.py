@@ -371,3 +371,14 @@ def clock_to_cdr(stamp_ns: int) -> bytes:
     buffer[:2] = CDR_LITTLE_ENDIAN
     _pack_stamp(buffer, HEADER_BYTES, stamp_ns)
     return bytes(buffer)
+
+
+def clock_from_cdr(data: bytes) -> int:
+    """The time of a serialized rosgraph_msgs/Clock in ns (what a /clock subscriber reads every step); a
+    negative time (rclpy's Time refuses one), a nanosecond count >= 1e9 or a short buffer is a ValueError."""
+    if len(data) < _CLOCK_BYTES or data[:2] != CDR_LITTLE_ENDIAN:
+        raise ValueError('clock message is not little-endian CDR (or is truncated)')
+    sec, nanosec = _STAMP.unpack_from(data, HEADER_BYTES)
+    if nanosec >= NS_PER_S or sec < 0:
+        raise ValueError(f'clock time {sec} s {nanosec} ns is not a valid time')
+    return sec * NS_PER_S + nanosec

@@ -22,9 +22,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.time import Time
+from rclpy.time_source import CLOCK_TOPIC, TimeSource
+from rosgraph_msgs.msg import Clock as ClockMsg
 
+from wmr_common.cdr_messages import clock_from_cdr
 from wmr_common.stop_signals import StopRequest
 
 
@@ -57,6 +62,53 @@ class CallbackSlices:
     def run(self, executor) -> None:
         self._slice = Future()
         executor.spin_until_future_complete(self._slice, timeout_sec=self.slice_s)
+
+
+class SimClockFeed:
+    """One `/clock` subscription for every use_sim_time node of a process (docs/simulator.md, "Speed").
+
+    rclpy gives each node its own TimeSource, and each one with use_sim_time takes its own `/clock`
+    subscription: in one process a lockstep step's clock message is taken, converted to a message object
+    and to a Time once per such node. `adopt(node)` ends the node's own subscription and sets its clock
+    from here instead: one raw subscription (created on the first node adopted, with TimeSource's QoS),
+    one Time per message, set on every adopted clock. The clocks change at the same point of the step as
+    before: the clock message goes out before the step's other messages, so the per-node clock callbacks
+    ran back to back ahead of them. The node's TimeSource still follows its use_sim_time parameter (it
+    turns ROS time on and off on the clock); only its subscription is gone. The first node adopted must
+    be the last destroyed (InProcessGraph destroys its nodes in reverse order).
+    """
+
+    def __init__(self) -> None:
+        self._clocks = []
+        self._subscription = None
+        self._time: Time | None = None
+
+    def adopt(self, node: Node) -> bool:
+        """Feed the node's clock from here if the node uses sim time; True if it does."""
+        source = getattr(node, '_time_source', None)   # rclpy's Node keeps it private; nothing public gives it
+        if not isinstance(source, TimeSource) or not source.ros_time_is_active:
+            return False
+        source.detach_node()   # destroys its /clock subscription
+        if self._subscription is None:
+            self._subscription = node.create_subscription(
+                ClockMsg, CLOCK_TOPIC, self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+                raw=True)
+            self._logger = node.get_logger()
+        clock = node.get_clock()
+        if self._time is not None:   # as TimeSource.attach_clock does: the latest time at once
+            clock.set_ros_time_override(self._time)
+        self._clocks.append(clock)
+        return True
+
+    def _on_clock(self, serialized: bytes) -> None:
+        try:
+            ns = clock_from_cdr(serialized)
+        except ValueError as error:   # the clocks keep their time (like every raw subscriber, wmr_common/cdr_messages.py)
+            self._logger.warning(f'/clock message refused: {error}', throttle_duration_sec=5.0)
+            return
+        self._time = time = Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME)
+        for clock in self._clocks:
+            clock.set_ros_time_override(time)
 
 
 def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0.1,
@@ -105,7 +157,9 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
             print(f'error: {error}', file=sys.stderr)
             return 2
         executor = make_executor()
+        clock_feed = SimClockFeed()
         for node in nodes:
+            clock_feed.adopt(node)
             executor.add_node(node)
         try:
             # a stop request or a finished node is seen within a slice (0.1 s)

@@ -29,7 +29,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import odometry_from_cdr
 from wmr_common.node_runtime import run_nodes
-from wmr_common.parameters import FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
+from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S
 from wmr_control.geometry import quaternion_to_yaw
@@ -120,6 +120,8 @@ PARAMETERS = Schema(NODE_NAME, (
     Param('waypoints', FLOAT_LIST, (), "[x0, y0, x1, y1, ...] replacing the waypoint file; empty: the file's", 'm',
           dynamic=True),
     *(p.prefixed(f'{group}.') for group, cls in SHAPE_GROUPS.items() for p in cls.PARAMETERS),
+    Param('plans', BOOL, True, 'take plans on `plan` (and follow `odometry/filtered` and `odom` for them); false: '
+          'neither subscription (a lockstep `wmr run`, which no planner can join: docs/simulator.md "Speed")'),
     Param('plan.lead_time_s', FLOAT, 0.5, 'a new plan is spliced into the reference being tracked this long after it '
           'arrives', 's', ge=0, le=10.0, dynamic=True),
     *PLAN_PARAMETERS,
@@ -143,10 +145,11 @@ class TrajectoryPublisher(Node):
         self._last_plan = None                   # positions of the last accepted plan
         self._odometry: dict[str, bytes] = {}   # the latest serialized Odometry per topic, decoded only for a plan
         self.plans_accepted = self.plans_refused = 0
-        self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
-        for topic in ODOMETRY_TOPICS:
-            self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
-                                     qos_profile_sensor_data, raw=True)
+        if self.parameters['plans']:
+            self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
+            for topic in ODOMETRY_TOPICS:
+                self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
+                                         qos_profile_sensor_data, raw=True)
         self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, 'starting', HARDWARE_ID, {})
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_reference()

@@ -185,3 +185,14 @@ def test_reports_what_it_published_on_diagnostics():
         assert spin_until(executor, lambda: any(s.name == 'trajectory_publisher' for s in seen), timeout_s=15)
         status = next(s for s in seen if s.name == 'trajectory_publisher')
         assert status.level == DiagnosticStatus.OK and 'published circle: 6001 points' in status.message
+
+
+def test_without_plans_it_subscribes_to_no_plan_and_no_odometry_and_still_publishes_the_reference():
+    with ros_executor() as executor:
+        with_plans, without = make_publisher(executor, 'planned'), make_publisher(executor, 'fixed', plans=False)
+        listener = add_listener(executor, '/fixed/')
+        assert spin_until(executor, lambda: len(listener.trajectories) == 1)
+        assert_is_reference(listener.trajectories[0], make_trajectory('circle'))
+        for topic in ('plan', 'odom', 'odometry/filtered'):
+            assert with_plans.count_subscribers(f'/planned/{topic}') == 1, topic
+            assert without.count_subscribers(f'/fixed/{topic}') == 0, topic

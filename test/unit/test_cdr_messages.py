@@ -11,8 +11,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
-from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, clock_to_cdr,
-                                     imu_from_cdr,
+from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, clock_from_cdr,
+                                     clock_to_cdr, imu_from_cdr,
                                      joint_state_from_cdr, odometry_from_cdr)
 from wmr_common.wheel_command import wheel_torques_from_command
 
@@ -261,3 +261,25 @@ def test_clock_to_cdr_refuses_a_stamp_a_time_cannot_hold():
     for stamp_ns in (2**31 * 1_000_000_000, -2**31 * 1_000_000_000 - 1, 'one'):
         with pytest.raises(ValueError, match='stamp'):
             clock_to_cdr(stamp_ns)
+
+
+@pytest.mark.parametrize('stamp_ns', [0, 5_000_000, 60 * 1_000_000_000 + 999_999_999, (2**31 - 1) * 1_000_000_000])
+def test_clock_from_cdr_reads_rclpys_bytes(stamp_ns):
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+    assert clock_from_cdr(serialize_message(msg)) == stamp_ns
+
+
+def test_clock_from_cdr_refuses_what_is_not_a_time():
+    negative, too_many_ns = Clock(), Clock()
+    negative.clock.sec = -1   # rclpy's Time refuses a negative time
+    too_many_ns.clock.sec = 3
+    good = serialize_message(Clock())
+    with pytest.raises(ValueError, match='not a valid time'):
+        clock_from_cdr(serialize_message(negative))
+    raw = bytearray(serialize_message(too_many_ns))
+    raw[8:12] = (10**9).to_bytes(4, 'little')
+    for data, reason in ((bytes(raw), 'not a valid time'), (good[:-1], 'truncated'), (b'', 'truncated'),
+                         (b'\x00\x00' + good[2:], 'little-endian')):
+        with pytest.raises(ValueError, match=reason):
+            clock_from_cdr(data)
