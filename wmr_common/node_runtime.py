@@ -41,6 +41,23 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
+def clock_reader(clock: Clock) -> Callable[[], int]:
+    """A function that reads `clock` in integer nanoseconds: `clock.now().nanoseconds` without the Time object.
+
+    `Clock.now()` builds an rclpy Time (its checks, its clock type) around the rcl reading only for the
+    caller to take its nanoseconds back out: 7.3 µs a read against 2.2 µs for the same reading taken
+    from the clock's handle under the same guard (docs/robot.md §6, "Per-step CPU"). The handle is the
+    clock's own, so a sim-time override (TimeSource, SimClockFeed) is seen exactly as `now()` sees it.
+    """
+    handle = clock.handle   # rclpy keeps the rcl clock there; a node's clock object lives as long as the node
+
+    def now_ns() -> int:
+        with handle:   # the destruction guard Clock.now() takes
+            return handle.get_now().nanoseconds
+
+    return now_ns
+
+
 class CallbackSlices:
     """Lets the executor run callbacks by itself (`spin_until_future_complete`) in slices of `slice_s`.
 

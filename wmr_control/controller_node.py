@@ -28,7 +28,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, imu_from_cdr, odometry_from_cdr
-from wmr_common.node_runtime import run_nodes
+from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, stamp_from_ns
@@ -139,6 +139,7 @@ class ControllerNode(Node):
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
                                             supervisor_config(values))
         self.max_trajectory_points = values['max_trajectory_points']
+        self._now_ns = clock_reader(self.get_clock())   # read on every input and step (docs/robot.md §6)
 
         # the outputs as CDR templates, published raw (wmr_common/cdr_messages.py; docs/simulator.md "Speed")
         self._command_encoder = JointStateEncoder(WHEEL_JOINTS, arrays=('effort',))
@@ -281,10 +282,10 @@ class ControllerNode(Node):
         return response
 
     def _now_s(self) -> float:
-        return self.get_clock().now().nanoseconds / NS_PER_S
+        return self._now_ns() / NS_PER_S
 
     def _on_timer(self) -> None:
-        self._step(self.get_clock().now().nanoseconds)
+        self._step(self._now_ns())
 
     # --- outputs ------------------------------------------------------------------------------
 

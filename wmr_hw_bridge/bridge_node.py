@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, joint_state_from_cdr
 from wmr_common.health import Level
-from wmr_common.node_runtime import run_nodes
+from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters, refuse_sim_time
 from wmr_common.ros_time import ClockOffset
@@ -108,6 +108,7 @@ class HwBridgeNode(Node):
         self.core = BridgeCore(config, odometry, motor, self.link.send)
 
         self.clock_offset = ClockOffset()   # sample times are steady-clock; stamps on the node clock
+        self._now_ns = clock_reader(self.get_clock())   # read on every sample and command (docs/robot.md §6)
         # odom and joint_states are written as bytes in place (wmr_common/cdr_messages.py): building and
         # converting the message objects cost more than the rest of a sample's work
         self.odom_encoder = OdometryEncoder(values['odom_frame_id'], values['base_frame_id'])
@@ -206,7 +207,7 @@ class HwBridgeNode(Node):
 
     def _publish_sample(self, sample: WheelSample) -> None:
         before_ns = time.monotonic_ns()
-        node_ns = self.get_clock().now().nanoseconds
+        node_ns = self._now_ns()
         node_minus_steady_ns = self.clock_offset.update(before_ns, node_ns, time.monotonic_ns())
         stamp_ns = round(sample.stamp_s * 1e9) + node_minus_steady_ns
         estimate = sample.odometry
@@ -229,7 +230,7 @@ class HwBridgeNode(Node):
             self._warn_refused(error)
             return
         stamp_ns = msg.stamp_ns
-        age_s = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9 if stamp_ns else None
+        age_s = (self._now_ns() - stamp_ns) / 1e9 if stamp_ns else None
         try:
             self.core.on_command(left, right, now, age_s)
         except ValueError as error:

@@ -1,6 +1,6 @@
 """wmr_common.node_runtime.SimClockFeed on a real rclpy graph: the use_sim_time nodes of a process share
 one /clock subscription and read every published time, each node's use_sim_time still its own, and a
-malformed clock message changes nothing."""
+malformed clock message changes nothing; node_runtime.clock_reader reads what Clock.now() reads."""
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -8,7 +8,7 @@ from rosgraph_msgs.msg import Clock
 from support import ros_executor, spin_until
 
 from wmr_common.cdr_messages import clock_to_cdr
-from wmr_common.node_runtime import SimClockFeed
+from wmr_common.node_runtime import SimClockFeed, clock_reader
 
 pytestmark = pytest.mark.integration
 
@@ -29,6 +29,7 @@ def test_sim_time_nodes_share_one_clock_subscription_and_keep_their_own_use_sim_
         publisher_node = node('clock_source', False)
         before = publisher_node.count_subscribers('/clock')
         assert before == 2   # rclpy's TimeSource: one subscription per use_sim_time node
+        readers = {n: clock_reader(n.get_clock()) for n in (first, second, wall)}   # taken before the feed adopts
         feed = SimClockFeed()
         assert [feed.adopt(n) for n in (first, second, wall)] == [True, True, False]
         assert spin_until(executor, lambda: publisher_node.count_subscribers('/clock') == 1)
@@ -38,10 +39,11 @@ def test_sim_time_nodes_share_one_clock_subscription_and_keep_their_own_use_sim_
 
         def publish_until_both_read(stamp_ns, nodes=(first, second)):
             return spin_until(executor, lambda: clock_pub.publish(clock_to_cdr(stamp_ns)) or all(
-                n.get_clock().now().nanoseconds == stamp_ns for n in nodes))
+                n.get_clock().now().nanoseconds == stamp_ns == readers[n]() for n in nodes))
 
         assert publish_until_both_read(5_000_000)
-        assert wall.get_clock().now().nanoseconds > ONE_DAY_NS
+        before = wall.get_clock().now().nanoseconds
+        assert ONE_DAY_NS < before <= readers[wall]() <= wall.get_clock().now().nanoseconds
         assert publish_until_both_read(1_005_000_000)
 
         # malformed (truncated, a negative time): refused, the clocks keep their time, nothing raises
@@ -53,6 +55,7 @@ def test_sim_time_nodes_share_one_clock_subscription_and_keep_their_own_use_sim_
         # the node that holds the shared subscription leaves sim time: only its own clock does
         assert first.set_parameters([Parameter('use_sim_time', value=False)])[0].successful
         assert first.get_clock().now().nanoseconds > ONE_DAY_NS
+        assert readers[first]() > ONE_DAY_NS
         assert publish_until_both_read(2_005_000_000, nodes=(second,))
         # and back: it reads the shared feed's time again
         assert first.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
