@@ -51,6 +51,8 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('gyro_bias_rad2_s3', FLOAT, 1e-9, 'process noise: gyro bias random walk', 'rad²/s³', gt=0, le=1e6),
     Param('accel_bias_m2_s5', FLOAT, 1e-5, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
     Param('force_scale_per_s', FLOAT, 1e-5, 'process noise: k random walk', '1/s', gt=0, le=1e6),
+    Param('slip_drift_s', FLOAT, 1.0, 'process noise on D along the body\'s lateral axis: this × (u η̇)², u the tyres\' normalised slip (§3.10)',
+          's', ge=0, le=1e6),
     Param('accel_noise_m_s2', FLOAT, 0.03, 'accelerometer σ where imu/data carries no covariance', 'm/s²', gt=0, le=1e6),
     Param('wheel_speed_model_m_s', FLOAT, 1e-3, 'model error added to the odometry v variance (wheel radius, rate filtering)', 'm/s', gt=0, le=1e6),
     Param('wheel_yaw_rate_model_rad_s', FLOAT, 1e-3, 'model error added to the odometry ω variance', 'rad/s', gt=0, le=1e6),
@@ -97,6 +99,7 @@ class EstimatorConfig:
     gyro_bias_rad2_s3: float = _DEFAULTS['gyro_bias_rad2_s3']
     accel_bias_m2_s5: float = _DEFAULTS['accel_bias_m2_s5']
     force_scale_per_s: float = _DEFAULTS['force_scale_per_s']
+    slip_drift_s: float = _DEFAULTS['slip_drift_s']
     accel_noise_m_s2: float = _DEFAULTS['accel_noise_m_s2']
     wheel_speed_model_m_s: float = _DEFAULTS['wheel_speed_model_m_s']
     wheel_yaw_rate_model_rad_s: float = _DEFAULTS['wheel_yaw_rate_model_rad_s']
@@ -249,6 +252,15 @@ class LateralModel:
         self.inv_vs = 1.0 / robot.friction_smoothing
         self._constants = (self.L, self.limit, self.c_over_limit, self.v0_sq, self.b_y, self.c_y, self.inv_vs)
 
+    def stiffness_sensitivity_sq(self, v: float, eta_dot: float) -> float:
+        """(u sech²u)², u = C_α η̇ / (μ N √(v² + v₀²)) the normalised slip of the tyre model at the axle
+        midpoint: the square of ∂(F/μN)/∂ln C_α, how much of the tyre force hangs on the cornering
+        stiffness (u² at small slip, zero at rest and in full saturation; docs/estimation.md §3.10)."""
+        u = self.c_over_limit * eta_dot / math.sqrt(v * v + self.v0_sq)
+        t = math.tanh(u)
+        g = u * (1.0 - t * t)
+        return g * g
+
     def force(self, v: float, omega: float, eta_dot: float):
         """Q_η and its partials (∂v, ∂ω, ∂η̇), all per the nominal model (both wheels written out:
         this runs twice per filter step)."""
@@ -347,6 +359,7 @@ class StateEstimator:
                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]
         # process noise per second, without and with the accelerometer driving v (§3.1)
         self._k_noise_rate = cfg.force_scale_per_s
+        self._slip_drift = cfg.slip_drift_s
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self.reset()
@@ -572,6 +585,14 @@ class StateEstimator:
         P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
             P_new[V, V] += self._accel_noise_var * (dt * dt)
+        if self._slip_drift:      # the slip model's error as a lateral drift (§3.10); q n̂ n̂ᵀ, n̂ = (−s, c)
+            c, s, eta_dot = self._slip_axis
+            q = self._slip_drift * self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot * dt
+            cross = -q * s * c
+            P_new[DX, DX] += q * s * s
+            P_new[DY, DY] += q * c * c
+            P_new[DX, DY] += cross
+            P_new[DY, DX] += cross
         return x_new, P_new
 
     def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
@@ -598,6 +619,7 @@ class StateEstimator:
         eta_dot = xi - a * w
         out = list(x)
         lateral = eta_dot * dt
+        self._slip_axis = (c, s, eta_dot)       # the body's lateral axis (−s, c) and η̇, for the slip drift noise
         out[DX] = x[DX] + ds * c - lateral * s - dpx
         out[DY] = x[DY] + ds * s + lateral * c - dpy
         dx_m = self.imu_offset[0]

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
-from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
+from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig
 from wmr_control.trajectories import discretise, make_trajectory
@@ -190,13 +191,24 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     update per measurement in sequence, the Joseph form with the consider state's gain zeroed for the
     accelerometer. Returns x, P and the (innovation, variance) of each named scalar update."""
     cfg, m = est.config, est._model_var
+    x_prior = x
     x, F = est.transition(x, dt, pose0, pose1, None if accel is None else accel[0], jacobian=True)
     q = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3, cfg.gyro_bias_rad2_s3,
                   cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]) * dt
     if accel is not None:
         q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
-    P = F @ P @ F.T + np.diag(q)
+    Q = np.diag(q)
+    # the slip drift (§3.10): (u η̇)² · slip_drift_s along the body's lateral axis at the mid-step heading
+    eta_dot = x_prior[XI] - est.lateral.a * x_prior[W]
+    heading = pose0[2] + 0.5 * wrap_angle(pose1[2] - pose0[2]) + x_prior[DTH]
+    lateral_axis = np.zeros(N_STATES)
+    lateral_axis[[DX, DY]] = -math.sin(heading), math.cos(heading)
+    u = (ROBOT.cornering_stiffness_n_per_rad / (ROBOT.tyre_friction_coefficient * ROBOT.wheel_normal_load_n)
+         * eta_dot / math.hypot(x_prior[V], ROBOT.slip_regularisation_speed_m_s))
+    sensitivity = u / math.cosh(u) ** 2          # ∂(F/μN)/∂ln C_α of F = μN tanh(u)
+    Q += cfg.slip_drift_s * sensitivity ** 2 * eta_dot ** 2 * dt * np.outer(lateral_axis, lateral_axis)
+    P = F @ P @ F.T + Q
     rows = []
 
     def row(**entries):
