@@ -51,7 +51,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('gyro_bias_rad2_s3', FLOAT, 1e-9, 'process noise: gyro bias random walk', 'rad²/s³', gt=0, le=1e6),
     Param('accel_bias_m2_s5', FLOAT, 1e-5, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
     Param('force_scale_per_s', FLOAT, 1e-5, 'process noise: k random walk', '1/s', gt=0, le=1e6),
-    Param('slip_drift_s', FLOAT, 1.0, 'process noise on D along the body\'s lateral axis: this × (u η̇)², u the tyres\' normalised slip (§3.10)',
+    Param('slip_drift_s', FLOAT, 1.0, 'process noise on D along the lateral axis: this × (u sech²u · η̇)², u the tyre slip; 0: off (§3.10)',
           's', ge=0, le=1e6),
     Param('accel_noise_m_s2', FLOAT, 0.03, 'accelerometer σ where imu/data carries no covariance', 'm/s²', gt=0, le=1e6),
     Param('wheel_speed_model_m_s', FLOAT, 1e-3, 'model error added to the odometry v variance (wheel radius, rate filtering)', 'm/s', gt=0, le=1e6),
@@ -609,7 +609,7 @@ class StateEstimator:
         P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
             P_new[V, V] += self._accel_noise_var * (dt * dt)
-        if self._slip_drift:      # the slip model's error as a lateral drift (§3.10); q n̂ n̂ᵀ, n̂ = (−s, c)
+        if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
             c, s, eta_dot = self._slip_axis
             q = self._slip_drift * self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot * dt
             cross = -q * s * c

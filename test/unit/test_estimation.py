@@ -432,3 +432,29 @@ def test_a_gap_restarts_the_motion_but_keeps_the_pose_offset_biases_and_calibrat
     assert est.covariance[0, 0] > var_x_before                                     # grown by the gap
     est.step(0.1, OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6), imu)        # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.calibration == 'waiting for rest' and est.tilt is None
+
+
+def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
+    """§3.10: the prediction adds slip_drift_s (u sech²u η̇)² dt along the body's lateral axis only;
+    nothing at rest or in full saturation, ≈ u² η̇² at small slip."""
+    lateral = LateralModel(ROBOT)
+    v = 1.0
+    u_per_eta = lateral.c_over_limit / math.hypot(v, ROBOT.slip_regularisation_speed_m_s)
+    assert lateral.stiffness_sensitivity_sq(v, 0.0) == 0.0
+    assert lateral.stiffness_sensitivity_sq(v, 1e-3) == pytest.approx((u_per_eta * 1e-3) ** 2, rel=1e-4)
+    assert lateral.stiffness_sensitivity_sq(v, 20.0 / u_per_eta) < 1e-30          # saturated at u = 20
+    peak = max(np.linspace(0.1, 2.0, 191), key=lambda u: lateral.stiffness_sensitivity_sq(v, u / u_per_eta))
+    assert peak == pytest.approx(0.77, abs=0.01)
+    x = [0.0, 0.0, 0.0, v, 0.1, 0.03, 0.0, 0.0, 0.0, 1.0]      # η̇ = 0.03 − a·0.1 = 25 mm/s, u ≈ 0.15
+    P = np.eye(N_STATES) * 1e-4
+    theta = 0.6
+    pose0, pose1 = (0.0, 0.0, theta), (0.005 * math.cos(theta), 0.005 * math.sin(theta), theta)
+    _, P_off = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=0.0)).predict(x, P, 0.005, pose0, pose1, None)
+    _, P_on = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=2.0)).predict(x, P, 0.005, pose0, pose1, None)
+    added = P_on - P_off
+    eta_dot = 0.03 - ROBOT.cg_offset_m * 0.1
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    expected = 2.0 * lateral.stiffness_sensitivity_sq(v, eta_dot) * eta_dot ** 2 * 0.005
+    assert expected > 1e-9
+    assert np.allclose(added[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18)
+    assert np.count_nonzero(added[2:]) == 0 and np.count_nonzero(added[:, 2:]) == 0
