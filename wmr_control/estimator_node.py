@@ -42,6 +42,7 @@ from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
 FUTURE_TOLERANCE_S = 0.5        # real time: a stamp further ahead of the node clock is refused
 PENDING_STEPS = 50              # lockstep: odometry/IMU stamps kept while waiting for the partner
+REFUSED_IN_A_ROW = 10           # diagnostics: this many samples refused in a row (or every one so far) say so
 
 
 def roll_pitch_of(x: float, y: float, z: float, w: float) -> tuple[float, float]:
@@ -180,7 +181,8 @@ class StateEstimatorNode(Node):
         self._recent_odom_ns: deque[int] = deque(maxlen=PENDING_STEPS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
-        self._accepted_ns = {'odom': None, 'imu': None}               # ... of the last one not refused
+        self._refused_run = {'odom': 0, 'imu': 0}       # samples refused in a row (diagnostics)
+        self._accepted_any = {'odom': False, 'imu': False}
         self._answered: tuple[int, bytes] | None = None   # (stamp, serialized estimate) of the last step
         self.encoder = OdometryEncoder(self.world_frame, self.base_frame)
         reliable = QoSProfile(depth=10)
@@ -198,6 +200,8 @@ class StateEstimatorNode(Node):
 
     def _refuse(self, source: str, reason: str) -> None:
         self.refused[source] += 1
+        if source in self._refused_run:
+            self._refused_run[source] += 1
         self.reasons[source] = reason
         self.get_logger().warning(f'{source} refused: {reason}', throttle_duration_sec=5.0)
 
@@ -239,7 +243,7 @@ class StateEstimatorNode(Node):
             return self._refuse('odom', reason)
         if defaulted:
             self._default_used('odom')
-        self._accepted_ns['odom'] = now_ns
+        self._refused_run['odom'], self._accepted_any['odom'] = 0, True
         if self.use_imu and self.sim_time:
             if stamp_ns not in self._odom:      # (a resend while waiting does not restart the wait)
                 self._odom_arrival_ns[stamp_ns] = self._steady.now().nanoseconds
@@ -259,18 +263,19 @@ class StateEstimatorNode(Node):
         except ValueError as error:
             return self._refuse('imu', str(error))
         stamp_ns = msg.stamp_ns
+        sample, defaulted = None, False
         if msg.frame_id != self.imu_frame:
-            return self._refuse('imu', f'frame {msg.frame_id!r}, expected {self.imu_frame!r}')
-        problem = self._stamp_problem(stamp_ns, now_ns)
-        if problem:
-            return self._refuse('imu', problem)
-        sample, defaulted = imu_input(msg, self.unknown)
-        reason = sample if isinstance(sample, str) else check_imu(sample)
+            reason = f'frame {msg.frame_id!r}, expected {self.imu_frame!r}'
+        else:
+            reason = self._stamp_problem(stamp_ns, now_ns)
+        if not reason:
+            sample, defaulted = imu_input(msg, self.unknown)
+            reason = sample if isinstance(sample, str) else check_imu(sample)
         if reason:
             self._refuse('imu', reason)
             sample = None              # sim time: the sample of this stamp came; its step does not wait for it
         else:
-            self._accepted_ns['imu'] = now_ns
+            self._refused_run['imu'], self._accepted_any['imu'] = 0, True
             if defaulted:
                 self._default_used('imu')
         if self.sim_time:
@@ -379,8 +384,10 @@ class StateEstimatorNode(Node):
         f, c = self.filter, self.filter.counters
         now = self.get_clock().now().nanoseconds
         sources = ('odom', 'imu') if self.use_imu else ('odom',)
-        silent, refused = ([name for name in sources if times[name] is None or (now - times[name]) / NS_PER_S > self.silence_s]
-                           for times in (self._last_ns, self._accepted_ns))
+        silent = [name for name in sources
+                  if self._last_ns[name] is None or (now - self._last_ns[name]) / NS_PER_S > self.silence_s]
+        refused = [name for name in sources if self._refused_run[name] >= (1 if not self._accepted_any[name]
+                                                                              else REFUSED_IN_A_ROW)]
         level, message = DiagnosticStatus.OK, 'estimating'
         if 'odom' in silent:
             level, message = DiagnosticStatus.ERROR, 'no odometry' if self._last_ns['odom'] is None else 'odometry silent'

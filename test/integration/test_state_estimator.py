@@ -264,18 +264,22 @@ def test_sim_time_never_stalls_on_an_imu_not_stamped_like_odom(imu_period_ns, of
 
 
 def test_sim_time_an_imu_sample_refused_at_a_stamp_does_not_hold_its_step():
-    """An IMU sample of t that came but is refused (NaN) releases the step of t at once, wheels only."""
+    """An IMU sample of t that came but is refused (NaN, another frame) releases the step of t at once,
+    wheels only; an IMU in the wrong frame throughout never holds a step (diagnostics say why)."""
     with ros_executor() as executor:
         node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, imu_wait_s=60.0)
         assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
-        for k in (1, 2, 3):
-            imu = _imu(k * 5_000_000)
+        for k in range(1, 16):
+            imu = _imu(k * 5_000_000, frame='base_link' if k > 3 else 'imu_link')
             if k == 2:
                 imu.angular_velocity.z = math.nan
             imu_pub.publish(imu)
             odom_pub.publish(_odometry(k * 5_000_000))
             assert spin_until(executor, lambda: len(out) == k), k
-        assert node.refused['imu'] == 1 and 'non-finite' in node.reasons['imu'] and node.imu_waits_expired == 0
+            if k == 2:
+                assert node.refused['imu'] == 1 and 'non-finite' in node.reasons['imu']
+        assert node.refused['imu'] == 13 and node.imu_waits_expired == 0
+        assert node.diagnostics_status().message == "IMU refused: frame 'base_link', expected 'imu_link': wheels only"
 
 
 def test_fixes_in_map_with_odometry_in_odom_give_the_estimate_in_map():
