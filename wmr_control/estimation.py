@@ -39,6 +39,7 @@ STATE_NAMES = ('drift_x_m', 'drift_y_m', 'drift_yaw_rad', 'v_m_s', 'omega_rad_s'
 CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
+MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -473,6 +474,13 @@ class StateEstimator:
         if self._history and t_f < self._history[0].t:
             self.counters.fixes_late += 1
             return f'fix is older than the history ({self._history[-1].t - t_f:.3f} s)'
+        ahead = t_f - self._history[-1].t if self._history else 0.0
+        if ahead > self.config.history_s or len(self._pending_fixes) >= MAX_PENDING_FIXES:
+            # another clock than the odometry's (it would wait for good): refused, so nothing piles up
+            self.counters.fixes_refused += 1
+            self.counters.last_refusal = (f'fix stamped {ahead:.3f} s after the last odometry (another clock?)'
+                                          if ahead > self.config.history_s else 'too many fixes waiting for odometry')
+            return self.counters.last_refusal
         self._pending_fixes.append((t_f, fix))
         self._next_fix_due = min(self._next_fix_due, t_f + self.config.fix_hold_s)
         if self._history:

@@ -112,7 +112,7 @@ PARAMETERS = Schema(NODE_NAME, (
     Param('duration_s', FLOAT, 0.0, "0: the trajectory's own (circle 60, line 30, lemniscate 40); must be 0 for a "
           'waypoint path, whose speed profile fixes it', 's', ge=0, dynamic=True),
     Param('start_time_s', FLOAT, 0.0, 'header.stamp of the reference; 0: start when received', 's', ge=0,
-          dynamic=True),
+          le=2 ** 31 - 1, dynamic=True),   # builtin_interfaces/Time sec is an int32
     Param('rate_hz', FLOAT, 100.0, f'points per second of the published reference; at most {MAX_POINTS:,} points '
           'per reference', 'Hz', ge=MIN_RATE_HZ, le=MAX_RATE_HZ, dynamic=True),
     Param('frame_id', STR, 'odom', 'world frame of the reference (and of the plans it takes)', non_empty=True,

@@ -420,3 +420,21 @@ def test_a_gap_restarts_the_motion_but_keeps_the_pose_offset_biases_and_calibrat
     assert est.covariance[0, 0] > var_x_before                                     # grown by the gap
     est.step(0.1, OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6), imu)        # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.calibration == 'waiting for rest' and est.tilt is None
+
+
+def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
+    """A fix on another clock (wall time beside sim time) would wait for its step for ever and pile up:
+    refused with the reason; a fix shortly ahead (real time: odometry at 50 Hz) is queued as before."""
+    est = StateEstimator(ROBOT)
+    good = OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6)
+    cov = (1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4)
+    est.step(2.0, good)
+    assert 'after the last odometry' in est.add_fix(1.7e9, PoseFix(0.0, 0.0, 0.0, cov))
+    assert est.counters.fixes_refused == 1 and not est._pending_fixes
+    assert est.add_fix(2.02, PoseFix(0.0, 0.0, 0.0, cov)) == '' and len(est._pending_fixes) == 1
+    est.step(2.025, good)
+    assert est.counters.fixes_accepted == 1 and not est._pending_fixes
+    fresh = StateEstimator(ROBOT)                  # fixes before any odometry: bounded
+    for i in range(1005):
+        fresh.add_fix(float(i), PoseFix(0.0, 0.0, 0.0, cov))
+    assert len(fresh._pending_fixes) == 1000 and fresh.counters.fixes_refused == 5
