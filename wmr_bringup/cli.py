@@ -11,6 +11,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
 from wmr_control.gains import PRESETS
@@ -213,32 +214,61 @@ def _expected_work(options) -> float:
     return RELATIVE_WORK[options.sensors] * (options.duration_s or options.reference().duration_s)
 
 
-def run_side_by_side(runs: list, jobs: int | None) -> list[tuple]:
-    """(result, analysis) of each run, in order; `jobs` runs at a time, each in a process of its own on its own
-    ROS domain (a run takes a free one under a lock; with a given --domain-id they go one after the other)."""
+@dataclass(frozen=True)
+class GroupPlots:
+    """The figures of a group of runs (a comparison's three), made once all of them are in."""
+    runs: range                       # indices into the runs
+    folder: Path                      # comparison.png goes here
+    estimate_folder: Path | None = None   # and estimate_vs_truth.png of the group's AFNNDSC run here
+
+
+def _group_plots(analyses: dict, plots: GroupPlots) -> list[Path]:
+    """comparison.png of the group's analyses (by controller), and estimate_vs_truth.png when asked."""
+    from wmr_bringup.plots import plot_comparison, plot_estimate  # noqa: PLC0415
+
+    paths = plot_comparison(analyses, plots.folder)
+    if plots.estimate_folder is not None:
+        paths.append(plot_estimate(analyses['afnndsc'], plots.estimate_folder))
+    return paths
+
+
+def _analyses(outcomes: list[tuple], indices: range) -> dict:
+    return {outcomes[i][0].options.controller: outcomes[i][1] for i in indices}
+
+
+def run_side_by_side(runs: list, jobs: int | None, plots: list[GroupPlots] = ()) -> tuple[list[tuple], list[list[Path]]]:
+    """(result, analysis) of each run, in order, and the paths of each of `plots` (recorded runs only);
+    `jobs` runs at a time, each in a process of its own on its own ROS domain (a run takes a free one under
+    a lock; with a given --domain-id they go one after the other). A group's figures are made in the pool
+    as soon as its runs are in, while the others still run (docs/simulator.md "Speed")."""
     jobs = min(jobs or os.cpu_count() or 1, len(runs))
     if jobs <= 1 or any(options.domain_id is not None for options in runs):
-        return [_run_and_analyze(options) for options in runs]
+        outcomes = [_run_and_analyze(options) for options in runs]
+        return outcomes, [_group_plots(_analyses(outcomes, group.runs), group) for group in plots]
     print(f'{len(runs)} runs, {jobs} at a time')
     # the longest first, so that the last ones to finish are short and no worker idles long at the end
     longest_first = sorted(range(len(runs)), key=lambda i: _expected_work(runs[i]), reverse=True)
+    outcomes: list = [None] * len(runs)
     # spawned, not forked: each worker starts its own rclpy
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
-        futures = {i: pool.submit(_run_and_analyze, runs[i]) for i in longest_first}
-        for done, future in enumerate(as_completed(futures.values()), start=1):
-            result, _ = future.result()
+        futures = {pool.submit(_run_and_analyze, runs[i]): i for i in longest_first}
+        plotting = [None] * len(plots)
+        for done, future in enumerate(as_completed(futures), start=1):
+            outcomes[futures[future]] = (result, _) = future.result()
             print(f'  [{done}/{len(runs)}] {result.options.controller}, {result.options.sensors} sensors: '
                   f'{result.duration_s / result.wall_s:.1f}x real time', flush=True)
-        return [futures[i].result() for i in range(len(runs))]
+            for k, group in enumerate(plots):
+                if plotting[k] is None and all(outcomes[i] is not None for i in group.runs):
+                    plotting[k] = pool.submit(_group_plots, _analyses(outcomes, group.runs), group)
+        return outcomes, [future.result() for future in plotting]
 
 
 def _comparison_runs(args, output: Path | None) -> list:
     return [_options(args, controller, output / controller if output else None) for controller in ALGORITHMS]
 
 
-def _report_comparison(args, outcomes: list[tuple], output: Path | None) -> dict:
-    """Print a comparison's runs and table (and the bag check, the plots); its analyses by controller."""
-    from wmr_bringup.plots import plot_comparison  # noqa: PLC0415
+def _report_comparison(args, outcomes: list[tuple], output: Path | None, plot_paths: list[Path]) -> None:
+    """Print a comparison's runs and table (and the bag check, the comparison plot's path)."""
     from wmr_bringup.report import metrics_table  # noqa: PLC0415
 
     results = {}
@@ -258,19 +288,21 @@ def _report_comparison(args, outcomes: list[tuple], output: Path | None) -> dict
         if r.estimator:
             print(f'{controller}: {r.estimator.summary()}')
     if not output:
-        return {}
-    analyses = {result.options.controller: analysis for result, analysis in outcomes}
-    agree = all(a.metrics == results[c].metrics for c, a in analyses.items())
+        return
+    agree = all(analysis.metrics == result.metrics for result, analysis in outcomes)
     print(f'metrics from the bags {"equal" if agree else "DIFFER from"} the live metrics above')
-    for path in plot_comparison(analyses, output):
+    for path in plot_paths:
         print(f'plot: {path}')
     print(f'bags: {", ".join(str(r.bag) for r in results.values())}; per-run plots in {output}/<controller>-plots')
-    return analyses
 
 
-def compare(args, output: Path | None) -> dict:
-    """DSC, AFDSC and AFNNDSC side by side (docs: README "The wmr command"); their analyses by controller."""
-    return _report_comparison(args, run_side_by_side(_comparison_runs(args, output), args.jobs), output)
+def compare(args, output: Path | None) -> list[tuple]:
+    """DSC, AFDSC and AFNNDSC side by side (docs: README "The wmr command"); their (result, analysis)."""
+    runs = _comparison_runs(args, output)
+    outcomes, plot_paths = run_side_by_side(runs, args.jobs, [GroupPlots(range(len(runs)), output)] if output else [])
+    paths = plot_paths[0] if plot_paths else []
+    _report_comparison(args, outcomes, output, paths)
+    return outcomes
 
 
 def command_compare(args) -> int:
@@ -286,15 +318,17 @@ def command_demo(args) -> int:
     robot = build_parser().parse_args(['compare', '--sensors', 'robot'])
     for kind in (ideal, robot):
         kind.processes, kind.domain_id = args.processes, args.domain_id
-    # the six runs go side by side (args.jobs at a time); then the two reports
-    outcomes = run_side_by_side(_comparison_runs(ideal, output / 'ideal') + _comparison_runs(robot, output / 'robot'),
-                                args.jobs)
-    _report_comparison(ideal, outcomes[:len(ALGORITHMS)], output / 'ideal')
+    # the six runs go side by side (args.jobs at a time), each group's figures as soon as its runs are in; then
+    # the two reports
+    n = len(ALGORITHMS)
+    outcomes, (ideal_plots, robot_plots) = run_side_by_side(
+        _comparison_runs(ideal, output / 'ideal') + _comparison_runs(robot, output / 'robot'), args.jobs,
+        [GroupPlots(range(n), output / 'ideal'), GroupPlots(range(n, 2 * n), output / 'robot', output)])
+    _report_comparison(ideal, outcomes[:n], output / 'ideal', ideal_plots)
     print()
-    analyses = _report_comparison(robot, outcomes[len(ALGORITHMS):], output / 'robot')
-    from wmr_bringup.plots import plot_estimate  # noqa: PLC0415
-
-    print(f'plot: {plot_estimate(analyses["afnndsc"], output)}')
+    *comparison, estimate = robot_plots
+    _report_comparison(robot, outcomes[n:], output / 'robot', comparison)
+    print(f'plot: {estimate}')
     return 0
 
 

@@ -51,6 +51,9 @@ NODE_NAMES = {'wmr_control.trajectory_node': 'trajectory_publisher', 'wmr_contro
 STALL_TIMEOUT_S = 20.0       # wall time without a new control step before a run is abandoned
 RUN_DEBUG_RATE_HZ = 20.0     # the controller's debug outputs in a run (docs/controller.md, "Debug outputs")
 DRAIN_S = 1.0                # wall time the graph keeps running after the last step, before it stops
+# in one process the nodes share one DDS participant and match as they are created: step 0 waits this long
+# (not sim_stub's default 0.3 s, 7 % of a 40 s run's wall time at 9x) once the simulator sees the graph up
+IN_PROCESS_SETTLE_S = 0.02
 # in one process the simulator stops at the last step and the rest of the graph (a recorder) only takes the
 # messages already sent: a short drain (the 1 s one stepped some 1,000 more steps nobody scores)
 IN_PROCESS_DRAIN_S = 0.2
@@ -163,7 +166,8 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
                          # the run monitor and `wmr analyze` rebuild every step's reference: 20 Hz of
                          # debug samples suffice
                          'debug_rate_hz': RUN_DEBUG_RATE_HZ, **sim_time}
-    sim_params = {'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
+    sim_params = {'scenario': options.scenario,
+                  **({} if options.processes else {'discovery_settle_s': IN_PROCESS_SETTLE_S}), 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
                   'initial_pose': [float(v) for v in options.start_pose()],
                   # the run monitor (this process) subscribes to ground truth: nothing starts before it follows
                   'wait_for_subscribers': ['ground_truth/odom']}

@@ -47,7 +47,6 @@ from wmr_sim_stub.sensors import (LATERAL_SPEED_UNKNOWN_VARIANCE, POSE_COVARIANC
 
 SENSOR_MODELS = ('ideal', 'robot')
 POLL_PERIOD_S = 0.005   # wall period of the lockstep watchdog / readiness check
-SETTLE_S = 0.3          # wall time given to discovery once the controller is seen, before step 0
 PARAMETERS = Schema('sim_stub', (
     Param('scenario', STR, 'nominal', 'plant preset: one of the scenarios above (controllers.md §10)', choices=tuple(SCENARIOS)),
     Param('seed', INT, 0, 'seed of the torque disturbance (and of sensor noise, + 1000)', ge=0, le=2**32 - 1),
@@ -63,6 +62,9 @@ PARAMETERS = Schema('sim_stub', (
           le=0.5, dynamic=True),
     Param('start_timeout_s', FLOAT, 10.0, 'lockstep: longest wait for a controller before stepping', 's', gt=0,
           le=3600.0),
+    Param('discovery_settle_s', FLOAT, 0.3, 'lockstep: wall time given to discovery once the controller and the '
+          'subscribers are seen, before step 0 (nodes in one process match at once: `wmr run` gives 0.02)', 's', ge=0,
+          le=10.0),
     Param('wait_for_subscribers', STR_LIST, (), "lockstep: topics that must have a subscriber before step 0 (e.g. a "
           "recorder's)"),
     Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
@@ -175,7 +177,7 @@ class SimStubNode(Node):
                 return
             if self._ready_at is None:
                 self._ready_at = now
-            if now - self._ready_at < SETTLE_S:
+            if now - self._ready_at < self.parameters['discovery_settle_s']:
                 return
         self.started = True
         self._wall_start = now
