@@ -165,6 +165,7 @@ class StateEstimatorNode(Node):
                                          values['estimator.accel_noise_m_s2'] ** 2, tuple(values['unknown_covariance.fix']))
         period = values['diagnostics_period_s']
         robot, config = robot_params(values), estimator_config(values)
+        self.history_ns = round(config.history_s * NS_PER_S)
         self.filter = StateEstimator(robot, config)
 
         self.refused = {'odom': 0, 'imu': 0, 'fix': 0}
@@ -237,6 +238,8 @@ class StateEstimatorNode(Node):
         if self._answered is not None and stamp_ns == self._answered[0]:
             self.pub.publish(self._answered[1])     # a resent step: the same answer
             return
+        if self._answered is not None and stamp_ns < self._answered[0] - self.history_ns:
+            self._new_run()
         sample, defaulted = odometry_input(msg, self.unknown)
         reason = check_odometry(sample)
         if reason:
@@ -308,11 +311,24 @@ class StateEstimatorNode(Node):
 
     # --- stepping -------------------------------------------------------------------------------
 
+    def _new_run(self) -> None:
+        """The clock jumped back past the history (a new simulation; the filter resets itself): forget the
+        previous run's samples, answer and what its stamps taught about the IMU."""
+        self._odom.clear()
+        self._odom_arrival_ns.clear()
+        self._imu.clear()
+        self._recent_odom_ns.clear()
+        self._answered, self._newest_imu_ns, self._imu_like_odom = None, None, True
+
     def _note_imu_stamp(self, stamp_ns: int) -> None:
         """Sim time: learn whether the IMU is stamped like odom. An IMU sample that passes an odometry
         stamp it had no sample at (another rate, an offset) shows it is not; one at an odometry stamp
         with none skipped since the last IMU sample shows it is."""
         previous = self._newest_imu_ns
+        if previous is not None and stamp_ns < previous - self.history_ns:    # a new run (see _new_run)
+            self._newest_imu_ns = previous = None
+            self._recent_odom_ns.clear()
+            self._imu_like_odom = True
         if previous is None or stamp_ns > previous:
             skipped = any(previous is not None and previous < t < stamp_ns for t in self._recent_odom_ns)
             if skipped:

@@ -319,3 +319,24 @@ def test_fixes_in_map_with_odometry_in_odom_give_the_estimate_in_map():
         fix_pub.publish(_fix(301 * 5_000_000, frame='odom', variance=4e-4))
         assert spin_until(executor, lambda: node.refused['fix'] == 1)
         assert node.reasons['fix'] == "frame 'odom', expected 'map'"
+
+
+def test_a_new_simulation_forgets_what_the_last_run_taught_about_the_imu():
+    """The clock jumps back (a new run, sim_stub restarted): the filter resets, and the node forgets the
+    last run's IMU stamps, so lockstep waits for the IMU of each step again (deterministic), whichever
+    of odom and imu/data comes first."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=50, imu_wait_s=60.0)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        for k in range(1, 31):                               # run 1, at 10 s on: the IMU stamped like odom
+            imu_pub.publish(_imu(10 ** 10 + k * 5_000_000))
+            odom_pub.publish(_odometry(10 ** 10 + k * 5_000_000))
+            assert spin_until(executor, lambda: len(out) == k)
+        assert node._imu_like_odom and node._newest_imu_ns == 10 ** 10 + 150_000_000
+        for k in range(1, 4):                                # run 2 from t = 5 ms: odom first, its IMU after
+            odom_pub.publish(_odometry(k * 5_000_000))
+            spin_until(executor, lambda: False, timeout_s=0.1)
+            assert len(out) == 30 + k - 1                    # waits for the IMU of that stamp
+            imu_pub.publish(_imu(k * 5_000_000))
+            assert spin_until(executor, lambda: len(out) == 30 + k)
+        assert node.filter.counters.resets == 1 and node.imu_waits_expired == 0
