@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
-from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
+from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig
 from wmr_control.trajectories import discretise, make_trajectory
@@ -190,13 +191,24 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     update per measurement in sequence, the Joseph form with the consider state's gain zeroed for the
     accelerometer. Returns x, P and the (innovation, variance) of each named scalar update."""
     cfg, m = est.config, est._model_var
+    x_prior = x
     x, F = est.transition(x, dt, pose0, pose1, None if accel is None else accel[0], jacobian=True)
     q = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3, cfg.gyro_bias_rad2_s3,
                   cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]) * dt
     if accel is not None:
         q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
-    P = F @ P @ F.T + np.diag(q)
+    Q = np.diag(q)
+    # the slip drift (§3.10): (u η̇)² · slip_drift_s along the body's lateral axis at the mid-step heading
+    eta_dot = x_prior[XI] - est.lateral.a * x_prior[W]
+    heading = pose0[2] + 0.5 * wrap_angle(pose1[2] - pose0[2]) + x_prior[DTH]
+    lateral_axis = np.zeros(N_STATES)
+    lateral_axis[[DX, DY]] = -math.sin(heading), math.cos(heading)
+    u = (ROBOT.cornering_stiffness_n_per_rad / (ROBOT.tyre_friction_coefficient * ROBOT.wheel_normal_load_n)
+         * eta_dot / math.hypot(x_prior[V], ROBOT.slip_regularisation_speed_m_s))
+    sensitivity = u / math.cosh(u) ** 2          # ∂(F/μN)/∂ln C_α of F = μN tanh(u)
+    Q += cfg.slip_drift_s * sensitivity ** 2 * eta_dot ** 2 * dt * np.outer(lateral_axis, lateral_axis)
+    P = F @ P @ F.T + Q
     rows = []
 
     def row(**entries):
@@ -420,6 +432,32 @@ def test_a_gap_restarts_the_motion_but_keeps_the_pose_offset_biases_and_calibrat
     assert est.covariance[0, 0] > var_x_before                                     # grown by the gap
     est.step(0.1, OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6), imu)        # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.calibration == 'waiting for rest' and est.tilt is None
+
+
+def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
+    """§3.10: the prediction adds slip_drift_s (u sech²u η̇)² dt along the body's lateral axis only;
+    nothing at rest or in full saturation, ≈ u² η̇² at small slip."""
+    lateral = LateralModel(ROBOT)
+    v = 1.0
+    u_per_eta = lateral.c_over_limit / math.hypot(v, ROBOT.slip_regularisation_speed_m_s)
+    assert lateral.stiffness_sensitivity_sq(v, 0.0) == 0.0
+    assert lateral.stiffness_sensitivity_sq(v, 1e-3) == pytest.approx((u_per_eta * 1e-3) ** 2, rel=1e-4)
+    assert lateral.stiffness_sensitivity_sq(v, 20.0 / u_per_eta) < 1e-30          # saturated at u = 20
+    peak = max(np.linspace(0.1, 2.0, 191), key=lambda u: lateral.stiffness_sensitivity_sq(v, u / u_per_eta))
+    assert peak == pytest.approx(0.77, abs=0.01)
+    x = [0.0, 0.0, 0.0, v, 0.1, 0.03, 0.0, 0.0, 0.0, 1.0]      # η̇ = 0.03 − a·0.1 = 25 mm/s, u ≈ 0.15
+    P = np.eye(N_STATES) * 1e-4
+    theta = 0.6
+    pose0, pose1 = (0.0, 0.0, theta), (0.005 * math.cos(theta), 0.005 * math.sin(theta), theta)
+    _, P_off = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=0.0)).predict(x, P, 0.005, pose0, pose1, None)
+    _, P_on = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=2.0)).predict(x, P, 0.005, pose0, pose1, None)
+    added = P_on - P_off
+    eta_dot = 0.03 - ROBOT.cg_offset_m * 0.1
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    expected = 2.0 * lateral.stiffness_sensitivity_sq(v, eta_dot) * eta_dot ** 2 * 0.005
+    assert expected > 1e-9
+    assert np.allclose(added[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18)
+    assert np.count_nonzero(added[2:]) == 0 and np.count_nonzero(added[:, 2:]) == 0
 
 
 def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
