@@ -46,8 +46,10 @@ def generate_launch_description():
         DeclareLaunchArgument('slip_source', default_value='none', choices=['none', 'imu'],
                               description='without the estimator: lateral slip speed none, or the IMU observer'),
         DeclareLaunchArgument('localization_topic', default_value='localization/pose',
-                              description='an external localiser\'s fixes for state_estimator (AMCL: amcl_pose, '
-                                          'with the estimator\'s world_frame set to its frame)'),
+                              description='an external localiser\'s fixes for state_estimator (AMCL: amcl_pose)'),
+        DeclareLaunchArgument('world_frame', default_value='odom',
+                              description='frame of the fixes, of the estimate and of the reference (AMCL, '
+                                          'slam_toolbox: map; wheel odometry stays in odom, REP-105)'),
     ]
     tracking = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
@@ -55,7 +57,8 @@ def generate_launch_description():
                           ('use_sim_time', 'false'), ('estimator', LaunchConfiguration('estimator')),
                           ('estimator_use_imu', LaunchConfiguration('use_imu')),
                           ('one_process', LaunchConfiguration('one_process')),
-                          ('localization_topic', LaunchConfiguration('localization_topic'))])
+                          ('localization_topic', LaunchConfiguration('localization_topic')),
+                          ('world_frame', LaunchConfiguration('world_frame'))])
     bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
                   on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),

@@ -5,7 +5,7 @@ the slip source, the clock and whether state_estimator stands between the sensor
 (`estimator`: the controller's odom is then odometry/filtered, slip_source odom, no IMU of its own;
 docs/estimation.md) for their robot through the include's launch arguments (`trigger`, `slip_source`,
 `use_sim_time`, `estimator`, `estimator_use_imu`, `one_process`, `start_time_s`, `fix_hold_s`,
-`localization_topic`: not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
+`localization_topic`, `world_frame`: not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
 publishes `odom` in the namespace. Every node is required: when one exits (a refused parameter, a
 crash) the whole launch shuts down. An argument nobody declares is refused before anything starts.
 Parameters: config/trajectory.yaml, config/robot.yaml and config/controller.yaml from the installed
@@ -47,6 +47,7 @@ def generate_launch_description():
     slip_source = LaunchConfiguration('slip_source', default='none')
     use_sim_time = LaunchConfiguration('use_sim_time', default='false')
     estimator = LaunchConfiguration('estimator', default='false')
+    world_frame = ParameterValue(LaunchConfiguration('world_frame', default='odom'), value_type=str)   # reference, fixes, estimate
     arguments = [
         DeclareLaunchArgument('namespace', default_value='', description='namespace of every node (e.g. robot1)'),
         DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=list(ALGORITHMS),
@@ -67,7 +68,8 @@ def generate_launch_description():
         with one_process one (estimator_controller, which fixes those controller parameters itself)."""
         estimator_parameters = {'use_sim_time': use_sim_time,
                                 'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
-                                'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0')}
+                                'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0'),
+                                'world_frame': world_frame}
         localization = [('localization/pose', LaunchConfiguration('localization_topic', default='localization/pose'))]
         if LaunchConfiguration('one_process', default='false').perform(context) == 'true':
             return [Node(package='wmr', executable='estimator_controller', namespace=namespace, output='screen',
@@ -95,7 +97,7 @@ def generate_launch_description():
         Node(package='wmr', executable='trajectory_publisher', namespace=namespace, output='screen',
              on_exit=required('trajectory_publisher'),
              parameters=[os.path.join(config, 'trajectory.yaml'),
-                         {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time,
+                         {'trajectory': text('trajectory'), 'use_sim_time': use_sim_time, 'frame_id': world_frame,
                           'start_time_s': LaunchConfiguration('start_time_s', default='0.0')}]),
         controller(UnlessCondition(estimator), {}, []),
         OpaqueFunction(function=estimator_and_controller, condition=IfCondition(estimator)),

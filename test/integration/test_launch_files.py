@@ -203,7 +203,8 @@ SHOW_ARGS = {   # exactly what a user may set, with the defaults that really app
     'mock_hardware': {'board_device': '/tmp/wmr-board', 'imu_device': '/tmp/wmr-imu', 'estimator': 'true',
                       'one_process': 'false', 'scenario': 'friction', **TRACKING_ARGUMENTS},
     'robot': {'board_device': '/dev/wmr_board', 'imu_device': '/dev/wmr_imu', 'use_imu': 'true', 'estimator': 'true',
-              'one_process': 'false', 'slip_source': 'none', 'localization_topic': 'localization/pose', **TRACKING_ARGUMENTS},
+              'one_process': 'false', 'slip_source': 'none', 'localization_topic': 'localization/pose', 'world_frame': 'odom',
+              **TRACKING_ARGUMENTS},
 }
 
 
@@ -265,7 +266,11 @@ def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
     without_imu = nodes_by_executable(launch('robot', use_imu='false'))
     assert 'imu_driver' not in without_imu and overrides(without_imu['state_estimator'])['use_imu'] is False
     fixes = nodes_by_executable(launch('robot', localization_topic='amcl_pose'))['state_estimator']
-    assert fixes.remappings == (('localization/pose', 'amcl_pose'),)
+    assert fixes.remappings == (('localization/pose', 'amcl_pose'),) and overrides(fixes)['world_frame'] == 'odom'
+    in_map = nodes_by_executable(launch('robot', localization_topic='amcl_pose', world_frame='map'))
+    # AMCL's fixes in map: the estimate and the reference in map, wheel odometry still in odom (odom_frame's default)
+    assert overrides(in_map['state_estimator'])['world_frame'] == 'map'
+    assert overrides(in_map['trajectory_publisher'])['frame_id'] == 'map'
     with pytest.raises(RuntimeError, match='Valid options'):
         launch('robot', slip_source='odom')    # wheel odometry cannot see lateral slip
 
