@@ -12,6 +12,8 @@ import os
 import sys
 from pathlib import Path
 
+from hypothesis import settings
+
 from wmr_common.ros_domain import claim_domain
 
 REPO = Path(__file__).resolve().parent.parent
@@ -30,6 +32,12 @@ else:
 os.environ['ROS_DOMAIN_ID'] = os.environ['WMR_ROS_DOMAIN_HELD'] = str(DOMAIN_ID)
 os.environ.setdefault('ROS_LOG_DIR', str(REPO / 'build' / 'ros_log'))
 Path(os.environ['ROS_LOG_DIR']).mkdir(parents=True, exist_ok=True)
+
+
+# Hypothesis' default 200 ms deadline per example is a wall-clock assertion: on a shared, loaded 2-core
+# machine an example can take longer (test_rbf failed so once). Never a timed assertion in the suite.
+settings.register_profile('wmr', deadline=None)
+settings.load_profile('wmr')
 
 
 def pytest_report_header(config):
