@@ -30,7 +30,7 @@ from sensor_msgs.msg import Imu
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import (ImuFields, OdometryEncoder, OdometryFields, PoseWithCovarianceFields, imu_from_cdr,
                                       odometry_from_cdr, pose_with_covariance_from_cdr)
-from wmr_common.node_runtime import run_nodes
+from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S
@@ -181,6 +181,8 @@ class StateEstimatorNode(Node):
         self._newest_imu_ns: int | None = None
         self._recent_odom_ns: deque[int] = deque(maxlen=PENDING_STEPS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # read on every input: integer ns without an rclpy Time per read (docs/robot.md §6)
+        self._now_ns, self._steady_ns = clock_reader(self.get_clock()), clock_reader(self._steady)
         self._last_ns = {'odom': None, 'imu': None, 'fix': None}      # node-clock ns of the last arrival
         self._refused_run = {'odom': 0, 'imu': 0}       # samples refused in a row (diagnostics)
         self._accepted_any = {'odom': False, 'imu': False}
@@ -223,7 +225,7 @@ class StateEstimatorNode(Node):
         return ''
 
     def _on_odom(self, serialized: bytes) -> None:
-        self._last_ns['odom'] = now_ns = self.get_clock().now().nanoseconds
+        self._last_ns['odom'] = now_ns = self._now_ns()
         try:
             msg = odometry_from_cdr(serialized)
         except ValueError as error:
@@ -249,7 +251,7 @@ class StateEstimatorNode(Node):
         self._refused_run['odom'], self._accepted_any['odom'] = 0, True
         if self.use_imu and self.sim_time:
             if stamp_ns not in self._odom:      # (a resend while waiting does not restart the wait)
-                self._odom_arrival_ns[stamp_ns] = self._steady.now().nanoseconds
+                self._odom_arrival_ns[stamp_ns] = self._steady_ns()
                 self._recent_odom_ns.append(stamp_ns)
                 newest_imu = self._newest_imu_ns
                 if newest_imu is not None and newest_imu > stamp_ns and stamp_ns not in self._imu:
@@ -260,7 +262,7 @@ class StateEstimatorNode(Node):
         self._step(stamp_ns)
 
     def _on_imu(self, serialized: bytes) -> None:
-        self._last_ns['imu'] = now_ns = self.get_clock().now().nanoseconds
+        self._last_ns['imu'] = now_ns = self._now_ns()
         try:
             msg = imu_from_cdr(serialized)
         except ValueError as error:
@@ -291,7 +293,7 @@ class StateEstimatorNode(Node):
             self._step_waiting()
 
     def _on_fix(self, serialized: bytes) -> None:
-        self._last_ns['fix'] = now_ns = self.get_clock().now().nanoseconds
+        self._last_ns['fix'] = now_ns = self._now_ns()
         try:
             msg = pose_with_covariance_from_cdr(serialized)
         except ValueError as error:
@@ -349,7 +351,7 @@ class StateEstimatorNode(Node):
                 newer = (len(self._odom) > 1 or not self._imu_like_odom
                          or (self._newest_imu_ns is not None and self._newest_imu_ns > stamp_ns))
                 if not newer:
-                    waited = self._steady.now().nanoseconds - self._odom_arrival_ns[stamp_ns]
+                    waited = self._steady_ns() - self._odom_arrival_ns[stamp_ns]
                     if waited < self.imu_wait_ns:
                         return
                     self.imu_waits_expired += 1
@@ -398,7 +400,7 @@ class StateEstimatorNode(Node):
 
     def diagnostics_status(self) -> DiagnosticStatus:
         f, c = self.filter, self.filter.counters
-        now = self.get_clock().now().nanoseconds
+        now = self._now_ns()
         sources = ('odom', 'imu') if self.use_imu else ('odom',)
         silent = [name for name in sources
                   if self._last_ns[name] is None or (now - self._last_ns[name]) / NS_PER_S > self.silence_s]
