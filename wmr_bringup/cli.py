@@ -209,9 +209,13 @@ def _run_and_analyze(options):
 RELATIVE_WORK = {'ideal': 1.0, 'robot': 2.0}
 
 
-def _expected_work(options) -> float:
-    """A run's expected CPU, relative: to schedule the longest runs first."""
-    return RELATIVE_WORK[options.sensors] * (options.duration_s or options.reference().duration_s)
+def longest_first(runs: list) -> list[int]:
+    """The runs' indices, the longest expected CPU first (sensor model × duration), so that the last runs
+    to finish are short and no worker idles long at the end; equal ones keep their order."""
+    def expected_work(options) -> float:
+        return RELATIVE_WORK[options.sensors] * (options.duration_s or options.reference().duration_s)
+
+    return sorted(range(len(runs)), key=lambda i: expected_work(runs[i]), reverse=True)
 
 
 @dataclass(frozen=True)
@@ -246,12 +250,10 @@ def run_side_by_side(runs: list, jobs: int | None, plots: list[GroupPlots] = ())
         outcomes = [_run_and_analyze(options) for options in runs]
         return outcomes, [_group_plots(_analyses(outcomes, group.runs), group) for group in plots]
     print(f'{len(runs)} runs, {jobs} at a time')
-    # the longest first, so that the last ones to finish are short and no worker idles long at the end
-    longest_first = sorted(range(len(runs)), key=lambda i: _expected_work(runs[i]), reverse=True)
     outcomes: list = [None] * len(runs)
     # spawned, not forked: each worker starts its own rclpy
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
-        futures = {pool.submit(_run_and_analyze, runs[i]): i for i in longest_first}
+        futures = {pool.submit(_run_and_analyze, runs[i]): i for i in longest_first(runs)}
         plotting = [None] * len(plots)
         for done, future in enumerate(as_completed(futures), start=1):
             outcomes[futures[future]] = (result, _) = future.result()

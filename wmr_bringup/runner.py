@@ -166,8 +166,8 @@ def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> lis
                          # the run monitor and `wmr analyze` rebuild every step's reference: 20 Hz of
                          # debug samples suffice
                          'debug_rate_hz': RUN_DEBUG_RATE_HZ, **sim_time}
-    sim_params = {'scenario': options.scenario,
-                  **({} if options.processes else {'discovery_settle_s': IN_PROCESS_SETTLE_S}), 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
+    sim_params = {'scenario': options.scenario, 'seed': options.effective_seed, 'control_period_s': 1.0 / options.rate_hz,
+                  **({} if options.processes else {'discovery_settle_s': IN_PROCESS_SETTLE_S}),
                   'initial_pose': [float(v) for v in options.start_pose()],
                   # the run monitor (this process) subscribes to ground truth: nothing starts before it follows
                   'wait_for_subscribers': ['ground_truth/odom']}

@@ -9,9 +9,9 @@ from rosbags.highlevel import AnyReader
 
 from wmr_bringup.bag_analysis import analyze_bag
 from wmr_bringup.bag_writer import BagWriter, qos_profile
-from wmr_bringup.cli import main
+from wmr_bringup.cli import longest_first, main
 from wmr_bringup.message_definitions import definition_from_share
-from wmr_bringup.runner import RunOptions, run_tracking
+from wmr_bringup.runner import IN_PROCESS_SETTLE_S, RunOptions, graph_specs, run_tracking
 
 pytestmark = pytest.mark.integration
 
@@ -127,3 +127,23 @@ def test_bad_arguments_exit_non_zero_with_usage():
         result = subprocess.run([sys.executable, '-m', 'wmr_bringup.cli', *argv], capture_output=True, text=True,
                                 timeout=60)
         assert result.returncode == 2 and 'usage: wmr' in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_side_by_side_runs_start_longest_first():
+    """compare/demo hand the robot-sensor runs (twice an ideal run's CPU) and the longer runs out first;
+    runs of equal expected work keep their order."""
+    runs = [RunOptions(controller='dsc', duration_s=60.0), RunOptions(controller='afdsc', duration_s=60.0),
+            RunOptions(controller='dsc', duration_s=60.0, sensors='robot'), RunOptions(duration_s=90.0),
+            RunOptions(controller='afdsc', duration_s=60.0, sensors='robot')]
+    assert longest_first(runs) == [2, 4, 3, 0, 1]
+
+
+def test_only_a_one_process_run_shortens_the_simulators_discovery_settle():
+    """In one process the nodes match as they are created: sim_stub waits IN_PROCESS_SETTLE_S before step 0;
+    with a process per node it keeps its own default (docs/simulator.md, "Speed")."""
+    def settle(options):
+        (sim,) = [spec for spec in graph_specs(options, 10.0, None) if spec.module == 'wmr_sim_stub.sim_node']
+        return sim.parameters.get('discovery_settle_s')
+
+    assert settle(RunOptions()) == IN_PROCESS_SETTLE_S
+    assert settle(RunOptions(processes=True)) is None
