@@ -30,6 +30,7 @@ from wmr_common import diagnostics
 from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, imu_from_cdr, odometry_from_cdr
 from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
+from wmr_common.polled_subscription import PolledSubscription
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
@@ -165,10 +166,16 @@ class ControllerNode(Node):
         self.error_pub = self.create_publisher(Vector3Stamped, 'controller/tracking_error', reliable)
         self.state_pub = self.create_publisher(Float64MultiArray, 'controller/state', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        # raw: the few fields a step reads, decoded from the bytes (wmr_common/cdr_messages.py)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data, raw=True)
-        if values['use_imu']:
-            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
+        # raw: the few fields a step reads, decoded from the bytes (wmr_common/cdr_messages.py). On the timer
+        # they are taken at each step, not in callbacks of their own: one executor wake-up per step instead
+        # of one per message (wmr_common/polled_subscription.py; docs/controller.md, docs/robot.md §6)
+        inputs = [(Odometry, 'odom', self._on_odom)] + ([(Imu, 'imu/data', self._on_imu)] if values['use_imu'] else [])
+        self._polled_inputs = []
+        for msg_type, topic, take in inputs:
+            if self.trigger == 'timer':
+                self._polled_inputs.append((PolledSubscription(self, msg_type, topic, qos_profile_sensor_data), take))
+            else:
+                self.create_subscription(msg_type, topic, take, qos_profile_sensor_data, raw=True)
         self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
         self.create_subscription(Bool, 'estop', self._on_estop, latched)
         self.create_service(Trigger, 'controller/reset', self._on_reset)
@@ -195,13 +202,14 @@ class ControllerNode(Node):
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def _on_odom(self, serialized: bytes) -> None:
+    def _on_odom(self, serialized: bytes, received_ns: int | None = None) -> None:
+        """Odometry that arrived at received_ns (node clock; None: now, in its callback)."""
         try:
             msg = odometry_from_cdr(serialized)
             stamp_ns = msg.stamp_ns
             self.supervisor.set_odometry(stamp_ns / NS_PER_S, PoseTwist(
                 msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
-                msg.linear_y), received_s=self._now_s())
+                msg.linear_y), received_s=self._arrival_s(received_ns))
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
@@ -225,12 +233,13 @@ class ControllerNode(Node):
         self._pending_ns = None
         self._step(pending)
 
-    def _on_imu(self, serialized: bytes) -> None:
+    def _on_imu(self, serialized: bytes, received_ns: int | None = None) -> None:
+        """An IMU sample; like _on_odom."""
         try:
             msg = imu_from_cdr(serialized)
             stamp_ns = msg.stamp_ns
             self.supervisor.set_imu(stamp_ns / NS_PER_S, ImuSample(msg.gyro_z, msg.accel_x, msg.accel_y),
-                                    received_s=self._now_s())
+                                    received_s=self._arrival_s(received_ns))
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
@@ -281,11 +290,16 @@ class ControllerNode(Node):
         response.success, response.message = True, 'filters and adaptive weights cleared'
         return response
 
-    def _now_s(self) -> float:
-        return self._now_ns() / NS_PER_S
+    def _arrival_s(self, received_ns: int | None) -> float:
+        return (self._now_ns() if received_ns is None else received_ns) / NS_PER_S
 
     def _on_timer(self) -> None:
-        self._step(self._now_ns())
+        """A step at the node clock's now, on every input message that arrived since the last one (in order)."""
+        now_ns = self._now_ns()
+        for subscription, take in self._polled_inputs:
+            for serialized, received_ns in subscription.take_all(now_ns):
+                take(serialized, received_ns)
+        self._step(now_ns)
 
     # --- outputs ------------------------------------------------------------------------------
 
@@ -378,6 +392,8 @@ class ControllerNode(Node):
 
     def destroy_node(self) -> None:
         self._decoder.shutdown(wait=False, cancel_futures=True)
+        for subscription, _ in self._polled_inputs:
+            subscription.destroy()
         super().destroy_node()
 
 
