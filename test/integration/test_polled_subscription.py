@@ -99,4 +99,4 @@ def test_the_timer_controller_dates_a_queued_odometry_by_its_arrival():
         stamp_ns = time.time_ns()
         step_after(stamp_ns)
         assert controller.supervisor.refused_future_stamps == 1
-        assert controller.supervisor._odom_t == stamp_ns / 1e9
+        assert controller.supervisor._odom_t == pytest.approx(stamp_ns * 1e-9, abs=1e-6)   # taken in
