@@ -12,6 +12,7 @@ arrived: the middleware's reception stamp, moved to the caller's clock by the ti
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -33,13 +34,15 @@ class PolledSubscription:
         """The fully resolved topic (namespace and remapping applied)."""
         return self._handle.get_topic_name()
 
-    def take_all(self, now_ns: int) -> list[tuple[bytes, int]]:
-        """[(serialized message, arrival in ns on the clock that read `now_ns`)] of every message waiting.
+    def take_all(self, now_ns: Callable[[], int]) -> list[tuple[bytes, int]]:
+        """[(serialized message, its arrival in ns on the clock `now_ns` reads)] of every message waiting.
 
-        The arrival is `now_ns` less the time the message waited since the middleware received it
-        (rmw's `received_timestamp`, the system clock), so it is on the caller's clock, sim time
-        included, and never after `now_ns`; without a usable reception stamp (none, or after the
-        system clock's now) the message counts as arriving at `now_ns`.
+        The arrival is the clock's reading after the messages are taken, less the time each waited since
+        the middleware received it (rmw's `received_timestamp`, the system clock, read just before
+        `now_ns()`): on the caller's clock, sim time included, never after the caller's now and never
+        before the true arrival (a stall between the two readings can only make it later, as a late
+        callback would). Without a usable reception stamp (none, or after the system clock's now) the
+        message counts as arriving now.
         """
         taken = []
         with self._handle:
@@ -48,11 +51,12 @@ class PolledSubscription:
         if not taken:
             return []
         system_now_ns = time.time_ns()
+        now = now_ns()
         arrivals = []
         for serialized, info in taken:
             received_ns = info.get('received_timestamp') or 0
             waited_ns = system_now_ns - received_ns if 0 < received_ns <= system_now_ns else 0
-            arrivals.append((serialized, now_ns - waited_ns))
+            arrivals.append((serialized, now - waited_ns))
         return arrivals
 
     def destroy(self) -> None:

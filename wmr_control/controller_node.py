@@ -295,11 +295,10 @@ class ControllerNode(Node):
 
     def _on_timer(self) -> None:
         """A step at the node clock's now, on every input message that arrived since the last one (in order)."""
-        now_ns = self._now_ns()
         for subscription, take in self._polled_inputs:
-            for serialized, received_ns in subscription.take_all(now_ns):
+            for serialized, received_ns in subscription.take_all(self._now_ns):
                 take(serialized, received_ns)
-        self._step(now_ns)
+        self._step(self._now_ns())   # read after the inputs are in: no arrival after the step's now
 
     # --- outputs ------------------------------------------------------------------------------
 

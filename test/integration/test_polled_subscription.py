@@ -38,24 +38,34 @@ def test_messages_are_taken_in_order_with_their_arrival_and_no_callback_runs():
         publisher = node.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
         assert spin_until(executor, lambda: publisher.get_subscription_count() == 2)
         assert node.count_subscribers('odometry/filtered') == 2
-        assert polled.take_all(time.time_ns()) == []
+        assert polled.take_all(time.time_ns) == []
         sent_ns = time.time_ns()
         for k in range(3):
             publisher.publish(odometry(k + 1))
         assert spin_until(executor, lambda: len(seen) == 3)
         time.sleep(0.2)   # the messages wait in the reader's queue
-        now_ns = time.time_ns()
-        taken = polled.take_all(now_ns)
+        slept_ns = time.time_ns()
+        taken = polled.take_all(time.time_ns)
         assert [odometry_from_cdr(data).stamp_ns for data, _ in taken] == [1, 2, 3]
         for _, arrival_ns in taken:
-            assert sent_ns <= arrival_ns <= now_ns - 200_000_000   # when it arrived, not when it was taken
-        assert polled.take_all(time.time_ns()) == []
+            assert sent_ns <= arrival_ns <= slept_ns - 200_000_000   # when it arrived, not when it was taken
+        assert polled.take_all(time.time_ns) == []
         # on another clock (sim time 1000 s): the same wait before the caller's now
         publisher.publish(odometry(4))
         assert spin_until(executor, lambda: len(seen) == 4)
         time.sleep(0.1)
-        [(_, arrival_ns)] = polled.take_all(1_000 * 10**9)
+        [(_, arrival_ns)] = polled.take_all(lambda: 1_000 * 10**9)
         assert 1_000 * 10**9 - (time.time_ns() - sent_ns) <= arrival_ns <= 1_000 * 10**9 - 100_000_000
+        # a stall between the reception stamp's reading and the caller's clock makes the arrival later, never earlier
+        sent_ns = time.time_ns()
+        publisher.publish(odometry(5))
+        assert spin_until(executor, lambda: len(seen) == 5)
+
+        def stalling_clock():
+            time.sleep(0.1)
+            return time.time_ns()
+        [(_, arrival_ns)] = polled.take_all(stalling_clock)
+        assert arrival_ns >= sent_ns
         polled.destroy()
         assert spin_until(executor, lambda: publisher.get_subscription_count() == 1)
 
