@@ -172,6 +172,26 @@ def write_path_us(compression: str, count: int = 50_000) -> float:
         shutil.rmtree(folder.parent)
 
 
+def add_message_us(writer_class, compression: str, count: int = 50_000) -> float:
+    """µs per add_message of a 724-byte payload into an in-memory MCAP (1 MiB chunks), no ROS involved."""
+    import io
+
+    from wmr_bringup.bag_writer import COMPRESSIONS
+
+    writer = writer_class(io.BytesIO(), chunk_size=1024 * 1024, compression=COMPRESSIONS[compression])
+    writer.start(profile='ros2', library='bench')
+    channel = writer.register_channel(topic='/odom', message_encoding='cdr',
+                                      schema_id=writer.register_schema(name='nav_msgs/msg/Odometry',
+                                                                       encoding='ros2msg', data=b''))
+    payload = bytes(range(256)) * 2 + bytes(212)
+    start = time.perf_counter()
+    for i in range(count):
+        writer.add_message(channel_id=channel, log_time=i * 1000, data=payload, publish_time=i * 1000)
+    elapsed = time.perf_counter() - start
+    writer.finish()
+    return elapsed / count * 1e6
+
+
 def show(mode: str, result: dict) -> None:
     sent, recorded = result['sent'], result['recorded']
     total_sent, total_recorded = sum(sent.values()), sum(recorded.values())
@@ -211,6 +231,12 @@ def main() -> None:
         return
     sys.path.insert(0, str(REPO))
     print(f'BagWriter.write alone ({args.compression}): {write_path_us(args.compression):.1f} us/msg')
+    from mcap.writer import Writer
+
+    from wmr_bringup.bag_writer import ChunkedWriter
+    theirs, ours = add_message_us(Writer, args.compression), add_message_us(ChunkedWriter, args.compression)
+    print(f'add_message ({args.compression}): mcap Writer {theirs:.1f} us/msg, ChunkedWriter {ours:.1f} us/msg '
+          f'({theirs / ours:.1f}x; the same bytes, test_bag_writer.py)')
     print(f'recorder: executor {args.executor}, compression {args.compression}, subscription_depth {args.depth}')
     workdir = Path(tempfile.mkdtemp(prefix='wmr_bench_recorder_'))
     try:

@@ -29,6 +29,8 @@ from typing import Iterable, Mapping, Sequence
 
 import yaml
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 METADATA_FILE = 'metadata.yaml'
@@ -54,6 +56,44 @@ QOS_CHOICES = {
 TYPE_NAME_PATTERN = re.compile(r'^[a-zA-Z][a-zA-Z0-9_]*/msg/[a-zA-Z][a-zA-Z0-9_]*$')
 MCAP_TRUNCATION_ERRORS = (McapError, struct.error)   # EndOfFile is a McapError; short fixed fields: struct.error
 YAML_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)   # libyaml: 6x faster, the same text
+
+
+MESSAGE_RECORD = struct.Struct('<BQHIQQ')   # opcode, record length, channel id, sequence, log time, publish time
+MESSAGE_FIELDS_BYTES = 22                     # the record length counts these and the data
+
+
+class ChunkedWriter(Writer):
+    """mcap's Writer with a faster add_message for chunked files: the same bytes (tested against mcap's
+    own), 2-3 µs a message instead of 11-15 µs (docs/simulator.md "Fifth round"; a recorded run writes 7-11
+    messages a step). It fills mcap's own statistics, chunk builder and message indexes, i.e. the private
+    state of the pinned mcap (1.6.0); everything else (schemas, channels, chunks, summary) is mcap's."""
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        chunk = self._Writer__chunk_builder
+        if chunk is None:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        statistics = self._Writer__statistics
+        if statistics.message_count == 0 or log_time < statistics.message_start_time:
+            statistics.message_start_time = log_time
+        if log_time > statistics.message_end_time:
+            statistics.message_end_time = log_time
+        statistics.channel_message_counts[channel_id] += 1
+        statistics.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer = chunk.record_writer._buffer
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, buffer.tell()))
+        chunk.num_messages += 1
+        buffer.write(MESSAGE_RECORD.pack(Opcode.MESSAGE, MESSAGE_FIELDS_BYTES + len(data), channel_id, sequence,
+                                         log_time, publish_time))
+        buffer.write(data)
+        self._Writer__maybe_finalize_chunk()
 
 
 def _dump_yaml(data) -> str:
@@ -331,7 +371,7 @@ class BagWriter:
     def _open_file(self, index: int) -> _File:
         relative_path = f'{self.path.name}_{index}.mcap'
         stream = open(self.path / relative_path, 'wb')  # closed in _finish_file
-        writer = Writer(stream, chunk_size=self.chunk_size_bytes, compression=COMPRESSIONS[self.compression])
+        writer = ChunkedWriter(stream, chunk_size=self.chunk_size_bytes, compression=COMPRESSIONS[self.compression])
         writer.start(profile=PROFILE, library=LIBRARY)
         file = _File(relative_path, stream, writer)
         for topic in self._topics.values():

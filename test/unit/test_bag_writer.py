@@ -1,4 +1,5 @@
 """BagWriter bags read back by rosbags, mcap and mcap_ros2; splitting; what survives a crash; inspect/recover."""
+import io
 import shutil
 import struct
 
@@ -8,6 +9,7 @@ import pytest
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.writer import CompressionType, Writer
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
@@ -16,7 +18,7 @@ from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from sensor_msgs.msg import Imu, JointState
 
 from wmr_bringup.bag_inspection import inspect_bag, recover_bag
-from wmr_bringup.bag_writer import BagWriter, parse_custom_data, qos_profile, qos_profiles_yaml
+from wmr_bringup.bag_writer import BagWriter, ChunkedWriter, parse_custom_data, qos_profile, qos_profiles_yaml
 from wmr_bringup.message_definitions import definition_from_share
 
 with warnings.catch_warnings():   # the module warns that it is deprecated; read_ros2_messages still works
@@ -329,3 +331,31 @@ def test_custom_data_entries_are_key_value_strings():
     for bad in (['seed'], ['=3'], ['a=1', 'a=2']):
         with pytest.raises(ValueError, match='custom_data'):
             parse_custom_data(bad)
+
+
+@pytest.mark.parametrize('compression', [CompressionType.NONE, CompressionType.ZSTD, CompressionType.LZ4])
+@pytest.mark.parametrize('use_chunking', [True, False])
+def test_chunked_writer_writes_the_bytes_of_mcaps_own_writer(compression, use_chunking):
+    """Its fast add_message (docs/simulator.md "Fifth round") against mcap's Writer: two channels, messages of
+    varied sizes, log times out of order, chunks ended by size and by flush(), the summary at the end."""
+    messages = [odom(i)[:40 + i % 300] for i in range(2000)]   # once: serialize_message's padding bytes vary
+
+    def write(writer_class) -> bytes:
+        stream = io.BytesIO()
+        writer = writer_class(stream, chunk_size=4096, compression=compression, use_chunking=use_chunking)
+        writer.start(profile='ros2', library='test')
+        schema = writer.register_schema(name='nav_msgs/msg/Odometry', encoding='ros2msg', data=b'schema')
+        channels = [writer.register_channel(topic=topic, message_encoding='cdr', schema_id=schema)
+                    for topic in ('/odom', '/imu/data')]
+        for i, data in enumerate(messages):
+            log_time = (i * 7919) % 3000 * MS + 5
+            writer.add_message(channel_id=channels[i % 3 == 0], log_time=log_time, data=data,
+                               publish_time=log_time + i, sequence=i % 5)
+            if i in (17, 1200):
+                writer.flush()
+        writer.finish()
+        return stream.getvalue()
+
+    reference = write(Writer)
+    assert len(reference) > 100_000
+    assert write(ChunkedWriter) == reference
