@@ -188,20 +188,27 @@ def command_analyze(args) -> int:
     return 0
 
 
-def _run_and_analyze(options):
+def _run_and_analyze(options, plots: bool = True):
     """One run (in a worker process when runs go side by side): its result, and with a bag the bag's
-    analysis and the run's plots (<bag>-plots)."""
+    analysis and, if `plots`, the run's plots (<bag>-plots; else _plot_run makes them)."""
     from wmr_bringup.runner import run_tracking  # noqa: PLC0415
 
     result = run_tracking(options, progress=lambda line: None)
     if options.record is None:
         return result, None
     from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
-    from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
 
     analysis = analyze_bag(options.record)
-    plot_analysis(analysis, Path(options.record).parent / f'{options.controller}-plots')
+    if plots:
+        _plot_run(analysis, options)
     return result, analysis
+
+
+def _plot_run(analysis, options) -> list[Path]:
+    """The per-run figures of a recorded run, in <controller>-plots beside its bag."""
+    from wmr_bringup.plots import plot_analysis  # noqa: PLC0415
+
+    return plot_analysis(analysis, Path(options.record).parent / f'{options.controller}-plots')
 
 
 # CPU per simulated second of a run by sensor model, relative (docs/simulator.md "Speed": a robot-sensor
@@ -253,15 +260,21 @@ def run_side_by_side(runs: list, jobs: int | None, plots: list[GroupPlots] = ())
     outcomes: list = [None] * len(runs)
     # spawned, not forked: each worker starts its own rclpy
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context('spawn')) as pool:
-        futures = {pool.submit(_run_and_analyze, runs[i]): i for i in longest_first(runs)}
-        plotting = [None] * len(plots)
+        futures = {pool.submit(_run_and_analyze, runs[i], False): i for i in longest_first(runs)}
+        plotting, run_plots = [None] * len(plots), []
         for done, future in enumerate(as_completed(futures), start=1):
-            outcomes[futures[future]] = (result, _) = future.result()
+            outcomes[futures[future]] = (result, analysis) = future.result()
             print(f'  [{done}/{len(runs)}] {result.options.controller}, {result.options.sensors} sensors: '
                   f'{result.duration_s / result.wall_s:.1f}x real time', flush=True)
+            # the figures queue behind the runs not yet started: they fill the workers that would idle at the
+            # end while the last runs simulate (docs/simulator.md "Fifth round")
+            if analysis is not None:
+                run_plots.append(pool.submit(_plot_run, analysis, result.options))
             for k, group in enumerate(plots):
                 if plotting[k] is None and all(outcomes[i] is not None for i in group.runs):
                     plotting[k] = pool.submit(_group_plots, _analyses(outcomes, group.runs), group)
+        for future in run_plots:
+            future.result()
         return outcomes, [future.result() for future in plotting]
 
 
