@@ -11,7 +11,8 @@ that every step runs the whole control law):
   floor+debug    the same, also publishing reference, tracking_error and state every step (the old messaging)
   debug 200 Hz   controller, debug outputs every step (the default), subscribed here (a recorder running)
   debug 20 Hz    controller, debug_rate_hz 20, subscribed here
-  debug off      controller, debug_rate_hz 0
+  debug off      controller, debug_rate_hz 0 (odom taken at each step: poll_inputs, the default)
+  debug off, callbacks   the same with poll_inputs false: odom in a callback of its own (as before)
 hw_bridge (mock_board streaming TELEMETRY at 500 Hz; this process publishes commands at 200 Hz):
   floor          bare node: the same link (poll, decode), odom at 200 Hz, a frame per command
   publish 200    hw_bridge, publish_rate_hz 200 (the default)
@@ -247,7 +248,8 @@ def controller_variants() -> dict[str, tuple[list[str], bool]]:
             'floor+debug': (me + ['--bare-controller', '--debug'], True),
             'debug 200 Hz': (node, True),
             'debug 20 Hz': (node + ['-p', 'debug_rate_hz:=20.0'], True),
-            'debug off': (node + ['-p', 'debug_rate_hz:=0.0'], False)}
+            'debug off': (node + ['-p', 'debug_rate_hz:=0.0'], False),
+            'debug off, callbacks': (node + ['-p', 'debug_rate_hz:=0.0', '-p', 'poll_inputs:=false'], False)}
 
 
 def bridge_variants(device: str) -> dict[str, tuple[list[str], bool]]:

@@ -100,6 +100,8 @@ PARAMETERS = Schema('controller', (
           'none)', dynamic=True),
     Param('use_imu', BOOL, True, 'subscribe to imu/data (false behind state_estimator: ω and η̇ come from '
           'odometry/filtered, docs/estimation.md)'),
+    Param('poll_inputs', BOOL, True, 'trigger timer: take odom and imu/data at each step instead of in callbacks of '
+          'their own (one executor wake-up per step; docs/controller.md, "Inputs on the timer")'),
     *SUPERVISOR_PARAMETERS[1:],
     Param('reference_max_speed_m_s', FLOAT, None, 'a reference faster than this (or jumping) is refused; unset: '
           'drive_limits.max_wheel_rate_rad_s × robot.wheel_radius_m (config/motor.yaml, robot.yaml)', 'm/s', gt=0,
@@ -172,7 +174,7 @@ class ControllerNode(Node):
         inputs = [(Odometry, 'odom', self._on_odom)] + ([(Imu, 'imu/data', self._on_imu)] if values['use_imu'] else [])
         self._polled_inputs = []
         for msg_type, topic, take in inputs:
-            if self.trigger == 'timer':
+            if self.trigger == 'timer' and values['poll_inputs']:
                 self._polled_inputs.append((PolledSubscription(self, msg_type, topic, qos_profile_sensor_data), take))
             else:
                 self.create_subscription(msg_type, topic, take, qos_profile_sensor_data, raw=True)

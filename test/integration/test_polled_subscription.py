@@ -70,11 +70,13 @@ def test_messages_are_taken_in_order_with_their_arrival_and_no_callback_runs():
         assert spin_until(executor, lambda: publisher.get_subscription_count() == 1)
 
 
-@pytest.mark.parametrize('trigger, polled', [('timer', True), ('odom', False)])
-def test_the_controller_polls_its_inputs_on_the_timer_only(trigger, polled):
+@pytest.mark.parametrize('trigger, poll_inputs, polled', [('timer', True, True), ('timer', False, False),
+                                                         ('odom', True, False)])
+def test_the_controller_polls_its_inputs_on_the_timer_only(trigger, poll_inputs, polled):
     with ros_executor() as executor:
         controller = ControllerNode(context=executor.context, parameter_overrides=[
-            Parameter('trigger', value=trigger), Parameter('use_imu', value=True)])
+            Parameter('trigger', value=trigger), Parameter('use_imu', value=True),
+            Parameter('poll_inputs', value=poll_inputs)])
         executor.add_node(controller)
         in_executor = {s.topic_name for s in controller.subscriptions}
         assert ({'/odom', '/imu/data'} & in_executor) == (set() if polled else {'/odom', '/imu/data'})
