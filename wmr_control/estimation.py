@@ -46,11 +46,11 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('drift_position_m2_per_s', FLOAT, 1e-7, 'process noise: longitudinal wheel slip / radius error on D', 'm²/s', gt=0, le=1e6),
     Param('drift_yaw_rad2_per_s', FLOAT, 1e-9, 'process noise: encoder heading drift on δθ', 'rad²/s', gt=0, le=1e6),
     Param('speed_accel_m2_s3', FLOAT, 4.0, 'process noise: v random walk without an accelerometer input', 'm²/s³', gt=0, le=1e6),
-    Param('speed_with_imu_m2_s3', FLOAT, 1e-3, 'process noise: v random walk on top of the accelerometer input', 'm²/s³', gt=0, le=1e6),
+    Param('speed_with_imu_m2_s3', FLOAT, 1e-5, 'process noise: v random walk on top of the accelerometer input', 'm²/s³', gt=0, le=1e6),
     Param('yaw_accel_rad2_s3', FLOAT, 25.0, 'process noise: ω random walk', 'rad²/s³', gt=0, le=1e6),
     Param('lateral_accel_m2_s3', FLOAT, 1e-5, 'process noise: ξ, unmodelled lateral force / m', 'm²/s³', gt=0, le=1e6),
     Param('gyro_bias_rad2_s3', FLOAT, 1e-9, 'process noise: gyro bias random walk', 'rad²/s³', gt=0, le=1e6),
-    Param('accel_bias_m2_s5', FLOAT, 1e-5, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
+    Param('accel_bias_m2_s5', FLOAT, 1e-9, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
     Param('force_scale_per_s', FLOAT, 1e-5, 'process noise: k random walk', '1/s', gt=0, le=1e6),
     Param('slip_drift_s', FLOAT, 1.0, 'process noise on D along the lateral axis: this × (u sech²u · η̇)², u the tyre slip; 0: off (§3.10)',
           's', ge=0, le=1e6),
@@ -350,7 +350,6 @@ class StateEstimator:
         self._quantisation_diagonal = tuple(np.diag(self.quantisation_variance).tolist())
         self._output_map = self._output_covariance_map(robot.cg_offset_m)
         cfg = self.config
-        self._accel_noise_var = cfg.accel_noise_m_s2 ** 2       # the accelerometer x as v's input (§3.1)
         self._attitude_var_accel = (self.gravity * cfg.attitude_noise_rad) ** 2   # g σ_att on the levelled force
         self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2)
         lever = robot.imu_offset_m[0] - robot.cg_offset_m     # the ω̇ of the lateral force acts at d_x − a
@@ -576,7 +575,8 @@ class StateEstimator:
         dt = rec.t - prev.t
         if dt > 0:       # the prediction makes a fresh P: the updates below work on it in place
             accel_x = step.accel_base[0] if step is not None and step.accel_base is not None else None
-            x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x)
+            x, P = self.predict(prev.state, prev.cov, dt, prev.odom_pose, rec.odom_pose, accel_x,
+                                step.var_accel if accel_x is not None else 0.0)
             if prev.log_k_noise_scale:
                 P[K, K] += self._k_noise_rate * math.expm1(prev.log_k_noise_scale) * dt
         else:            # a record's state and covariance are never changed once stored
@@ -607,16 +607,17 @@ class StateEstimator:
         return None
 
     def predict(self, x: list, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
-                accel_x: float | None) -> tuple[list, np.ndarray]:
+                accel_x: float | None, var_accel_x: float = 0.0) -> tuple[list, np.ndarray]:
         """Propagate the state (a list of floats, as the records keep it) and P over dt with the encoder
-        pose going from pose0 to pose1 (docs/estimation.md §3.1). Returns a new list and a new P; F is
-        the preallocated Jacobian, whose sparse entries `_transition` rewrites."""
+        pose going from pose0 to pose1 (docs/estimation.md §3.1); accel_x drives v, with var_accel_x its
+        sample's variance. Returns a new list and a new P; F is the preallocated Jacobian, whose sparse
+        entries `_transition` rewrites."""
         F = self._F
         x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
         P_new += self._Q_per_s[accel_x is not None] * dt
         if accel_x is not None:
-            P_new[V, V] += self._accel_noise_var * (dt * dt)
+            P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
             c, s, eta_dot = self._slip_axis
             q = self._slip_drift * self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot * dt

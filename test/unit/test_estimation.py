@@ -197,7 +197,7 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3, cfg.gyro_bias_rad2_s3,
                   cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]) * dt
     if accel is not None:
-        q[V] = cfg.speed_with_imu_m2_s3 * dt + (cfg.accel_noise_m_s2 * dt) ** 2
+        q[V] = cfg.speed_with_imu_m2_s3 * dt + accel[2] * dt ** 2   # the sample's own variance
     Q = np.diag(q)
     # the slip drift (§3.10): (u η̇)² · slip_drift_s along the body's lateral axis at the mid-step heading
     eta_dot = x_prior[XI] - est.lateral.a * x_prior[W]
@@ -273,7 +273,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
         at_rest = case == 'at rest'
         omega_dot = rng.normal(0, 0.5)
         x_ref, P_ref, rows = _reference_step(est, x, P, 0.005, pose0, pose1, accel, wheel, gyro, at_rest, omega_dot)
-        x_fast, P_fast = est.predict(x.tolist(), P, 0.005, pose0, pose1, None if accel is None else accel[0])
+        x_fast, P_fast = est.predict(x.tolist(), P, 0.005, pose0, pose1, *((None, 0.0) if accel is None else (accel[0], accel[2])))
         x_fast = est.update_measurements(x_fast, P_fast, wheel[0][0], wheel[0][1], wheel[1][0], wheel[1][1],
                                 None if gyro is None else gyro[0], 0.0 if gyro is None else gyro[1], at_rest,
                                 None if accel is None else accel[1], 0.0 if accel is None else accel[2], omega_dot)
