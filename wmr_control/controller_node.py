@@ -10,6 +10,7 @@ simulator resending a step) is answered with the same command without stepping a
 from __future__ import annotations
 
 import hashlib
+import re
 import sys
 from array import array
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -56,6 +57,12 @@ MAX_RATE_HZ = 5000.0
 MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
 INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for (only then)
 REFERENCE_LIMITS = ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2')
+_FIGURE = re.compile(r'[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?')
+
+
+def reason_kind(reason: str) -> str:
+    """The condition a zero-torque reason names, its figures left out ('odometry is # s old (timeout # s)')."""
+    return _FIGURE.sub('#', reason)
 
 
 def _gain_override(param: Param) -> Param:
@@ -370,9 +377,13 @@ class ControllerNode(Node):
             self.state_pub.publish(self.state_msg)
 
     def _report(self, result) -> None:
+        """Diagnostics at once when the condition changes (health, or the reason beyond its figures: a
+        countdown or a growing age is the same condition, else every step of it would publish), else once a
+        second with the latest reason."""
         previous, self._last_result = self._last_result, result
-        if previous is None or (previous.health, previous.reason) != (result.health, result.reason):
-            self._publish_diagnostics()   # at once when the condition changes, else once a second
+        if previous is None or previous.health != result.health or (
+                previous.reason != result.reason and reason_kind(previous.reason) != reason_kind(result.reason)):
+            self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
         result = self._last_result

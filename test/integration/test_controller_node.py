@@ -174,6 +174,12 @@ def test_silenced_odometry_gives_zero_torque_after_the_timeout():
         assert all(any(c.effort) for c in on_time[-5:])
         assert spin_until(executor, lambda: robot.diagnostics and 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
         assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+        # the growing age is one condition: diagnostics once a second with it, not at every step
+        robot.diagnostics.clear()
+        steps = controller.steps
+        assert spin_until(executor, lambda: controller.steps >= steps + 400, timeout_s=30)   # 2 s of steps
+        ages = [d.message for d in robot.diagnostics]
+        assert 1 <= len(ages) <= 4 and all(message.startswith('odometry is') for message in ages), ages
 
 
 def test_one_odometry_stamped_an_hour_ahead_then_silence_gives_zero_torque():
