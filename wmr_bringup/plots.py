@@ -16,9 +16,14 @@ from wmr_bringup.bag_analysis import BagAnalysis  # noqa: E402
 from wmr_bringup.report import LABELS  # noqa: E402
 
 
+# zlib level 1 instead of PIL's 6: the same pixels (PNG is lossless), a figure 1.6x the bytes, its encoding
+# 20 ms instead of 50 (a third of a figure's savefig; docs/simulator.md "Fifth round")
+PNG_ENCODING = {'compress_level': 1}
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs=PNG_ENCODING)
     plt.close(fig)
     return path
 
