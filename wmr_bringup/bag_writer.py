@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import re
 import struct
+from importlib.metadata import version
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -62,11 +63,15 @@ MESSAGE_RECORD = struct.Struct('<BQHIQQ')   # opcode, record length, channel id,
 MESSAGE_FIELDS_BYTES = 22                     # the record length counts these and the data
 
 
+CHUNKED_WRITER_MCAP_VERSIONS = ('1.6.0',)    # the mcap releases whose private state ChunkedWriter was tested on
+
+
 class ChunkedWriter(Writer):
     """mcap's Writer with a faster add_message for chunked files: the same bytes (tested against mcap's
     own), 2-3 µs a message instead of 11-15 µs (docs/simulator.md "Fifth round"; a recorded run writes 7-11
     messages a step). It fills mcap's own statistics, chunk builder and message indexes, i.e. the private
-    state of the pinned mcap (1.6.0); everything else (schemas, channels, chunks, summary) is mcap's."""
+    state of the pinned mcap (1.6.0); everything else (schemas, channels, chunks, summary) is mcap's.
+    `writer_class()` picks it only with an mcap release it was tested on; with any other, mcap's Writer."""
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         chunk = self._Writer__chunk_builder
@@ -94,6 +99,16 @@ class ChunkedWriter(Writer):
                                          log_time, publish_time))
         buffer.write(data)
         self._Writer__maybe_finalize_chunk()
+
+
+def writer_class(mcap_version: str | None = None) -> type[Writer]:
+    """ChunkedWriter with the installed mcap (or `mcap_version`) it was tested on, else mcap's own Writer
+    (setup.py does not pin mcap: a robot's pip may bring another release)."""
+    installed = version('mcap') if mcap_version is None else mcap_version
+    return ChunkedWriter if installed in CHUNKED_WRITER_MCAP_VERSIONS else Writer
+
+
+WRITER_CLASS = writer_class()
 
 
 def _dump_yaml(data) -> str:
@@ -371,7 +386,7 @@ class BagWriter:
     def _open_file(self, index: int) -> _File:
         relative_path = f'{self.path.name}_{index}.mcap'
         stream = open(self.path / relative_path, 'wb')  # closed in _finish_file
-        writer = ChunkedWriter(stream, chunk_size=self.chunk_size_bytes, compression=COMPRESSIONS[self.compression])
+        writer = WRITER_CLASS(stream, chunk_size=self.chunk_size_bytes, compression=COMPRESSIONS[self.compression])
         writer.start(profile=PROFILE, library=LIBRARY)
         file = _File(relative_path, stream, writer)
         for topic in self._topics.values():

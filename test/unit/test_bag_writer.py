@@ -18,7 +18,8 @@ from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from sensor_msgs.msg import Imu, JointState
 
 from wmr_bringup.bag_inspection import inspect_bag, recover_bag
-from wmr_bringup.bag_writer import BagWriter, ChunkedWriter, parse_custom_data, qos_profile, qos_profiles_yaml
+from wmr_bringup.bag_writer import (BagWriter, ChunkedWriter, parse_custom_data, qos_profile, qos_profiles_yaml,
+                                    writer_class)
 from wmr_bringup.message_definitions import definition_from_share
 
 with warnings.catch_warnings():   # the module warns that it is deprecated; read_ros2_messages still works
@@ -359,3 +360,14 @@ def test_chunked_writer_writes_the_bytes_of_mcaps_own_writer(compression, use_ch
     reference = write(Writer)
     assert len(reference) > 100_000
     assert write(ChunkedWriter) == reference
+
+
+def test_the_fast_writer_is_used_only_with_the_mcap_release_it_was_tested_on():
+    """ChunkedWriter reads mcap's private state: another mcap release (setup.py does not pin it) gets mcap's
+    own Writer; the release installed here is the tested one, so recordings here use the fast one."""
+    import wmr_bringup.bag_writer as bag_writer
+
+    assert writer_class() is ChunkedWriter is bag_writer.WRITER_CLASS
+    assert writer_class('1.6.0') is ChunkedWriter
+    for other in ('1.6.1', '1.7.0', '2.0.0', '1.5.0'):
+        assert writer_class(other) is Writer
