@@ -316,6 +316,7 @@ def run(args) -> None:
         throttle0 = {name: quota.throttled(group) for name, group in groups.items()}
         start = time.monotonic()
         meter.start(start)
+        own_start = os.times()   # this process: the observer and the emulated IMU
         # with --trace: (monotonic s, throttled s per group, run-queue wait s of each main thread)
         throttle_samples: list[tuple[float, list[float], list[float]]] = []
         sampled = 0.0
@@ -326,6 +327,8 @@ def run(args) -> None:
                                          [run_delay_s(child.pid) for child in children.values()]))
             executor.spin_once(timeout_sec=THROTTLE_SAMPLE_S if args.trace else 0.05)
         share = meter.share(time.monotonic())
+        own = os.times()
+        own_share = 100 * (own.user + own.system - own_start.user - own_start.system) / (own.elapsed - own_start.elapsed)
         throttle = {name: tuple(b - a for a, b in zip(throttle0[name], quota.throttled(group)))
                     for name, group in groups.items()}
         observer.recording = False
@@ -346,6 +349,8 @@ def run(args) -> None:
         rclpy.shutdown(context=context)
         quota.remove()
     report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns, start)
+    print(f'this process (the observer, the emulated IMU; no quota, weighed like one of the graph\'s processes): '
+          f'{own_share:.1f} % of a core, competing with the graph for the machine\'s cores')
     if args.trace:
         report_trace(observer, wall_minus_monotonic_ns, list(groups), throttle_samples,
                      {name: folder / f'gc_{name}.tsv' for name in children})
