@@ -71,7 +71,8 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cpu_usage import CpuMeter  # noqa: E402
-from wmr_common.node_runtime import make_executor  # noqa: E402
+from wmr_common.cdr_messages import joint_state_from_cdr, odometry_from_cdr  # noqa: E402
+from wmr_common.node_runtime import clock_reader, make_executor  # noqa: E402
 from wmr_common.ros_domain import claim_domain  # noqa: E402
 from wmr_common.ros_time import ns_from_stamp  # noqa: E402
 
@@ -174,7 +175,9 @@ class CpuQuota:
 # --- the observer -----------------------------------------------------------------------------------
 
 class Observer(Node):
-    """Records the command stamps and odometry ages; unconfined (this process)."""
+    """Records the command stamps and odometry ages; unconfined (this process). Commands and odometry are
+    taken raw and only the fields used are decoded (wmr_common/cdr_messages.py): the observer is no part
+    of the robot, and what it spends competes with the graph for the machine's cores."""
 
     def __init__(self, context, odom_topic: str) -> None:
         super().__init__('nano_budget_observer', context=context)
@@ -184,13 +187,17 @@ class Observer(Node):
         self.recording = False
         self.statuses: dict[str, tuple[int, str]] = {}   # the latest diagnostics (level, message) per status name
         self.controller_steps: list[tuple[int, int]] = []   # (stamp ns, its `steps` counter) of its diagnostics
-        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000))
+        self._now_ns = clock_reader(self.get_clock())
+        self.create_subscription(JointState, 'cmd_wheel_effort', self._on_command, QoSProfile(depth=1000), raw=True)
         self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, QoSProfile(depth=100))
-        self.create_subscription(Odometry, odom_topic, self._on_odom, QoSProfile(depth=1000))
+        self.create_subscription(Odometry, odom_topic, self._on_odom, QoSProfile(depth=1000), raw=True)
 
-    def _on_command(self, msg) -> None:
-        if self.recording and len(msg.effort) == 2:
-            self.commands.append((ns_from_stamp(msg.header.stamp), msg.effort[0]))
+    def _on_command(self, serialized: bytes) -> None:
+        if not self.recording:
+            return
+        command = joint_state_from_cdr(serialized)
+        if len(command.effort) == 2:
+            self.commands.append((command.stamp_ns, command.effort[0]))
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
@@ -201,11 +208,11 @@ class Observer(Node):
             self.statuses[status.name] = (int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
                                           else int(status.level), status.message)
 
-    def _on_odom(self, msg) -> None:
+    def _on_odom(self, serialized: bytes) -> None:
         if self.recording:
-            stamp_ns = ns_from_stamp(msg.header.stamp)
+            stamp_ns = odometry_from_cdr(serialized).stamp_ns
             self.odom_stamps_ns.append(stamp_ns)
-            self.odom_age_ms.append((self.get_clock().now().nanoseconds - stamp_ns) / 1e6)
+            self.odom_age_ms.append((self._now_ns() - stamp_ns) / 1e6)
 
 
 def percentile(values: list[float], fraction: float) -> float:
