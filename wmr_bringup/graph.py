@@ -69,6 +69,10 @@ class InProcessGraph:
     def alive(self) -> list[str]:
         return [node.get_name() for node in self.nodes]
 
+    def node(self, name: str):
+        """The graph's node of that name, None when it has none."""
+        return next((node for node in self.nodes if node.get_name() == name), None)
+
     def halt(self, name: str) -> None:
         """Take the node of that name off the executor: no more callbacks (a simulator stops stepping);
         stop() still destroys it."""

@@ -29,6 +29,7 @@ from type_description_interfaces.srv import GetTypeDescription
 from wmr_bringup.bag_writer import COMPRESSIONS, BagWriter, parse_custom_data, qos_profile
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
 from wmr_common import diagnostics
+from wmr_common.cdr_messages import header_stamp_from_cdr
 from wmr_common.node_runtime import run_nodes
 from wmr_common.parameters import FLOAT, INT, STR, STR_LIST, Param, Schema
 from wmr_common.ros_params import NodeParameters
@@ -125,6 +126,7 @@ class RecorderNode(Node):
         self.bag = BagWriter(p['output'], compression=p['compression'], max_file_size_bytes=p['max_file_size_bytes'],
                              max_file_duration_ns=round(p['max_file_duration_s'] * 1e9), custom_data=run_description)
         self.subscriptions_by_topic: dict[str, object] = {}
+        self.last_message: dict[str, bytes] = {}       # topic -> the last message recorded (see last_stamp_ns)
         self._publisher_checks: dict[str, tuple[int, float]] = {}   # topic -> (publishers, wall time) of the last check
         self.problems: dict[str, str] = {}             # topic -> why it is not (fully) recorded
         self._pending_descriptions: dict[str, tuple[object, float]] = {}   # topic -> (future, wall start)
@@ -227,10 +229,11 @@ class RecorderNode(Node):
                                  f'{qos.durability.name.lower()} to reach all of them')
         # the clock's handle gives the same time (sim time too) as Clock.now(), without building a
         # Time object: 6 of the ~35 us a message costs here
-        write, now = self.bag.write, self.get_clock().handle.get_now
+        write, now, last = self.bag.write, self.get_clock().handle.get_now, self.last_message
 
         def record(data: bytes) -> None:
             write(topic, now().nanoseconds, data)
+            last[topic] = data
 
         self.subscriptions_by_topic[topic] = self.create_subscription(
             message_class(type_name), topic, record, qos, raw=True)
@@ -256,6 +259,16 @@ class RecorderNode(Node):
         if self.problems.get(topic) != reason:
             self.problems[topic] = reason
             self.get_logger().warning(f'{topic}: {reason}')
+
+    def last_stamp_ns(self, topic: str) -> int | None:
+        """The header stamp of the last message recorded on `topic` (a relative name resolves in the node's
+        namespace; a message type that starts with a std_msgs/Header), None before the first or when it
+        has none: a lockstep run waits on it for the last step's messages (wmr_bringup/runner.py)."""
+        data = self.last_message.get(self.resolve_topic_name(topic))
+        try:
+            return None if data is None else header_stamp_from_cdr(data, topic)
+        except ValueError:
+            return None
 
     # --- status and shutdown ------------------------------------------------------------------
 

@@ -55,8 +55,9 @@ DRAIN_S = 1.0                # wall time the graph keeps running after the last 
 # (not sim_stub's default 0.3 s, 7 % of a 40 s run's wall time at 9x) once the simulator sees the graph up
 IN_PROCESS_SETTLE_S = 0.02
 # in one process the simulator stops at the last step and the rest of the graph (a recorder) only takes the
-# messages already sent: a short drain (the 1 s one stepped some 1,000 more steps nobody scores)
-IN_PROCESS_DRAIN_S = 0.2
+# messages already sent: the run waits until the recorder has the last step's messages on these topics
+# (each published at every step, with a header stamp), at most DRAIN_S
+LAST_STEP_TOPICS = ('ground_truth/odom', 'joint_states', 'imu/data', 'odometry/filtered', 'odom', 'cmd_wheel_effort')
 
 
 @dataclass(frozen=True)
@@ -216,6 +217,26 @@ def check_no_foreign_graph(monitor, our_nodes: list[tuple[str, str]], domain_id:
                            f'--domain-id or leave it out')
 
 
+def recorder_has_step(recorder, stamp_ns: int) -> bool:
+    """Whether an in-process recorder has the messages of step stamp_ns on every LAST_STEP_TOPICS topic it
+    records and the controller's debug outputs up to it: controller/reference within one debug period
+    (RUN_DEBUG_RATE_HZ; the controller publishes them at the first step the period is over), tracking_error
+    of the same step and as many controller/state (no stamp) as tracking_error. DDS delivers each topic's
+    messages in order but not the topics in the order they were published."""
+    recording = recorder.subscriptions_by_topic
+    for topic in LAST_STEP_TOPICS:
+        if recorder.resolve_topic_name(topic) in recording and (recorder.last_stamp_ns(topic) or -1) < stamp_ns:
+            return False
+    if recorder.resolve_topic_name('controller/reference') not in recording:
+        return True
+    reference_ns = recorder.last_stamp_ns('controller/reference')
+    counts = recorder.bag.topic_message_counts()
+    error, state = (recorder.resolve_topic_name(t) for t in ('controller/tracking_error', 'controller/state'))
+    return (reference_ns is not None and reference_ns + round(NS_PER_S / RUN_DEBUG_RATE_HZ) > stamp_ns
+            and (error not in recording or recorder.last_stamp_ns('controller/tracking_error') == reference_ns)
+            and (state not in recording or counts.get(state) == counts.get(error)))
+
+
 def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, progress_period_s: float = 2.0) -> RunResult:
     """Run the graph to the end of the reference; raises RuntimeError if the graph stalls or a node dies."""
     duration_s = options.duration_s if options.duration_s is not None else options.reference().duration_s
@@ -288,8 +309,11 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         if not options.processes:
             graph.halt(NODE_NAMES[simulator.module])
         # let a recorder receive the last step's messages too
-        drained = time.monotonic() + (DRAIN_S if options.processes else IN_PROCESS_DRAIN_S)
-        spin(executor, until=lambda: time.monotonic() >= drained, slice_s=0.05)
+        drained = time.monotonic() + DRAIN_S
+        recorder = None if options.processes else graph.node(NODE_NAMES['wmr_bringup.recorder_node'])
+        has_last_step = (lambda: False) if recorder is None else (  # noqa: E731
+            lambda: recorder_has_step(recorder, end_ns))
+        spin(executor, until=lambda: has_last_step() or time.monotonic() >= drained, slice_s=0.05)
         if graph is not None:
             graph.stop()       # a recorder closes its bag here
             graph = None

@@ -95,15 +95,21 @@ class ImuFields(NamedTuple):
     linear_acceleration_covariance: tuple[float, ...]
 
 
-def _header(data: bytes, what: str) -> tuple[int, str, int]:
-    """(stamp ns, frame_id, offset after it) of a std_msgs/Header at the start of the payload."""
+def header_stamp_from_cdr(data: bytes, what: str = 'stamped') -> int:
+    """The header stamp (ns) of a serialized message that starts with a std_msgs/Header."""
     if len(data) < HEADER_BYTES + 12 or data[:2] != CDR_LITTLE_ENDIAN:
         raise ValueError(f'{what} message is not little-endian CDR (or is truncated)')
     sec, nanosec = _STAMP.unpack_from(data, HEADER_BYTES)
     if nanosec >= NS_PER_S:
         raise ValueError(f'{what} stamp has nanosec {nanosec} >= 1e9')
+    return sec * NS_PER_S + nanosec
+
+
+def _header(data: bytes, what: str) -> tuple[int, str, int]:
+    """(stamp ns, frame_id, offset after it) of a std_msgs/Header at the start of the payload."""
+    stamp_ns = header_stamp_from_cdr(data, what)
     frame_id, offset = _string(data, HEADER_BYTES + 8, what)
-    return sec * NS_PER_S + nanosec, frame_id, offset
+    return stamp_ns, frame_id, offset
 
 
 def _string(data: bytes, offset: int, what: str) -> tuple[str, int]:

@@ -12,6 +12,7 @@ from wmr_bringup.bag_writer import BagWriter, qos_profile
 from wmr_bringup.cli import longest_first, main
 from wmr_bringup.message_definitions import definition_from_share
 from wmr_bringup.runner import IN_PROCESS_SETTLE_S, RunOptions, graph_specs, run_tracking
+from wmr_common.cdr_messages import header_stamp_from_cdr
 
 pytestmark = pytest.mark.integration
 
@@ -30,6 +31,23 @@ def test_analyze_gives_the_live_metrics_of_the_run(recorded):
     assert analysis.metrics == recorded.metrics                       # to the bit
     assert analysis.label == 'afnndsc' and analysis.measured_topic == 'ground_truth/odom' and not analysis.notes
     assert set(analysis.signals) >= {'t', 'c1_x', 'c2_v', 'phi_hat_v_m_s2'}
+
+
+def test_the_bag_has_the_last_steps_messages(recorded):
+    """The run stops once the recorder has step 8 s on every per-step topic (no fixed drain any more)."""
+    last, counts = {}, {}
+    with AnyReader([recorded.bag]) as reader:
+        for connection, _, raw in reader.messages():
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            if connection.topic != '/controller/state' and connection.topic != '/clock':
+                last[connection.topic] = max(last.get(connection.topic, 0), header_stamp_from_cdr(raw))
+    end_ns = 8_000_000_000
+    for topic in ('ground_truth/odom', 'joint_states', 'odom', 'cmd_wheel_effort'):
+        assert last['/' + topic] >= end_ns, topic
+    # the 20 Hz debug outputs: the last within the last 50 ms
+    assert end_ns - 50_000_000 < last['/controller/reference'] <= end_ns
+    assert last['/controller/tracking_error'] == last['/controller/reference']
+    assert counts['/controller/state'] == counts['/controller/tracking_error']
 
 
 def test_the_bag_opens_in_rosbags_and_describes_the_run(recorded):

@@ -13,6 +13,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import Imu, JointState
 
 from wmr_common.cdr_messages import (JOINT_ARRAYS, ImuEncoder, JointStateEncoder, OdometryEncoder, clock_from_cdr,
+                                     header_stamp_from_cdr,
                                      clock_to_cdr, imu_from_cdr, pose_with_covariance_from_cdr,
                                      joint_state_from_cdr, odometry_from_cdr)
 from wmr_common.wheel_command import wheel_torques_from_command
@@ -301,3 +302,14 @@ def test_clock_from_cdr_refuses_what_is_not_a_time():
                          (b'\x00\x00' + good[2:], 'little-endian')):
         with pytest.raises(ValueError, match=reason):
             clock_from_cdr(data)
+
+
+@pytest.mark.parametrize('message', [Odometry(), JointState(), Imu(), PoseWithCovarianceStamped()])
+def test_header_stamp_from_cdr_reads_any_stamped_message(message):
+    message.header.stamp.sec, message.header.stamp.nanosec = 61, 5_000_000
+    data = serialize_message(message)
+    assert header_stamp_from_cdr(data) == 61_005_000_000
+    with pytest.raises(ValueError, match='truncated'):
+        header_stamp_from_cdr(data[:15])
+    with pytest.raises(ValueError, match='nanosec'):
+        header_stamp_from_cdr(data[:8] + (10**9).to_bytes(4, 'little') + data[12:])
