@@ -6,14 +6,14 @@ import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import matplotlib
+import numpy as np
+# the Agg canvas and Figure, not pyplot: no backend selection or figure manager, and 0.1-0.2 s less CPU to
+# import in each process that plots (the same pixels; docs/simulator.md "Fifth round")
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from wmr_bringup.bag_analysis import BagAnalysis  # noqa: E402
-from wmr_bringup.report import LABELS  # noqa: E402
+from wmr_bringup.bag_analysis import BagAnalysis
+from wmr_bringup.report import LABELS
 
 
 # zlib level 1 instead of PIL's 6: the same pixels (PNG is lossless), a figure 1.6x the bytes, its encoding
@@ -21,10 +21,22 @@ from wmr_bringup.report import LABELS  # noqa: E402
 PNG_ENCODING = {'compress_level': 1}
 
 
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure drawn by the Agg canvas (what pyplot's headless Agg backend gives it)."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _subplots(*grid: int, figsize: tuple[float, float], **kwargs):
+    """(figure, axes) as pyplot.subplots makes them."""
+    fig = _figure(figsize)
+    return fig, fig.subplots(*grid, **kwargs)
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110, pil_kwargs=PNG_ENCODING)
-    plt.close(fig)
     return path
 
 
@@ -72,14 +84,14 @@ def plot_analysis(analysis: BagAnalysis, folder: Path) -> list[Path]:
     runs = {analysis.label: analysis}
     window = analysis.metrics.window_s
     paths = []
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = _subplots(figsize=(6, 6))
     _path_axes(ax, runs)
     paths.append(_save(fig, folder / 'path.png'))
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig, axes = _subplots(3, 1, figsize=(8, 7), sharex=True)
     _error_axes(axes, runs, window)
     fig.suptitle(f'tracking errors, steady window {window[0]:g}-{window[1]:g} s')
     paths.append(_save(fig, folder / 'errors.png'))
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = _subplots(figsize=(8, 4))
     ax.plot(analysis.run.t, analysis.run.torque_left, lw=0.8, label='left')
     ax.plot(analysis.run.t, analysis.run.torque_right, lw=0.8, label='right')
     ax.set_xlabel('t [s]')
@@ -89,7 +101,7 @@ def plot_analysis(analysis: BagAnalysis, folder: Path) -> list[Path]:
     paths.append(_save(fig, folder / 'torques.png'))
     s = analysis.signals
     if s:
-        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        fig, axes = _subplots(2, 1, figsize=(8, 6), sharex=True)
         for key in ('c1_x', 'c1_y', 'c1_theta'):
             axes[0].plot(s['t'], s[key], lw=0.8, label=key)
         for key in ('c2_v', 'c2_omega'):
@@ -101,7 +113,7 @@ def plot_analysis(analysis: BagAnalysis, folder: Path) -> list[Path]:
             ax.legend(fontsize=8)
             ax.grid(True, alpha=0.3)
         paths.append(_save(fig, folder / 'gains.png'))
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig, ax = _subplots(figsize=(8, 4))
         ax.plot(s['t'], s['phi_hat_v_m_s2'], lw=0.8, label='Φ̂ v channel [m/s²]')
         ax.plot(s['t'], s['phi_hat_omega_rad_s2'], lw=0.8, label='Φ̂ ω channel [rad/s²]')
         ax.set_xlabel('t [s]')
@@ -115,7 +127,7 @@ def plot_comparison(analyses: Mapping[str, BagAnalysis], folder: Path) -> list[P
     """One figure with the three controllers: path, and errors over the steady window."""
     folder.mkdir(parents=True, exist_ok=True)
     window = next(iter(analyses.values())).metrics.window_s
-    fig = plt.figure(figsize=(13, 7))
+    fig = _figure((13, 7))
     grid = fig.add_gridspec(3, 2, width_ratios=(1, 1.4))
     _path_axes(fig.add_subplot(grid[:, 0]), analyses)
     axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
@@ -139,7 +151,7 @@ def plot_sweep(records: Sequence[dict], folder: Path) -> list[Path]:
             record['metrics'])
     paths = []
     for (trajectory, scenario), by_controller in panels.items():
-        fig, axes = plt.subplots(1, len(BOX_METRICS), figsize=(3.2 * len(BOX_METRICS), 3.8))
+        fig, axes = _subplots(1, len(BOX_METRICS), figsize=(3.2 * len(BOX_METRICS), 3.8))
         names = list(by_controller)
         for ax, (metric, label) in zip(axes, BOX_METRICS):
             data = [[m[metric] for m in by_controller[name] if math.isfinite(m[metric])] for name in names]
@@ -163,7 +175,7 @@ def plot_estimate(analysis: BagAnalysis, folder: Path | str) -> Path:
     t = (np.array(stamps, dtype=np.int64) - analysis.start_ns) / 1e9
     e = np.array([analysis.estimate_rows[s] for s in stamps])
     g = np.array([analysis.truth_rows[s] for s in stamps])
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig, axes = _subplots(3, 1, figsize=(8, 7), sharex=True)
     axes[0].plot(t, (e[:, 0] - g[:, 0]) * 1e3, lw=0.8, label='x')
     axes[0].plot(t, (e[:, 1] - g[:, 1]) * 1e3, lw=0.8, label='y')
     axes[0].set_ylabel('estimate − truth [mm]')
