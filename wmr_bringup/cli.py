@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _options(args, controller: str, record: Path | None):
-    from wmr_bringup.runner import RunOptions  # imports rclpy
+    from wmr_bringup.runner import RunOptions  # noqa: PLC0415 (rclpy only where a run starts)
 
     return RunOptions(controller=controller, trajectory=args.trajectory, scenario=args.scenario, seed=args.seed,
                       duration_s=args.duration, rate_hz=args.rate, gains=args.gains, record=record,

@@ -22,18 +22,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-import rclpy
-from rclpy.context import Context
-
-from wmr_bringup.bag_analysis import analyze_bag
 from wmr_bringup.experiment import NOISE_SEEDS, reference, start_pose, steady_window
-from wmr_bringup.graph import InProcessGraph, NodeSpec, ProcessGraph
 from wmr_bringup.metrics import EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors
-from wmr_bringup.run_monitor import RunMonitor
-from wmr_common.node_runtime import CallbackSlices, make_executor, spin
-from wmr_common.ros_domain import claim_domain, environment_domain_id
 from wmr_common.ros_time import NS_PER_S
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
@@ -41,6 +33,13 @@ from wmr_control.tracking import ALGORITHMS, ControllerConfig
 from wmr_control.trajectories import TRAJECTORY_NAMES, takes_duration
 from wmr_sim_stub.plant import scenario_by_name
 from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s
+
+if TYPE_CHECKING:
+    from wmr_bringup.graph import NodeSpec
+
+# rclpy, the graph, the monitor and the bag analysis are imported where a run starts, not with RunOptions: the
+# parent of side-by-side runs (`wmr demo`) builds its runs' options before its workers start, and these
+# imports were 0.25-0.3 s of CPU there with the second core idle (docs/simulator.md "Fifth round")
 
 SENSOR_MODELS = ('ideal', 'robot')
 CALIBRATION_S = 1.0          # robot sensors: the robot rests this long before the reference starts
@@ -155,6 +154,8 @@ def run_description(options: RunOptions, duration_s: float) -> dict[str, str]:
 
 def graph_specs(options: RunOptions, duration_s: float, bag: Path | None) -> list[NodeSpec]:
     """The nodes of a run, the simulator last; a recorder into `bag` when it is given."""
+    from wmr_bringup.graph import NodeSpec  # noqa: PLC0415 (imports rclpy)
+
     sim_time = {'use_sim_time': True}
     # no planner joins a run's graph (it has a domain of its own): no plan and odometry subscriptions
     trajectory_params = {'trajectory': options.trajectory, 'plans': False, **sim_time}
@@ -239,6 +240,15 @@ def recorder_has_step(recorder, stamp_ns: int) -> bool:
 
 def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, progress_period_s: float = 2.0) -> RunResult:
     """Run the graph to the end of the reference; raises RuntimeError if the graph stalls or a node dies."""
+    import rclpy  # noqa: PLC0415
+    from rclpy.context import Context  # noqa: PLC0415
+
+    from wmr_bringup.bag_analysis import analyze_bag  # noqa: PLC0415
+    from wmr_bringup.graph import InProcessGraph, ProcessGraph  # noqa: PLC0415
+    from wmr_bringup.run_monitor import RunMonitor  # noqa: PLC0415
+    from wmr_common.node_runtime import CallbackSlices, make_executor, spin  # noqa: PLC0415
+    from wmr_common.ros_domain import claim_domain, environment_domain_id  # noqa: PLC0415
+
     duration_s = options.duration_s if options.duration_s is not None else options.reference().duration_s
     end_ns = round((duration_s + options.start_delay_s) * NS_PER_S)
     period_ns = round(NS_PER_S / options.rate_hz)
