@@ -318,11 +318,13 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         wall = time.monotonic() - start
         if not options.processes:
             graph.halt(NODE_NAMES[simulator.module])
-        # let a recorder receive the last step's messages too
+        # let a recorder receive the last step's messages too: in one process those of the simulator's last
+        # step (it may have made one past end_ns before it was halted) and of the graph's answers to it
         drained = time.monotonic() + DRAIN_S
         recorder = None if options.processes else graph.node(NODE_NAMES['wmr_bringup.recorder_node'])
+        last_ns = None if options.processes else max(end_ns, graph.node(NODE_NAMES[simulator.module]).stamp_ns)
         has_last_step = (lambda: False) if recorder is None else (  # noqa: E731
-            lambda: recorder_has_step(recorder, end_ns))
+            lambda: recorder_has_step(recorder, last_ns))
         spin(executor, until=lambda: has_last_step() or time.monotonic() >= drained, slice_s=0.05)
         if graph is not None:
             graph.stop()       # a recorder closes its bag here

@@ -34,7 +34,8 @@ def test_analyze_gives_the_live_metrics_of_the_run(recorded):
 
 
 def test_the_bag_has_the_last_steps_messages(recorded):
-    """The run stops once the recorder has step 8 s on every per-step topic (no fixed drain any more)."""
+    """The run stops once the recorder has step 8 s (and any the simulator made after it before it was
+    halted) on every per-step topic (no fixed drain any more)."""
     last, counts = {}, {}
     with AnyReader([recorded.bag]) as reader:
         for connection, _, raw in reader.messages():
