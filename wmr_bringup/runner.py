@@ -318,14 +318,18 @@ def run_tracking(options: RunOptions, progress: Callable[[str], None] = print, p
         wall = time.monotonic() - start
         if not options.processes:
             graph.halt(NODE_NAMES[simulator.module])
-        # let a recorder receive the last step's messages too: in one process those of the simulator's last
-        # step (it may have made one past end_ns before it was halted) and of the graph's answers to it
+        # let a recorder receive the last step's messages too. In one process: those of the simulator's last
+        # step and of the graph's answers to it; the simulator takes the command of end_ns queued before it
+        # was halted and makes one step past it (as it did in the fixed 0.2 s drain before), so that is waited for
         drained = time.monotonic() + DRAIN_S
-        recorder = None if options.processes else graph.node(NODE_NAMES['wmr_bringup.recorder_node'])
-        last_ns = None if options.processes else max(end_ns, graph.node(NODE_NAMES[simulator.module]).stamp_ns)
-        has_last_step = (lambda: False) if recorder is None else (  # noqa: E731
-            lambda: recorder_has_step(recorder, last_ns))
-        spin(executor, until=lambda: has_last_step() or time.monotonic() >= drained, slice_s=0.05)
+        if options.processes:
+            recorded = lambda: False  # noqa: E731
+        else:
+            recorder = graph.node(NODE_NAMES['wmr_bringup.recorder_node'])
+            sim = graph.node(NODE_NAMES[simulator.module])
+            recorded = (lambda: True) if recorder is None else (  # noqa: E731 (nobody else to wait for)
+                lambda: sim.stamp_ns > end_ns and recorder_has_step(recorder, sim.stamp_ns))
+        spin(executor, until=lambda: recorded() or time.monotonic() >= drained, slice_s=0.05)
         if graph is not None:
             graph.stop()       # a recorder closes its bag here
             graph = None
