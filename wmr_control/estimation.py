@@ -40,12 +40,6 @@ CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
-# An IMU whose gyro disagrees with the wheels' yaw rate is not used (docs/estimation.md §3.12): the mean of
-# |gyro z − wheel ω − (their difference at the last standstill)| over IMU_AGREEMENT_TIME_S against
-# IMU_AGREEMENT_RAD_S + IMU_AGREEMENT_FRACTION · |wheel ω| (half of it to be used again).
-IMU_AGREEMENT_TIME_S = 0.25
-IMU_AGREEMENT_RAD_S = 0.05
-IMU_AGREEMENT_FRACTION = 0.1
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -322,7 +316,6 @@ class Counters:
         self.fixes_gated = 0
         self.fix_recoveries = 0  # runs of fix_recovery_count gated fixes that inflated the pose covariance
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
-        self.imu_disagreed = 0   # IMU samples not used: the gyro disagreed with the wheels (§3.12)
         self.fixes_refused = 0
         self.fixes_late = 0
         self.resets = 0
@@ -415,11 +408,7 @@ class StateEstimator:
         self._last_counts_pose: tuple | None = None
         self._tilt_sum = [0.0, 0.0, 0.0]
         self._tilt_n = 0
-        self._agreement_t: float | None = None
-        self._disagreement = 0.0          # running mean of |gyro − wheel ω − the rest offset| (§3.12)
-        self.imu_disagrees = False
         if not keep_calibration:
-            self._rest_gyro_offset = 0.0  # gyro z − wheel ω at the last standstill: the bias the wheels see
             self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
             self.calibration = 'waiting for rest'
         self.last_estimate: Estimate | None = None
@@ -460,8 +449,6 @@ class StateEstimator:
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
-        if gyro_z is not None and not self._imu_agrees(t, odom.omega_rad_s, gyro_z, at_rest):
-            accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,
@@ -530,27 +517,6 @@ class StateEstimator:
             self._rest_since = t
             self._tilt_sum, self._tilt_n = [0.0, 0.0, 0.0], 0
         return t - self._rest_since >= cfg.rest_time_s
-
-    def _imu_agrees(self, t: float, wheel_omega: float, gyro_z: float, at_rest: bool) -> bool:
-        """Whether this step may use the IMU: its gyro z against the wheels' yaw rate, which the plant's
-        wheels measure without slip (docs/estimation.md §1, §3.12). A frozen, disconnected-and-resent,
-        upside-down or wrongly framed IMU contradicts the wheels while the robot turns and would drag ω, η̇
-        and v away; it is not used (counted) until it agrees again. From the inputs only, so a replay
-        decides as the live step did."""
-        difference = gyro_z - wheel_omega
-        if at_rest:
-            self._rest_gyro_offset = difference
-        last_t, self._agreement_t = self._agreement_t, t
-        weight = 1.0 if last_t is None else min(1.0, (t - last_t) / IMU_AGREEMENT_TIME_S)
-        self._disagreement += weight * (abs(difference - self._rest_gyro_offset) - self._disagreement)
-        limit = IMU_AGREEMENT_RAD_S + IMU_AGREEMENT_FRACTION * abs(wheel_omega)
-        if self._disagreement > limit:
-            self.imu_disagrees = True
-        elif self._disagreement < 0.5 * limit:
-            self.imu_disagrees = False
-        if self.imu_disagrees:
-            self.counters.imu_disagreed += 1
-        return not self.imu_disagrees
 
     def _imu_in_base(self, imu: ImuInput, at_rest: bool):
         """Gyro z and the gravity-free specific force at the mount, in base_link's level axes.

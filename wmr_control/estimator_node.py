@@ -415,8 +415,6 @@ class StateEstimatorNode(Node):
             level, message = DiagnosticStatus.WARN, 'IMU silent: wheels only'
         elif refused:
             level, message = DiagnosticStatus.WARN, f'IMU refused: {self.reasons["imu"]}: wheels only'
-        elif f.imu_disagrees:
-            level, message = DiagnosticStatus.WARN, 'IMU disagrees with the wheels (gyro z against their yaw rate): wheels only'
         elif self.refused['fix'] and not c.fixes_accepted:
             level, message = DiagnosticStatus.WARN, f'fixes refused: {self.reasons["fix"]}'
         elif f.calibration == 'waiting for rest':
@@ -427,7 +425,7 @@ class StateEstimatorNode(Node):
         values = {'published': self.published, 'steps': c.steps, 'calibration': f.calibration,
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
                   'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
-                  'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'imu_disagreed': c.imu_disagreed, 'fixes_late': c.fixes_late,
+                  'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,
                   'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
                   'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,
                   **{f'unknown_covariance_{name}': count for name, count in self.defaulted.items()},

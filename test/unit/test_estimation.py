@@ -476,35 +476,3 @@ def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
     for i in range(1005):
         fresh.add_fix(float(i), PoseFix(0.0, 0.0, 0.0, cov))
     assert len(fresh._pending_fixes) == 1000 and fresh.counters.fixes_refused == 5
-
-
-@pytest.mark.parametrize('fault', ['frozen', 'upside_down'])
-def test_an_imu_that_contradicts_the_wheels_is_not_used_and_the_estimate_stays_the_wheels(fault):
-    """§3.12: a frozen IMU (gyro 0, the specific force of a level robot at rest: a stuck driver, the
-    mock-hardware bench's static emulator) or one mounted upside down (gyro z and the lateral axes
-    flipped) contradicts the wheels once the robot turns. Used, it dragged ω, v and η̇ away (the closed
-    loop lost the circle by metres); here it is not used after a few tenths of a second (counted), the
-    filter's ω follows the wheels and its η̇ stays that of a wheels-only filter; a healthy IMU on the same
-    run is never refused."""
-    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
-    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
-    faulty, healthy, wheels_only = (StateEstimator(ROBOT, EstimatorConfig()) for _ in range(3))
-    worst_omega, worst_eta = 0.0, 0.0
-    for k in range(1200):
-        odom, imu, _ = model.read(sim)
-        sample = imu.estimator_input()
-        if fault == 'frozen':
-            bad = sample._replace(gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 9.80665), roll_pitch=(0.0, 0.0))
-        else:
-            bad = sample._replace(gyro=(sample.gyro[0], -sample.gyro[1], -sample.gyro[2]),
-                                  accel=(sample.accel[0], -sample.accel[1], -sample.accel[2]))
-        estimate, reference = faulty.step(sim.t, odom, bad), wheels_only.step(sim.t, odom)
-        healthy.step(sim.t, odom, sample)
-        if sim.t >= 2.5:      # the turn started at 1 s
-            worst_omega = max(worst_omega, abs(estimate.omega_rad_s - odom.omega_rad_s))
-            worst_eta = max(worst_eta, abs(estimate.lateral_speed_m_s - reference.lateral_speed_m_s))
-        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3, 0.45)))
-    assert faulty.imu_disagrees and faulty.counters.imu_disagreed > 700   # every step from 2.5 s on at least
-    assert worst_omega < 0.01, worst_omega
-    assert worst_eta < 0.002, worst_eta
-    assert healthy.counters.imu_disagreed == 0 and not healthy.imu_disagrees
