@@ -23,8 +23,8 @@ from __future__ import annotations
 import os
 import re
 import struct
-from importlib.metadata import version
 from dataclasses import dataclass, field
+from importlib.metadata import version
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 

@@ -30,7 +30,7 @@ from wmr_bringup.bag_writer import COMPRESSIONS, BagWriter, parse_custom_data, q
 from wmr_bringup.message_definitions import DefinitionNotFoundError, definition_from_share, definition_from_type_sources
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import header_stamp_from_cdr
-from wmr_common.node_runtime import run_nodes
+from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import FLOAT, INT, STR, STR_LIST, Param, Schema
 from wmr_common.ros_params import NodeParameters
 
@@ -227,12 +227,11 @@ class RecorderNode(Node):
         if len({(p.reliability, p.durability) for p in offered}) > 1:
             self._problem(topic, f'publishers offer mixed QoS; subscribed {qos.reliability.name.lower()}, '
                                  f'{qos.durability.name.lower()} to reach all of them')
-        # the clock's handle gives the same time (sim time too) as Clock.now(), without building a
-        # Time object: 6 of the ~35 us a message costs here
-        write, now, last = self.bag.write, self.get_clock().handle.get_now, self.last_message
+        # the clock read in ns without building a Time object (sim time too): 6 of the ~35 us a message costs here
+        write, now_ns, last = self.bag.write, clock_reader(self.get_clock()), self.last_message
 
         def record(data: bytes) -> None:
-            write(topic, now().nanoseconds, data)
+            write(topic, now_ns(), data)
             last[topic] = data
 
         self.subscriptions_by_topic[topic] = self.create_subscription(
