@@ -50,7 +50,8 @@ COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
 def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
-             sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None):
+             sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None,
+             imu_fault: str = ''):
     robot = load_robot_params()
     reference = make_trajectory(trajectory) if duration_s is None else make_trajectory(trajectory, duration_s=duration_s)
     duration = reference.duration_s
@@ -60,7 +61,7 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     run = simulate_closed_loop(robot, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
                                TYRE_SCENARIOS.get(scenario) or scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
                                robot_sensors=sensors, estimator=config, start_delay_s=1.0, trace=trace,
-                               timings=timings, estimator_imu=imu)
+                               timings=timings, estimator_imu=imu, imu_fault=imu_fault)
     window = (duration / 2, duration)
     metrics = compute_metrics(run, window)
     tr = np.array(trace)

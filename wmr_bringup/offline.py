@@ -40,12 +40,13 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                          robot_sensors: RobotSensorConfig | None = None,
                          estimator: EstimatorConfig | None = None, start_delay_s: float = 0.0,
                          trace: list | None = None, timings: dict | None = None,
-                         estimator_imu: bool = True) -> Run:
+                         estimator_imu: bool = True, imu_fault: str = '') -> Run:
     """Run the loop for duration_s of sim time after the reference starts (at start_delay_s, the robot at
     rest before: the estimator's standstill calibration). Times in the Run count from the reference's
     start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `timings` gets the wall times
     [s] of each 'estimator' and 'controller' step (lists under those keys). `estimator_imu` False: the
-    estimator gets the wheels only (state_estimator with use_imu false)."""
+    estimator gets the wheels only (state_estimator with use_imu false); `imu_fault` one of
+    wmr_sim_stub.sensors.IMU_FAULTS: a broken IMU (docs/estimation.md §3.12)."""
     if sensors not in SENSOR_MODELS:
         raise ValueError(f'sensors must be one of {SENSOR_MODELS}, got {sensors!r}')
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
@@ -56,7 +57,7 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
     if sensors == 'robot':
         pose = sim.ground_truth()
         sensor_config = robot_sensors or RobotSensorConfig()
-        robot_model = RobotSensors(robot, sensor_config, seed, (pose.x, pose.y, pose.yaw))
+        robot_model = RobotSensors(robot, sensor_config, seed, (pose.x, pose.y, pose.yaw), imu_fault)
         filter_ = StateEstimator(robot, estimator or EstimatorConfig(
             fix_hold_s=lockstep_fix_hold_s(sensor_config, control_period_s)))
     steps = round((duration_s + start_delay_s) / control_period_s)

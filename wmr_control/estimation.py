@@ -23,6 +23,7 @@ pose fixes, applied at their stamps by replaying a short history (exact), Mahala
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -81,6 +82,14 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
+    Param('imu_check_window_s', FLOAT, 0.2, 'the gyro is checked against the range of the wheels\' yaw rate over this past time: '
+          'the IMU\'s lag it tolerates (§3.12)', 's', gt=0, le=10.0),
+    Param('imu_check_rad_s', FLOAT, 0.05, 'an IMU is not used once the mean of its gyro\'s distance from the wheels\' band exceeds this; '
+          'used again below half of it (§3.12)', 'rad/s', gt=0, le=100.0),
+    Param('imu_check_fraction', FLOAT, 0.1, 'the band is widened by this × the largest |wheel ω| in it (gyro scale error, slip; §3.12)',
+          ge=0, le=10.0),
+    Param('imu_check_time_s', FLOAT, 0.25, 'time constant of the mean distance: how long a disagreement must persist (§3.12)',
+          's', gt=0, le=60.0),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
@@ -124,6 +133,10 @@ class EstimatorConfig:
     force_scale_adapt_max: float = _DEFAULTS['force_scale_adapt_max']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
+    imu_check_window_s: float = _DEFAULTS['imu_check_window_s']
+    imu_check_rad_s: float = _DEFAULTS['imu_check_rad_s']
+    imu_check_fraction: float = _DEFAULTS['imu_check_fraction']
+    imu_check_time_s: float = _DEFAULTS['imu_check_time_s']
     max_dt_s: float = _DEFAULTS['max_dt_s']
 
     def __post_init__(self) -> None:
@@ -316,11 +329,73 @@ class Counters:
         self.fixes_gated = 0
         self.fix_recoveries = 0  # runs of fix_recovery_count gated fixes that inflated the pose covariance
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
+        self.imu_disagreed = 0   # IMU samples not used: the gyro contradicted the wheels' yaw rate (§3.12)
+        self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.ratio seen: the margin of a healthy IMU
         self.fixes_refused = 0
         self.fixes_late = 0
         self.resets = 0
         self.replays = 0
         self.last_refusal = ''
+
+
+class ImuAgreement:
+    """Whether the IMU may be used: its gyro z against the wheels' yaw rate, which the wheels measure
+    without slip (docs/estimation.md §1, §3.12), tolerant of an IMU that lags the odometry.
+
+    The band is the range [min, max] of the wheels' ω over the last imu_check_window_s, widened by
+    imu_check_fraction × its largest |ω|; the distance of the gyro z (minus o, its difference from the
+    wheels' ω averaged over the last standstill: the bias as the wheels see it) outside the band is
+    averaged over imu_check_time_s (exponentially). A healthy gyro lagging by less than the window
+    reads a value the wheels had within it, so it is inside; a frozen, sign-flipped or wrongly framed
+    one is outside during any turn. Mean above imu_check_rad_s: not used; below half of it: used
+    again. Decided from the inputs alone, once per live step, so a replay decides as the step did."""
+
+    def __init__(self, config: EstimatorConfig, rest_offset: float = 0.0) -> None:
+        self._window_s = config.imu_check_window_s
+        self._limit = config.imu_check_rad_s
+        self._fraction = config.imu_check_fraction
+        self._time_s = config.imu_check_time_s
+        self._wheel: deque[tuple[float, float]] = deque()   # (t, wheel ω) over the window
+        self._last_t: float | None = None
+        self._rest_sum, self._rest_n = 0.0, 0
+        self.rest_offset = rest_offset       # o: gyro z − wheel ω at the last standstill (rad/s)
+        self.mean_distance = 0.0             # rad/s
+        self.ratio = 0.0                     # mean_distance / imu_check_rad_s: 1 refuses, 0.5 accepts again
+        self.disagrees = False
+        self.reason = ''
+
+    def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
+        """Add the step of time t; True when its IMU sample (gyro_z, None: no sample) may be used."""
+        wheel = self._wheel
+        wheel.append((t, wheel_omega))
+        horizon = t - self._window_s
+        while wheel[0][0] < horizon:
+            wheel.popleft()
+        if gyro_z is None:
+            return True
+        difference = gyro_z - wheel_omega
+        if rest_started:
+            self._rest_sum, self._rest_n = 0.0, 0
+        if at_rest:
+            self._rest_sum += difference
+            self._rest_n += 1
+            self.rest_offset = self._rest_sum / self._rest_n
+        rates = [w for _, w in wheel]
+        low, high = min(rates), max(rates)
+        margin = self._fraction * max(high, -low)
+        gyro = gyro_z - self.rest_offset
+        distance = max(low - margin - gyro, gyro - high - margin, 0.0)
+        last_t, self._last_t = self._last_t, t
+        weight = 1.0 if last_t is None else min(1.0, (t - last_t) / self._time_s)
+        self.mean_distance += weight * (distance - self.mean_distance)
+        self.ratio = ratio = self.mean_distance / self._limit
+        if ratio > 1.0 and not self.disagrees:
+            self.disagrees = True
+            self.reason = (f'IMU disagrees with the wheels: gyro z {gyro:.3f} rad/s (bias removed) outside their yaw rate '
+                           f'[{low:.3f}, {high:.3f}] rad/s of the last {self._window_s:g} s for {self._time_s:g} s')
+        elif ratio < 0.5:
+            self.disagrees = False
+        return not self.disagrees
 
 
 class StateEstimator:
@@ -408,6 +483,7 @@ class StateEstimator:
         self._last_counts_pose: tuple | None = None
         self._tilt_sum = [0.0, 0.0, 0.0]
         self._tilt_n = 0
+        self.imu_check = ImuAgreement(self.config, self.imu_check.rest_offset if keep_calibration else 0.0)
         if not keep_calibration:
             self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
             self.calibration = 'waiting for rest'
@@ -449,6 +525,12 @@ class StateEstimator:
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
+        imu_agrees = self.imu_check.update(t, odom.omega_rad_s, gyro_z, at_rest, self._rest_since == t)
+        self.counters.imu_disagreement_peak = max(self.counters.imu_disagreement_peak, self.imu_check.ratio)
+        if not imu_agrees:
+            self.counters.imu_disagreed += 1
+            self.counters.last_refusal = self.imu_check.reason
+            accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,

@@ -32,6 +32,10 @@ GYRO_RESOLUTION_RAD_S = math.radians(2000) / 32768
 ANGLE_RESOLUTION_RAD = math.pi / 32768
 LATERAL_SPEED_UNKNOWN_VARIANCE = 1e6   # twist covariance[7]: encoders cannot see slip (as hw_bridge)
 POSE_COVARIANCE_DIAGONAL = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)   # hw_bridge's default
+IMU_FAULTS = ('frozen', 'upside_down')
+"""Broken IMUs the estimator must not trust (docs/estimation.md §3.12): `frozen` repeats its first reading
+(the robot at rest: gyro at its bias, a level robot's specific force); `upside_down` has its y and z axes
+flipped while its reported roll/pitch stay the mount's (a wrong frame in the driver)."""
 
 
 SENSOR_PARAMETERS = (
@@ -168,8 +172,11 @@ class RobotSensors:
     """Readings of one step from the simulator's state; call `read(sim)` once per step, in order."""
 
     def __init__(self, robot: RobotParams, config: RobotSensorConfig, seed: int,
-                 initial_pose: tuple[float, float, float]) -> None:
-        self.robot, self.config = robot, config
+                 initial_pose: tuple[float, float, float], imu_fault: str = '') -> None:
+        if imu_fault and imu_fault not in IMU_FAULTS:
+            raise ValueError(f'IMU fault must be one of {IMU_FAULTS}, got {imu_fault!r}')
+        self.robot, self.config, self.imu_fault = robot, config, imu_fault
+        self._frozen: ImuReading | None = None
         self._tick_rad = 2 * math.pi / robot.encoder_ticks_per_rev
         self.odometry = WheelOdometry.from_robot_params(robot)
         self.odometry.reset_pose(*initial_pose)
@@ -226,8 +233,14 @@ class RobotSensors:
         # published variances: the noise plus the quantisation's step²/12
         var_gyro = c.gyro_noise_rad_s ** 2 + (GYRO_RESOLUTION_RAD_S ** 2 / 12 if q else 0.0)
         var_accel = c.accel_noise_m_s2 ** 2 + (ACCEL_RESOLUTION_M_S2 ** 2 / 12 if q else 0.0)
-        return ImuReading(gyro_q, force_q, angles[0], angles[1], angles[2], max(var_gyro, 1e-12),
-                          max(var_accel, 1e-12), max(c.attitude_noise_rad ** 2, 1e-12), max(c.yaw_noise_rad ** 2, 1e-12))
+        reading = ImuReading(gyro_q, force_q, angles[0], angles[1], angles[2], max(var_gyro, 1e-12),
+                             max(var_accel, 1e-12), max(c.attitude_noise_rad ** 2, 1e-12), max(c.yaw_noise_rad ** 2, 1e-12))
+        if self.imu_fault == 'frozen':
+            self._frozen = self._frozen or reading
+            return self._frozen
+        if self.imu_fault == 'upside_down':
+            return reading._replace(gyro=(gyro_q[0], -gyro_q[1], -gyro_q[2]), accel=(force_q[0], -force_q[1], -force_q[2]))
+        return reading
 
     def _fixes(self, sim) -> list[FixReading]:
         c, t = self.config, sim.t

@@ -476,3 +476,55 @@ def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
     for i in range(1005):
         fresh.add_fix(float(i), PoseFix(0.0, 0.0, 0.0, cov))
     assert len(fresh._pending_fixes) == 1000 and fresh.counters.fixes_refused == 5
+
+
+def _drive_with_imu(steps, imu_fault='', imu_lag_steps=0, config=None, torque=None, seed=0):
+    """The open-loop plant (1 s at rest, then `torque`) fed to an estimator whose IMU has `imu_fault`
+    (wmr_sim_stub.sensors.IMU_FAULTS) or lags the odometry by imu_lag_steps, and to a wheels-only one.
+    Returns both estimators and, per step, (t, wheel ω, estimate, wheels-only estimate)."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=seed, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), seed, (0.0, 0.0, 0.0), imu_fault)
+    est, wheels_only = StateEstimator(ROBOT, config or EstimatorConfig()), StateEstimator(ROBOT)
+    queue, rows = [], []
+    for _ in range(steps):
+        odom, imu, _ = model.read(sim)
+        queue.append(imu.estimator_input())
+        sample = queue.pop(0) if len(queue) > imu_lag_steps else None
+        rows.append((sim.t, odom.omega_rad_s, est.step(sim.t, odom, sample), wheels_only.step(sim.t, odom)))
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (torque or (lambda t: (0.3, 0.45)))(sim.t)))
+    return est, wheels_only, rows
+
+
+@pytest.mark.parametrize('fault', ['frozen', 'upside_down'])
+def test_an_imu_that_contradicts_the_wheels_is_not_used_and_the_estimate_stays_the_wheels(fault):
+    """§3.12: a frozen IMU (its first reading, at rest, repeated) or one with its y and z axes flipped
+    contradicts the wheels once the robot turns. Used, it dragged ω, v and η̇ away (the closed loop lost
+    the circle by metres); here it is refused within 0.3 s of the wheels' yaw rate passing 0.2 rad/s,
+    counted, with the reason; the filter's ω follows the wheels and its η̇ stays near a wheels-only filter's."""
+    est, _, rows = _drive_with_imu(1200, fault, torque=lambda t: (0.1, 0.9))
+    turning = next(t for t, omega, _, _ in rows if abs(omega) > 0.2)
+    refused_from = rows[len(rows) - est.counters.imu_disagreed][0]       # refused ever since (it stays so)
+    assert est.imu_check.disagrees and refused_from < turning + 0.3, (turning, refused_from)
+    assert est.counters.imu_disagreed == sum(1 for t, *_ in rows if t >= refused_from)
+    assert 'IMU disagrees with the wheels' in est.counters.last_refusal
+    late = [(omega, e, w) for t, omega, e, w in rows if t >= refused_from + 1.0]
+    assert max(abs(e.omega_rad_s - omega) for omega, e, _ in late) < 0.01
+    # η̇ (up to 0.25 m/s in this hard turn) within 5 % of the wheels-only filter's: the tenth of a second the
+    # IMU was still fused moved the slow states (k by 3 %)
+    assert max(abs(e.lateral_speed_m_s - w.lateral_speed_m_s) - 0.05 * abs(w.lateral_speed_m_s) for _, e, w in late) < 0.002
+
+
+def test_a_healthy_imu_lagging_the_wheels_in_a_full_torque_start_is_used_throughout():
+    """§3.12: the real-time graph's IMU lags the wheel odometry (unsynchronised, 100 Hz); leaving rest at
+    full torque, the yaw rate changes by ~rad/s within a tenth of a second. A gyro lagging 0.1 s stays
+    inside the band of the wheels' ω over imu_check_window_s and is never refused, while a band of one
+    step (the instantaneous comparison that refused the real-time graph's healthy IMU) refuses it."""
+    limit = ROBOT.torque_limit_nm
+    spin = lambda t: (-limit, limit) if t < 1.6 else (limit, -limit) if t < 2.2 else (0.2, 0.4)   # noqa: E731
+    est, _, rows = _drive_with_imu(700, imu_lag_steps=20, torque=spin)
+    assert max(abs(omega) for _, omega, _, _ in rows) > 1.0          # a fast transient indeed
+    assert est.counters.imu_disagreed == 0 and est.counters.imu_disagreement_peak < 0.8, est.counters.imu_disagreement_peak
+    narrow, _, _ = _drive_with_imu(700, imu_lag_steps=20, torque=spin, config=EstimatorConfig(imu_check_window_s=PERIOD / 2))
+    assert narrow.counters.imu_disagreed > 0
+    prompt, _, _ = _drive_with_imu(700, torque=spin)
+    assert prompt.counters.imu_disagreed == 0 and prompt.counters.imu_disagreement_peak < 0.5
