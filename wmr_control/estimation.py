@@ -41,6 +41,8 @@ CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
+IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.8, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
+IMU_CHECK_LAGS = 26        # candidate IMU lags, 0 to imu_check_window_s (every 10 ms by default; §3.12)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -82,14 +84,13 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
-    Param('imu_check_window_s', FLOAT, 0.2, 'the gyro is checked against the range of the wheels\' yaw rate over this past time: '
-          'the IMU\'s lag it tolerates (§3.12)', 's', gt=0, le=10.0),
-    Param('imu_check_rad_s', FLOAT, 0.05, 'an IMU is not used once the mean of its gyro\'s distance from the wheels\' band exceeds this; '
-          'used again below half of it (§3.12)', 'rad/s', gt=0, le=100.0),
-    Param('imu_check_fraction', FLOAT, 0.1, 'the band is widened by this × the largest |wheel ω| in it (gyro scale error, slip; §3.12)',
-          ge=0, le=10.0),
-    Param('imu_check_time_s', FLOAT, 0.25, 'time constant of the mean distance: how long a disagreement must persist (§3.12)',
-          's', gt=0, le=60.0),
+    Param('imu_check_window_s', FLOAT, 0.25, 'the largest IMU lag behind the wheel odometry the gyro check tolerates (§3.12)',
+          's', gt=0, le=10.0),
+    Param('imu_check_rad_s', FLOAT, 0.05, 'a gyro sample farther than this + imu_check_fraction·|ω| from the wheels\' ω '
+          '(at a lag) disagrees (§3.12)', 'rad/s', gt=0, le=100.0),
+    Param('imu_check_fraction', FLOAT, 0.1, 'the relative part of that tolerance (gyro scale error; §3.12)', ge=0, le=10.0),
+    Param('imu_check_time_s', FLOAT, 0.5, 'time constant of the disagreeing share of the samples: the IMU is not used above '
+          '0.8 (a fault persisting ~0.8 s), used again below 0.2 (§3.12)', 's', gt=0, le=60.0),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
@@ -329,8 +330,9 @@ class Counters:
         self.fixes_gated = 0
         self.fix_recoveries = 0  # runs of fix_recovery_count gated fixes that inflated the pose covariance
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
-        self.imu_disagreed = 0   # IMU samples not used: the gyro contradicted the wheels' yaw rate (§3.12)
-        self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.ratio seen: the margin of a healthy IMU
+        self.imu_disagreed = 0   # IMU samples not used: the IMU refused, its gyro contradicting the wheels' yaw rate (§3.12)
+        self.imu_outside_band = 0   # single IMU samples not used, the gyro outside the wheels' band, the IMU not refused (§3.12)
+        self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.share seen (IMU_CHECK_REFUSE refuses): the margin
         self.fixes_refused = 0
         self.fixes_late = 0
         self.resets = 0
@@ -342,26 +344,31 @@ class ImuAgreement:
     """Whether the IMU may be used: its gyro z against the wheels' yaw rate, which the wheels measure
     without slip (docs/estimation.md §1, §3.12), tolerant of an IMU that lags the odometry.
 
-    The band is the range [min, max] of the wheels' ω over the last imu_check_window_s, widened by
-    imu_check_fraction × its largest |ω|; the distance of the gyro z (minus o, its difference from the
-    wheels' ω averaged over the last standstill: the bias as the wheels see it) outside the band is
-    averaged over imu_check_time_s (exponentially). A healthy gyro lagging by less than the window
-    reads a value the wheels had within it, so it is inside; a frozen, sign-flipped or wrongly framed
-    one is outside during any turn. Mean above imu_check_rad_s: not used; below half of it: used
-    again. Decided from the inputs alone, once per live step, so a replay decides as the step did."""
+    For each cell of candidate lags [L_j, L_(j+1)], L_j = j·W/(IMU_CHECK_LAGS − 1) up to W =
+    imu_check_window_s, a gyro sample (minus o, its difference from the wheels' ω averaged over the last
+    standstill: the bias as the wheels see it) disagrees in the cell when it is outside the range of the
+    wheels' ω held over [t − L_(j+1), t − L_j], widened by imu_check_rad_s + imu_check_fraction·|ω|;
+    the share of disagreeing samples is averaged exponentially over imu_check_time_s per cell. A
+    healthy gyro lagging by L ≤ W agrees in the cell holding L, so the smallest share stays ~0; a frozen, sign-flipped or wrongly framed gyro disagrees
+    at every lag during any turn, even one whose yaw rate swings through zero; a stalled driver's burst
+    of old samples disagrees only while it lasts. A sample is used only if it agrees in a cell whose share
+    is below IMU_CHECK_ACCEPT (else neither is its accelerometer: the same sample); smallest share above IMU_CHECK_REFUSE:
+    the IMU is refused; below IMU_CHECK_ACCEPT: used again. Decided from the inputs alone, once per
+    live step, so a replay decides as the step did."""
 
     def __init__(self, config: EstimatorConfig, rest_offset: float = 0.0) -> None:
         self._window_s = config.imu_check_window_s
+        self._cell_ends = [config.imu_check_window_s * j / (IMU_CHECK_LAGS - 1) for j in range(1, IMU_CHECK_LAGS)]
         self._limit = config.imu_check_rad_s
         self._fraction = config.imu_check_fraction
         self._time_s = config.imu_check_time_s
-        self._wheel: deque[tuple[float, float]] = deque()   # (t, wheel ω) over the window
+        self._wheel: deque[tuple[float, float]] = deque()   # (t, wheel ω) over the window and the sample before
         self._last_t: float | None = None
         self._rest_sum, self._rest_n = 0.0, 0
+        self._shares = [0.0] * (IMU_CHECK_LAGS - 1)
         self.rest_offset = rest_offset       # o: gyro z − wheel ω at the last standstill (rad/s)
-        self.mean_distance = 0.0             # rad/s
-        self.ratio = 0.0                     # mean_distance / imu_check_rad_s: 1 refuses, 0.5 accepts again
-        self.disagrees = False
+        self.share = 0.0                     # the smallest disagreeing share over the lags
+        self.disagrees = False               # refused: the share passed IMU_CHECK_REFUSE and not yet IMU_CHECK_ACCEPT
         self.reason = ''
 
     def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
@@ -369,33 +376,50 @@ class ImuAgreement:
         wheel = self._wheel
         wheel.append((t, wheel_omega))
         horizon = t - self._window_s
-        while wheel[0][0] < horizon:
+        while len(wheel) > 1 and wheel[1][0] <= horizon:    # keep the sample held at the horizon
             wheel.popleft()
         if gyro_z is None:
             return True
-        difference = gyro_z - wheel_omega
         if rest_started:
             self._rest_sum, self._rest_n = 0.0, 0
         if at_rest:
-            self._rest_sum += difference
+            self._rest_sum += gyro_z - wheel_omega
             self._rest_n += 1
             self.rest_offset = self._rest_sum / self._rest_n
-        rates = [w for _, w in wheel]
-        low, high = min(rates), max(rates)
-        margin = self._fraction * max(high, -low)
         gyro = gyro_z - self.rest_offset
-        distance = max(low - margin - gyro, gyro - high - margin, 0.0)
         last_t, self._last_t = self._last_t, t
         weight = 1.0 if last_t is None else min(1.0, (t - last_t) / self._time_s)
-        self.mean_distance += weight * (distance - self.mean_distance)
-        self.ratio = ratio = self.mean_distance / self._limit
-        if ratio > 1.0 and not self.disagrees:
+        limit, fraction, shares = self._limit, self._fraction, self._shares
+        index = len(wheel) - 1
+        best, usable = math.inf, False
+        j = 0
+        for lag in self._cell_ends:                    # cell j: the wheels' ω held over [t − L_(j+1), t − L_j]
+            low = high = wheel[index][1]               # the sample held at t − L_j ...
+            at = t - lag + 1e-9                        # (a sample stamped at t − L is held from then)
+            while index > 0 and wheel[index][0] > at:  # ... back to the one held at t − L_(j+1): one walk
+                index -= 1
+                omega = wheel[index][1]
+                if omega < low:
+                    low = omega
+                elif omega > high:
+                    high = omega
+            tolerance = limit + fraction * (high if high > -low else -low)
+            disagreeing = gyro < low - tolerance or gyro > high + tolerance
+            share = shares[j] + weight * (disagreeing - shares[j])
+            shares[j] = share
+            j += 1
+            if share < best:
+                best = share
+            if not (usable or disagreeing) and share < IMU_CHECK_ACCEPT:
+                usable = True
+        self.share = best
+        if best > IMU_CHECK_REFUSE and not self.disagrees:
             self.disagrees = True
-            self.reason = (f'IMU disagrees with the wheels: gyro z {gyro:.3f} rad/s (bias removed) outside their yaw rate '
-                           f'[{low:.3f}, {high:.3f}] rad/s of the last {self._window_s:g} s for {self._time_s:g} s')
-        elif ratio < 0.5:
+            self.reason = (f'IMU disagrees with the wheels: gyro z {gyro:.3f} rad/s (bias removed) against their yaw rate '
+                           f'{wheel[-1][1]:.3f} rad/s now, at every lag up to {self._window_s:g} s, persistently')
+        elif best < IMU_CHECK_ACCEPT:
             self.disagrees = False
-        return not self.disagrees
+        return usable and not self.disagrees
 
 
 class StateEstimator:
@@ -526,10 +550,13 @@ class StateEstimator:
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
         imu_agrees = self.imu_check.update(t, odom.omega_rad_s, gyro_z, at_rest, self._rest_since == t)
-        self.counters.imu_disagreement_peak = max(self.counters.imu_disagreement_peak, self.imu_check.ratio)
+        self.counters.imu_disagreement_peak = max(self.counters.imu_disagreement_peak, self.imu_check.share)
         if not imu_agrees:
-            self.counters.imu_disagreed += 1
-            self.counters.last_refusal = self.imu_check.reason
+            if self.imu_check.disagrees:
+                self.counters.imu_disagreed += 1
+                self.counters.last_refusal = self.imu_check.reason
+            else:
+                self.counters.imu_outside_band += 1
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0

@@ -57,7 +57,7 @@ from wmr_sim_stub.board_firmware import (
 from wmr_hw_bridge.wit_protocol import OutputContent
 from wmr_sim_stub.emulated_imu import EmulatedImu
 from wmr_sim_stub.plant import SCENARIOS
-from wmr_sim_stub.sensors import RobotSensorConfig, RobotSensors
+from wmr_sim_stub.sensors import IMU_FAULTS, RobotSensorConfig, RobotSensors
 
 
 class MockBoard:
@@ -315,12 +315,12 @@ class BoardImu:
     CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
 
     def __init__(self, link: str | os.PathLike, board: MockBoard, rate_hz: float = 100.0, seed: int = 0,
-                 sensors: RobotSensorConfig | None = None) -> None:
+                 sensors: RobotSensorConfig | None = None, fault: str = '') -> None:
         self.board = board
         sim = board.firmware.sim
         pose = sim.ground_truth()
         self.model = RobotSensors(board.firmware.robot, sensors or RobotSensorConfig(fix_rate_hz=0.0), seed,
-                                  (pose.x, pose.y, pose.yaw))
+                                  (pose.x, pose.y, pose.yaw), fault)
         self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT)
         self._last_t: float | None = None
         self.update()
@@ -371,6 +371,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--unplug-s', type=float, default=1.0, help='how long SIGUSR1 unplugs the board [s]')
     parser.add_argument('--imu-link', help='also emulate the HWT901B on a second pty linked here, sensing the same '
                         'simulated robot with the robot sensor model (docs/estimation.md)')
+    parser.add_argument('--imu-fault', choices=IMU_FAULTS, default='',
+                        help='a broken emulated IMU (docs/estimation.md §3.12): frozen at its first reading, or its y and z axes flipped')
     parser.add_argument('--imu-rate-hz', type=float, default=100.0, help='output rate of the emulated IMU')
     parser.add_argument('--ground-truth', action='store_true',
                         help='publish the simulated robot\'s true state on ground_truth/odom (ROS) for scoring')
@@ -405,18 +407,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'error: {error}', flush=True)
             return 2
         return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands, imu_link=args.imu_link,
-                     imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed, ground_truth=truth)
+                     imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed, imu_fault=args.imu_fault, ground_truth=truth)
     finally:
         if truth is not None:
             truth.close()
 
 
 def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: str | None = None,
-          imu_rate_hz: float = 100.0, imu_seed: int = 0, ground_truth=None) -> int:
+          imu_rate_hz: float = 100.0, imu_seed: int = 0, imu_fault: str = '', ground_truth=None) -> int:
     """The board process's loop (mock_board, and firmware/run_emulated with the firmware image):
     print the device path, then the board events; SIGUSR1 unplugs for unplug_s, SIGUSR2 toggles the
     e-stop button, SIGINT/SIGTERM end it with a last line of counters. With imu_link, an HWT901B
-    sensing the same plant (BoardImu) is served beside it; ground_truth (a GroundTruthPublisher) is
+    sensing the same plant (BoardImu, broken as imu_fault says) is served beside it; ground_truth (a GroundTruthPublisher) is
     offered the plant's state after every pass."""
     def print_event(event: BoardEvent) -> None:
         print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
@@ -426,7 +428,7 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
     imu = None
     if imu_link:
         try:
-            imu = BoardImu(imu_link, board, rate_hz=imu_rate_hz, seed=imu_seed)
+            imu = BoardImu(imu_link, board, rate_hz=imu_rate_hz, seed=imu_seed, fault=imu_fault)
         except (ValueError, OSError) as error:
             print(f'error: IMU: {error}', flush=True)
             board.stop()

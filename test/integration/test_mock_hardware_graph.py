@@ -41,12 +41,9 @@ import time
 
 import numpy as np
 import pytest
-import yaml
-from geometry_msgs.msg import Vector3Stamped
+from mock_graph_support import LOADED_MACHINE, estimator_diagnostics, run_mock_hardware_graph
 from nav_msgs.msg import Odometry
-from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from support import ros_executor, spin_until
 
@@ -59,106 +56,30 @@ WINDOW = (10.0, RUN_S)       # past the start at rest and its settling
 BOUND_M = 0.2
 STALL_EVIDENCE_S = 0.05      # 10 control periods without a step: the loop stalled
 START_POSE = (5.0, 0.0, math.pi / 2)   # where the circle starts
-START_DELAY_S = 6.0          # the estimator publishing to the reference's start (the robot at rest): trajectory_publisher
-#                              took 3 s to republish the 6001-point circle at load 1-2, and a reference that arrives after its
-#                              start makes the capture of a robot at rest part of the score
-# This VM's executors stall for 50 ms and more under load (test_mock_hardware_loop.py): staleness limits
-# of a few hundred ms keep the loop closed through them; 200 Hz telemetry (the control rate), debug
-# outputs at 20 Hz and a recorder of the scored topics only cost the least CPU. Given to every node after the launch's own files (the limits themselves are tested in
-# test_hw_bridge, test_controller_node and test_state_estimator).
-STALL_TOLERANCE_S = 0.4
-LOADED_MACHINE = {
-    'hw_bridge': {'command_timeout_s': STALL_TOLERANCE_S, 'telemetry_timeout_s': STALL_TOLERANCE_S,
-                  'watchdog_ms': 600, 'telemetry_hz': 200},
-    'controller': {'odom_timeout_s': STALL_TOLERANCE_S, 'debug_rate_hz': 20.0},   # fewer messages per step
-    'state_estimator': {'silence_timeout_s': STALL_TOLERANCE_S},
-    # what the scoring reads (the reference is rebuilt from `trajectory`), not every topic at 200 Hz
-    'recorder': {'topics': ['trajectory', 'controller/reference', 'cmd_wheel_effort', 'ground_truth/odom',
-                            'odometry/filtered', 'diagnostics']},
-}
 
 
 @pytest.fixture(scope='module')
 def graph_run(prefix, standin, tmp_path_factory):
-    """One run of the launched graph: (exit codes after SIGINT, mock_board's output, the bag's analysis)."""
+    """One run of the launched graph: (exit codes after SIGINT, mock_board's output, the bag's analysis,
+    every process's output, the estimator's recorded diagnostics)."""
     tmp_path = tmp_path_factory.mktemp('mock_hardware_graph')
     bag = tmp_path / 'bag'
-    context = standin.evaluate(prefix / 'share' / 'wmr' / 'launch' / 'mock_hardware.launch.py', {
-        'board_device': str(tmp_path / 'board'), 'imu_device': str(tmp_path / 'imu'), 'record': 'true',
-        'record_output': str(bag)})
-    [board] = [s for s in context.started if not hasattr(s, 'executable')]
-    nodes = {s.executable: s for s in context.started if hasattr(s, 'executable')}
-    assert sorted(nodes) == ['controller', 'hw_bridge', 'imu_driver', 'recorder', 'state_estimator',
-                             'trajectory_publisher']
-    logs, processes = {}, {}
-
-    def start(name, command):
-        logs[name] = (tmp_path / f'{name}.log').open('w+')
-        processes[name] = subprocess.Popen(command, stdout=logs[name], stderr=subprocess.STDOUT, text=True)
-
-    def report() -> str:
-        for log in logs.values():
-            log.flush()
-        return '\n'.join(f'--- {name} (exit {p.poll()}):\n{(tmp_path / f"{name}.log").read_text()[-3000:]}'
-                         for name, p in processes.items())
-
-    added = {**LOADED_MACHINE, 'hw_bridge': {**LOADED_MACHINE['hw_bridge'], 'initial_pose': list(START_POSE)},
-             'trajectory_publisher': {'start_time_s': time.time() + 3600.0}}   # at rest until set below
-    allowances = tmp_path / 'added.yaml'
-    allowances.write_text(yaml.safe_dump({name: {'ros__parameters': values} for name, values in added.items()}))
-    try:
-        start('mock_board', board.cmd + ['--initial-pose', *map(str, START_POSE)])
-        for name, node in nodes.items():
-            start(name, node.command(tmp_path) + ['--params-file', str(allowances)])
-        with ros_executor() as executor:   # only until the controller tracks: the test adds no load after
-            estimates, tracking = [], []   # messages of odometry/filtered, of the controller's steps on a reference
-            listener = Node('listener', context=executor.context)
-            listener.create_subscription(Odometry, 'odometry/filtered', lambda m: estimates.append(1), QoSProfile(depth=1))
-            listener.create_subscription(Vector3Stamped, 'controller/tracking_error', lambda m: tracking.append(1),
-                                         QoSProfile(depth=1))
-            executor.add_node(listener)
-            exited = lambda: any(p.poll() is not None for p in processes.values())   # noqa: E731
-            assert spin_until(executor, lambda: estimates or exited(), timeout_s=120), report()
-            start_ns = time.time_ns() + round(START_DELAY_S * 1e9)
-            client = listener.create_client(SetParameters, 'trajectory_publisher/set_parameters')
-            assert client.wait_for_service(timeout_sec=30), report()
-            future = client.call_async(SetParameters.Request(
-                parameters=[Parameter('start_time_s', value=start_ns * 1e-9).to_parameter_msg()]))
-            assert spin_until(executor, future.done, timeout_s=30) and future.result().results[0].successful
-            spin_until(executor, lambda: tracking or exited(), timeout_s=START_DELAY_S + 30)   # asserted below
-        # real time: the reference's time is the host clock's (the stamps' clock) since its start
-        while time.time_ns() - start_ns < RUN_S * 1e9 and not exited():
-            time.sleep(0.1)
-        assert not exited(), report()
-        for process in processes.values():
-            process.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 60
-        for name, process in processes.items():
-            try:
-                process.wait(timeout=max(1.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pytest.fail(f'{name} still ran 60 s after SIGINT\n{report()}')
-        codes, output = {name: p.returncode for name, p in processes.items()}, report()
-    finally:
-        for process in processes.values():
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-        for log in logs.values():
-            log.close()
+    added = {**LOADED_MACHINE, 'hw_bridge': {**LOADED_MACHINE['hw_bridge'], 'initial_pose': list(START_POSE)}}
+    codes, board_log, output = run_mock_hardware_graph(prefix, standin, tmp_path, RUN_S, added,
+                                                       ['--initial-pose', *map(str, START_POSE)])
     analysis = analyze_bag(bag, WINDOW)
     m, e = analysis.metrics, analysis.estimator
     print(f'\nmock-hardware graph, emulated IMU, {RUN_S:.0f} s of the friction circle, window {WINDOW} s: '
           f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
           f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
           f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; notes: {analysis.notes}')
-    return codes, (tmp_path / 'mock_board.log').read_text(), analysis, output
+    return codes, board_log, analysis, output, estimator_diagnostics(bag)
 
 
 def test_the_mock_hardware_graph_runs_is_scored_against_truth_and_stops_on_sigint(graph_run):
     """Every process exits 0 on SIGINT; the controller armed and drove the board; the estimator's
     estimates are finite throughout; the bag has mock_board's ground truth and is scored against it."""
-    codes, board_log, analysis, output = graph_run
+    codes, board_log, analysis, output, _ = graph_run
     assert codes == dict.fromkeys(codes, 0), output
     assert ' armed' in board_log, board_log
     assert int(board_log.split('rx_frames ')[1].split()[0]) > RUN_S * 100, board_log   # commanded at its rate
@@ -173,7 +94,7 @@ def test_the_mock_hardware_graph_runs_is_scored_against_truth_and_stops_on_sigin
 def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_graph(graph_run):
     """Encoders through hw_bridge + the emulated HWT901B through imu_driver: η̇ stays near the board's
     truth (issue 11: it ran away to 0.4-0.56 m/s, RMS 168-736 mm/s; after the fixes 3-11 mm/s)."""
-    _, _, analysis, _ = graph_run
+    _, _, analysis, _, _ = graph_run
     assert analysis.estimator.rms_lateral_speed_m_s < 0.05
 
 
@@ -181,7 +102,7 @@ def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
     """The true error and the estimator's error within BOUND_M, unless the control loop stalled: a gap of
     over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a loaded machine,
     not the graph under test), and the test is an expected failure with that evidence."""
-    _, _, analysis, _ = graph_run
+    _, _, analysis, _, _ = graph_run
     m, e = analysis.metrics, analysis.estimator
     steps = np.asarray(analysis.run.t)
     steps = steps[(steps >= 0.0) & (steps <= RUN_S)]
@@ -223,3 +144,16 @@ def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):
     refused = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link), '--ground-truth',
                               '--ground-truth-hz', '0'], capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and 'ground truth rate must be a positive number' in refused.stdout
+
+
+def test_the_healthy_emulated_imu_is_never_refused_for_contradicting_the_wheels(graph_run):
+    """docs/estimation.md §3.12: the unsynchronised 100 Hz IMU lags the wheel odometry in real time; the
+    check against the band of the wheels' recent yaw rates never refuses it (the instantaneous check did,
+    in the start transient). The estimator's diagnostics, recorded, count 0 IMU samples not used."""
+    *_, diagnostics = graph_run
+    assert diagnostics, 'no state_estimator diagnostics recorded'
+    last = diagnostics[-1][3]
+    print(f"\nIMU check: {last['imu_disagreed']} samples refused, peak of the disagreement statistic "
+          f"{last['imu_disagreement_peak']} of its limit (1 refuses)")
+    assert int(last['imu_disagreed']) == 0, last
+    assert not any('disagrees' in message for _, _, message, _ in diagnostics)

@@ -499,18 +499,19 @@ def _drive_with_imu(steps, imu_fault='', imu_lag_steps=0, config=None, torque=No
 def test_an_imu_that_contradicts_the_wheels_is_not_used_and_the_estimate_stays_the_wheels(fault):
     """§3.12: a frozen IMU (its first reading, at rest, repeated) or one with its y and z axes flipped
     contradicts the wheels once the robot turns. Used, it dragged ω, v and η̇ away (the closed loop lost
-    the circle by metres); here it is refused within 0.3 s of the wheels' yaw rate passing 0.2 rad/s,
+    the circle by metres); here it is refused within 1.2 s of the wheels' yaw rate passing 0.2 rad/s,
     counted, with the reason; the filter's ω follows the wheels and its η̇ stays near a wheels-only filter's."""
     est, _, rows = _drive_with_imu(1200, fault, torque=lambda t: (0.1, 0.9))
     turning = next(t for t, omega, _, _ in rows if abs(omega) > 0.2)
     refused_from = rows[len(rows) - est.counters.imu_disagreed][0]       # refused ever since (it stays so)
-    assert est.imu_check.disagrees and refused_from < turning + 0.3, (turning, refused_from)
+    assert est.imu_check.disagrees and refused_from < turning + 1.2, (turning, refused_from)
     assert est.counters.imu_disagreed == sum(1 for t, *_ in rows if t >= refused_from)
     assert 'IMU disagrees with the wheels' in est.counters.last_refusal
+    assert est.counters.imu_outside_band > 0      # while the share of disagreeing samples grew
     late = [(omega, e, w) for t, omega, e, w in rows if t >= refused_from + 1.0]
     assert max(abs(e.omega_rad_s - omega) for omega, e, _ in late) < 0.01
-    # η̇ (up to 0.25 m/s in this hard turn) within 5 % of the wheels-only filter's: the tenth of a second the
-    # IMU was still fused moved the slow states (k by 3 %)
+    # η̇ (up to 0.25 m/s in this hard turn) within 5 % of the wheels-only filter's: before the IMU was refused,
+    # its samples outside the wheels' band were not used either (counted), those inside it moved k a little
     assert max(abs(e.lateral_speed_m_s - w.lateral_speed_m_s) - 0.05 * abs(w.lateral_speed_m_s) for _, e, w in late) < 0.002
 
 
@@ -523,8 +524,8 @@ def test_a_healthy_imu_lagging_the_wheels_in_a_full_torque_start_is_used_through
     spin = lambda t: (-limit, limit) if t < 1.6 else (limit, -limit) if t < 2.2 else (0.2, 0.4)   # noqa: E731
     est, _, rows = _drive_with_imu(700, imu_lag_steps=20, torque=spin)
     assert max(abs(omega) for _, omega, _, _ in rows) > 1.0          # a fast transient indeed
-    assert est.counters.imu_disagreed == 0 and est.counters.imu_disagreement_peak < 0.8, est.counters.imu_disagreement_peak
+    assert est.counters.imu_disagreed == est.counters.imu_outside_band == 0 and est.counters.imu_disagreement_peak < 0.2
     narrow, _, _ = _drive_with_imu(700, imu_lag_steps=20, torque=spin, config=EstimatorConfig(imu_check_window_s=PERIOD / 2))
     assert narrow.counters.imu_disagreed > 0
     prompt, _, _ = _drive_with_imu(700, torque=spin)
-    assert prompt.counters.imu_disagreed == 0 and prompt.counters.imu_disagreement_peak < 0.5
+    assert prompt.counters.imu_disagreed == prompt.counters.imu_outside_band == 0 and prompt.counters.imu_disagreement_peak == 0
