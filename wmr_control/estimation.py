@@ -42,7 +42,7 @@ K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.8, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
-IMU_CHECK_LAGS = 26        # candidate IMU lags, 0 to imu_check_window_s (every 10 ms by default; §3.12)
+IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -373,6 +373,7 @@ class ImuAgreement:
 
     def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
         """Add the step of time t; True when its IMU sample (gyro_z, None: no sample) may be used."""
+        wheel_omega = float(wheel_omega)                # plain floats: numpy scalars cost 4× in the walk below
         wheel = self._wheel
         wheel.append((t, wheel_omega))
         horizon = t - self._window_s
@@ -380,6 +381,7 @@ class ImuAgreement:
             wheel.popleft()
         if gyro_z is None:
             return True
+        gyro_z = float(gyro_z)
         if rest_started:
             self._rest_sum, self._rest_n = 0.0, 0
         if at_rest:

@@ -57,8 +57,8 @@ def test_a_healthy_imu_is_never_refused_when_the_robot_leaves_the_centre(healthy
     analysis, diagnostics = healthy_run
     assert diagnostics and _first_turning_ns(analysis), 'no diagnostics recorded or the robot never turned'
     last = diagnostics[-1][3]
-    print(f"\nfrom the centre, DSC, healthy IMU: {last['imu_disagreed']} IMU samples refused, peak of the "
-          f"disagreement statistic {last['imu_disagreement_peak']} of its limit (1 refuses); {last['steps']} steps")
+    print(f"\nfrom the centre, DSC, healthy IMU: {last['imu_disagreed']} IMU samples refused, {last['imu_outside_band']} single samples skipped, peak "
+          f"disagreeing share {last['imu_disagreement_peak']} (0.8 refuses); {last['steps']} steps")
     assert int(last['imu_disagreed']) == 0, last
     assert not any('disagrees' in message for _, _, message, _ in diagnostics)
 

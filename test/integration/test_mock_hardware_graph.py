@@ -148,12 +148,13 @@ def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):
 
 def test_the_healthy_emulated_imu_is_never_refused_for_contradicting_the_wheels(graph_run):
     """docs/estimation.md §3.12: the unsynchronised 100 Hz IMU lags the wheel odometry in real time; the
-    check against the band of the wheels' recent yaw rates never refuses it (the instantaneous check did,
-    in the start transient). The estimator's diagnostics, recorded, count 0 IMU samples not used."""
+    check against the wheels' yaw rate at every lag up to imu_check_window_s never refuses it (the
+    instantaneous check did, in the start transient). The estimator's diagnostics, recorded, count 0
+    samples refused."""
     *_, diagnostics = graph_run
     assert diagnostics, 'no state_estimator diagnostics recorded'
     last = diagnostics[-1][3]
-    print(f"\nIMU check: {last['imu_disagreed']} samples refused, peak of the disagreement statistic "
-          f"{last['imu_disagreement_peak']} of its limit (1 refuses)")
+    print(f"\nIMU check: {last['imu_disagreed']} samples refused, {last['imu_outside_band']} single samples skipped, "
+          f"peak disagreeing share {last['imu_disagreement_peak']} (0.8 refuses)")
     assert int(last['imu_disagreed']) == 0, last
     assert not any('disagrees' in message for _, _, message, _ in diagnostics)

@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
 from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
@@ -518,7 +519,7 @@ def test_an_imu_that_contradicts_the_wheels_is_not_used_and_the_estimate_stays_t
 def test_a_healthy_imu_lagging_the_wheels_in_a_full_torque_start_is_used_throughout():
     """§3.12: the real-time graph's IMU lags the wheel odometry (unsynchronised, 100 Hz); leaving rest at
     full torque, the yaw rate changes by ~rad/s within a tenth of a second. A gyro lagging 0.1 s stays
-    inside the band of the wheels' ω over imu_check_window_s and is never refused, while a band of one
+    agrees with the wheels' ω of 0.1 s before and is never refused nor skipped, while a window of one
     step (the instantaneous comparison that refused the real-time graph's healthy IMU) refuses it."""
     limit = ROBOT.torque_limit_nm
     spin = lambda t: (-limit, limit) if t < 1.6 else (limit, -limit) if t < 2.2 else (0.2, 0.4)   # noqa: E731
@@ -529,3 +530,22 @@ def test_a_healthy_imu_lagging_the_wheels_in_a_full_torque_start_is_used_through
     assert narrow.counters.imu_disagreed > 0
     prompt, _, _ = _drive_with_imu(700, torque=spin)
     assert prompt.counters.imu_disagreed == prompt.counters.imu_outside_band == 0 and prompt.counters.imu_disagreement_peak == 0
+
+
+@pytest.mark.parametrize('fault', ['frozen', 'upside_down', 'frozen, not checked'])
+def test_the_closed_loop_keeps_the_circle_with_a_broken_imu(fault):
+    """§3.12, the offline closed loop (AFNNDSC, friction circle from its centre, encoders + IMU, no fixes):
+    with a frozen IMU fused, the true max error was 0.45 m over the second half; refused, it is the
+    wheels-only filter's (~25 mm, §7). 'not checked': the check's tolerance at its maximum, so this test
+    can fail."""
+    broken, _, checked = fault.partition(',')
+    config = EstimatorConfig(imu_check_rad_s=100.0) if checked else EstimatorConfig()
+    reference = make_trajectory('circle')
+    run = simulate_closed_loop(ROBOT, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
+                               scenario_by_name('friction'), reference.duration_s, seed=11, sensors='robot',
+                               robot_sensors=RobotSensorConfig(fix_rate_hz=0.0), estimator=config, start_delay_s=1.0,
+                               imu_fault=broken)
+    metrics = compute_metrics(run, (reference.duration_s / 2, reference.duration_s))
+    error = max(metrics.max_e_x_m, metrics.max_e_y_m)
+    print(f'{fault}: true max |e_x| {metrics.max_e_x_m * 1e3:.1f} mm, |e_y| {metrics.max_e_y_m * 1e3:.1f} mm')
+    assert error > 0.2 if checked else error < 0.05, error
