@@ -34,6 +34,10 @@ GAIN_PARAMETERS = tuple(p.prefixed('gains.') for p in (
     Param('surface_bound', FLOAT_LIST, (0.5, 1.0), 'Z (m/s, rad/s)', length=2, gt=0),
     Param('catch_up_speed_m_s', FLOAT, 1.5, 'V_fb (at most max_speed_m_s)', 'm/s', gt=0, le=5.0),
     Param('max_speed_m_s', FLOAT, 2.5, 'v_max', 'm/s', gt=0, le=5.0),
+    Param('max_wheel_speed_m_s', FLOAT, 1.6, "V_w: bound of each wheel's rim speed |v_c ± L ω_c| in the virtual "
+          "control (§4.3; below the speed up to which the drive has its full torque)", 'm/s', gt=0, le=5.0),
+    Param('wheel_speed_headroom_m_s', FLOAT, 0.1, 'δ_w: how far beyond a reference faster than V_w the feedback '
+          'may ask a wheel (§4.3)', 'm/s', ge=0, le=1.0),
     Param('course_rate_bound_rad_s', FLOAT, 3.0, 'Ω_fb', 'rad/s', gt=0, le=20.0),
     Param('speed_scale_m_s', FLOAT, 1.0, 'v̄ in Δ₀ = v̄ / c1y', 'm/s', gt=0),
     Param('min_lookahead_m', FLOAT, 0.15, 'Δ_min (above the CG offset a)', 'm', gt=0),
@@ -63,6 +67,8 @@ class GainSet:
     surface_bound: tuple[float, float] = (0.5, 1.0)
     catch_up_speed_m_s: float = 1.5
     max_speed_m_s: float = 2.5
+    max_wheel_speed_m_s: float = 1.6
+    wheel_speed_headroom_m_s: float = 0.1
     course_rate_bound_rad_s: float = 3.0
     speed_scale_m_s: float = 1.0
     min_lookahead_m: float = 0.15

@@ -48,7 +48,10 @@ class LosCourse(NamedTuple):
 class KinematicLayer:
     """§4.2-§4.3 for one gain set; c1 is passed per call because AFDSC schedules it."""
 
-    def __init__(self, gains: GainSet) -> None:
+    def __init__(self, gains: GainSet, half_track_m: float) -> None:
+        self.half_track = half_track_m
+        self.max_wheel_speed = gains.max_wheel_speed_m_s
+        self.wheel_speed_headroom = gains.wheel_speed_headroom_m_s
         self.speed_scale = gains.speed_scale_m_s
         self.min_lookahead = gains.min_lookahead_m
         self.inv_capture_accel = 1.0 / gains.capture_lateral_accel_m_s2
@@ -97,7 +100,8 @@ class KinematicLayer:
 
     def virtual_control(self, errors: PathErrors, course: LosCourse, c1x: float, c1theta: float, v_d: float,
                         omega_d: float, eta_dot: float, beta_bar: float, beta_bar_dot: float) -> tuple[float, float]:
-        """α = [v_c, ω_c] (§4.3): bounded along-track speed law times the fade-out κ(ψ), LOS course rate."""
+        """α = [v_c, ω_c] (§4.3): bounded along-track speed law times the fade-out κ(ψ), LOS course rate,
+        within the drive's wheel speed (`bound_wheel_speeds`)."""
         e_s = errors.e_s
         if e_s <= 0.0:   # behind the reference: speed up, at most by V_fb
             feedback = self.catch_up_speed * math.tanh(c1x * e_s / self.catch_up_speed)
@@ -114,5 +118,17 @@ class KinematicLayer:
         course_speed = min(max(v_d - feedback, 0.0) * speed_gain, self.max_speed)
         course_rate = omega_d + course.psi_r_dot - self.course_rate_bound * math.tanh(
             c1theta * course.z / self.course_rate_bound)
-        return ((course_speed - eta_dot * math.sin(beta_bar)) / math.cos(beta_bar),
-                course_rate - beta_bar_dot)
+        return self.bound_wheel_speeds((course_speed - eta_dot * math.sin(beta_bar)) / math.cos(beta_bar),
+                                       course_rate - beta_bar_dot, abs(v_d) + self.half_track * abs(omega_d))
+
+    def bound_wheel_speeds(self, v_c: float, omega_c: float, reference_wheel_speed: float = 0.0) -> tuple[float, float]:
+        """(v_c, ω_c) with both wheels' rim speeds |v_c ± L ω_c| within V_w, or within the reference's own
+        |v_d| + L|ω_d| plus the headroom δ_w where that is larger (the feedback is bounded, never the
+        reference; §4.3 "Wheel-speed bound"): the turn keeps priority and the speed gives way, so a hard
+        turn slows the robot down instead of asking the outer wheel for a speed the drive cannot reach
+        (where it has no torque left to turn)."""
+        bound = max(self.max_wheel_speed, reference_wheel_speed + self.wheel_speed_headroom)
+        turn_limit = bound / self.half_track
+        omega_c = min(max(omega_c, -turn_limit), turn_limit)
+        speed_limit = max(bound - self.half_track * abs(omega_c), 0.0)   # ≥ 0 despite round-off
+        return min(max(v_c, -speed_limit), speed_limit), omega_c

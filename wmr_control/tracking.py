@@ -161,7 +161,7 @@ class TrackingController:
         self.robot = robot
         self.config = config
         g = config.gains
-        self._layer = KinematicLayer(g)
+        self._layer = KinematicLayer(g, robot.half_track_m)
         self._nominal_base_lookahead = self._layer.base_lookahead(g.c1[1])
         self._network = RbfNetwork(config.rbf) if config.uses_network else None
         self._fuzzy_scheduled = config.fuzzy_scheduled

@@ -59,6 +59,8 @@ WINDOW = (10.0, RUN_S)       # past the start at rest and its settling
 BOUND_M = 0.2
 STALL_EVIDENCE_S = 0.05      # 10 control periods without a step: the loop stalled
 START_POSE = (5.0, 0.0, math.pi / 2)   # where the circle starts
+CAPTURE_RUN_S = 25.0         # from the circle's centre (the launch's start): 5 m off, 90° off the circle's heading
+CAPTURE_WINDOW = (12.0, CAPTURE_RUN_S)   # past the capture (offline with this drive: within 1 cm after 6.2 s)
 START_DELAY_S = 6.0          # the estimator publishing to the reference's start (the robot at rest): trajectory_publisher
 #                              took 3 s to republish the 6001-point circle at load 1-2, and a reference that arrives after its
 #                              start makes the capture of a robot at rest part of the score
@@ -78,10 +80,10 @@ LOADED_MACHINE = {
 }
 
 
-@pytest.fixture(scope='module')
-def graph_run(prefix, standin, tmp_path_factory):
-    """One run of the launched graph: (exit codes after SIGINT, mock_board's output, the bag's analysis)."""
-    tmp_path = tmp_path_factory.mktemp('mock_hardware_graph')
+def run_graph(prefix, standin, tmp_path, start_pose, run_s, window):
+    """One run of the launched graph, the robot at rest at start_pose (None: the launch's, the scenario's start
+    at the circle's centre) and the reference run_s long: (exit codes after SIGINT, mock_board's output, the
+    bag's analysis over window, the processes' output)."""
     bag = tmp_path / 'bag'
     context = standin.evaluate(prefix / 'share' / 'wmr' / 'launch' / 'mock_hardware.launch.py', {
         'board_device': str(tmp_path / 'board'), 'imu_device': str(tmp_path / 'imu'), 'record': 'true',
@@ -102,12 +104,13 @@ def graph_run(prefix, standin, tmp_path_factory):
         return '\n'.join(f'--- {name} (exit {p.poll()}):\n{(tmp_path / f"{name}.log").read_text()[-3000:]}'
                          for name, p in processes.items())
 
-    added = {**LOADED_MACHINE, 'hw_bridge': {**LOADED_MACHINE['hw_bridge'], 'initial_pose': list(START_POSE)},
+    bridge = {**LOADED_MACHINE['hw_bridge'], **({'initial_pose': list(start_pose)} if start_pose else {})}
+    added = {**LOADED_MACHINE, 'hw_bridge': bridge,
              'trajectory_publisher': {'start_time_s': time.time() + 3600.0}}   # at rest until set below
     allowances = tmp_path / 'added.yaml'
     allowances.write_text(yaml.safe_dump({name: {'ros__parameters': values} for name, values in added.items()}))
     try:
-        start('mock_board', board.cmd + ['--initial-pose', *map(str, START_POSE)])
+        start('mock_board', board.cmd + (['--initial-pose', *map(str, start_pose)] if start_pose else []))
         for name, node in nodes.items():
             start(name, node.command(tmp_path) + ['--params-file', str(allowances)])
         with ros_executor() as executor:   # only until the controller tracks: the test adds no load after
@@ -127,7 +130,7 @@ def graph_run(prefix, standin, tmp_path_factory):
             assert spin_until(executor, future.done, timeout_s=30) and future.result().results[0].successful
             spin_until(executor, lambda: tracking or exited(), timeout_s=START_DELAY_S + 30)   # asserted below
         # real time: the reference's time is the host clock's (the stamps' clock) since its start
-        while time.time_ns() - start_ns < RUN_S * 1e9 and not exited():
+        while time.time_ns() - start_ns < run_s * 1e9 and not exited():
             time.sleep(0.1)
         assert not exited(), report()
         for process in processes.values():
@@ -146,13 +149,27 @@ def graph_run(prefix, standin, tmp_path_factory):
                 process.wait()
         for log in logs.values():
             log.close()
-    analysis = analyze_bag(bag, WINDOW)
+    analysis = analyze_bag(bag, window)
     m, e = analysis.metrics, analysis.estimator
-    print(f'\nmock-hardware graph, emulated IMU, {RUN_S:.0f} s of the friction circle, window {WINDOW} s: '
+    where = 'on the circle' if start_pose else "at the circle's centre"
+    print(f'\nmock-hardware graph, emulated IMU, {run_s:.0f} s of the friction circle from {where}, window {window} s: '
           f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
           f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
           f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; notes: {analysis.notes}')
     return codes, (tmp_path / 'mock_board.log').read_text(), analysis, output
+
+
+@pytest.fixture(scope='module')
+def centre_run(prefix, standin, tmp_path_factory):
+    """The robot at the circle's centre, the launch's default start: CAPTURE_RUN_S, scored over CAPTURE_WINDOW."""
+    return run_graph(prefix, standin, tmp_path_factory.mktemp('mock_hardware_capture'), None, CAPTURE_RUN_S,
+                     CAPTURE_WINDOW)
+
+
+@pytest.fixture(scope='module')
+def graph_run(prefix, standin, tmp_path_factory):
+    """The robot on the circle where the reference starts: RUN_S, scored over WINDOW."""
+    return run_graph(prefix, standin, tmp_path_factory.mktemp('mock_hardware_graph'), START_POSE, RUN_S, WINDOW)
 
 
 def test_the_mock_hardware_graph_runs_is_scored_against_truth_and_stops_on_sigint(graph_run):
@@ -177,19 +194,39 @@ def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_gra
     assert analysis.estimator.rms_lateral_speed_m_s < 0.05
 
 
-def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
-    """The true error and the estimator's error within BOUND_M, unless the control loop stalled: a gap of
-    over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a loaded machine,
-    not the graph under test), and the test is an expected failure with that evidence."""
-    _, _, analysis, _ = graph_run
+def assert_tracked(analysis, run_s):
+    """The true error and the estimator's error within BOUND_M over the scored window, unless the control loop
+    stalled: a gap of over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a
+    loaded machine, not the graph under test), and the test is an expected failure with that evidence."""
     m, e = analysis.metrics, analysis.estimator
     steps = np.asarray(analysis.run.t)
-    steps = steps[(steps >= 0.0) & (steps <= RUN_S)]
+    steps = steps[(steps >= 0.0) & (steps <= run_s)]
     worst_gap_s = float(np.max(np.diff(steps))) if len(steps) > 1 else math.inf
     if worst_gap_s > STALL_EVIDENCE_S:
         pytest.xfail(f'the control loop stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
     assert math.hypot(m.max_e_x_m, m.max_e_y_m) < BOUND_M
     assert e.max_position_m < BOUND_M
+
+
+def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
+    """From the circle (no capture): assert_tracked over WINDOW."""
+    assert_tracked(graph_run[2], RUN_S)
+
+
+def test_from_the_circles_centre_afnndsc_captures_and_tracks_on_the_24_v_drive(centre_run):
+    """The launch's default start, 5 m inside the circle: AFNNDSC captures within the drive's speed-dependent
+    torque (mock_board's back-EMF limit at 24 V) and tracks, scored on mock_board's ground truth over
+    CAPTURE_WINDOW (assert_tracked), with torque commanded to the end (no latched tracking-error stop).
+    Before the §4.3 wheel-speed bound (docs/controllers.md) the capture asked the outer wheel for more than
+    its no-load speed, had no torque left to turn, and the robot was lost (12 of 12 runs, docs/robot.md §6)."""
+    codes, _, analysis, output = centre_run
+    assert codes == dict.fromkeys(codes, 0), output
+    run = analysis.run
+    late = run.t >= CAPTURE_RUN_S - 1.0
+    assert late.any() and np.abs(np.concatenate([run.torque_left[late], run.torque_right[late]])).max() > 0, \
+        'zero torque at the end: the controller stopped'
+    assert 'stopped until a new reference' not in output, output
+    assert_tracked(analysis, CAPTURE_RUN_S)
 
 
 def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):

@@ -10,9 +10,12 @@ from hypothesis import strategies as st
 from wmr_control.gains import gain_set
 from wmr_control.geometry import wrap_angle
 from wmr_control.los import KinematicLayer, measured_slip_angle
+from wmr_control.model import load_robot_params
 
 GAINS = gain_set('robust')
-LAYER = KinematicLayer(GAINS)
+HALF_TRACK_M = load_robot_params().half_track_m
+LAYER = KinematicLayer(GAINS, HALF_TRACK_M)
+UNBOUNDED = KinematicLayer(gain_set('robust', max_wheel_speed_m_s=5.0), HALF_TRACK_M)  # wheel bound out of the way
 BASE = LAYER.base_lookahead(11.0)       # Δ₀ of the paper's c1y = 11 (Δ_min binds)
 
 
@@ -81,11 +84,12 @@ def test_lookahead_respects_the_minimum_and_grows_with_the_error():
     assert lookahead(5.0, 11.0) == pytest.approx(GAINS.min_lookahead_m + 1.0 / GAINS.capture_lateral_accel_m_s2)
 
 
-def virtual_control(e_s=0.0, e_n=0.0, psi=0.0, v=1.0, v_d=1.0, omega_d=0.0, eta_dot=0.0, beta=0.0, beta_dot=0.0):
+def virtual_control(e_s=0.0, e_n=0.0, psi=0.0, v=1.0, v_d=1.0, omega_d=0.0, eta_dot=0.0, beta=0.0, beta_dot=0.0,
+                    layer=LAYER):
     """α for a robot placed at path errors (e_s, e_n, ψ) from a reference at the origin heading +x."""
-    errors = LAYER.path_errors(e_s, e_n, psi - beta, v, 0.2, eta_dot, beta, beta_dot, 0.0, 0.0, 0.0, v_d, omega_d)
-    course = LAYER.los_course(errors, BASE)
-    return LAYER.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, eta_dot, beta, beta_dot), errors, course
+    errors = layer.path_errors(e_s, e_n, psi - beta, v, 0.2, eta_dot, beta, beta_dot, 0.0, 0.0, 0.0, v_d, omega_d)
+    course = layer.los_course(errors, BASE)
+    return layer.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, eta_dot, beta, beta_dot), errors, course
 
 
 def test_on_the_path_the_virtual_control_is_the_reference_with_slip_compensated():
@@ -110,23 +114,79 @@ def test_speed_law_is_bounded_and_never_reverses():
 
 def test_speed_fade_out_is_continuous_at_cos_min():
     psi = math.acos(GAINS.cos_min)
-    below, above = (virtual_control(psi=psi - 1e-9, v_d=0.5)[0][0], virtual_control(psi=psi + 1e-9, v_d=0.5)[0][0])
+    below, above = (virtual_control(psi=psi - 1e-9, v_d=0.5, layer=UNBOUNDED)[0][0],
+                    virtual_control(psi=psi + 1e-9, v_d=0.5, layer=UNBOUNDED)[0][0])
     assert below == pytest.approx(0.5 / GAINS.cos_min, rel=1e-6) and above == pytest.approx(below, rel=1e-6)
+
+
+def on_los_manifold(layer, e_s, e_n, v_d, omega_d):
+    """The fixed point ψ = ψ_r(Δ(s_∥)), s_∥ = s_c(ψ) (Δ depends on the speed): errors, α, or None if not found."""
+    speed, psi = 1.0, 0.0
+    for _ in range(100):
+        errors = layer.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
+        course = layer.los_course(errors, BASE)
+        alpha = layer.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, 0.0, 0.0, 0.0)
+        if abs(alpha[0] - speed) < 1e-13 and abs(course.psi_r - psi) < 1e-13:
+            break
+        speed, psi = alpha[0], course.psi_r
+    errors = layer.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
+    if abs(layer.los_course(errors, BASE).z) < 1e-12 and math.cos(psi) >= GAINS.cos_min:
+        return errors, alpha
+    return None
 
 
 @settings(max_examples=300)
 @given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0.1, 2.0), st.floats(-1.0, 1.0))
 def test_position_lyapunov_function_decreases_on_the_los_manifold(e_s, e_n, v_d, omega_d):
     """§4.4: with z = 0, s_∥ = s_c and s_⊥ = 0, V̇_p = e_s ė_s + e_n ė_n ≤ 0 where cos ψ ≥ cos_min."""
-    speed, psi = 1.0, 0.0
-    for _ in range(100):   # the fixed point ψ = ψ_r(Δ(s_∥)), s_∥ = s_c(ψ): Δ depends on the speed
-        errors = LAYER.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
-        course = LAYER.los_course(errors, BASE)
-        speed_next = LAYER.virtual_control(errors, course, 11.0, 11.0, v_d, omega_d, 0.0, 0.0, 0.0)[0]
-        psi_next = course.psi_r
-        if abs(speed_next - speed) < 1e-13 and abs(psi_next - psi) < 1e-13:
-            break
-        speed, psi = speed_next, psi_next
-    errors = LAYER.path_errors(e_s, e_n, psi, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, v_d, omega_d)
-    assume(abs(LAYER.los_course(errors, BASE).z) < 1e-12 and math.cos(psi) >= GAINS.cos_min)
+    found = on_los_manifold(UNBOUNDED, e_s, e_n, v_d, omega_d)
+    assume(found is not None)
+    errors = found[0]
     assert e_s * errors.e_s_dot + e_n * errors.e_n_dot <= 1e-12
+
+
+@settings(max_examples=300)
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0.1, 2.0), st.floats(-1.0, 1.0))
+def test_with_the_wheel_speed_bound_the_cross_track_error_still_decreases(e_s, e_n, v_d, omega_d):
+    """§4.3 "Wheel-speed bound": V̇_p = e_s (s_∥ cos ψ − v_d) + e_n s_∥ sin ψ; the cross-track part stays ≤ 0 at
+    any bounded speed, and the along-track part can be > 0 only behind the reference (e_s < 0) with the
+    bound holding the speed below v_d / cos ψ: the robot falls behind while it turns, and catches up later."""
+    found = on_los_manifold(LAYER, e_s, e_n, v_d, omega_d)
+    assume(found is not None)
+    errors, (v_c, omega_c) = found
+    cross_track = e_n * v_c * math.sin(errors.psi)
+    along_track = e_s * (v_c * math.cos(errors.psi) - v_d)
+    assert cross_track <= 1e-12
+    assert e_s * errors.e_s_dot + e_n * errors.e_n_dot == pytest.approx(cross_track + along_track, abs=1e-9)
+    if along_track > 1e-12:
+        bound = max(GAINS.max_wheel_speed_m_s, v_d + HALF_TRACK_M * abs(omega_d) + GAINS.wheel_speed_headroom_m_s)
+        assert e_s < 0 and v_c == pytest.approx(bound - HALF_TRACK_M * abs(omega_c))
+
+
+@settings(max_examples=500)
+@given(st.floats(-20, 20), st.floats(-20, 20))
+def test_wheel_speed_bound_keeps_both_wheels_within_it_and_the_turn_first(v_c, omega_c):
+    """No wheel is asked beyond V_w; α within the bound is unchanged; the turn keeps priority over the speed."""
+    bound = GAINS.max_wheel_speed_m_s
+    v_b, omega_b = LAYER.bound_wheel_speeds(v_c, omega_c)
+    assert max(abs(v_b + HALF_TRACK_M * omega_b), abs(v_b - HALF_TRACK_M * omega_b)) <= bound + 1e-12
+    if abs(v_c) + HALF_TRACK_M * abs(omega_c) <= bound:
+        assert (v_b, omega_b) == (v_c, omega_c)
+    else:
+        assert math.copysign(1.0, v_b) == math.copysign(1.0, v_c) and abs(v_b) <= abs(v_c)
+        assert omega_b == (omega_c if HALF_TRACK_M * abs(omega_c) <= bound else math.copysign(bound / HALF_TRACK_M, omega_c))
+
+
+def test_wheel_speed_bound_slows_a_hard_turn_down():
+    # the capture from the circle's centre: 1.75 m/s asked, turning at 3 rad/s (outer wheel 2.65 m/s)
+    v_b, omega_b = LAYER.bound_wheel_speeds(1.75, 3.0)
+    assert omega_b == 3.0 and v_b == pytest.approx(GAINS.max_wheel_speed_m_s - 0.9)
+    assert LAYER.bound_wheel_speeds(1.0, 0.2) == (1.0, 0.2)        # the paper's circle: 1.05 m/s, 0.21 rad/s
+
+
+def test_wheel_speed_bound_never_cuts_into_the_reference():
+    """A reference faster than V_w (the lemniscate's 1.78 m/s rim speed) widens the bound to its own + δ_w."""
+    reference = 1.7 + HALF_TRACK_M * 0.5
+    assert LAYER.bound_wheel_speeds(1.75, 0.5, reference) == (1.75, 0.5)
+    v_b, omega_b = LAYER.bound_wheel_speeds(2.5, 0.5, reference)
+    assert omega_b == 0.5 and v_b == pytest.approx(1.7 + GAINS.wheel_speed_headroom_m_s)

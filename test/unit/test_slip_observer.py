@@ -7,6 +7,7 @@ import statistics
 
 import pytest
 
+from wmr_control.gains import gain_set
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params, steady_turn_slip_speed
 from wmr_control.slip_observer import SlipObserver, SlipObserverConfig
@@ -16,6 +17,9 @@ from wmr_sim_stub.plant import SCENARIOS, Simulator
 ROBOT = load_robot_params()
 PERIOD_S = 0.005
 RATE = math.pi / 15
+HARD_CAPTURE = gain_set('robust', max_wheel_speed_m_s=5.0)
+"""The robust gains without the §4.3 wheel-speed bound in the way: the approach at up to 2.5 m/s is the
+harder slip transient (true slip RMS 47 mm/s against 22 mm/s with the 1.6 m/s bound) to test the observer on."""
 
 
 def circle(t: float) -> ReferenceSample:
@@ -30,7 +34,7 @@ def rms(values) -> float:
 def observe_circle(robot, scenario='nominal', duration_s=40.0):
     """AFNNDSC on the circle fed with the observer's η̂; returns per-phase errors and the tracking error."""
     sim = Simulator(robot, SCENARIOS[scenario], control_period_s=PERIOD_S)
-    controller = TrackingController(robot, ControllerConfig())
+    controller = TrackingController(robot, ControllerConfig(gains=HARD_CAPTURE))
     observer = SlipObserver(robot)
     phases = {'approach': ([], [], []), 'steady': ([], [], [])}     # observer error, model error, truth
     max_position_error = 0.0
