@@ -151,7 +151,7 @@ def run_graph(prefix, standin, tmp_path, start_pose, run_s, window):
             log.close()
     analysis = analyze_bag(bag, window)
     m, e = analysis.metrics, analysis.estimator
-    where = 'on the circle' if start_pose else "at the circle's centre"
+    where = 'the circle' if start_pose else "the circle's centre"
     print(f'\nmock-hardware graph, emulated IMU, {run_s:.0f} s of the friction circle from {where}, window {window} s: '
           f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
           f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
@@ -195,16 +195,21 @@ def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_gra
 
 
 def assert_tracked(analysis, run_s):
-    """The true error and the estimator's error within BOUND_M over the scored window, unless the control loop
-    stalled: a gap of over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a
-    loaded machine, not the graph under test), and the test is an expected failure with that evidence."""
+    """The true error and the estimator's error within BOUND_M over the scored window. A miss is excused only
+    when the control loop stalled: a gap of over STALL_EVIDENCE_S between control steps means the robot ran
+    on an old command (a loaded machine, not the graph under test), and the test is an expected failure with
+    that evidence."""
     m, e = analysis.metrics, analysis.estimator
+    true_max_m = math.hypot(m.max_e_x_m, m.max_e_y_m)
+    if true_max_m < BOUND_M and e.max_position_m < BOUND_M:
+        return
     steps = np.asarray(analysis.run.t)
     steps = steps[(steps >= 0.0) & (steps <= run_s)]
     worst_gap_s = float(np.max(np.diff(steps))) if len(steps) > 1 else math.inf
     if worst_gap_s > STALL_EVIDENCE_S:
-        pytest.xfail(f'the control loop stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
-    assert math.hypot(m.max_e_x_m, m.max_e_y_m) < BOUND_M
+        pytest.xfail(f'true max {true_max_m:.3f} m, estimator max {e.max_position_m:.3f} m, and the control loop '
+                     f'stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
+    assert true_max_m < BOUND_M
     assert e.max_position_m < BOUND_M
 
 
