@@ -15,6 +15,7 @@ rates cause from the one the model-based drive causes; the fourth, the `mismatch
 inertia 25 % above the values the firmware's observer takes its model input from), shows that the
 model need not be exact. The real-time version with ROS and the hw_bridge
 node is test/integration/test_firmware_closed_loop.py."""
+import dataclasses
 import math
 
 import pytest
@@ -48,6 +49,8 @@ pytestmark = pytest.mark.slow   # two closed-loop runs of 30 s through the firmw
 
 ROBOT = load_robot_params()
 START_POSE = (5.0, 0.0, math.pi / 2)   # on the circle, where the reference starts
+CENTRE_POSE = (0.0, 0.0, 0.0)          # the circle's centre: the scenarios' and mock_hardware.launch.py's start
+CAPTURE_RUN_S = 15.0
 PERIOD_S = 0.005
 RUN_S = 15.0
 SEED = 3
@@ -76,9 +79,9 @@ def configure(board, decoder: FrameDecoder) -> float:
     return math.ceil(t_s / PERIOD_S - 1e-9) * PERIOD_S
 
 
-def track(board, true_rates: bool = False) -> dict:
-    """One run; with true_rates the twist is made from the plant's wheel rates instead of the board's
-    (the diagnosis of docs/firmware.md "Closed loop")."""
+def track(board, true_rates: bool = False, start_pose=START_POSE, run_s: float = RUN_S) -> dict:
+    """One run of run_s, the board's plant at rest at start_pose; with true_rates the twist is made from the
+    plant's wheel rates instead of the board's (the diagnosis of docs/firmware.md "Closed loop")."""
     decoder, seq, last_stamp_s = FrameDecoder(), 0, None
     true_rates_at_ms = {}   # the plant's wheel rates after each of its 1 ms steps: the truth a TELEMETRY sampled
     plant_step = board.sim.step
@@ -94,9 +97,9 @@ def track(board, true_rates: bool = False) -> dict:
     points = discretise(make_trajectory('circle'), 100)
     guard.set_trajectory(points, start_s)
     odometry = WheelOdometry.from_robot_params(ROBOT)
-    odometry.reset_pose(*START_POSE)
+    odometry.reset_pose(*start_pose)
     tracking, truth_errors, rates, currents, torques, stamps = [], [], [], [], [], []
-    for k in range(round(RUN_S / PERIOD_S) + 1):
+    for k in range(round(run_s / PERIOD_S) + 1):
         elapsed_s = k * PERIOD_S
         t_s = start_s + elapsed_s
         board.advance(t_s)
@@ -115,10 +118,10 @@ def track(board, true_rates: bool = False) -> dict:
             v, omega = odometry.twist_from_wheel_rates(left_rate, right_rate)
             guard.set_odometry(stamp_s, PoseTwist(estimate.x_m, estimate.y_m, estimate.yaw_rad, v, omega, 0.0))
             rates.append(abs(message.left_rate_rad_s - true_rates_at_ms[message.timestamp_us // 1000][0]))
-            if stamp_s - start_s > RUN_S - 5.0:
+            if stamp_s - start_s > run_s - 5.0:
                 currents.append(message.left_current_a)
         result = guard.step(t_s)
-        if elapsed_s > RUN_S - 5.0:
+        if elapsed_s > run_s - 5.0:
             torques.append(result.torque_left_nm)
         for message in (Heartbeat(True), WheelTorqueCommand(result.torque_left_nm, result.torque_right_nm)):
             seq += 1
@@ -128,7 +131,7 @@ def track(board, true_rates: bool = False) -> dict:
             odom = odometry.estimate
             tracking.append((elapsed_s, math.hypot(odom.x_m - result.reference.x, odom.y_m - result.reference.y)))
             truth_errors.append((elapsed_s, math.hypot(truth.x - result.reference.x, truth.y - result.reference.y)))
-    last = lambda errors: max(e for t, e in errors if t > RUN_S - 5.0)  # noqa: E731
+    last = lambda errors: max(e for t, e in errors if t > run_s - 5.0)  # noqa: E731
     return {'max': max(e for _, e in tracking), 'last_5_s': last(tracking), 'truth_last_5_s': last(truth_errors),
             'rate_error': sum(rates) / len(rates), 'watchdog_trips': len(board.watchdog_trips),
             'at_current_limit': sum(abs(i) > 0.98 * CURRENT_LIMIT_A for i in currents) / len(currents),
@@ -179,3 +182,21 @@ def test_no_torque_chatter_through_either_board(runs):
         assert run['sign_changes_per_s'] < 10, (name, run)
         assert run['torque_step_rms_nm'] < 0.2, (name, run)
     assert runs['mock_board']['sign_changes_per_s'] == 0.0
+
+
+@pytest.mark.parametrize('mass_scale', [1.0, 1.5])
+def test_from_the_circles_centre_the_capture_stays_within_the_24_v_drive(mass_scale):
+    """The launch's start, 5 m inside the circle, through mock_board's drive (the torque within the 24 V bus
+    against the back-EMF at the wheel's rate): AFNNDSC captures and tracks, also with a robot 1.5× as heavy
+    (mass and yaw inertia) as the controller's model. Before the §4.3 wheel-speed bound (docs/controllers.md)
+    the capture drove the outer wheel to its no-load speed, with no torque left to turn, and the robot was
+    lost (docs/robot.md §6)."""
+    scenario = dataclasses.replace(SCENARIOS['friction'], mass_scale=mass_scale, inertia_scale=mass_scale)
+    board = BoardFirmware(telemetry_hz=200, scenario=scenario, seed=SEED, initial_pose=CENTRE_POSE)
+    run = track(board, start_pose=CENTRE_POSE, run_s=CAPTURE_RUN_S)
+    print(f'\nfrom the centre, mass x{mass_scale}: last 5 s of {CAPTURE_RUN_S:.0f} s: true {run["truth_last_5_s"]:.4f} m, '
+          f'by odometry {run["last_5_s"]:.4f} m')
+    assert run['watchdog_trips'] == 0
+    # the tracking error the controller sees (odometry); the true error adds the lateral slip of the capture's
+    # turns, which wheel odometry cannot see (9 cm at mass x1, 14 cm at x1.5 here)
+    assert run['last_5_s'] < 0.05 and run['truth_last_5_s'] < 0.2, run
