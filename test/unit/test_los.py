@@ -190,3 +190,18 @@ def test_wheel_speed_bound_never_cuts_into_the_reference():
     assert LAYER.bound_wheel_speeds(1.75, 0.5, reference) == (1.75, 0.5)
     v_b, omega_b = LAYER.bound_wheel_speeds(2.5, 0.5, reference)
     assert omega_b == 0.5 and v_b == pytest.approx(1.7 + GAINS.wheel_speed_headroom_m_s)
+
+
+def test_default_wheel_speed_bound_is_within_the_drives_full_torque_speed():
+    """V_w's default (1.6 m/s) is below the rim speed up to which the 24 V drive (config/motor.yaml, mock_board's
+    default bus) still makes the full torque limit, and above the paper circle's outer wheel (1.11 m/s) plus δ_w."""
+    from wmr_hw_bridge.motor_model import load_motor_params, wheel_torque_nm  # noqa: PLC0415
+    from wmr_sim_stub.board_firmware import DEFAULT_BUS_VOLTAGE_V  # noqa: PLC0415
+    robot, motor = load_robot_params(), load_motor_params()
+    gear, limit = motor.gear_ratio, robot.torque_limit_nm
+    full_torque_rate = ((DEFAULT_BUS_VOLTAGE_V - limit * motor.resistance_ohm / (motor.torque_constant_nm_per_a * gear))
+                        / (motor.back_emf_v_s_per_rad * gear))
+    assert wheel_torque_nm(motor, DEFAULT_BUS_VOLTAGE_V, full_torque_rate) == pytest.approx(limit)
+    assert GAINS.max_wheel_speed_m_s < full_torque_rate * robot.wheel_radius_m          # 1.6 < 1.67 m/s
+    circle_outer_wheel = math.pi / 3 + HALF_TRACK_M * math.pi / 15
+    assert circle_outer_wheel + GAINS.wheel_speed_headroom_m_s < GAINS.max_wheel_speed_m_s
