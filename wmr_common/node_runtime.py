@@ -9,10 +9,12 @@ signal, under whatever callback is running, and raise KeyboardInterrupt into C++
 SIGINT (a terminal's Ctrl-C reaches every process of the group, then `ros2 launch` sends its own)
 then aborts the process. `run_nodes` installs handlers that only record the request instead: the
 spin loop ends between two callbacks, and the shutdown that follows runs once, whatever number of
-SIGINT/SIGTERM arrives meanwhile.
+SIGINT/SIGTERM arrives meanwhile. That shutdown is bounded (SHUTDOWN_DEADLINE_S per stage, run_nodes),
+by watchdogs that need no GIL: faulthandler's, and a POSIX timer's exit (wmr_common/exit_timer.py).
 """
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import sys
@@ -31,7 +33,13 @@ from rclpy.time_source import CLOCK_TOPIC, TimeSource
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from wmr_common.cdr_messages import clock_from_cdr
+from wmr_common.exit_timer import ExitTimer
 from wmr_common.stop_signals import StopRequest
+
+SHUTDOWN_DEADLINE_S = 8.0
+"""How long the teardown after the spin loop may take: ros2 launch sends SIGKILL 10 s after its SIGINT
+(docs/robot.md, "Stopping"); the recorder closes a bag well within it."""
+MIDDLEWARE_EXIT_AFTER_STACKS_S = 0.5   # time for faulthandler to print the stacks before the exit
 
 
 def make_executor(context=None):
@@ -154,7 +162,25 @@ def spin(executor, until: Callable[[], bool] = lambda: False, slice_s: float = 0
             return
 
 
-def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None) -> int:
+def _bound_middleware_teardown(deadline_s: float, exit_code: int) -> None:
+    """From here to the process's end at most `deadline_s`: then the stacks, then `_exit(exit_code)`
+    (wmr_common/exit_timer.py: no GIL needed, as the middleware may hold it while it hangs). Without a
+    POSIX timer, faulthandler ends the process with code 1 instead."""
+    for stream in (sys.stdout, sys.stderr):   # _exit writes no buffer out
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):   # closed, a broken pipe, or None
+            pass
+    try:
+        ExitTimer().arm(deadline_s + MIDDLEWARE_EXIT_AFTER_STACKS_S, exit_code)
+    except OSError:
+        faulthandler.dump_traceback_later(deadline_s, exit=True)
+        return
+    faulthandler.dump_traceback_later(deadline_s, exit=False)
+
+
+def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None,
+              shutdown_deadline_s: float = SHUTDOWN_DEADLINE_S) -> int:
     """Init rclpy with `args` (--ros-args ...), build the nodes, spin until SIGINT/SIGTERM, exit 0.
 
     A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
@@ -163,18 +189,25 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
     Once the nodes are built, the objects so far are frozen out of the cyclic GC (gc.freeze).
     A stop requested while the nodes are being built takes effect once they are built. Once the
     nodes are destroyed, SIGINT/SIGTERM are ignored: the caller is expected to exit with the result.
+    The teardown is bounded (docs/robot.md, "Stopping"): the nodes' own (destroy_node: a bag closed, a
+    link released) may take `shutdown_deadline_s`, then every thread's stack is printed and the process
+    ends with code 1; the middleware's that follows (the executor's handles released, the last one
+    destroying the DDS participant, then rclpy's shutdown and the interpreter's) may take as long, then
+    the stacks are printed and the process ends with the run's own exit code, its work being done.
     """
     stop = StopRequest()
     stop.install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     executor = None
+    result = 1   # an exception propagates
     try:
         try:
             nodes = list(make_nodes())
         except (ValueError, OSError) as error:
             print(f'error: {error}', file=sys.stderr)
-            return 2
+            result = 2
+            return result
         executor = make_executor()
         clock_feed = SimClockFeed()
         for node in nodes:
@@ -190,10 +223,13 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
                  slices=CallbackSlices(nodes[0], 0.1) if nodes else None)
         except ExternalShutdownException:
             pass
-        return 0
+        result = 0
+        return result
     finally:
+        faulthandler.dump_traceback_later(shutdown_deadline_s, exit=True)
         for node in nodes:
             node.destroy_node()
+        _bound_middleware_teardown(shutdown_deadline_s, result)
         if executor is not None:
             executor.shutdown()
         rclpy.try_shutdown()

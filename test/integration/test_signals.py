@@ -133,8 +133,12 @@ def test_a_running_lockstep_graph_ends_cleanly_and_the_bag_is_closed(tmp_path, p
                 f'the graph did not step: {graph.failed()}'
             assert not graph.failed()
         send(processes, PATTERNS[pattern])
+        deadline = time.monotonic() + 30
         for spec, child in graph.children:
-            child.wait(timeout=30)
+            try:
+                child.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass   # killed below and reported with its log
     finally:
         graph.stop()   # (only kills what still runs)
     for spec, child in graph.children:
