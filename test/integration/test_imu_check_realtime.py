@@ -1,11 +1,9 @@
-"""The estimator's IMU check (docs/estimation.md §3.12) in the real-time mock-hardware graph: from the
-circle's centre (the launch's default start; the robot leaves it at full torque, its yaw rate changing
-fastest, where the unsynchronised IMU lags the wheels most) a healthy IMU is never refused; a frozen
-one (mock_board --imu-fault frozen) is refused soon after the robot turns.
-
-DSC, not the launch's AFNNDSC: AFNNDSC loses the robot from the centre in real time (docs/robot.md §6);
-DSC tracks. The processes and their allowances for a loaded machine are test_mock_hardware_graph.py's
-(mock_graph_support); the estimator's diagnostics, recorded at 5 Hz, are what is asserted on."""
+"""The estimator's IMU check (docs/estimation.md §3.12) in the real-time mock-hardware graph: a frozen
+emulated IMU (mock_board --imu-fault frozen) is refused soon after the robot, leaving the circle's
+centre (the launch's default start), turns. (That a healthy one is never refused, from the centre and
+from the circle: test_mock_hardware_graph.py.) The processes and their allowances for a loaded machine
+are test_mock_hardware_graph.py's (mock_graph_support); the estimator's diagnostics, recorded at 5 Hz,
+are what is asserted on."""
 import math
 
 import numpy as np
@@ -19,12 +17,14 @@ RUN_S = 10.0                  # the capture from the centre is in the first 4 s
 DIAGNOSTICS_PERIOD_S = 0.2
 REFUSED_WITHIN_S = 2.0        # of the estimate's yaw rate passing TURNING_RAD_S (the check persists ~0.8 s)
 TURNING_RAD_S = 0.3
-ADDED = {**LOADED_MACHINE, 'controller': {**LOADED_MACHINE['controller'], 'algorithm': 'dsc'},
-         'state_estimator': {**LOADED_MACHINE['state_estimator'], 'diagnostics_period_s': DIAGNOSTICS_PERIOD_S}}
+ADDED = {**LOADED_MACHINE, 'state_estimator': {**LOADED_MACHINE['state_estimator'], 'diagnostics_period_s': DIAGNOSTICS_PERIOD_S}}
 
 
-def _run(prefix, standin, tmp_path_factory, name, board_args):
-    tmp_path = tmp_path_factory.mktemp(name)
+@pytest.fixture(scope='module')
+def frozen_run(prefix, standin, tmp_path_factory):
+    """The graph from the circle's centre, the emulated IMU frozen: (the bag's analysis, the estimator's diagnostics)."""
+    tmp_path = tmp_path_factory.mktemp('imu_check_frozen')
+    board_args = ['--imu-fault', 'frozen']
     codes, board_log, output = run_mock_hardware_graph(prefix, standin, tmp_path, RUN_S, ADDED, board_args)
     assert codes == dict.fromkeys(codes, 0), output
     assert ' armed' in board_log, board_log
@@ -43,27 +43,9 @@ def _first_turning_ns(analysis) -> int:
     return 0
 
 
-@pytest.fixture(scope='module')
-def healthy_run(prefix, standin, tmp_path_factory):
-    return _run(prefix, standin, tmp_path_factory, 'imu_check_healthy', [])
-
-
-@pytest.fixture(scope='module')
-def frozen_run(prefix, standin, tmp_path_factory):
-    return _run(prefix, standin, tmp_path_factory, 'imu_check_frozen', ['--imu-fault', 'frozen'])
-
-
-def test_a_healthy_imu_is_never_refused_when_the_robot_leaves_the_centre(healthy_run):
-    analysis, diagnostics = healthy_run
-    assert diagnostics and _first_turning_ns(analysis), 'no diagnostics recorded or the robot never turned'
-    last = diagnostics[-1][3]
-    print(f"\nfrom the centre, DSC, healthy IMU: {last['imu_disagreed']} IMU samples refused, {last['imu_outside_band']} single samples skipped, peak "
-          f"disagreeing share {last['imu_disagreement_peak']} (0.8 refuses); {last['steps']} steps")
-    assert int(last['imu_disagreed']) == 0, last
-    assert not any('disagrees' in message for _, _, message, _ in diagnostics)
-
-
 def test_a_frozen_imu_is_refused_soon_after_the_robot_turns(frozen_run):
+    """Refused (diagnostics WARN with the reason, counted) within REFUSED_WITHIN_S of the robot turning,
+    and it stays refused; the estimates stay finite."""
     analysis, diagnostics = frozen_run
     turning_ns = _first_turning_ns(analysis)
     refused = [(stamp, message, values) for stamp, _, message, values in diagnostics if 'disagrees' in message]

@@ -56,24 +56,40 @@ WINDOW = (10.0, RUN_S)       # past the start at rest and its settling
 BOUND_M = 0.2
 STALL_EVIDENCE_S = 0.05      # 10 control periods without a step: the loop stalled
 START_POSE = (5.0, 0.0, math.pi / 2)   # where the circle starts
+CAPTURE_RUN_S = 25.0         # from the circle's centre (the launch's start): 5 m off, 90° off the circle's heading
+CAPTURE_WINDOW = (12.0, CAPTURE_RUN_S)   # past the capture (offline with this drive: within 1 cm after 6.2 s)
+
+
+def run_graph(prefix, standin, tmp_path, start_pose, run_s, window):
+    """One run of the launched graph (mock_graph_support), the robot at rest at start_pose (None: the
+    launch's, the scenario's start at the circle's centre) and the reference run_s long: (exit codes after
+    SIGINT, mock_board's output, the bag's analysis over window, the processes' output, the estimator's
+    recorded diagnostics)."""
+    bridge = {**LOADED_MACHINE['hw_bridge'], **({'initial_pose': list(start_pose)} if start_pose else {})}
+    codes, board_log, output = run_mock_hardware_graph(
+        prefix, standin, tmp_path, run_s, {**LOADED_MACHINE, 'hw_bridge': bridge},
+        ['--initial-pose', *map(str, start_pose)] if start_pose else [])
+    analysis = analyze_bag(tmp_path / 'bag', window)
+    m, e = analysis.metrics, analysis.estimator
+    where = 'the circle' if start_pose else "the circle's centre"
+    print(f'\nmock-hardware graph, emulated IMU, {run_s:.0f} s of the friction circle from {where}, window {window} s: '
+          f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
+          f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
+          f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; notes: {analysis.notes}')
+    return codes, board_log, analysis, output, estimator_diagnostics(tmp_path / 'bag')
+
+
+@pytest.fixture(scope='module')
+def centre_run(prefix, standin, tmp_path_factory):
+    """The robot at the circle's centre, the launch's default start: CAPTURE_RUN_S, scored over CAPTURE_WINDOW."""
+    return run_graph(prefix, standin, tmp_path_factory.mktemp('mock_hardware_capture'), None, CAPTURE_RUN_S,
+                     CAPTURE_WINDOW)
 
 
 @pytest.fixture(scope='module')
 def graph_run(prefix, standin, tmp_path_factory):
-    """One run of the launched graph: (exit codes after SIGINT, mock_board's output, the bag's analysis,
-    every process's output, the estimator's recorded diagnostics)."""
-    tmp_path = tmp_path_factory.mktemp('mock_hardware_graph')
-    bag = tmp_path / 'bag'
-    added = {**LOADED_MACHINE, 'hw_bridge': {**LOADED_MACHINE['hw_bridge'], 'initial_pose': list(START_POSE)}}
-    codes, board_log, output = run_mock_hardware_graph(prefix, standin, tmp_path, RUN_S, added,
-                                                       ['--initial-pose', *map(str, START_POSE)])
-    analysis = analyze_bag(bag, WINDOW)
-    m, e = analysis.metrics, analysis.estimator
-    print(f'\nmock-hardware graph, emulated IMU, {RUN_S:.0f} s of the friction circle, window {WINDOW} s: '
-          f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
-          f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
-          f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; notes: {analysis.notes}')
-    return codes, board_log, analysis, output, estimator_diagnostics(bag)
+    """The robot on the circle where the reference starts: RUN_S, scored over WINDOW."""
+    return run_graph(prefix, standin, tmp_path_factory.mktemp('mock_hardware_graph'), START_POSE, RUN_S, WINDOW)
 
 
 def test_the_mock_hardware_graph_runs_is_scored_against_truth_and_stops_on_sigint(graph_run):
@@ -98,19 +114,59 @@ def test_the_estimators_lateral_speed_does_not_run_away_on_the_mock_hardware_gra
     assert analysis.estimator.rms_lateral_speed_m_s < 0.05
 
 
-def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
-    """The true error and the estimator's error within BOUND_M, unless the control loop stalled: a gap of
-    over STALL_EVIDENCE_S between control steps means the robot ran on an old command (a loaded machine,
-    not the graph under test), and the test is an expected failure with that evidence."""
-    _, _, analysis, _, _ = graph_run
+def assert_tracked(analysis, run_s):
+    """The true error and the estimator's error within BOUND_M over the scored window. A miss is excused only
+    when the control loop stalled: a gap of over STALL_EVIDENCE_S between control steps means the robot ran
+    on an old command (a loaded machine, not the graph under test), and the test is an expected failure with
+    that evidence."""
     m, e = analysis.metrics, analysis.estimator
+    true_max_m = math.hypot(m.max_e_x_m, m.max_e_y_m)
+    if true_max_m < BOUND_M and e.max_position_m < BOUND_M:
+        return
     steps = np.asarray(analysis.run.t)
-    steps = steps[(steps >= 0.0) & (steps <= RUN_S)]
+    steps = steps[(steps >= 0.0) & (steps <= run_s)]
     worst_gap_s = float(np.max(np.diff(steps))) if len(steps) > 1 else math.inf
     if worst_gap_s > STALL_EVIDENCE_S:
-        pytest.xfail(f'the control loop stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
-    assert math.hypot(m.max_e_x_m, m.max_e_y_m) < BOUND_M
+        pytest.xfail(f'true max {true_max_m:.3f} m, estimator max {e.max_position_m:.3f} m, and the control loop '
+                     f'stalled for {worst_gap_s * 1e3:.0f} ms (real time lost on a loaded machine)')
+    assert true_max_m < BOUND_M
     assert e.max_position_m < BOUND_M
+
+
+def test_the_mock_hardware_graph_with_the_emulated_imu_tracks(graph_run):
+    """From the circle (no capture): assert_tracked over WINDOW."""
+    assert_tracked(graph_run[2], RUN_S)
+
+
+def test_from_the_circles_centre_afnndsc_captures_and_tracks_on_the_24_v_drive(centre_run):
+    """The launch's default start, 5 m inside the circle: AFNNDSC captures within the drive's speed-dependent
+    torque (mock_board's back-EMF limit at 24 V) and tracks, scored on mock_board's ground truth over
+    CAPTURE_WINDOW (assert_tracked), with torque commanded to the end (no latched tracking-error stop).
+    Before the §4.3 wheel-speed bound (docs/controllers.md) the capture asked the outer wheel for more than
+    its no-load speed, had no torque left to turn, and the robot was lost (12 of 12 runs, docs/robot.md §6)."""
+    codes, _, analysis, output, _ = centre_run
+    assert codes == dict.fromkeys(codes, 0), output
+    run = analysis.run
+    late = run.t >= CAPTURE_RUN_S - 1.0
+    assert late.any() and np.abs(np.concatenate([run.torque_left[late], run.torque_right[late]])).max() > 0, \
+        'zero torque at the end: the controller stopped'
+    assert 'stopped until a new reference' not in output, output
+    assert_tracked(analysis, CAPTURE_RUN_S)
+
+
+@pytest.mark.parametrize('run', ['graph_run', 'centre_run'])
+def test_the_healthy_emulated_imu_is_never_refused_for_contradicting_the_wheels(run, request):
+    """docs/estimation.md §3.12: the unsynchronised 100 Hz IMU lags the wheel odometry in real time, most
+    when the robot leaves the circle's centre at full torque; the check against the wheels' yaw rate at
+    every lag up to imu_check_window_s never refuses it (the instantaneous check did, in that transient).
+    The estimator's diagnostics, recorded, count 0 samples refused."""
+    *_, diagnostics = request.getfixturevalue(run)
+    assert diagnostics, 'no state_estimator diagnostics recorded'
+    last = diagnostics[-1][3]
+    print(f"\n{run}: IMU check: {last['imu_disagreed']} samples refused, {last['imu_outside_band']} single samples "
+          f"skipped, peak disagreeing share {last['imu_disagreement_peak']} (0.8 refuses)")
+    assert int(last['imu_disagreed']) == 0, last
+    assert not any('disagrees' in message for _, _, message, _ in diagnostics)
 
 
 def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):
@@ -144,17 +200,3 @@ def test_mock_board_publishes_its_ground_truth_in_its_namespace(tmp_path):
     refused = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link), '--ground-truth',
                               '--ground-truth-hz', '0'], capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and 'ground truth rate must be a positive number' in refused.stdout
-
-
-def test_the_healthy_emulated_imu_is_never_refused_for_contradicting_the_wheels(graph_run):
-    """docs/estimation.md §3.12: the unsynchronised 100 Hz IMU lags the wheel odometry in real time; the
-    check against the wheels' yaw rate at every lag up to imu_check_window_s never refuses it (the
-    instantaneous check did, in the start transient). The estimator's diagnostics, recorded, count 0
-    samples refused."""
-    *_, diagnostics = graph_run
-    assert diagnostics, 'no state_estimator diagnostics recorded'
-    last = diagnostics[-1][3]
-    print(f"\nIMU check: {last['imu_disagreed']} samples refused, {last['imu_outside_band']} single samples skipped, "
-          f"peak disagreeing share {last['imu_disagreement_peak']} (0.8 refuses)")
-    assert int(last['imu_disagreed']) == 0, last
-    assert not any('disagrees' in message for _, _, message, _ in diagnostics)
