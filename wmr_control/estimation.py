@@ -41,7 +41,7 @@ CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
-IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.8, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
+IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
 
 
@@ -90,7 +90,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
           '(at a lag) disagrees (§3.12)', 'rad/s', gt=0, le=100.0),
     Param('imu_check_fraction', FLOAT, 0.1, 'the relative part of that tolerance (gyro scale error; §3.12)', ge=0, le=10.0),
     Param('imu_check_time_s', FLOAT, 0.5, 'time constant of the disagreeing share of the samples: the IMU is not used above '
-          '0.8 (a fault persisting ~0.8 s), used again below 0.2 (§3.12)', 's', gt=0, le=60.0),
+          '0.6 (a fault persisting ~0.5 s), used again below 0.2 (§3.12)', 's', gt=0, le=60.0),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
@@ -351,8 +351,8 @@ class ImuAgreement:
     the share of disagreeing samples is averaged exponentially over imu_check_time_s per cell. A
     healthy gyro lagging by L ≤ W agrees in the cell holding L, so the smallest share stays ~0; a frozen, sign-flipped or wrongly framed gyro disagrees
     at every lag during any turn, even one whose yaw rate swings through zero; a stalled driver's burst
-    of old samples disagrees only while it lasts. A sample is used only if it agrees in a cell whose share
-    is below IMU_CHECK_ACCEPT (else neither is its accelerometer: the same sample); smallest share above IMU_CHECK_REFUSE:
+    of old samples disagrees only while it lasts. A sample is used only if it agrees in the cell of the
+    smallest share, the lag estimate (else neither is its accelerometer: the same sample); that share above IMU_CHECK_REFUSE:
     the IMU is refused; below IMU_CHECK_ACCEPT: used again. Decided from the inputs alone, once per
     live step, so a replay decides as the step did."""
 
@@ -410,10 +410,8 @@ class ImuAgreement:
             share = shares[j] + weight * (disagreeing - shares[j])
             shares[j] = share
             j += 1
-            if share < best:
-                best = share
-            if not (usable or disagreeing) and share < IMU_CHECK_ACCEPT:
-                usable = True
+            if share < best:                           # the best cell: the lag estimate (ties: the shortest lag)
+                best, usable = share, not disagreeing
         self.share = best
         if best > IMU_CHECK_REFUSE and not self.disagrees:
             self.disagrees = True

@@ -15,7 +15,7 @@ from wmr_bringup.bag_analysis import analyze_bag
 pytestmark = [pytest.mark.integration, pytest.mark.realtime, pytest.mark.slow]
 RUN_S = 10.0                  # the capture from the centre is in the first 4 s
 DIAGNOSTICS_PERIOD_S = 0.2
-REFUSED_WITHIN_S = 2.0        # of the estimate's yaw rate passing TURNING_RAD_S (the check persists ~0.8 s)
+REFUSED_WITHIN_S = 2.0        # of the estimate's yaw rate passing TURNING_RAD_S (the check persists ~0.5 s; measured 0.76 s)
 TURNING_RAD_S = 0.3
 ADDED = {**LOADED_MACHINE, 'state_estimator': {**LOADED_MACHINE['state_estimator'], 'diagnostics_period_s': DIAGNOSTICS_PERIOD_S}}
 
