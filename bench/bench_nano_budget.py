@@ -10,17 +10,20 @@ speed and then stalling for most of the default 100 ms period. Needs root; when
 neither interface is writable the bench says why and stops.
 
 Graph (one process each, as on the robot; docs/robot.md §6):
-  mock_board --log-commands (the STM32 and the robot's physics behind a pty; TELEMETRY 500 Hz),
-  hw_bridge, imu_driver on an emulated HWT901B (100 Hz; the emulator runs in this process, unconfined),
+  mock_board --log-commands --imu-link (the STM32 and the robot's physics behind a pty, TELEMETRY 500 Hz,
+  and the HWT901B sensing the same plant on a second pty, 100 Hz, as mock_hardware.launch.py runs it),
+  hw_bridge, imu_driver on that emulated HWT901B,
   state_estimator (when the package has it: wmr_control.estimator_node; then the controller tracks its
   `odometry/filtered` and it takes the IMU), trajectory_publisher (the circle), controller (timer
   trigger, 200 Hz, AFNNDSC, robust gains; behind the estimator as tracking.launch.py sets it: no IMU
   of its own, slip from the estimate), and with --record the recorder (every contract topic).
   --one-process: state_estimator and controller as one process (estimator_controller, one executor,
   one quota of 1/k for both: what one_process:=true starts).
-Without the estimator the imu_driver publishes to `imu_emulated/data`, which nothing consumes: the
-emulated IMU is static, and the controller (slip_source none, as in mock_hardware.launch.py) takes ω
-from the odometry; the driver's own CPU is what is measured.
+Without the estimator the imu_driver publishes to `imu_emulated/data`, which nothing consumes, and the
+controller (slip_source none, as in mock_hardware.launch.py) takes ω from the odometry; the driver's own
+CPU is what is measured. (Until the controllers' wheel-speed bound, docs/controllers.md §4.3, the bench
+used a static IMU in its own process: with the plant-driven one the capture from the circle's centre
+lost the robot, docs/robot.md §6.)
 
 Printed after --duration-s (default 60) of tracking: CPU per process (% of one core, and how often
 its quota throttled it), the control loop's step period p50/p99/max and missed steps (from the
@@ -272,9 +275,6 @@ def run(args) -> None:
     quota = CpuQuota.find()
     quota.weight_per_process = args.weight
     quota_us = round(args.period_us / args.k)
-    from wmr_hw_bridge.wit_protocol import OutputContent  # noqa: PLC0415
-    from wmr_sim_stub.emulated_imu import EmulatedImu  # noqa: PLC0415
-
     folder = Path(tempfile.mkdtemp(prefix='wmr_nano_'))
     board_log = folder / 'board.log'
     traced = (lambda command, name: gc_traced(command, folder / f'gc_{name}.tsv')) if args.trace \
@@ -286,19 +286,18 @@ def run(args) -> None:
     executor = make_executor(context)
     observer = Observer(context, 'odometry/filtered' if HAS_ESTIMATOR else 'odom')
     executor.add_node(observer)
-    imu = EmulatedImu(folder / 'usb-1a86_USB_Serial-if00-port0', rate_hz=IMU_HZ,
-                      content=OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE)
-    imu.angular_velocity_rad_s = (0.0, 0.0, 0.0)
+    imu_path = folder / 'usb-1a86_USB_Serial-if00-port0'
     try:
-        # this process (the observer, the emulated IMU) weighs like the graph's processes, without a quota
+        # this process (the observer) weighs like the graph's processes, without a quota
         quota.confine('bench', os.getpid(), None, args.period_us)
         board_path = folder / 'usb-wmr_motor_board-if00'
         with open(board_log, 'w') as log:
             board = [sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(board_path), '--scenario',
-                     'friction', '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands']
+                     'friction', '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands',
+                     '--imu-link', str(imu_path), '--imu-rate-hz', str(IMU_HZ)]
             children['mock_board'] = subprocess.Popen(traced(board, 'mock_board'), stdout=log, text=True)
         groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, quota_us, args.period_us)
-        for name, command in graph(folder, str(board_path), str(imu.link), args.record, args.one_process).items():
+        for name, command in graph(folder, str(board_path), str(imu_path), args.record, args.one_process).items():
             children[name] = subprocess.Popen(traced(command, name), stdout=subprocess.DEVNULL,
                                               stderr=subprocess.STDOUT)
             groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
@@ -323,7 +322,7 @@ def run(args) -> None:
         throttle0 = {name: quota.throttled(group) for name, group in groups.items()}
         start = time.monotonic()
         meter.start(start)
-        own_start = os.times()   # this process: the observer and the emulated IMU
+        own_start = os.times()   # this process: the observer
         # with --trace: (monotonic s, throttled s per group, run-queue wait s of each main thread)
         throttle_samples: list[tuple[float, list[float], list[float]]] = []
         sampled = 0.0
@@ -349,14 +348,13 @@ def run(args) -> None:
                 child.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 child.kill()
-        imu.stop()
         executor.remove_node(observer)
         observer.destroy_node()
         executor.shutdown()
         rclpy.shutdown(context=context)
         quota.remove()
     report(args, share, throttle, observer, board_log, wall_minus_monotonic_ns, start)
-    print(f'this process (the observer, the emulated IMU; no quota, weighed like one of the graph\'s processes): '
+    print(f'this process (the observer; no quota, weighed like one of the graph\'s processes): '
           f'{own_share:.1f} % of a core, competing with the graph for the machine\'s cores')
     if args.trace:
         report_trace(observer, wall_minus_monotonic_ns, list(groups), throttle_samples,
