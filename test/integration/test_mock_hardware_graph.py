@@ -15,14 +15,14 @@ The run is recorded, SIGINT ends every process (exit 0, the bag closed) and `wmr
 scores the bag: the true error from mock_board's ground_truth/odom, and the estimator's error
 against the same truth.
 
-Why not from the circle's centre, the scenario's start: in real time on this loaded VM the 5 m
-capture at full torque (bang-bang) trips the controller's 1 m tracking-error stop, with or without
-the estimator (load average 10-16 while this was written); the lockstep graph covers that start.
+From the circle's centre (the launch's default start, `centre_run`): the 5 m capture on mock_board's
+24 V drive lost the robot with AFNNDSC and AFDSC until the controllers' wheel-speed bound
+(docs/controllers.md §4.3, docs/robot.md §6); that run is scored after the capture (CAPTURE_WINDOW).
 Bound: real time on a shared 2-core machine, where a late executor step lets the robot run on the
 previous command for up to the staleness limits: BOUND_M = 0.2 m of true error and of estimator
 error, the bound test_mock_hardware_loop.py asserts for the same loop on raw odometry; the figures
 are printed. Under the load this was written in (load average 9-16) odometry reached the controller
-0.4-0.9 s old and the loop went unstable: the tracking bound is therefore asserted unless the
+0.4-0.9 s old and the loop went unstable: a miss of the tracking bound is therefore excused only when the
 recorded control steps show a stall (a gap over STALL_EVIDENCE_S), which makes it an expected failure with
 the evidence; the run itself (clean start, commands, finite estimates, scoring, SIGINT) and the
 estimator's η̇ against the truth are always asserted. Issue 11: η̇ had run away (RMS 168 mm/s, estimator
