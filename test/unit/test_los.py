@@ -15,7 +15,8 @@ from wmr_control.model import load_robot_params
 GAINS = gain_set('robust')
 HALF_TRACK_M = load_robot_params().half_track_m
 LAYER = KinematicLayer(GAINS, HALF_TRACK_M)
-UNBOUNDED = KinematicLayer(gain_set('robust', max_wheel_speed_m_s=5.0), HALF_TRACK_M)  # wheel bound out of the way
+UNBOUNDED = KinematicLayer(GAINS, HALF_TRACK_M)
+UNBOUNDED.max_wheel_speed = math.inf   # §4.2-§4.4 without the §4.3 wheel-speed bound (the schema's 5 m/s still binds)
 BASE = LAYER.base_lookahead(11.0)       # Δ₀ of the paper's c1y = 11 (Δ_min binds)
 
 
