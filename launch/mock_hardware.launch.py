@@ -34,6 +34,7 @@ def generate_launch_description():
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false'),
                           ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'true'),
+                          ('estimator_rest_s', '1.0'),
                           ('one_process', LaunchConfiguration('one_process'))])
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',

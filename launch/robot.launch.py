@@ -55,7 +55,7 @@ def generate_launch_description():
         PythonLaunchDescriptionSource(os.path.join(share, 'launch', 'tracking.launch.py')),
         launch_arguments=[('trigger', 'timer'), ('slip_source', LaunchConfiguration('slip_source')),
                           ('use_sim_time', 'false'), ('estimator', LaunchConfiguration('estimator')),
-                          ('estimator_use_imu', LaunchConfiguration('use_imu')),
+                          ('estimator_use_imu', LaunchConfiguration('use_imu')), ('estimator_rest_s', '1.0'),
                           ('one_process', LaunchConfiguration('one_process')),
                           ('localization_topic', LaunchConfiguration('localization_topic')),
                           ('world_frame', LaunchConfiguration('world_frame'))])

@@ -69,6 +69,7 @@ def generate_launch_description():
         estimator_parameters = {'use_sim_time': use_sim_time,
                                 'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
                                 'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0'),
+                                'publish_after_rest_s': LaunchConfiguration('estimator_rest_s', default='0.0'),
                                 'world_frame': world_frame}
         localization = [('localization/pose', LaunchConfiguration('localization_topic', default='localization/pose'))]
         if LaunchConfiguration('one_process', default='false').perform(context) == 'true':

@@ -627,6 +627,11 @@ class StateEstimator:
             self._tilt_sum, self._tilt_n = [0.0, 0.0, 0.0], 0
         return t - self._rest_since >= cfg.rest_time_s
 
+    def rest_duration_s(self, t: float) -> float:
+        """How long the robot has stood still at the step of time t (0 when it moves): the standstill
+        calibration's time so far."""
+        return 0.0 if self._rest_since is None else max(t - self._rest_since, 0.0)
+
     def _imu_in_base(self, imu: ImuInput, at_rest: bool):
         """Gyro z and the gravity-free specific force at the mount, in base_link's level axes.
 

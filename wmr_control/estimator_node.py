@@ -132,6 +132,10 @@ PARAMETERS = Schema('state_estimator', (
     Param('base_frame', STR, 'base_link', 'body frame (child of the estimate)', non_empty=True),
     Param('imu_frame', STR, 'imu_link', 'frame_id of imu/data', non_empty=True),
     Param('use_imu', BOOL, True, 'fuse imu/data (and in lockstep wait for the IMU sample of each step, §3.5)'),
+    Param('publish_after_rest_s', FLOAT, 0.0, 'odometry/filtered only once the robot has stood still this long, '
+          'the standstill calibration done (the controller, without an estimate, holds it still meanwhile); '
+          'again after a new run. 0: from the first step (lockstep: the simulator waits for every answer). '
+          'robot.launch.py and mock_hardware.launch.py: 1 s (docs/estimation.md §5)', 's', ge=0, le=60.0),
     Param('silence_timeout_s', FLOAT, 0.2, 'an input older than this is reported silent', 's', gt=0, le=60.0),
     Param('diagnostics_period_s', FLOAT, 1.0, 'wall period of diagnostics', 's', gt=0, le=60.0),
     Param('imu_wait_s', FLOAT, 0.5, 'sim time: wall wait for the IMU sample stamped like an odometry sample, while the '
@@ -173,6 +177,9 @@ class StateEstimatorNode(Node):
         self.defaulted = {'odom': 0, 'imu': 0, 'fix': 0}     # messages whose covariance was unknown (0)
         self.imu_waits_expired = 0
         self.published = 0
+        self.publish_after_rest_s = values['publish_after_rest_s']
+        self.held = 0                 # estimates not published: the robot not yet at rest for publish_after_rest_s
+        self._holding = self.publish_after_rest_s > 0
         self._odom: dict[int, OdometryInput] = {}
         self._odom_arrival_ns: dict[int, int] = {}        # steady-clock ns at which each waiting odom came
         self._imu: dict[int, ImuInput | None] = {}        # None: an IMU sample of that stamp came and was refused
@@ -321,6 +328,7 @@ class StateEstimatorNode(Node):
         self._imu.clear()
         self._recent_odom_ns.clear()
         self._answered, self._newest_imu_ns, self._imu_like_odom = None, None, True
+        self._holding = self.publish_after_rest_s > 0
 
     def _note_imu_stamp(self, stamp_ns: int) -> None:
         """Sim time: learn whether the IMU is stamped like odom. An IMU sample that passes an odometry
@@ -390,6 +398,11 @@ class StateEstimatorNode(Node):
     # --- outputs ------------------------------------------------------------------------------
 
     def _publish(self, stamp_ns: int, estimate) -> None:
+        if self._holding:
+            if self.filter.rest_duration_s(stamp_ns / NS_PER_S) < self.publish_after_rest_s:
+                self.held += 1
+                return
+            self._holding = False
         encoder = self.encoder
         encoder.set_covariances(_covariance_6x6(estimate.pose_covariance), _covariance_6x6(estimate.twist_covariance))
         serialized = encoder.encode(stamp_ns, estimate.x_m, estimate.y_m, 0.0, *yaw_to_quaternion(estimate.yaw_rad),
@@ -419,12 +432,15 @@ class StateEstimatorNode(Node):
             level, message = DiagnosticStatus.WARN, f'{f.imu_check.reason}: wheels only'
         elif self.refused['fix'] and not c.fixes_accepted:
             level, message = DiagnosticStatus.WARN, f'fixes refused: {self.reasons["fix"]}'
+        elif self._holding:
+            level, message = DiagnosticStatus.WARN, (f'holding odometry/filtered until the robot has stood still for '
+                                                     f'{self.publish_after_rest_s:g} s (standstill calibration)')
         elif f.calibration == 'waiting for rest':
             level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
         elif any(self.defaulted.values()):
             level, message = DiagnosticStatus.WARN, ('covariance unknown (0) on ' + ', '.join(
                 name for name, count in self.defaulted.items() if count) + ': defaults used')
-        values = {'published': self.published, 'steps': c.steps, 'calibration': f.calibration,
+        values = {'published': self.published, 'held': self.held, 'steps': c.steps, 'calibration': f.calibration,
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
                   'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
                   'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,

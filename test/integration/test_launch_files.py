@@ -143,6 +143,7 @@ def test_the_simulation_with_robot_sensors_is_the_graph_wmr_run_starts(launch):
         assert {a: b for a, b in node.remappings if a != b} == spec.remappings, name   # identity remaps are none
     assert overrides(nodes['sim_stub'])['sensor_model'] == 'robot'
     assert overrides(nodes['trajectory_publisher'])['start_time_s'] == 1.0
+    assert overrides(nodes['state_estimator'])['publish_after_rest_s'] == 0.0   # lockstep: every step answered
 
 
 @pytest.mark.parametrize('name', LAUNCH_FILES)
@@ -259,6 +260,10 @@ def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
     # the estimator is on: the controller tracks its estimate, whatever slip_source says
     assert (controller['trigger'], controller['slip_source'], controller['use_sim_time']) == ('timer', 'odom', False)
     assert nodes['controller'].remappings == (('odom', 'odometry/filtered'),) and controller['use_imu'] is False
+    # the estimate only after a 1 s standstill (its calibration): the controller holds the robot still until then
+    assert overrides(nodes['state_estimator'])['publish_after_rest_s'] == 1.0
+    mock = nodes_by_executable(launch('mock_hardware'))
+    assert overrides(mock['state_estimator'])['publish_after_rest_s'] == 1.0
     raw = nodes_by_executable(launch('robot', estimator='false', slip_source='imu'))
     assert 'state_estimator' not in raw and overrides(raw['controller'])['slip_source'] == 'imu'
     assert raw['controller'].remappings == ()

@@ -340,3 +340,21 @@ def test_a_new_simulation_forgets_what_the_last_run_taught_about_the_imu():
             imu_pub.publish(_imu(k * 5_000_000))
             assert spin_until(executor, lambda: len(out) == 30 + k)
         assert node.filter.counters.resets == 1 and node.imu_waits_expired == 0
+
+
+def test_the_estimate_is_held_until_the_robot_has_stood_still_for_publish_after_rest_s():
+    """robot.launch.py's 1 s (here 0.5 s): no odometry/filtered, so the controller keeps zero torque, until
+    the robot has stood still that long (the standstill calibration); then every step, moving or not."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=400, use_imu=False,
+                                                                     publish_after_rest_s=0.5)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        for k in range(1, 141):    # still from the first sample (rest from the second, 10 ms), moving from 121
+            odom_pub.publish(_odometry(k * 5_000_000, x=max(k - 120, 0) * 0.005))
+            assert spin_until(executor, lambda: node.filter.counters.steps == k)
+            if k == 101:
+                assert node.held == 101 and node.diagnostics_status().message.startswith(
+                    'holding odometry/filtered until the robot')
+        assert spin_until(executor, lambda: len(out) == 140 - 101)
+        assert out[0].header.stamp.nanosec == 510_000_000    # stood still 0.5 s (10 ms ... 510 ms)
+        assert node.held == 101
