@@ -11,7 +11,9 @@ neither interface is writable the bench says why and stops.
 
 Graph (one process each, as on the robot; docs/robot.md §6):
   mock_board --log-commands --imu-link (the STM32 and the robot's physics behind a pty, TELEMETRY 500 Hz,
-  and the HWT901B sensing the same plant on a second pty, 100 Hz, as mock_hardware.launch.py runs it),
+  and the HWT901B sensing the same plant on a second pty, 100 Hz, as mock_hardware.launch.py runs it;
+  no quota: the board, the sensor and the physics are not the Nano's to run, and at 1/k of a core the
+  quota throttled it in 88-100 % of the periods, delaying the telemetry the loop steps on),
   hw_bridge, imu_driver on that emulated HWT901B,
   state_estimator (when the package has it: wmr_control.estimator_node; then the controller tracks its
   `odometry/filtered` and it takes the IMU), trajectory_publisher (the circle), controller (timer
@@ -296,12 +298,13 @@ def run(args) -> None:
                      'friction', '--telemetry-hz', str(TELEMETRY_HZ), '--log-commands',
                      '--imu-link', str(imu_path), '--imu-rate-hz', str(IMU_HZ)]
             children['mock_board'] = subprocess.Popen(traced(board, 'mock_board'), stdout=log, text=True)
-        groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, quota_us, args.period_us)
+        # the STM32, the HWT901B and the physics: not the Nano's processes, so no quota (weighed like them)
+        groups['mock_board'] = quota.confine('mock_board', children['mock_board'].pid, None, args.period_us)
         for name, command in graph(folder, str(board_path), str(imu_path), args.record, args.one_process).items():
             children[name] = subprocess.Popen(traced(command, name), stdout=subprocess.DEVNULL,
                                               stderr=subprocess.STDOUT)
             groups[name] = quota.confine(name, children[name].pid, quota_us, args.period_us)
-        print(f'ROS domain {domain.domain_id} (held); k = {args.k}: every process at most {quota_us} µs per {args.period_us} µs '
+        print(f'ROS domain {domain.domain_id} (held); k = {args.k}: every process but mock_board at most {quota_us} µs per {args.period_us} µs '
               f'({100 / args.k:.0f} % of a core, cgroup v{quota.version}); state_estimator '
               f'{"included" if HAS_ESTIMATOR else "not in this package yet (left out)"}'
               f'{" (in one process with the controller)" if args.one_process else ""}; recorder '
