@@ -30,7 +30,7 @@ from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
 from wmr_sim_stub.plant import Scenario, scenario_by_name  # noqa: E402
-from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s  # noqa: E402
+from wmr_sim_stub.sensors import IMU_FAULTS, RobotSensorConfig, lockstep_fix_hold_s  # noqa: E402
 
 CASES = [  # (trajectory, scenario, start pose, fixes)
     ('circle', 'friction', (0.0, 0.0, 0.0), True),
@@ -108,6 +108,8 @@ def main() -> None:
     parser.add_argument('--quick', action='store_true', help='20 s runs instead of the trajectories\' own')
     parser.add_argument('--table', action='store_true', help="issue 11's table of sensor sets instead of the cases")
     parser.add_argument('--only', default='', help='run only the cases whose label contains this (e.g. "lemniscate")')
+    parser.add_argument('--imu-fault', choices=IMU_FAULTS, default='',
+                        help='a broken IMU in every run (docs/estimation.md §3.12: the IMU check)')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='an estimator.* value for these runs, e.g. force_scale_per_s=3e-3 (repeatable)')
     args = parser.parse_args()
@@ -116,7 +118,7 @@ def main() -> None:
         return
     overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split("=", 1) for item in args.set)}
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run'
-          + (f'; estimator {overrides}' if overrides else ''))
+          + (f'; estimator {overrides}' if overrides else '') + (f'; IMU {args.imu_fault}' if args.imu_fault else ''))
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
           f'{"NEES(3)":>7} {"est µs p50/p90":>14} {"ctl µs":>7} {"est/ctl":>7}')
     started = time.monotonic()
@@ -128,7 +130,7 @@ def main() -> None:
         rows = []
         for k in range(args.seeds):
             r = run_case(trajectory, scenario, start, fixes, base + k, 20.0 if args.quick else None,
-                         estimator=overrides)
+                         estimator=overrides, imu_fault=args.imu_fault)
             rows.append(r)
             print(f'{label:34} {base + k:4d} {r["max_e_x"] * 1e3:7.2f}mm {r["max_e_y"] * 1e3:7.2f}mm '
                   f'{r["est_rms"] * 1e3:6.2f}mm {r["est_max"] * 1e3:6.2f}mm {r["eta_rms"] * 1e3:7.2f} '

@@ -36,12 +36,15 @@ class _ITimerSpec(ctypes.Structure):
     _fields_ = [('it_interval', _TimeSpec), ('it_value', _TimeSpec)]
 
 
-def _libraries():
-    """libc (timer_create is there from glibc 2.34), then librt for older ones."""
-    yield ctypes.CDLL(None, use_errno=True)
+def _timer_library(libc: ctypes.CDLL) -> ctypes.CDLL:
+    """Where timer_create is: libc from glibc 2.34, librt before."""
+    if hasattr(libc, 'timer_create'):
+        return libc
     name = ctypes.util.find_library('rt')
-    if name:
-        yield ctypes.CDLL(name, use_errno=True)
+    rt = ctypes.CDLL(name, use_errno=True) if name else None
+    if rt is None or not hasattr(rt, 'timer_create'):
+        raise OSError('no timer_create in this C library')
+    return rt
 
 
 class ExitTimer:
@@ -49,12 +52,7 @@ class ExitTimer:
 
     def __init__(self) -> None:
         self._libc = ctypes.CDLL(None, use_errno=True)
-        for library in _libraries():
-            if hasattr(library, 'timer_create'):
-                self._rt = library
-                break
-        else:
-            raise OSError('no timer_create in this C library')
+        self._rt = _timer_library(self._libc)
         self._timer = ctypes.c_void_p()
         self._armed = False
 
