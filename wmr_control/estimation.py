@@ -23,7 +23,7 @@ pose fixes, applied at their stamps by replaying a short history (exact), Mahala
 from __future__ import annotations
 
 import math
-from collections import deque
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -362,7 +362,8 @@ class ImuAgreement:
         self._limit = config.imu_check_rad_s
         self._fraction = config.imu_check_fraction
         self._time_s = config.imu_check_time_s
-        self._wheel: deque[tuple[float, float]] = deque()   # (t, wheel ω) over the window and the sample before
+        self._times: list[float] = []
+        self._omegas: list[float] = []
         self._last_t: float | None = None
         self._rest_sum, self._rest_n = 0.0, 0
         self._shares = [0.0] * (IMU_CHECK_LAGS - 1)
@@ -373,50 +374,59 @@ class ImuAgreement:
 
     def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
         """Add the step of time t; True when its IMU sample (gyro_z, None: no sample) may be used."""
-        wheel_omega = float(wheel_omega)                # plain floats: numpy scalars cost 4× in the walk below
-        wheel = self._wheel
-        wheel.append((t, wheel_omega))
+        times, omegas = self._times, self._omegas      # the wheels' (t, ω) over the window and the sample before
+        times.append(t)
+        omegas.append(float(wheel_omega))              # plain floats: numpy scalars cost 4× in min/max
         horizon = t - self._window_s
-        while len(wheel) > 1 and wheel[1][0] <= horizon:    # keep the sample held at the horizon
-            wheel.popleft()
+        if len(times) > 1 and times[1] <= horizon:     # keep the sample held at the horizon
+            drop = bisect_right(times, horizon) - 1
+            del times[:drop], omegas[:drop]
         if gyro_z is None:
             return True
         gyro_z = float(gyro_z)
         if rest_started:
             self._rest_sum, self._rest_n = 0.0, 0
         if at_rest:
-            self._rest_sum += gyro_z - wheel_omega
+            self._rest_sum += gyro_z - omegas[-1]
             self._rest_n += 1
             self.rest_offset = self._rest_sum / self._rest_n
         gyro = gyro_z - self.rest_offset
         last_t, self._last_t = self._last_t, t
         weight = 1.0 if last_t is None else min(1.0, (t - last_t) / self._time_s)
         limit, fraction, shares = self._limit, self._fraction, self._shares
-        index = len(wheel) - 1
-        best, usable = math.inf, False
-        j = 0
-        for lag in self._cell_ends:                    # cell j: the wheels' ω held over [t − L_(j+1), t − L_j]
-            low = high = wheel[index][1]               # the sample held at t − L_j ...
-            at = t - lag + 1e-9                        # (a sample stamped at t − L is held from then)
-            while index > 0 and wheel[index][0] > at:  # ... back to the one held at t − L_(j+1): one walk
-                index -= 1
-                omega = wheel[index][1]
-                if omega < low:
-                    low = omega
-                elif omega > high:
-                    high = omega
-            tolerance = limit + fraction * (high if high > -low else -low)
-            disagreeing = gyro < low - tolerance or gyro > high + tolerance
-            share = shares[j] + weight * (disagreeing - shares[j])
-            shares[j] = share
-            j += 1
-            if share < best:                           # the best cell: the lag estimate (ties: the shortest lag)
-                best, usable = share, not disagreeing
+        low, high = min(omegas), max(omegas)          # over the window: every cell's samples among them
+        tolerance = limit + fraction * max(low, -high, 0.0)   # <= every cell's (its max |ω| >= this)
+        if high - tolerance <= gyro <= low + tolerance:
+            # then the gyro is inside every cell's band [min − tol, max + tol] (rounding is monotonic, so
+            # this holds for the floats too): it agrees at every lag, no cell walk (the common case)
+            shares[:] = [share + weight * (0.0 - share) for share in shares]
+            best, usable = min(shares), True
+        else:
+            best, usable = math.inf, False
+            index = len(times) - 1
+            j = 0
+            for lag in self._cell_ends:                    # cell j: the wheels' ω held over [t − L_(j+1), t − L_j]
+                low = high = omegas[index]                 # the sample held at t − L_j ...
+                at = t - lag + 1e-9                        # (a sample stamped at t − L is held from then)
+                while index > 0 and times[index] > at:     # ... back to the one held at t − L_(j+1): one walk
+                    index -= 1
+                    omega = omegas[index]
+                    if omega < low:
+                        low = omega
+                    elif omega > high:
+                        high = omega
+                tolerance = limit + fraction * (high if high > -low else -low)
+                disagreeing = gyro < low - tolerance or gyro > high + tolerance
+                share = shares[j] + weight * (disagreeing - shares[j])
+                shares[j] = share
+                j += 1
+                if share < best:                           # the best cell: the lag estimate (ties: the shortest lag)
+                    best, usable = share, not disagreeing
         self.share = best
         if best > IMU_CHECK_REFUSE and not self.disagrees:
             self.disagrees = True
             self.reason = (f'IMU disagrees with the wheels: gyro z {gyro:.3f} rad/s (bias removed) against their yaw rate '
-                           f'{wheel[-1][1]:.3f} rad/s now, at every lag up to {self._window_s:g} s, persistently')
+                           f'{omegas[-1]:.3f} rad/s now, at every lag up to {self._window_s:g} s, persistently')
         elif best < IMU_CHECK_ACCEPT:
             self.disagrees = False
         return usable and not self.disagrees
