@@ -532,6 +532,8 @@ class StateEstimator:
             self.counters.refused_odometry += 1
             self.counters.last_refusal = reason
             return reason
+        odom = _new_tuple(OdometryInput, map(float, odom))   # plain floats: a numpy scalar (a caller's twist)
+        #                            would make the state's every later operation numpy scalar arithmetic (§3.6)
         if imu is not None:
             imu_reason = check_imu(imu)
             if imu_reason:
