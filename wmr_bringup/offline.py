@@ -12,7 +12,10 @@ estimator stands between the sensors and the controller, as `state_estimator` do
 """
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,6 +30,43 @@ from wmr_sim_stub.plant import Scenario, SensorNoise, Simulator
 from wmr_sim_stub.sensors import RobotSensorConfig, RobotSensors, lockstep_fix_hold_s
 
 SENSOR_MODELS = ('ideal', 'robot')
+
+
+@dataclass(frozen=True)
+class ImuDelivery:
+    """How the IMU's samples reach the estimator when the IMU is not sim_stub's (one sample per step,
+    stamped with it, with its attitude): another rate, a lag, no attitude (docs/estimation.md §7.2)."""
+
+    rate_hz: float = 0.0      # samples per second; the steps between get none, as on state_estimator (§3.5); 0: every step
+    lag_s: float = 0.0        # each sample is the reading of this long before its step (a driver that stamps on receipt)
+    attitude: bool = True     # False: no roll/pitch (imu/data orientation_covariance[0] = -1; levelled at standstill, §3.3)
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz >= 0 and self.lag_s >= 0 and math.isfinite(self.rate_hz + self.lag_s)):
+            raise ValueError(f'IMU delivery: rate and lag must be finite and >= 0, got {self.rate_hz}, {self.lag_s}')
+
+
+class _ImuFeed:
+    """The estimator's IMU samples of an ImuDelivery from the sensors' reading of every step."""
+
+    def __init__(self, delivery: ImuDelivery) -> None:
+        self.delivery = delivery
+        self._readings: deque = deque()
+        self._index = 0
+
+    def sample(self, t: float, reading):
+        d = self.delivery
+        self._readings.append((t, reading))
+        ready = t - d.lag_s + 1e-9
+        while len(self._readings) > 1 and self._readings[1][0] <= ready:
+            self._readings.popleft()
+        stamp, reading = self._readings[0]
+        if stamp > ready or (d.rate_hz and t < self._index / d.rate_hz - 1e-9):
+            return None
+        if d.rate_hz:
+            self._index = math.floor(t * d.rate_hz + 1e-6) + 1
+        sample = reading.estimator_input()
+        return sample if d.attitude else sample._replace(roll_pitch=None)
 TRACE_FIELDS = ('t', 'x', 'y', 'yaw', 'v', 'omega', 'lateral_speed',
                 'est_x', 'est_y', 'est_yaw', 'est_v', 'est_omega', 'est_lateral_speed',
                 'var_x', 'var_y', 'var_yaw', 'var_lateral_speed')
@@ -40,13 +80,16 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                          robot_sensors: RobotSensorConfig | None = None,
                          estimator: EstimatorConfig | None = None, start_delay_s: float = 0.0,
                          trace: list | None = None, timings: dict | None = None,
-                         estimator_imu: bool = True, imu_fault: str = '') -> Run:
+                         estimator_imu: bool = True, imu_fault: str = '', imu_delivery: ImuDelivery | None = None,
+                         counters: list | None = None) -> Run:
     """Run the loop for duration_s of sim time after the reference starts (at start_delay_s, the robot at
     rest before: the estimator's standstill calibration). Times in the Run count from the reference's
     start. `trace` (robot sensors) receives one TRACE_FIELDS row per step; `timings` gets the wall times
     [s] of each 'estimator' and 'controller' step (lists under those keys). `estimator_imu` False: the
     estimator gets the wheels only (state_estimator with use_imu false); `imu_fault` one of
-    wmr_sim_stub.sensors.IMU_FAULTS: a broken IMU (docs/estimation.md §3.12)."""
+    wmr_sim_stub.sensors.IMU_FAULTS: a broken IMU (docs/estimation.md §3.12); `imu_delivery`: an IMU at
+    another rate, lagging or without attitude. `counters` (robot sensors) receives (t, the filter's
+    Counters as a dict) once per second of sim time from the reference's start, and at the end."""
     if sensors not in SENSOR_MODELS:
         raise ValueError(f'sensors must be one of {SENSOR_MODELS}, got {sensors!r}')
     sim = Simulator(robot, scenario, seed=seed, control_period_s=control_period_s, initial_pose=initial_pose,
@@ -60,6 +103,7 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
         robot_model = RobotSensors(robot, sensor_config, seed, (pose.x, pose.y, pose.yaw), imu_fault)
         filter_ = StateEstimator(robot, estimator or EstimatorConfig(
             fix_hold_s=lockstep_fix_hold_s(sensor_config, control_period_s)))
+        feed = _ImuFeed(imu_delivery or ImuDelivery())
     steps = round((duration_s + start_delay_s) / control_period_s)
     first = round(start_delay_s / control_period_s)
     rows = []
@@ -75,7 +119,7 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
             for fix in fixes:
                 filter_.add_fix(fix.stamp_s, fix.estimator_input())
             started = time.perf_counter()
-            estimate = filter_.step(t, odom, imu.estimator_input() if estimator_imu else None)
+            estimate = filter_.step(t, odom, feed.sample(t, imu) if estimator_imu else None)
             if timings is not None:
                 timings.setdefault('estimator', []).append(time.perf_counter() - started)
             if isinstance(estimate, str):
@@ -87,6 +131,8 @@ def simulate_closed_loop(robot: RobotParams, controller: ControllerConfig, point
                 trace.append((t - start_delay_s, *truth, estimate.x_m, estimate.y_m, estimate.yaw_rad,
                               estimate.v_m_s, estimate.omega_rad_s, estimate.lateral_speed_m_s,
                               P[0, 0], P[1, 1], P[2, 2], T[1, 1]))
+            if counters is not None and k >= first and ((k - first) % round(1 / control_period_s) == 0 or k == steps):
+                counters.append((t - start_delay_s, dict(vars(filter_.counters))))
         started = time.perf_counter()
         result = guard.step(t)
         if timings is not None:

@@ -5,17 +5,20 @@ Pure (no rclpy), deterministic: each error source draws from its own stream seed
 seed, so the readings of a seed never depend on which other sensors are on.
 
 * Odometry: the quantised encoder counts integrated by the very `WheelOdometry` hw_bridge uses (pose),
-  twist from the wheel rates (the board's filtered rates: true rates plus noise), lateral speed 0.
-* IMU (HWT901B data sheet): gyro with a turn-on bias, a bias random walk and noise; accelerometer
+  twist from the wheel rates (the board's filtered rates: true rates plus noise), lateral speed 0;
+  optionally with a wheel radius and track 1-2 % off the real ones (an uncalibrated robot.yaml).
+* IMU (HWT901B data sheet): gyro with a turn-on bias, a bias random walk, noise (and optionally a
+  scale-factor error); accelerometer
   with bias and noise; both quantised to the device's 16-bit words, in imu_link tilted by the mounting
   (roll, pitch) against base_link; orientation = the device's attitude with noise and a drifting yaw.
 * Localisation: fixes of the true pose at `rate_hz`, Gaussian noise, a fraction of outliers, stamped
-  at the measurement and handed out `latency_s` later.
+  at the measurement and handed out `latency_s` later; optionally with a published covariance other
+  than the true noise's, and stopping at `stop_s`.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -41,10 +44,15 @@ flipped while its reported roll/pitch stay the mount's (a wrong frame in the dri
 SENSOR_PARAMETERS = (
     Param('odom.wheel_rate_noise_rad_s', FLOAT, 0.02, "σ of the board's filtered wheel rate, per sample", 'rad/s',
           ge=0, le=10.0),
+    Param('odom.radius_error', FLOAT, 0.0, "relative error of robot.yaml's wheel radius against the real wheels' "
+          '(odometry calibration: the encoders then mis-measure distance)', ge=-0.2, le=0.2),
+    Param('odom.track_error', FLOAT, 0.0, "relative error of robot.yaml's track width against the real one "
+          '(odometry calibration: the encoders then mis-measure turns)', ge=-0.2, le=0.2),
     Param('imu.gyro_noise_rad_s', FLOAT, math.radians(0.05), 'σ of the gyro, per sample (data sheet "stability '
           '0.05 °/s")', 'rad/s', ge=0, le=1.0),
     Param('imu.gyro_bias_std_rad_s', FLOAT, math.radians(0.1), 'σ of the turn-on gyro bias, per axis, drawn per seed',
           'rad/s', ge=0, le=1.0),
+    Param('imu.gyro_scale_error', FLOAT, 0.0, 'relative scale-factor error of the gyro', ge=-0.2, le=0.2),
     Param('imu.gyro_bias_walk_rad_s_per_sqrt_s', FLOAT, 1e-5, 'gyro bias random walk', 'rad/s/√s', ge=0, le=1.0),
     Param('imu.accel_noise_m_s2', FLOAT, 0.01 * G0, 'σ of the accelerometer, per sample (data sheet "stability '
           '0.01 g")', 'm/s²', ge=0, le=10.0),
@@ -66,6 +74,10 @@ SENSOR_PARAMETERS = (
           le=10.0),
     Param('localization.outlier_rate', FLOAT, 0.01, 'fraction of fixes that are outliers', ge=0, le=1.0),
     Param('localization.outlier_m', FLOAT, 0.4, 'size of an outlier', 'm', ge=0, le=100.0),
+    Param('localization.covariance_scale', FLOAT, 1.0, 'published fix covariance over the true σ² (below 1: a localiser '
+          'that under-states its noise)', gt=0, le=1e6),
+    Param('localization.stop_s', FLOAT, 0.0, 'no fixes are measured from this sim time on (a localiser that fails); 0: never',
+          's', ge=0, le=1e6),
 )
 """sim_stub's robot sensor model (docs/simulator.md "Robot sensors"), checked by RobotSensorConfig."""
 
@@ -86,8 +98,11 @@ class RobotSensorConfig:
     """Error model of the robot's sensors; the defaults and limits are SENSOR_PARAMETERS'."""
 
     wheel_rate_noise_rad_s: float = _DEFAULTS['wheel_rate_noise_rad_s']
+    radius_error: float = _DEFAULTS['radius_error']
+    track_error: float = _DEFAULTS['track_error']
     gyro_noise_rad_s: float = _DEFAULTS['gyro_noise_rad_s']
     gyro_bias_std_rad_s: float = _DEFAULTS['gyro_bias_std_rad_s']
+    gyro_scale_error: float = _DEFAULTS['gyro_scale_error']
     gyro_bias_walk_rad_s_per_sqrt_s: float = _DEFAULTS['gyro_bias_walk_rad_s_per_sqrt_s']
     accel_noise_m_s2: float = _DEFAULTS['accel_noise_m_s2']
     accel_bias_std_m_s2: float = _DEFAULTS['accel_bias_std_m_s2']
@@ -103,6 +118,8 @@ class RobotSensorConfig:
     fix_latency_s: float = _DEFAULTS['fix_latency_s']
     fix_outlier_rate: float = _DEFAULTS['fix_outlier_rate']
     fix_outlier_m: float = _DEFAULTS['fix_outlier_m']
+    fix_covariance_scale: float = _DEFAULTS['fix_covariance_scale']
+    fix_stop_s: float = _DEFAULTS['fix_stop_s']
 
     def __post_init__(self) -> None:
         for param in SENSOR_PARAMETERS:
@@ -178,7 +195,10 @@ class RobotSensors:
         self.robot, self.config, self.imu_fault = robot, config, imu_fault
         self._frozen: ImuReading | None = None
         self._tick_rad = 2 * math.pi / robot.encoder_ticks_per_rev
-        self.odometry = WheelOdometry.from_robot_params(robot)
+        # robot.yaml's radius and track (1 + error) × the real ones: the odometry computes with those
+        self.odometry = WheelOdometry.from_robot_params(replace(
+            robot, wheel_radius_m=robot.wheel_radius_m * (1 + config.radius_error),
+            track_width_m=robot.track_width_m * (1 + config.track_error)))
         self.odometry.reset_pose(*initial_pose)
         self._wheel_rng = np.random.default_rng(seed + 2000)
         self._imu_rng = np.random.default_rng(seed + 3000)
@@ -221,7 +241,7 @@ class RobotSensors:
         true = sim.imu()     # sim_stub's own noise is off in this sensor model: the true specific force
         if c.gyro_bias_walk_rad_s_per_sqrt_s:
             self.gyro_bias = self.gyro_bias + rng.normal(0.0, c.gyro_bias_walk_rad_s_per_sqrt_s * math.sqrt(dt), 3)
-        gyro = self._to_imu @ np.array([0.0, 0.0, true.gyro_z]) + self.gyro_bias + rng.normal(0.0, c.gyro_noise_rad_s, 3)
+        gyro = self._to_imu @ np.array([0.0, 0.0, true.gyro_z * (1 + c.gyro_scale_error)]) + self.gyro_bias + rng.normal(0.0, c.gyro_noise_rad_s, 3)
         force = self._to_imu @ np.array([true.accel_x, true.accel_y, true.accel_z]) + self.accel_bias \
             + rng.normal(0.0, c.accel_noise_m_s2, 3)
         roll = c.mount_roll_rad + rng.normal(0.0, c.attitude_noise_rad)
@@ -244,7 +264,8 @@ class RobotSensors:
 
     def _fixes(self, sim) -> list[FixReading]:
         c, t = self.config, sim.t
-        if c.fix_rate_hz > 0 and t >= self._fix_index / c.fix_rate_hz - 1e-9:
+        measuring = c.fix_rate_hz > 0 and (c.fix_stop_s == 0 or t < c.fix_stop_s)
+        if measuring and t >= self._fix_index / c.fix_rate_hz - 1e-9:
             rng = self._fix_rng
             s = sim.state
             dx, dy = rng.normal(0.0, c.fix_position_std_m, 2)
@@ -252,7 +273,8 @@ class RobotSensors:
                 bearing = rng.uniform(-math.pi, math.pi)
                 dx, dy = dx + c.fix_outlier_m * math.cos(bearing), dy + c.fix_outlier_m * math.sin(bearing)
             fix = FixReading(t, s.x + dx, s.y + dy, math.remainder(s.theta + rng.normal(0.0, c.fix_yaw_std_rad), 2 * math.pi),
-                             max(c.fix_position_std_m ** 2, 1e-12), max(c.fix_yaw_std_rad ** 2, 1e-12))
+                             max(c.fix_covariance_scale * c.fix_position_std_m ** 2, 1e-12),
+                             max(c.fix_covariance_scale * c.fix_yaw_std_rad ** 2, 1e-12))
             self._queued_fixes.append((t + c.fix_latency_s, fix))
             self._fix_index = math.floor(t * c.fix_rate_hz + 1e-6) + 1
         due = [fix for at, fix in self._queued_fixes if at <= t + 1e-9]
