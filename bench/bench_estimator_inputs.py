@@ -36,7 +36,7 @@ from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop 
 from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
-from wmr_sim_stub.plant import Scenario, scenario_by_name  # noqa: E402
+from wmr_sim_stub.plant import scenario_by_name  # noqa: E402
 from wmr_sim_stub.sensors import RobotSensorConfig  # noqa: E402
 
 LOST_PATH_M = 0.05          # a true max error above this: the loop lost the path
