@@ -456,7 +456,8 @@ class StateEstimator:
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
         self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
-        self._quantisation_diagonal = tuple(np.diag(self.quantisation_variance).tolist())
+        self._output_offset = np.zeros((3, 3, 3))     # added to the output covariance map's result
+        self._output_offset[0] = self.quantisation_variance
         self._output_map = self._output_covariance_map(robot.cg_offset_m)
         cfg = self.config
         self._attitude_var_accel = (self.gravity * cfg.attitude_noise_rad) ** 2   # g σ_att on the levelled force
@@ -489,7 +490,8 @@ class StateEstimator:
 
     @staticmethod
     def _output_covariance_map(a: float) -> np.ndarray:
-        """The output covariances as one linear map of P, (3, 3, 3, n²) applied to P flattened (row-major):
+        """The output covariances as one linear map of P, (27, n²) applied to P flattened (row-major), its
+        result read as (3, 3, 3) (a 2-D map's dot is the cheaper call):
         [0] the pose covariance over (x, y, θ) (the encoder quantisation is added to its diagonal), [1]
         the twist's over (v, η̇, ω) with η̇ = ξ − a ω, [2][0][0] the sum of all of P (non-finite when any
         entry is)."""
@@ -500,8 +502,7 @@ class StateEstimator:
         twist[1, XI], twist[1, W] = 1.0, -a
         total = np.zeros((9, N_STATES * N_STATES))
         total[0] = 1.0
-        rows = np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
-        return rows.reshape(3, 3, 3, N_STATES * N_STATES)
+        return np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -900,7 +901,7 @@ class StateEstimator:
         x_new = [a + b * gain for a, b in zip(x, Ph)]
         x_new[K] = x[K]
         if self._live:
-            self._add_statistics(('accel_y',), ((innovation, S_a),))
+            self.innovations['accel_y'].add(innovation, S_a)
         return x_new
 
     def _add_statistics(self, names: tuple, sequential) -> None:
@@ -1039,14 +1040,10 @@ class StateEstimator:
 
     def _estimate(self, rec: _Record) -> Estimate | None:
         xl = rec.state
-        mapped = self._output_map.dot(rec.cov.ravel())
+        mapped = self._output_map.dot(rec.cov.ravel()).reshape(3, 3, 3)
         if not math.isfinite(sum(xl) + mapped.item(2, 0, 0)):   # any NaN or inf in x or P makes its sum non-finite
             return None
-        pose_cov = mapped[0]
-        q = self._quantisation_diagonal
-        pose_cov[0, 0] += q[0]
-        pose_cov[1, 1] += q[1]
-        pose_cov[2, 2] += q[2]
+        mapped += self._output_offset        # the encoder quantisation on the pose covariance's diagonal
         pose = rec.odom_pose
         return _new_tuple(Estimate, (rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V],
                                      xl[W], xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1]))
