@@ -472,6 +472,7 @@ class StateEstimator:
         self._slip_drift = cfg.slip_drift_s
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
+        self._Q_dt: dict[tuple[bool, float], np.ndarray] = {}   # Q_per_s[with accelerometer] · dt by (with, dt)
         self.reset()
 
     @staticmethod
@@ -742,7 +743,13 @@ class StateEstimator:
         F = self._F
         x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
-        P_new += self._Q_per_s[accel_x is not None] * dt
+        key = (accel_x is not None, dt)
+        Q_dt = self._Q_dt.get(key)
+        if Q_dt is None:     # Q dt, computed once per period: the steps' dt repeat (lockstep, a steady clock)
+            if len(self._Q_dt) >= 64:
+                self._Q_dt.clear()
+            Q_dt = self._Q_dt[key] = self._Q_per_s[key[0]] * dt
+        P_new += Q_dt
         if accel_x is not None:
             P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
