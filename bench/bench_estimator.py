@@ -49,9 +49,11 @@ TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and 
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
-def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
-             sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None,
-             imu_fault: str = ''):
+def simulate_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
+                  sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None,
+                  imu_fault: str = ''):
+    """One closed-loop run of a case: (Run, the TRACE_FIELDS rows as an array, the step timings, the
+    steady window (second half) [s])."""
     robot = load_robot_params()
     reference = make_trajectory(trajectory) if duration_s is None else make_trajectory(trajectory, duration_s=duration_s)
     duration = reference.duration_s
@@ -62,9 +64,15 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
                                TYRE_SCENARIOS.get(scenario) or scenario_by_name(scenario), duration, seed=seed, initial_pose=start, sensors='robot',
                                robot_sensors=sensors, estimator=config, start_delay_s=1.0, trace=trace,
                                timings=timings, estimator_imu=imu, imu_fault=imu_fault)
-    window = (duration / 2, duration)
+    return run, np.array(trace), timings, (duration / 2, duration)
+
+
+def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
+             sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None,
+             imu_fault: str = ''):
+    run, tr, timings, window = simulate_case(trajectory, scenario, start, fixes, seed, duration_s, sensors, imu,
+                                             estimator, imu_fault)
     metrics = compute_metrics(run, window)
-    tr = np.array(trace)
     c = COLUMNS
     inside = (tr[:, c['t']] >= window[0]) & (tr[:, c['t']] <= window[1])
     ex, ey = tr[:, c['est_x']] - tr[:, c['x']], tr[:, c['est_y']] - tr[:, c['y']]
