@@ -82,6 +82,11 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('force_scale_adapt_gain', FLOAT, 0.1, 'change of ln(k noise scale) per accepted fix per unit of statistic/target − 1; 0: off (§3.9)',
           ge=0, le=10.0),
     Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
+    Param('fix_noise_adapt_target', FLOAT, 6.0, 'the mean χ²(3) distance of the fixes (window of force_scale_adapt_fixes, '
+          'each capped at fix_gate_chi2) above which their covariance is scaled up (§3.13)', gt=0, le=1e6),
+    Param('fix_noise_adapt_gain', FLOAT, 0.1, 'change of ln(fix covariance scale) per fix per unit of mean/target − 1; '
+          '0: off (§3.13)', ge=0, le=10.0),
+    Param('fix_noise_adapt_max', FLOAT, 100.0, 'upper bound of the fix covariance scale (§3.13)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
     Param('imu_check_window_s', FLOAT, 0.25, 'the largest IMU lag behind the wheel odometry the gyro check tolerates (§3.12)',
@@ -132,6 +137,9 @@ class EstimatorConfig:
     force_scale_adapt_target: float = _DEFAULTS['force_scale_adapt_target']
     force_scale_adapt_gain: float = _DEFAULTS['force_scale_adapt_gain']
     force_scale_adapt_max: float = _DEFAULTS['force_scale_adapt_max']
+    fix_noise_adapt_target: float = _DEFAULTS['fix_noise_adapt_target']
+    fix_noise_adapt_gain: float = _DEFAULTS['fix_noise_adapt_gain']
+    fix_noise_adapt_max: float = _DEFAULTS['fix_noise_adapt_max']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
     imu_check_window_s: float = _DEFAULTS['imu_check_window_s']
@@ -317,6 +325,8 @@ class _Record:
     gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
     fix_mean: tuple = (0.0, 0.0, 0.0)   # exponentially weighted mean of the accepted fixes' innovations (§3.9)
     log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
+    fix_distance_mean: float = 3.0  # exponentially weighted mean of the fixes' capped χ²(3) distances (§3.13)
+    log_fix_noise_scale: float = 0.0   # ln of the factor on the fixes' covariance after this event (§3.13)
 
 
 class Counters:
@@ -460,6 +470,7 @@ class StateEstimator:
         self._k_noise_rate = cfg.force_scale_per_s
         self._slip_drift = cfg.slip_drift_s
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
+        self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self.reset()
 
@@ -702,6 +713,7 @@ class StateEstimator:
                                          rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
             rec.gated_run = prev.gated_run
             rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
+            rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
         else:
             x, P, rec.fix_result = self._update_fix(np.array(x), P, rec, prev)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
@@ -914,14 +926,18 @@ class StateEstimator:
 
     def _update_fix(self, x, P, rec: _Record, prev: _Record):
         rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
+        rec.log_fix_noise_scale = prev.log_fix_noise_scale
         innovation = self._fix_innovation(x, rec)
-        R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
-        S = P[:3, :3] + R
+        R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3)
+        if prev.log_fix_noise_scale:
+            R *= math.exp(prev.log_fix_noise_scale)
+        S = P[:3, :3] + (R + self.quantisation_variance)
         try:
             S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             return x, P, 'singular'
         d2 = float(innovation @ S_inv @ innovation)
+        self._adapt_fix_noise(rec, prev, d2)
         if d2 > self.config.fix_gate_chi2:
             return x, P, f'gated (Mahalanobis² {d2:.1f})'
         self._adapt_k_noise(rec, innovation, S_inv)
@@ -945,6 +961,32 @@ class StateEstimator:
         z = (2.0 - beta) / beta * float(mean @ S_inv @ mean)
         step = cfg.force_scale_adapt_gain * (z / cfg.force_scale_adapt_target - 1.0)
         rec.log_k_noise_scale = min(max(rec.log_k_noise_scale + step, 0.0), self._log_k_noise_max)
+
+    def _adapt_fix_noise(self, rec: _Record, prev: _Record, d2: float) -> None:
+        """Covariance matching on the fixes' own covariance (docs/estimation.md §3.13), on rec: the χ²(3)
+        distance of every fix, gated or not, capped at the gate (an outlier counts as one gated fix, not
+        as its size), is averaged over an exponential window of N fixes; consistent fixes keep the mean
+        near 3 (at most ~4.9 over 20 fixes, 99.9 %). Above the target the fixes' covariance is scaled
+        up (ln scale += gain · (mean / target − 1)); below 3 it is scaled back down, never below the
+        fixes' own claim: a localiser that under-states its noise is believed only as far as it earns."""
+        cfg = self.config
+        beta = 1.0 / cfg.force_scale_adapt_fixes
+        mean = (1.0 - beta) * prev.fix_distance_mean + beta * min(d2, cfg.fix_gate_chi2)
+        rec.fix_distance_mean = mean
+        if not cfg.fix_noise_adapt_gain:
+            return
+        if mean > cfg.fix_noise_adapt_target:
+            step = cfg.fix_noise_adapt_gain * (mean / cfg.fix_noise_adapt_target - 1.0)
+        elif mean < 3.0 and prev.log_fix_noise_scale:
+            step = cfg.fix_noise_adapt_gain * (mean / 3.0 - 1.0)
+        else:
+            return
+        rec.log_fix_noise_scale = min(max(prev.log_fix_noise_scale + step, 0.0), self._log_fix_noise_max)
+
+    @property
+    def fix_noise_scale(self) -> float:
+        """The factor on the fixes' covariance now (§3.13): 1 while they are consistent with their claim."""
+        return math.exp(self._history[-1].log_fix_noise_scale) if self._history else 1.0
 
     @property
     def k_noise_scale(self) -> float:

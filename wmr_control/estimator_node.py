@@ -460,6 +460,7 @@ class StateEstimatorNode(Node):
             values['accel_bias_m_s2'] = f'{state[7]:.5f} {state[8]:.5f}'
             values['lateral_force_scale'] = f'{state[9]:.4f}'
             values['force_scale_noise_factor'] = f'{f.k_noise_scale:.3g}'   # docs/estimation.md §3.9
+            values['fix_covariance_factor'] = f'{f.fix_noise_scale:.3g}'    # docs/estimation.md §3.13
         return diagnostics.status(level, 'state_estimator', message, 'wmr_state_estimator', values)
 
     def _publish_diagnostics(self) -> None:

@@ -549,3 +549,34 @@ def test_the_closed_loop_keeps_the_circle_with_a_broken_imu(fault):
     error = max(metrics.max_e_x_m, metrics.max_e_y_m)
     print(f'{fault}: true max |e_x| {metrics.max_e_x_m * 1e3:.1f} mm, |e_y| {metrics.max_e_y_m * 1e3:.1f} mm')
     assert error > 0.2 if checked else error < 0.05, error
+
+
+@pytest.mark.parametrize('gain', [0.0, 0.1])
+def test_fixes_that_under_state_their_noise_threefold_get_their_covariance_scaled_and_the_loop_tracks(gain):
+    """§3.13, the offline closed loop (AFNNDSC, friction circle, 30 s): fixes of σ 6 cm that claim 2 cm.
+    Believed (gain 0: the adaptation off), two of three are gated, the recovery of §3.7 fires again and
+    again and the loop lost the path (87 mm); with the fixes' covariance matched to their distances the
+    scale settles near the 9 of the truth and the loop tracks within 1 cm. Consistent fixes (the
+    defaults) never move the scale off 1."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    wrong = RobotSensorConfig(fix_position_std_m=0.06, fix_covariance_scale=1 / 9)
+
+    def run(sensors):
+        counters = []
+        result = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'),
+                                      30.0, seed=11, sensors='robot', robot_sensors=sensors, start_delay_s=1.0,
+                                      estimator=EstimatorConfig(fix_hold_s=sensors.fix_latency_s + PERIOD, fix_noise_adapt_gain=gain),
+                                      counters=counters)
+        metrics = compute_metrics(result, (15.0, 30.0))
+        return max(metrics.max_e_x_m, metrics.max_e_y_m), counters[-1][1]
+
+    error, counters = run(wrong)
+    if gain:
+        assert error < 0.01 and counters['fix_recoveries'] <= 2, (error, counters)
+    else:
+        assert error > 0.05 and counters['fixes_gated'] > counters['fixes_accepted'] / 2, (error, counters)
+
+
+def test_consistent_fixes_leave_the_fix_covariance_scale_at_one():
+    est, _, _ = drive(3000, seed=4)
+    assert est.counters.fixes_accepted > 140 and est.fix_noise_scale == 1.0
