@@ -169,7 +169,7 @@ def main() -> int:
         r = run_case(case, args.trajectory, args.duration, args.seed)
         c = r['counters']
         extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'),
-                                                                 ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'),
+                                                                 ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'),
                                                                  ('resets', 'resets')) if c[key])
         failures += bool(r['failed'])
         print(f'{name:48s} {1e3 * r["max_e_x"]:7.2f} / {1e3 * r["max_e_y"]:7.2f} '

@@ -43,6 +43,7 @@ ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral acceleromet
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
+IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -96,6 +97,8 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('imu_check_fraction', FLOAT, 0.1, 'the relative part of that tolerance (gyro scale error; §3.12)', ge=0, le=10.0),
     Param('imu_check_time_s', FLOAT, 0.5, 'time constant of the disagreeing share of the samples: the IMU is not used above '
           '0.6 (a fault persisting ~0.5 s), used again below 0.2 (§3.12)', 's', gt=0, le=60.0),
+    Param('imu_stale_sigmas', FLOAT, 5.0, 'an IMU sample whose gyro is farther than this many σ (and 3 %) from the wheels\' '
+          'yaw rate of its step is stale: not used (§3.14)', gt=0, le=1e6),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
@@ -146,6 +149,7 @@ class EstimatorConfig:
     imu_check_rad_s: float = _DEFAULTS['imu_check_rad_s']
     imu_check_fraction: float = _DEFAULTS['imu_check_fraction']
     imu_check_time_s: float = _DEFAULTS['imu_check_time_s']
+    imu_stale_sigmas: float = _DEFAULTS['imu_stale_sigmas']
     max_dt_s: float = _DEFAULTS['max_dt_s']
 
     def __post_init__(self) -> None:
@@ -342,6 +346,7 @@ class Counters:
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
         self.imu_disagreed = 0   # IMU samples not used: the IMU refused, its gyro contradicting the wheels' yaw rate (§3.12)
         self.imu_outside_band = 0   # single IMU samples not used, the gyro outside the wheels' band, the IMU not refused (§3.12)
+        self.imu_stale = 0          # single IMU samples not used, the gyro 5 σ off the wheels' ω of its step (§3.14)
         self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.share seen (IMU_CHECK_REFUSE refuses): the margin
         self.fixes_refused = 0
         self.fixes_late = 0
@@ -471,6 +476,7 @@ class StateEstimator:
         self._slip_drift = cfg.slip_drift_s
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
+        self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self.reset()
 
@@ -569,6 +575,9 @@ class StateEstimator:
             else:
                 self.counters.imu_outside_band += 1
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
+        elif gyro_z is not None and history and self._imu_is_stale(history[-1], odom, gyro_z, var_gyro):
+            self.counters.imu_stale += 1
+            accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,
@@ -594,6 +603,16 @@ class StateEstimator:
             return self.counters.last_refusal
         self.last_estimate = estimate
         return estimate
+
+    def _imu_is_stale(self, prior: _Record, odom: OdometryInput, gyro_z: float, var_gyro: float) -> bool:
+        """Whether the IMU sample of this step is older than its stamp says (docs/estimation.md §3.14): its
+        gyro, bias removed, more than imu_stale_sigmas σ from the wheels' yaw rate of the same step (σ: both sensors'
+        noise and model error and the bias estimate's). The wheels measure ω without slip (§1), so in a
+        turn that changes fast a lagging IMU is seen at once; its accelerometer is from the same moment."""
+        m = self._model_var
+        error = gyro_z - prior.state[BG] - odom.omega_rad_s
+        scale = IMU_STALE_SCALE * odom.omega_rad_s
+        return error * error > self._imu_stale_chi2 * (var_gyro + m[2] + odom.var_omega + m[1] + prior.cov[BG, BG]) + scale * scale
 
     def add_fix(self, t_f: float, fix: PoseFix) -> str:
         """Queue a fix stamped t_f; it is applied at its stamp once a step at or after
@@ -937,7 +956,8 @@ class StateEstimator:
         except np.linalg.LinAlgError:
             return x, P, 'singular'
         d2 = float(innovation @ S_inv @ innovation)
-        self._adapt_fix_noise(rec, prev, d2)
+        scatter = innovation - prev.fix_mean
+        self._adapt_fix_noise(rec, prev, float(scatter @ S_inv @ scatter))
         if d2 > self.config.fix_gate_chi2:
             return x, P, f'gated (Mahalanobis² {d2:.1f})'
         self._adapt_k_noise(rec, innovation, S_inv)
@@ -963,12 +983,14 @@ class StateEstimator:
         rec.log_k_noise_scale = min(max(rec.log_k_noise_scale + step, 0.0), self._log_k_noise_max)
 
     def _adapt_fix_noise(self, rec: _Record, prev: _Record, d2: float) -> None:
-        """Covariance matching on the fixes' own covariance (docs/estimation.md §3.13), on rec: the χ²(3)
-        distance of every fix, gated or not, capped at the gate (an outlier counts as one gated fix, not
-        as its size), is averaged over an exponential window of N fixes; consistent fixes keep the mean
-        near 3 (at most ~4.9 over 20 fixes, 99.9 %). Above the target the fixes' covariance is scaled
-        up (ln scale += gain · (mean / target − 1)); below 3 it is scaled back down, never below the
-        fixes' own claim: a localiser that under-states its noise is believed only as far as it earns."""
+        """Covariance matching on the fixes' own covariance (docs/estimation.md §3.13), on rec: d2, the
+        χ²(3) distance of a fix's innovation from the accepted fixes' mean innovation (§3.9: the scatter,
+        which a filter drifting from a model error does not raise, its innovations' mean does), of every
+        fix, gated or not, capped at the gate (an outlier counts as one gated fix, not as its size), is
+        averaged over an exponential window of N fixes; consistent fixes keep the mean near 3 (at most
+        ~4.9 over 20 fixes, 99.9 %). Above the target the fixes' covariance is scaled up (ln scale +=
+        gain · (mean / target − 1)); below 3 it is scaled back down, never below the fixes' own claim: a
+        localiser that under-states its noise is believed only as far as it earns."""
         cfg = self.config
         beta = 1.0 / cfg.force_scale_adapt_fixes
         mean = (1.0 - beta) * prev.fix_distance_mean + beta * min(d2, cfg.fix_gate_chi2)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from wmr_bringup.metrics import compute_metrics
-from wmr_bringup.offline import TRACE_FIELDS, simulate_closed_loop
+from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop
 from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.geometry import wrap_angle
@@ -519,27 +519,31 @@ def test_an_imu_that_contradicts_the_wheels_is_not_used_and_the_estimate_stays_t
 def test_a_healthy_imu_lagging_the_wheels_in_a_full_torque_start_is_used_throughout():
     """§3.12: the real-time graph's IMU lags the wheel odometry (unsynchronised, 100 Hz); leaving rest at
     full torque, the yaw rate changes by ~rad/s within a tenth of a second. A gyro lagging 0.1 s stays
-    agrees with the wheels' ω of 0.1 s before and is never refused nor skipped, while a window of one
-    step (the instantaneous comparison that refused the real-time graph's healthy IMU) refuses it."""
+    agrees with the wheels' ω of 0.1 s before and is never refused nor skipped as outside the band, while
+    a window of one step (the instantaneous comparison that refused the real-time graph's healthy IMU)
+    refuses it. Its samples are not used while stale (§3.14: 0.1 s behind a yaw rate that keeps
+    changing, nearly all of this spin's), without the IMU being refused; a prompt IMU's never are."""
     limit = ROBOT.torque_limit_nm
     spin = lambda t: (-limit, limit) if t < 1.6 else (limit, -limit) if t < 2.2 else (0.2, 0.4)   # noqa: E731
     est, _, rows = _drive_with_imu(700, imu_lag_steps=20, torque=spin)
     assert max(abs(omega) for _, omega, _, _ in rows) > 1.0          # a fast transient indeed
     assert est.counters.imu_disagreed == est.counters.imu_outside_band == 0 and est.counters.imu_disagreement_peak < 0.2
+    assert est.counters.imu_stale > 0
     narrow, _, _ = _drive_with_imu(700, imu_lag_steps=20, torque=spin, config=EstimatorConfig(imu_check_window_s=PERIOD / 2))
     assert narrow.counters.imu_disagreed > 0
     prompt, _, _ = _drive_with_imu(700, torque=spin)
     assert prompt.counters.imu_disagreed == prompt.counters.imu_outside_band == 0 and prompt.counters.imu_disagreement_peak == 0
+    assert prompt.counters.imu_stale == 0
 
 
 @pytest.mark.parametrize('fault', ['frozen', 'upside_down', 'frozen, not checked'])
 def test_the_closed_loop_keeps_the_circle_with_a_broken_imu(fault):
     """§3.12, the offline closed loop (AFNNDSC, friction circle from its centre, encoders + IMU, no fixes):
     with a frozen IMU fused, the true max error was 0.45 m over the second half; refused, it is the
-    wheels-only filter's (~25 mm, §7). 'not checked': the check's tolerance at its maximum, so this test
-    can fail."""
+    wheels-only filter's (~25 mm, §7). 'not checked': the check's tolerance at its maximum and the stale
+    gate of §3.14 (which alone also stops a frozen gyro in the turns) off, so this test can fail."""
     broken, _, checked = fault.partition(',')
-    config = EstimatorConfig(imu_check_rad_s=100.0) if checked else EstimatorConfig()
+    config = EstimatorConfig(imu_check_rad_s=100.0, imu_stale_sigmas=1e6) if checked else EstimatorConfig()
     reference = make_trajectory('circle')
     run = simulate_closed_loop(ROBOT, ControllerConfig(algorithm='afnndsc'), discretise(reference, 200),
                                scenario_by_name('friction'), reference.duration_s, seed=11, sensors='robot',
@@ -580,3 +584,21 @@ def test_fixes_that_under_state_their_noise_threefold_get_their_covariance_scale
 def test_consistent_fixes_leave_the_fix_covariance_scale_at_one():
     est, _, _ = drive(3000, seed=4)
     assert est.counters.fixes_accepted > 140 and est.fix_noise_scale == 1.0
+
+
+@pytest.mark.parametrize('lag_s', [0.0, 0.02, 0.04])
+def test_an_imu_lagging_the_odometry_is_not_used_where_it_is_stale_and_the_loop_tracks(lag_s):
+    """§3.14, the offline closed loop (AFNNDSC, friction circle, 10 Hz fixes, 30 s): an IMU whose samples
+    are 20-40 ms older than their stamps (a driver stamping on receipt). Used as if current, its gyro
+    and accelerometer in the full-torque start drove k to its bound and η̇ 0.1 m/s off: the loop lost the
+    path (75 and 370 mm). The samples whose gyro is 5 σ off the wheels' yaw rate are not used; a prompt
+    IMU never is."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    counters = []
+    run = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'), 30.0,
+                               seed=11, sensors='robot', start_delay_s=1.0, imu_delivery=ImuDelivery(lag_s=lag_s),
+                               counters=counters)
+    metrics = compute_metrics(run, (15.0, 30.0))
+    stale = counters[-1][1]['imu_stale']
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.012, metrics
+    assert (stale == 0) if lag_s == 0 else (stale > 1000), stale
