@@ -23,7 +23,7 @@ pose fixes, applied at their stamps by replaying a short history (exact), Mahala
 from __future__ import annotations
 
 import math
-from collections import deque
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -377,7 +377,8 @@ class ImuAgreement:
         self._limit = config.imu_check_rad_s
         self._fraction = config.imu_check_fraction
         self._time_s = config.imu_check_time_s
-        self._wheel: deque[tuple[float, float]] = deque()   # (t, wheel ω) over the window and the sample before
+        self._times: list[float] = []
+        self._omegas: list[float] = []
         self._last_t: float | None = None
         self._rest_sum, self._rest_n = 0.0, 0
         self._shares = [0.0] * (IMU_CHECK_LAGS - 1)
@@ -388,50 +389,59 @@ class ImuAgreement:
 
     def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
         """Add the step of time t; True when its IMU sample (gyro_z, None: no sample) may be used."""
-        wheel_omega = float(wheel_omega)                # plain floats: numpy scalars cost 4× in the walk below
-        wheel = self._wheel
-        wheel.append((t, wheel_omega))
+        times, omegas = self._times, self._omegas      # the wheels' (t, ω) over the window and the sample before
+        times.append(t)
+        omegas.append(float(wheel_omega))              # plain floats: numpy scalars cost 4× in min/max
         horizon = t - self._window_s
-        while len(wheel) > 1 and wheel[1][0] <= horizon:    # keep the sample held at the horizon
-            wheel.popleft()
+        if len(times) > 1 and times[1] <= horizon:     # keep the sample held at the horizon
+            drop = bisect_right(times, horizon) - 1
+            del times[:drop], omegas[:drop]
         if gyro_z is None:
             return True
         gyro_z = float(gyro_z)
         if rest_started:
             self._rest_sum, self._rest_n = 0.0, 0
         if at_rest:
-            self._rest_sum += gyro_z - wheel_omega
+            self._rest_sum += gyro_z - omegas[-1]
             self._rest_n += 1
             self.rest_offset = self._rest_sum / self._rest_n
         gyro = gyro_z - self.rest_offset
         last_t, self._last_t = self._last_t, t
         weight = 1.0 if last_t is None else min(1.0, (t - last_t) / self._time_s)
         limit, fraction, shares = self._limit, self._fraction, self._shares
-        index = len(wheel) - 1
-        best, usable = math.inf, False
-        j = 0
-        for lag in self._cell_ends:                    # cell j: the wheels' ω held over [t − L_(j+1), t − L_j]
-            low = high = wheel[index][1]               # the sample held at t − L_j ...
-            at = t - lag + 1e-9                        # (a sample stamped at t − L is held from then)
-            while index > 0 and wheel[index][0] > at:  # ... back to the one held at t − L_(j+1): one walk
-                index -= 1
-                omega = wheel[index][1]
-                if omega < low:
-                    low = omega
-                elif omega > high:
-                    high = omega
-            tolerance = limit + fraction * (high if high > -low else -low)
-            disagreeing = gyro < low - tolerance or gyro > high + tolerance
-            share = shares[j] + weight * (disagreeing - shares[j])
-            shares[j] = share
-            j += 1
-            if share < best:                           # the best cell: the lag estimate (ties: the shortest lag)
-                best, usable = share, not disagreeing
+        low, high = min(omegas), max(omegas)          # over the window: every cell's samples among them
+        tolerance = limit + fraction * max(low, -high, 0.0)   # <= every cell's (its max |ω| >= this)
+        if high - tolerance <= gyro <= low + tolerance:
+            # then the gyro is inside every cell's band [min − tol, max + tol] (rounding is monotonic, so
+            # this holds for the floats too): it agrees at every lag, no cell walk (the common case)
+            shares[:] = [share + weight * (0.0 - share) for share in shares]
+            best, usable = min(shares), True
+        else:
+            best, usable = math.inf, False
+            index = len(times) - 1
+            j = 0
+            for lag in self._cell_ends:                    # cell j: the wheels' ω held over [t − L_(j+1), t − L_j]
+                low = high = omegas[index]                 # the sample held at t − L_j ...
+                at = t - lag + 1e-9                        # (a sample stamped at t − L is held from then)
+                while index > 0 and times[index] > at:     # ... back to the one held at t − L_(j+1): one walk
+                    index -= 1
+                    omega = omegas[index]
+                    if omega < low:
+                        low = omega
+                    elif omega > high:
+                        high = omega
+                tolerance = limit + fraction * (high if high > -low else -low)
+                disagreeing = gyro < low - tolerance or gyro > high + tolerance
+                share = shares[j] + weight * (disagreeing - shares[j])
+                shares[j] = share
+                j += 1
+                if share < best:                           # the best cell: the lag estimate (ties: the shortest lag)
+                    best, usable = share, not disagreeing
         self.share = best
         if best > IMU_CHECK_REFUSE and not self.disagrees:
             self.disagrees = True
             self.reason = (f'IMU disagrees with the wheels: gyro z {gyro:.3f} rad/s (bias removed) against their yaw rate '
-                           f'{wheel[-1][1]:.3f} rad/s now, at every lag up to {self._window_s:g} s, persistently')
+                           f'{omegas[-1]:.3f} rad/s now, at every lag up to {self._window_s:g} s, persistently')
         elif best < IMU_CHECK_ACCEPT:
             self.disagrees = False
         return usable and not self.disagrees
@@ -461,7 +471,8 @@ class StateEstimator:
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
         tick_m = robot.wheel_radius_m * 2 * math.pi / robot.encoder_ticks_per_rev
         self.quantisation_variance = np.diag([tick_m ** 2 / 24, tick_m ** 2 / 24, tick_m ** 2 / (6 * robot.track_width_m ** 2)])
-        self._quantisation_diagonal = tuple(np.diag(self.quantisation_variance).tolist())
+        self._output_offset = np.zeros((3, 3, 3))     # added to the output covariance map's result
+        self._output_offset[0] = self.quantisation_variance
         self._output_map = self._output_covariance_map(robot.cg_offset_m)
         cfg = self.config
         self._attitude_var_accel = (self.gravity * cfg.attitude_noise_rad) ** 2   # g σ_att on the levelled force
@@ -478,6 +489,7 @@ class StateEstimator:
         self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
         self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
+        self._Q_dt: dict[tuple[bool, float], np.ndarray] = {}   # Q_per_s[with accelerometer] · dt by (with, dt)
         self.reset()
 
     @staticmethod
@@ -496,7 +508,8 @@ class StateEstimator:
 
     @staticmethod
     def _output_covariance_map(a: float) -> np.ndarray:
-        """The output covariances as one linear map of P, (3, 3, 3, n²) applied to P flattened (row-major):
+        """The output covariances as one linear map of P, (27, n²) applied to P flattened (row-major), its
+        result read as (3, 3, 3) (a 2-D map's dot is the cheaper call):
         [0] the pose covariance over (x, y, θ) (the encoder quantisation is added to its diagonal), [1]
         the twist's over (v, η̇, ω) with η̇ = ξ − a ω, [2][0][0] the sum of all of P (non-finite when any
         entry is)."""
@@ -507,8 +520,7 @@ class StateEstimator:
         twist[1, XI], twist[1, W] = 1.0, -a
         total = np.zeros((9, N_STATES * N_STATES))
         total[0] = 1.0
-        rows = np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
-        return rows.reshape(3, 3, 3, N_STATES * N_STATES)
+        return np.vstack([np.kron(pose, pose), np.kron(twist, twist), total])   # vec(T P Tᵀ) = (T ⊗ T) vec(P)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -539,6 +551,8 @@ class StateEstimator:
             self.counters.refused_odometry += 1
             self.counters.last_refusal = reason
             return reason
+        odom = _new_tuple(OdometryInput, map(float, odom))   # plain floats: a numpy scalar (a caller's twist)
+        #                            would make the state's every later operation numpy scalar arithmetic (§3.6)
         if imu is not None:
             imu_reason = check_imu(imu)
             if imu_reason:
@@ -760,7 +774,13 @@ class StateEstimator:
         F = self._F
         x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
-        P_new += self._Q_per_s[accel_x is not None] * dt
+        key = (accel_x is not None, dt)
+        Q_dt = self._Q_dt.get(key)
+        if Q_dt is None:     # Q dt, computed once per period: the steps' dt repeat (lockstep, a steady clock)
+            if len(self._Q_dt) >= 64:
+                self._Q_dt.clear()
+            Q_dt = self._Q_dt[key] = self._Q_per_s[key[0]] * dt
+        P_new += Q_dt
         if accel_x is not None:
             P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
@@ -919,7 +939,7 @@ class StateEstimator:
         x_new = [a + b * gain for a, b in zip(x, Ph)]
         x_new[K] = x[K]
         if self._live:
-            self._add_statistics(('accel_y',), ((innovation, S_a),))
+            self.innovations['accel_y'].add(innovation, S_a)
         return x_new
 
     def _add_statistics(self, names: tuple, sequential) -> None:
@@ -1091,14 +1111,10 @@ class StateEstimator:
 
     def _estimate(self, rec: _Record) -> Estimate | None:
         xl = rec.state
-        mapped = self._output_map.dot(rec.cov.ravel())
+        mapped = self._output_map.dot(rec.cov.ravel()).reshape(3, 3, 3)
         if not math.isfinite(sum(xl) + mapped.item(2, 0, 0)):   # any NaN or inf in x or P makes its sum non-finite
             return None
-        pose_cov = mapped[0]
-        q = self._quantisation_diagonal
-        pose_cov[0, 0] += q[0]
-        pose_cov[1, 1] += q[1]
-        pose_cov[2, 2] += q[2]
+        mapped += self._output_offset        # the encoder quantisation on the pose covariance's diagonal
         pose = rec.odom_pose
         return _new_tuple(Estimate, (rec.t, pose[0] + xl[DX], pose[1] + xl[DY], wrap_angle(pose[2] + xl[DTH]), xl[V],
                                      xl[W], xl[XI] - self.lateral.a * xl[W], mapped[0], mapped[1]))
