@@ -43,6 +43,7 @@ ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral acceleromet
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
+IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -82,6 +83,11 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('force_scale_adapt_gain', FLOAT, 0.1, 'change of ln(k noise scale) per accepted fix per unit of statistic/target − 1; 0: off (§3.9)',
           ge=0, le=10.0),
     Param('force_scale_adapt_max', FLOAT, 1000.0, 'upper bound of the k process-noise scale (§3.9)', ge=1, le=1e6),
+    Param('fix_noise_adapt_target', FLOAT, 6.0, 'the mean χ²(3) distance of the fixes (window of force_scale_adapt_fixes, '
+          'each capped at fix_gate_chi2) above which their covariance is scaled up (§3.13)', gt=0, le=1e6),
+    Param('fix_noise_adapt_gain', FLOAT, 0.1, 'change of ln(fix covariance scale) per fix per unit of mean/target − 1; '
+          '0: off (§3.13)', ge=0, le=10.0),
+    Param('fix_noise_adapt_max', FLOAT, 100.0, 'upper bound of the fix covariance scale (§3.13)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
     Param('imu_check_window_s', FLOAT, 0.25, 'the largest IMU lag behind the wheel odometry the gyro check tolerates (§3.12)',
@@ -91,6 +97,8 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('imu_check_fraction', FLOAT, 0.1, 'the relative part of that tolerance (gyro scale error; §3.12)', ge=0, le=10.0),
     Param('imu_check_time_s', FLOAT, 0.5, 'time constant of the disagreeing share of the samples: the IMU is not used above '
           '0.6 (a fault persisting ~0.5 s), used again below 0.2 (§3.12)', 's', gt=0, le=60.0),
+    Param('imu_stale_sigmas', FLOAT, 5.0, 'an IMU sample whose gyro is farther than this many σ (and 3 %) from the wheels\' '
+          'yaw rate of its step is stale: not used (§3.14)', gt=0, le=1e6),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
@@ -132,12 +140,16 @@ class EstimatorConfig:
     force_scale_adapt_target: float = _DEFAULTS['force_scale_adapt_target']
     force_scale_adapt_gain: float = _DEFAULTS['force_scale_adapt_gain']
     force_scale_adapt_max: float = _DEFAULTS['force_scale_adapt_max']
+    fix_noise_adapt_target: float = _DEFAULTS['fix_noise_adapt_target']
+    fix_noise_adapt_gain: float = _DEFAULTS['fix_noise_adapt_gain']
+    fix_noise_adapt_max: float = _DEFAULTS['fix_noise_adapt_max']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
     imu_check_window_s: float = _DEFAULTS['imu_check_window_s']
     imu_check_rad_s: float = _DEFAULTS['imu_check_rad_s']
     imu_check_fraction: float = _DEFAULTS['imu_check_fraction']
     imu_check_time_s: float = _DEFAULTS['imu_check_time_s']
+    imu_stale_sigmas: float = _DEFAULTS['imu_stale_sigmas']
     max_dt_s: float = _DEFAULTS['max_dt_s']
 
     def __post_init__(self) -> None:
@@ -317,6 +329,8 @@ class _Record:
     gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
     fix_mean: tuple = (0.0, 0.0, 0.0)   # exponentially weighted mean of the accepted fixes' innovations (§3.9)
     log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
+    fix_distance_mean: float = 3.0  # exponentially weighted mean of the fixes' capped χ²(3) distances (§3.13)
+    log_fix_noise_scale: float = 0.0   # ln of the factor on the fixes' covariance after this event (§3.13)
 
 
 class Counters:
@@ -332,6 +346,7 @@ class Counters:
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
         self.imu_disagreed = 0   # IMU samples not used: the IMU refused, its gyro contradicting the wheels' yaw rate (§3.12)
         self.imu_outside_band = 0   # single IMU samples not used, the gyro outside the wheels' band, the IMU not refused (§3.12)
+        self.imu_stale = 0          # single IMU samples not used, the gyro 5 σ off the wheels' ω of its step (§3.14)
         self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.share seen (IMU_CHECK_REFUSE refuses): the margin
         self.fixes_refused = 0
         self.fixes_late = 0
@@ -471,6 +486,8 @@ class StateEstimator:
         self._k_noise_rate = cfg.force_scale_per_s
         self._slip_drift = cfg.slip_drift_s
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
+        self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
+        self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self._Q_dt: dict[tuple[bool, float], np.ndarray] = {}   # Q_per_s[with accelerometer] · dt by (with, dt)
         self.reset()
@@ -572,6 +589,9 @@ class StateEstimator:
             else:
                 self.counters.imu_outside_band += 1
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
+        elif gyro_z is not None and history and self._imu_is_stale(history[-1], odom, gyro_z, var_gyro):
+            self.counters.imu_stale += 1
+            accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,
@@ -597,6 +617,16 @@ class StateEstimator:
             return self.counters.last_refusal
         self.last_estimate = estimate
         return estimate
+
+    def _imu_is_stale(self, prior: _Record, odom: OdometryInput, gyro_z: float, var_gyro: float) -> bool:
+        """Whether the IMU sample of this step is older than its stamp says (docs/estimation.md §3.14): its
+        gyro, bias removed, more than imu_stale_sigmas σ from the wheels' yaw rate of the same step (σ: both sensors'
+        noise and model error and the bias estimate's). The wheels measure ω without slip (§1), so in a
+        turn that changes fast a lagging IMU is seen at once; its accelerometer is from the same moment."""
+        m = self._model_var
+        error = gyro_z - prior.state[BG] - odom.omega_rad_s
+        scale = IMU_STALE_SCALE * odom.omega_rad_s
+        return error * error > self._imu_stale_chi2 * (var_gyro + m[2] + odom.var_omega + m[1] + prior.cov[BG, BG]) + scale * scale
 
     def add_fix(self, t_f: float, fix: PoseFix) -> str:
         """Queue a fix stamped t_f; it is applied at its stamp once a step at or after
@@ -716,6 +746,7 @@ class StateEstimator:
                                          rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
             rec.gated_run = prev.gated_run
             rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
+            rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
         else:
             x, P, rec.fix_result = self._update_fix(np.array(x), P, rec, prev)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
@@ -934,14 +965,19 @@ class StateEstimator:
 
     def _update_fix(self, x, P, rec: _Record, prev: _Record):
         rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
+        rec.log_fix_noise_scale = prev.log_fix_noise_scale
         innovation = self._fix_innovation(x, rec)
-        R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3) + self.quantisation_variance
-        S = P[:3, :3] + R
+        R = np.array(rec.fix.covariance, dtype=float).reshape(3, 3)
+        if prev.log_fix_noise_scale:
+            R *= math.exp(prev.log_fix_noise_scale)
+        S = P[:3, :3] + (R + self.quantisation_variance)
         try:
             S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             return x, P, 'singular'
         d2 = float(innovation @ S_inv @ innovation)
+        scatter = innovation - prev.fix_mean
+        self._adapt_fix_noise(rec, prev, float(scatter @ S_inv @ scatter))
         if d2 > self.config.fix_gate_chi2:
             return x, P, f'gated (Mahalanobis² {d2:.1f})'
         self._adapt_k_noise(rec, innovation, S_inv)
@@ -965,6 +1001,34 @@ class StateEstimator:
         z = (2.0 - beta) / beta * float(mean @ S_inv @ mean)
         step = cfg.force_scale_adapt_gain * (z / cfg.force_scale_adapt_target - 1.0)
         rec.log_k_noise_scale = min(max(rec.log_k_noise_scale + step, 0.0), self._log_k_noise_max)
+
+    def _adapt_fix_noise(self, rec: _Record, prev: _Record, d2: float) -> None:
+        """Covariance matching on the fixes' own covariance (docs/estimation.md §3.13), on rec: d2, the
+        χ²(3) distance of a fix's innovation from the accepted fixes' mean innovation (§3.9: the scatter,
+        which a filter drifting from a model error does not raise, its innovations' mean does), of every
+        fix, gated or not, capped at the gate (an outlier counts as one gated fix, not as its size), is
+        averaged over an exponential window of N fixes; consistent fixes keep the mean near 3 (at most
+        ~4.9 over 20 fixes, 99.9 %). Above the target the fixes' covariance is scaled up (ln scale +=
+        gain · (mean / target − 1)); below 3 it is scaled back down, never below the fixes' own claim: a
+        localiser that under-states its noise is believed only as far as it earns."""
+        cfg = self.config
+        beta = 1.0 / cfg.force_scale_adapt_fixes
+        mean = (1.0 - beta) * prev.fix_distance_mean + beta * min(d2, cfg.fix_gate_chi2)
+        rec.fix_distance_mean = mean
+        if not cfg.fix_noise_adapt_gain:
+            return
+        if mean > cfg.fix_noise_adapt_target:
+            step = cfg.fix_noise_adapt_gain * (mean / cfg.fix_noise_adapt_target - 1.0)
+        elif mean < 3.0 and prev.log_fix_noise_scale:
+            step = cfg.fix_noise_adapt_gain * (mean / 3.0 - 1.0)
+        else:
+            return
+        rec.log_fix_noise_scale = min(max(prev.log_fix_noise_scale + step, 0.0), self._log_fix_noise_max)
+
+    @property
+    def fix_noise_scale(self) -> float:
+        """The factor on the fixes' covariance now (§3.13): 1 while they are consistent with their claim."""
+        return math.exp(self._history[-1].log_fix_noise_scale) if self._history else 1.0
 
     @property
     def k_noise_scale(self) -> float:
