@@ -15,6 +15,7 @@ accepted over the last quarter while they still come): docs/estimation.md §7.2.
 (test/integration/test_state_estimator.py).
 
     .venv/bin/python bench/bench_estimator_inputs.py [--duration 30] [--trajectory circle|lemniscate] [--only SUBSTRING ...]
+        [--set NAME=VALUE ...]   (an estimator.* value for every case, e.g. distance_scale_std=0.03)
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from wmr_bringup.metrics import compute_metrics  # noqa: E402
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop  # noqa: E402
+from wmr_control.estimation import EstimatorConfig  # noqa: E402
 from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
@@ -110,7 +112,7 @@ CASES = {
 }
 
 
-def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11) -> dict:
+def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11, estimator: dict | None = None) -> dict:
     """The loop under one case; its figures over the second half (true errors)."""
     robot = load_robot_params()
     if case.encoder_ticks_scale != 1.0:
@@ -125,7 +127,8 @@ def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11) -> 
     run = simulate_closed_loop(robot, ControllerConfig(), points, scenario, duration_s, seed=seed,
                                control_period_s=case.control_period_s, initial_pose=START_POSES[trajectory],
                                sensors='robot', robot_sensors=config, start_delay_s=case.start_delay_s,
-                               trace=trace, imu_delivery=case.imu, counters=counters)
+                               trace=trace, imu_delivery=case.imu, counters=counters,
+                               estimator=EstimatorConfig(**estimator) if estimator else None)
     cpu = time.process_time() - started
     window = (duration_s / 2, duration_s)
     metrics = compute_metrics(run, window)
@@ -155,9 +158,13 @@ def main() -> int:
     parser.add_argument('--trajectory', choices=sorted(START_POSES), default='circle')
     parser.add_argument('--seed', type=int, default=11)
     parser.add_argument('--only', nargs='*', default=[], help='cases whose name contains one of these')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='an estimator.* value for every case, e.g. distance_scale_std=0.03 (repeatable)')
     args = parser.parse_args()
+    overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in args.set)}
     window = (args.duration / 2, args.duration)
     print(f'load average {", ".join(f"{v:.1f}" for v in os.getloadavg())}; friction {args.trajectory}, seed {args.seed}, '
+          + (f'estimator {overrides}, ' if overrides else '') +
           f'{args.duration:g} s, window {window[0]:g}-{window[1]:g} s; true errors [mm], eta_dot [mm/s]; '
           'fixes accepted / gated (refused, late), lateral accelerometer samples gated')
     print(f'{"case":48s} {"max|e_x| / |e_y|":>17s} {"est RMS / max":>15s} {"eta RMS":>7s} {"fixes acc/gated":>15s} '
@@ -166,7 +173,7 @@ def main() -> int:
     for name, case in CASES.items():
         if args.only and not any(o in name for o in args.only):
             continue
-        r = run_case(case, args.trajectory, args.duration, args.seed)
+        r = run_case(case, args.trajectory, args.duration, args.seed, overrides)
         c = r['counters']
         extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'),
                                                                  ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'),

@@ -3,9 +3,9 @@
 Pure (no rclpy). The filter estimates what the controllers need (x, y, θ, v, ω, η̇) from encoder
 odometry that cannot see slip, a biased and tilted IMU and optional late pose fixes.
 
-State (docs/estimation.md §2), n = 10:
+State (docs/estimation.md §2), n = 12:
 
-    s = [D_x, D_y, δθ, v, ω, ξ, b_g, b_ax, b_ay, k]
+    s = [D_x, D_y, δθ, v, ω, ξ, b_g, b_ax, b_ay, k, ρ, λ]
 
 * D = p − p_o, δθ = θ − θ_o: the true pose minus the encoder pose (x_o, y_o, θ_o) of `odom`. The
   encoder pose is exact but for lateral slip (model.md §3.1: no longitudinal slip, θ = r(φ_r − φ_l)/2L),
@@ -15,6 +15,8 @@ State (docs/estimation.md §2), n = 10:
   dynamics (model.md §3.5) need no ω̇: ξ̇ = k Q_η(v, ω, η̇)/m − ω v, with the nominal lateral tyre and
   friction force Q_η of §3.4 scaled by k (cornering stiffness over mass, unknown: a random walk).
 * b_g: gyro z bias; b_ax, b_ay: accelerometer bias after gravity removal, in base_link axes.
+* ρ, λ: the odometry's distance and turn scales (robot.yaml's wheel radius and track against the
+  real ones, §8): the true travel is ρ times the encoder's, the true turn λ times the encoder's.
 
 Measurements: wheel v and ω (odometry twist), gyro z, the accelerometer (x drives v's prediction,
 y measures k Q_η/m + (d_x − a) ω̇ − d_y ω² + b_ay), zero-velocity at rest (standstill calibration) and
@@ -33,12 +35,14 @@ from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, Param, check_fields
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import RobotParams
 
-N_STATES = 10
-DX, DY, DTH, V, W, XI, BG, BAX, BAY, K = range(N_STATES)
+N_STATES = 12
+DX, DY, DTH, V, W, XI, BG, BAX, BAY, K, RHO, LAM = range(N_STATES)
 STATE_NAMES = ('drift_x_m', 'drift_y_m', 'drift_yaw_rad', 'v_m_s', 'omega_rad_s', 'cg_lateral_speed_m_s',
-               'gyro_bias_rad_s', 'accel_bias_x_m_s2', 'accel_bias_y_m_s2', 'lateral_force_scale')
+               'gyro_bias_rad_s', 'accel_bias_x_m_s2', 'accel_bias_y_m_s2', 'lateral_force_scale',
+               'distance_scale', 'turn_scale')
 CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
 K_RANGE = (0.2, 5.0)  # physically sensible band of the lateral-force scale
+SCALE_RANGE = (0.8, 1.25)   # the odometry scales ρ, λ: a wheel radius or track 20-25 % off is not a calibration error
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
@@ -56,6 +60,10 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('gyro_bias_rad2_s3', FLOAT, 1e-9, 'process noise: gyro bias random walk', 'rad²/s³', gt=0, le=1e6),
     Param('accel_bias_m2_s5', FLOAT, 1e-9, 'process noise: accelerometer bias random walk', 'm²/s⁵', gt=0, le=1e6),
     Param('force_scale_per_s', FLOAT, 1e-5, 'process noise: k random walk', '1/s', gt=0, le=1e6),
+    Param('distance_scale_per_s', FLOAT, 1e-9, 'process noise: random walk of the distance scale ρ while estimated '
+          '(distance_scale_std > 0; §3.15)', '1/s', gt=0, le=1e6),
+    Param('turn_scale_per_s', FLOAT, 1e-9, 'process noise: random walk of the turn scale λ while estimated '
+          '(turn_scale_std > 0; §3.15)', '1/s', gt=0, le=1e6),
     Param('slip_drift_s', FLOAT, 1.0, 'process noise on D along the lateral axis: this × (u sech²u · η̇)², u the tyre slip; 0: off (§3.10)',
           's', ge=0, le=1e6),
     Param('accel_noise_m_s2', FLOAT, 0.03, 'accelerometer σ where imu/data carries no covariance', 'm/s²', gt=0, le=1e6),
@@ -70,6 +78,10 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('initial_gyro_bias_rad_s', FLOAT, 0.01, 'initial σ of the gyro bias', 'rad/s', gt=0, le=1e6),
     Param('initial_accel_bias_m_s2', FLOAT, 0.1, 'initial σ of the accelerometer bias', 'm/s²', gt=0, le=1e6),
     Param('initial_force_scale_std', FLOAT, 0.25, 'initial σ of the lateral-force scale k', gt=0, le=1e6),
+    Param('distance_scale_std', FLOAT, 0.0, 'initial σ of the odometry distance scale ρ (wheel radius error); 0: ρ = 1, '
+          'not estimated; 0.03 for a robot.yaml not calibrated (§3.15)', ge=0, le=1.0),
+    Param('turn_scale_std', FLOAT, 0.0, 'initial σ of the odometry turn scale λ (track / radius error); 0: λ = 1, '
+          'not estimated; 0.03 for a robot.yaml not calibrated (§3.15)', ge=0, le=1.0),
     Param('rest_speed_m_s', FLOAT, 0.01, 'standstill: odometry speed below this', 'm/s', gt=0, le=1e6),
     Param('rest_yaw_rate_rad_s', FLOAT, 0.03, 'standstill: odometry yaw rate below this', 'rad/s', gt=0, le=1e6),
     Param('rest_time_s', FLOAT, 0.1, 'standstill: for this long (then the biases are calibrated)', 's', gt=0, le=1e6),
@@ -118,6 +130,8 @@ class EstimatorConfig:
     gyro_bias_rad2_s3: float = _DEFAULTS['gyro_bias_rad2_s3']
     accel_bias_m2_s5: float = _DEFAULTS['accel_bias_m2_s5']
     force_scale_per_s: float = _DEFAULTS['force_scale_per_s']
+    distance_scale_per_s: float = _DEFAULTS['distance_scale_per_s']
+    turn_scale_per_s: float = _DEFAULTS['turn_scale_per_s']
     slip_drift_s: float = _DEFAULTS['slip_drift_s']
     accel_noise_m_s2: float = _DEFAULTS['accel_noise_m_s2']
     wheel_speed_model_m_s: float = _DEFAULTS['wheel_speed_model_m_s']
@@ -131,6 +145,8 @@ class EstimatorConfig:
     initial_gyro_bias_rad_s: float = _DEFAULTS['initial_gyro_bias_rad_s']
     initial_accel_bias_m_s2: float = _DEFAULTS['initial_accel_bias_m_s2']
     initial_force_scale_std: float = _DEFAULTS['initial_force_scale_std']
+    distance_scale_std: float = _DEFAULTS['distance_scale_std']
+    turn_scale_std: float = _DEFAULTS['turn_scale_std']
     rest_speed_m_s: float = _DEFAULTS['rest_speed_m_s']
     rest_yaw_rate_rad_s: float = _DEFAULTS['rest_yaw_rate_rad_s']
     rest_time_s: float = _DEFAULTS['rest_time_s']
@@ -481,7 +497,9 @@ class StateEstimator:
         self._accel_model_var = cfg.accel_model_m_s2 ** 2 + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
         rates = [cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
-                 cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]
+                 cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s,
+                 cfg.distance_scale_per_s if cfg.distance_scale_std else 0.0,   # a scale not estimated stays 1
+                 cfg.turn_scale_per_s if cfg.turn_scale_std else 0.0]
         # process noise per second, without and with the accelerometer driving v (§3.1)
         self._k_noise_rate = cfg.force_scale_per_s
         self._slip_drift = cfg.slip_drift_s
@@ -701,15 +719,16 @@ class StateEstimator:
     def _initial(self, odom: OdometryInput):
         cfg = self.config
         x = [0.0] * N_STATES
-        x[V], x[W], x[K] = odom.v_m_s, odom.omega_rad_s, 1.0
+        x[V], x[W], x[K], x[RHO], x[LAM] = odom.v_m_s, odom.omega_rad_s, 1.0, 1.0, 1.0
         x[XI] = self.lateral.a * odom.omega_rad_s
         sx, sy, sth = cfg.initial_pose_std
         P = np.diag([sx ** 2, sy ** 2, sth ** 2, odom.var_v, odom.var_omega, 0.01 ** 2,
                      cfg.initial_gyro_bias_rad_s ** 2, cfg.initial_accel_bias_m_s2 ** 2,
-                     cfg.initial_accel_bias_m_s2 ** 2, cfg.initial_force_scale_std ** 2])
+                     cfg.initial_accel_bias_m_s2 ** 2, cfg.initial_force_scale_std ** 2,
+                     cfg.distance_scale_std ** 2, cfg.turn_scale_std ** 2])
         return x, P
 
-    _CARRIED = [DX, DY, DTH, BG, BAX, BAY, K]     # what a gap in the odometry does not change (§3.5)
+    _CARRIED = [DX, DY, DTH, BG, BAX, BAY, K, RHO, LAM]     # what a gap in the odometry does not change (§3.5)
 
     def _carry_over(self, x: list, P: np.ndarray, last_x: list, last_P: np.ndarray, gap_s: float) -> None:
         """After a gap longer than max_dt_s: x, P (initialised on the odometry after it) take the pose
@@ -757,6 +776,10 @@ class StateEstimator:
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
             x = list(x)                # (a fresh list: the one it came from may be a stored record's)
             x[K] = min(max(x[K], K_RANGE[0]), K_RANGE[1])
+        low, high = SCALE_RANGE
+        if not (low <= x[RHO] <= high and low <= x[LAM] <= high):
+            x = list(x)
+            x[RHO], x[LAM] = min(max(x[RHO], low), high), min(max(x[LAM], low), high)
         rec.state, rec.cov = x, P
 
     def _next_step(self, i: int) -> _Record | None:
@@ -809,7 +832,9 @@ class StateEstimator:
         th_o_mid = pose0[2] + 0.5 * dth_o
         dpx, dpy = pose1[0] - pose0[0], pose1[1] - pose0[1]
         cos_o, sin_o = math.cos(th_o_mid), math.sin(th_o_mid)
-        ds = dpx * cos_o + dpy * sin_o            # the encoder's forward travel
+        ds_o = dpx * cos_o + dpy * sin_o          # the encoder's forward travel
+        rho = x[RHO]
+        ds = rho * ds_o                           # the true one (distance scale, §3.1)
         th_m = th_o_mid + x[DTH]
         c, s = math.cos(th_m), math.sin(th_m)
         v, w, xi, k = x[V], x[W], x[XI], x[K]
@@ -820,6 +845,7 @@ class StateEstimator:
         self._slip_axis = (c, s, eta_dot)       # the body's lateral axis (−s, c) and η̇, for the slip drift noise
         out[DX] = x[DX] + ds * c - lateral * s - dpx
         out[DY] = x[DY] + ds * s + lateral * c - dpy
+        out[DTH] = x[DTH] + (x[LAM] - 1.0) * dth_o   # the true turn is λ times the encoder's (§3.1)
         dx_m = self.imu_offset[0]
         if accel_x is not None:
             out[V] = v + dt * (accel_x - x[BAX] + w * eta_dot + dx_m * w * w)
@@ -831,6 +857,8 @@ class StateEstimator:
         if F is not None:
             F[DX, DTH] = -ds * s - lateral * c
             F[DY, DTH] = ds * c - lateral * s
+            F[DX, RHO], F[DY, RHO] = ds_o * c, ds_o * s
+            F[DTH, LAM] = dth_o
             F[DX, XI], F[DY, XI] = -dt * s, dt * c
             F[DX, W], F[DY, W] = a * dt * s, -a * dt * c
             if accel_x is not None:

@@ -6,7 +6,7 @@ import pytest
 
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop
-from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, N_STATES, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
+from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, LAM, N_STATES, RHO, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
                                     PoseFix, StateEstimator)
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params
@@ -55,7 +55,7 @@ def test_lateral_force_partials_match_finite_differences():
 @pytest.mark.parametrize('accel_x', [None, 0.3])
 def test_transition_jacobian_matches_finite_differences(accel_x):
     est = StateEstimator(ROBOT)
-    x = np.array([0.01, -0.02, 0.003, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.001, 0.02, -0.03, 0.9])
+    x = np.array([0.01, -0.02, 0.003, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.001, 0.02, -0.03, 0.9, 1.02, 0.97])
     pose0, pose1 = (1.0, 2.0, 0.5), (1.0 + 0.005 * math.cos(0.5005), 2.0 + 0.005 * math.sin(0.5005), 0.501)
     _, F = est.transition(x, PERIOD, pose0, pose1, accel_x, jacobian=True)
     numeric = np.empty_like(F)
@@ -71,7 +71,7 @@ def test_transition_jacobian_matches_finite_differences(accel_x):
 
 def test_accelerometer_model_gradient_matches_finite_differences():
     est = StateEstimator(ROBOT)
-    x = np.array([0.0, 0.0, 0.0, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.0, 0.0, -0.03, 0.9])
+    x = np.array([0.0, 0.0, 0.0, 1.05, 0.21, -0.007 + 0.05 * 0.21, 0.0, 0.0, -0.03, 0.9, 1.02, 0.97])
     _, H = est.accel_y_model(x, 0.4)
     numeric = [(est.accel_y_model(x + d, 0.4)[0] - est.accel_y_model(x - d, 0.4)[0]) / 2e-7
                for d in np.eye(N_STATES) * 1e-7]
@@ -196,7 +196,8 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     x, F = est.transition(x, dt, pose0, pose1, None if accel is None else accel[0], jacobian=True)
     q = np.array([cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                   cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3, cfg.gyro_bias_rad2_s3,
-                  cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s]) * dt
+                  cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s, cfg.distance_scale_per_s,
+                  cfg.turn_scale_per_s]) * dt
     if accel is not None:
         q[V] = cfg.speed_with_imu_m2_s3 * dt + accel[2] * dt ** 2   # the sample's own variance
     Q = np.diag(q)
@@ -249,7 +250,7 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     return x, P, rows
 
 
-SCALE = np.array([5e-3, 5e-3, 2e-3, 3e-3, 3e-3, 5e-3, 1e-3, 3e-2, 3e-2, 0.1])   # σ of the random states
+SCALE = np.array([5e-3, 5e-3, 2e-3, 3e-3, 3e-3, 5e-3, 1e-3, 3e-2, 3e-2, 0.1, 0.02, 0.02])   # σ of the random states
 
 
 @pytest.mark.parametrize('case', ['moving', 'no imu', 'at rest', 'no accelerometer'])
@@ -257,9 +258,10 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
     """predict + update_measurements (batched, whitened, sparse) against `_reference_step`, to 1e-9."""
     rng = np.random.default_rng(7)
     for _ in range(20):
-        est = StateEstimator(ROBOT)
+        est = StateEstimator(ROBOT, EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))   # the scales estimated
         scale = SCALE.copy()
-        x = np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0]) + rng.normal(0, 1, N_STATES) * scale
+        x = (np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0, 1.01, 0.99])
+             + rng.normal(0, 1, N_STATES) * scale)
         if case == 'at rest':      # standing still for a while, as the standstill detector says
             x[[V, W, XI]] = rng.normal(0, 1e-4, 3)
             scale[[V, W, XI]] = 1e-4
@@ -320,10 +322,13 @@ def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
     """docs/estimation.md §3.7: the robot is carried 0.3 m aside (the filter is lost, far more confident
     than its error): the first fix_recovery_count fixes are gated, then the pose covariance is inflated
     (counted, reported), the next consistent fix is accepted and the estimate follows the fixes. Without
-    the safety net (a count no run reaches) every fix stays gated."""
+    the safety net (a count no run reaches) every fix stays gated. The odometry is taken as calibrated
+    (the scales' priors σ 1e-3): with the default 3 % the pose σ grows to decimetres over the metres
+    driven, and a 0.3 m offset is no longer a lost filter but a plausible scale error."""
     sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
     model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
-    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, distance_scale_std=1e-3,
+                                                turn_scale_std=1e-3))
     cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
     for k in range(1000):
         odom, imu, _ = model.read(sim)
@@ -446,7 +451,7 @@ def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_se
     assert lateral.stiffness_sensitivity_sq(v, 20.0 / u_per_eta) < 1e-30          # saturated at u = 20
     peak = max(np.linspace(0.1, 2.0, 191), key=lambda u: lateral.stiffness_sensitivity_sq(v, u / u_per_eta))
     assert peak == pytest.approx(0.77, abs=0.01)
-    x = [0.0, 0.0, 0.0, v, 0.1, 0.03, 0.0, 0.0, 0.0, 1.0]      # η̇ = 0.03 − a·0.1 = 25 mm/s, u ≈ 0.15
+    x = [0.0, 0.0, 0.0, v, 0.1, 0.03, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]   # η̇ = 0.03 − a·0.1 = 25 mm/s, u ≈ 0.15
     P = np.eye(N_STATES) * 1e-4
     theta = 0.6
     pose0, pose1 = (0.0, 0.0, theta), (0.005 * math.cos(theta), 0.005 * math.sin(theta), theta)
