@@ -167,15 +167,19 @@ def test_configuration_values_of_any_type_are_refused_with_the_reason():
         EstimatorConfig(initial_pose_std=(1.0, 1.0))
 
 
-def test_estimates_are_consistent_over_20_seeds():
+@pytest.mark.parametrize('scales_std', [0.0, 0.03])
+def test_estimates_are_consistent_over_20_seeds(scales_std):
     """The closed loop on the friction circle with 10 Hz fixes (started on the circle, 1 s at rest first):
-    the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20."""
+    the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20;
+    also with the odometry scales estimated (§3.15)."""
     robot, reference = ROBOT, discretise(make_trajectory('circle', duration_s=6.0), 100)
+    config = EstimatorConfig(distance_scale_std=scales_std, turn_scale_std=scales_std)
     per_seed = []
     for seed in range(20):
         trace = []
         simulate_closed_loop(robot, ControllerConfig(), reference, scenario_by_name('friction'), 6.0, seed=seed,
-                             initial_pose=(5.0, 0.0, math.pi / 2), sensors='robot', start_delay_s=1.0, trace=trace)
+                             initial_pose=(5.0, 0.0, math.pi / 2), sensors='robot', start_delay_s=1.0, trace=trace,
+                             estimator=config)
         rows = np.array(trace)[600::20]                 # from 3 s after the start (past P0), every 0.1 s
         c = {name: i for i, name in enumerate(TRACE_FIELDS)}
         d_yaw = np.remainder(rows[:, c['est_yaw']] - rows[:, c['yaw']] + np.pi, 2 * np.pi) - np.pi
@@ -438,6 +442,35 @@ def test_a_gap_restarts_the_motion_but_keeps_the_pose_offset_biases_and_calibrat
     assert est.covariance[0, 0] > var_x_before                                     # grown by the gap
     est.step(0.1, OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-6, 1e-6), imu)        # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.calibration == 'waiting for rest' and est.tilt is None
+
+
+def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and_survive_rest_and_gaps():
+    """§3.15: robot.yaml's radius 1 % and track −1 % off (the encoders' travel 1.01×, their turn 0.98×
+    the truth), 10 Hz fixes, 40 s turning. With the scales estimated they reach ρ = 1/1.01 and
+    λ = 0.99/1.01 within 1e-4 and the estimate stays within 1.5 cm of the truth over the second half;
+    without them it drifts 11 cm. A standstill leaves them (§3.3 calibrates the biases only); a gap
+    carries them over; a new run starts them at 1 again."""
+    uncalibrated = RobotSensorConfig(radius_error=0.01, track_error=-0.01)
+    truth = (1 / 1.01, 0.99 / 1.01)
+    errors = {}
+    for name, config in (('fixed', EstimatorConfig()), ('estimated', EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))):
+        est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=config)
+        errors[name] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
+        if name == 'fixed':
+            assert est.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)      # not estimated: stay 1
+    assert errors['estimated'] < 0.015 and errors['fixed'] > 0.08, errors
+    learnt = est.state[[RHO, LAM]]
+    assert learnt == pytest.approx(truth, abs=1e-4)
+    last = est._history[-1]
+    at_rest = last.odom._replace(v_m_s=0.0, omega_rad_s=0.0)
+    for k in range(1, 101):                                                     # 0.5 s standing still
+        est.step(last.t + 0.005 * k, at_rest)
+    assert est.rest_duration_s(est._history[-1].t) > 0.4
+    assert est.state[[RHO, LAM]] == pytest.approx(learnt, abs=1e-6)
+    est.step(est._history[-1].t + 0.6, at_rest)                                 # a gap in the same run
+    assert est.counters.resets == 1 and est.state[[RHO, LAM]] == pytest.approx(learnt, abs=1e-6)
+    est.step(0.1, at_rest)                                                      # the clock jumped back: a new run
+    assert est.counters.resets == 2 and est.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
 
 
 def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
