@@ -164,7 +164,7 @@ def test_the_healthy_emulated_imu_is_never_refused_for_contradicting_the_wheels(
     assert diagnostics, 'no state_estimator diagnostics recorded'
     last = diagnostics[-1][3]
     print(f"\n{run}: IMU check: {last['imu_disagreed']} samples refused, {last['imu_outside_band']} single samples "
-          f"skipped, peak disagreeing share {last['imu_disagreement_peak']} (0.6 refuses)")
+          f"skipped, {last['imu_stale']} stale (§3.14), peak disagreeing share {last['imu_disagreement_peak']} (0.6 refuses)")
     assert int(last['imu_disagreed']) == 0, last
     assert not any('disagrees' in message for _, _, message, _ in diagnostics)
 
