@@ -796,7 +796,7 @@ class StateEstimator:
         entries `_transition` rewrites."""
         F = self._F
         x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
-        P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 10×10
+        P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 12×12
         key = (accel_x is not None, dt)
         Q_dt = self._Q_dt.get(key)
         if Q_dt is None:     # Q dt, computed once per period: the steps' dt repeat (lockstep, a steady clock)
