@@ -76,6 +76,7 @@ def generate_launch_description():
             return [Node(package='wmr', executable='estimator_controller', namespace=namespace, output='screen',
                          on_exit=required('estimator_controller'),
                          parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
+                                     os.path.join(config, 'estimator.yaml'),
                                      {'algorithm': LaunchConfiguration('algorithm'),
                                       'gain_set': LaunchConfiguration('gain_set'), 'trigger': trigger},
                                      estimator_parameters],
@@ -83,7 +84,8 @@ def generate_launch_description():
         return [controller(None, {'use_imu': False, 'slip_source': 'odom'}, [('odom', 'odometry/filtered')]),
                 Node(package='wmr', executable='state_estimator', namespace=namespace, output='screen',
                      on_exit=required('state_estimator'),
-                     parameters=[os.path.join(config, 'robot.yaml'), estimator_parameters], remappings=localization)]
+                     parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'estimator.yaml'), estimator_parameters],
+                     remappings=localization)]
 
     def controller(condition, extra, remappings):
         return Node(package='wmr', executable='controller', namespace=namespace, output='screen', condition=condition,

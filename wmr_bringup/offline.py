@@ -67,6 +67,8 @@ class _ImuFeed:
             self._index = math.floor(t * d.rate_hz + 1e-6) + 1
         sample = reading.estimator_input()
         return sample if d.attitude else sample._replace(roll_pitch=None)
+
+
 TRACE_FIELDS = ('t', 'x', 'y', 'yaw', 'v', 'omega', 'lateral_speed',
                 'est_x', 'est_y', 'est_yaw', 'est_v', 'est_omega', 'est_lateral_speed',
                 'var_x', 'var_y', 'var_yaw', 'var_lateral_speed')

@@ -33,7 +33,8 @@ def schemas() -> dict[str, Schema]:
 
 
 CONFIG_FILES = {'controller.yaml': 'controller', 'trajectory.yaml': 'trajectory_publisher',
-                'hw_bridge.yaml': 'hw_bridge', 'imu.yaml': 'imu_driver', 'robot.yaml': 'robot', 'motor.yaml': 'motor'}
+                'hw_bridge.yaml': 'hw_bridge', 'imu.yaml': 'imu_driver', 'robot.yaml': 'robot', 'motor.yaml': 'motor',
+                'estimator.yaml': 'state_estimator'}
 """config/<file>: the table its keys belong to."""
 FOREIGN_CONFIG_FILES = {'nav2_planner.yaml': "Nav2's map_server and planner_server (docs/trajectories.md)"}
 """config/<file> of nodes that are not the package's: checked only for PyYAML and rcl reading alike."""

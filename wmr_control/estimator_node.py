@@ -461,6 +461,7 @@ class StateEstimatorNode(Node):
             values['lateral_force_scale'] = f'{state[9]:.4f}'
             values['force_scale_noise_factor'] = f'{f.k_noise_scale:.3g}'   # docs/estimation.md §3.9
             values['fix_covariance_factor'] = f'{f.fix_noise_scale:.3g}'    # docs/estimation.md §3.13
+            values['odometry_scales'] = f'{state[10]:.5f} {state[11]:.5f}'   # distance ρ, turn λ: §3.15 (1 1 when not estimated)
         return diagnostics.status(level, 'state_estimator', message, 'wmr_state_estimator', values)
 
     def _publish_diagnostics(self) -> None:

@@ -290,7 +290,7 @@ def test_one_process_runs_the_estimator_and_the_controller_in_one(launch, name):
                               if name == 'robot' else launch(name, algorithm='dsc', one_process='true'))
     assert sorted(one) == sorted(set(two) - {'state_estimator', 'controller'} | {'estimator_controller'})
     composed = one['estimator_controller']
-    assert [p.name for p in composed.parameter_files] == ['robot.yaml', 'controller.yaml']
+    assert [p.name for p in composed.parameter_files] == ['robot.yaml', 'controller.yaml', 'estimator.yaml']
     assert composed.remappings == two['state_estimator'].remappings
     merged = overrides(composed)
     assert merged == {**overrides(two['state_estimator']),
