@@ -42,6 +42,7 @@ from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
 FUTURE_TOLERANCE_S = 0.5        # real time: a stamp further ahead of the node clock is refused
 PENDING_STEPS = 50              # lockstep: odometry/IMU stamps kept while waiting for the partner
+MAX_HALF_PERIOD_NS = 25_000_000  # real time: a step takes IMU samples at most this far from its stamp (§3.5)
 REFUSED_IN_A_ROW = 10           # diagnostics: this many samples refused in a row (or every one so far) say so
 
 
@@ -194,6 +195,7 @@ class StateEstimatorNode(Node):
         self._refused_run = {'odom': 0, 'imu': 0}       # samples refused in a row (diagnostics)
         self._accepted_any = {'odom': False, 'imu': False}
         self._answered: tuple[int, bytes] | None = None   # (stamp, serialized estimate) of the last step
+        self._previous_step_ns: int | None = None         # stamp of the last step (real time: the IMU's reach)
         self.encoder = OdometryEncoder(self.world_frame, self.base_frame)
         reliable = QoSProfile(depth=10)
         self.pub = self.create_publisher(Odometry, 'odometry/filtered', reliable)
@@ -266,6 +268,8 @@ class StateEstimatorNode(Node):
             self._odom[stamp_ns] = sample
             return self._step_waiting()
         self._odom[stamp_ns] = sample
+        if self.use_imu:
+            return self._step_held()
         self._step(stamp_ns)
 
     def _on_imu(self, serialized: bytes) -> None:
@@ -298,6 +302,8 @@ class StateEstimatorNode(Node):
                 del self._imu[min(self._imu)]
         if self.sim_time:
             self._step_waiting()
+        elif sample is not None:
+            self._step_held()
 
     def _on_fix(self, serialized: bytes) -> None:
         self._last_ns['fix'] = now_ns = self._now_ns()
@@ -328,6 +334,7 @@ class StateEstimatorNode(Node):
         self._imu.clear()
         self._recent_odom_ns.clear()
         self._answered, self._newest_imu_ns, self._imu_like_odom = None, None, True
+        self._previous_step_ns = None
         self._holding = self.publish_after_rest_s > 0
 
     def _note_imu_stamp(self, stamp_ns: int) -> None:
@@ -366,29 +373,54 @@ class StateEstimatorNode(Node):
                     self._imu_like_odom = False
             self._step(stamp_ns)
 
+    def _half_period_ns(self, stamp_ns: int) -> int | None:
+        """Real time: half the odometry period before stamp_ns (None before the first step)."""
+        if self._previous_step_ns is None:
+            return None
+        return min(stamp_ns - self._previous_step_ns, 2 * MAX_HALF_PERIOD_NS) // 2
+
+    def _step_held(self) -> None:
+        """Real time with an IMU: step the held odometry stamps in order, each once the IMU samples nearest it
+        can have come: the next odometry sample has, or an IMU sample stamped beyond half an odometry period
+        after it (docs/estimation.md §3.5). Stepped on its own arrival, a step took the newest IMU sample
+        that had arrived, 4-14 ms older than the step in the mock-hardware graph (§6.1)."""
+        while self._odom:
+            stamp_ns = min(self._odom)
+            half_ns = self._half_period_ns(stamp_ns)
+            if not (half_ns is None or len(self._odom) > 1 or (self._imu and max(self._imu) > stamp_ns + half_ns)):
+                return
+            self._step(stamp_ns)
+
     def _step(self, stamp_ns: int) -> None:
         """Step the filter with the odometry of stamp_ns and the IMU sample of that stamp, else the newest
-        one before it (none in the store: wheels only); older stored samples are dropped."""
-        imu = None
+        one before it (none in the store: wheels only); in real time the newest one stamped within half an
+        odometry period of it, the samples nearest the step (docs/estimation.md §3.5). That sample and older
+        ones are dropped."""
+        imu, used_ns = None, stamp_ns
         if self.use_imu:
             if stamp_ns in self._imu:
                 imu = self._imu[stamp_ns]
             else:
-                earlier = [s for s in self._imu if s < stamp_ns]
-                imu = self._imu[max(earlier)] if earlier else None
+                half_ns = None if self.sim_time else self._half_period_ns(stamp_ns)
+                near = [s for s in self._imu if s <= stamp_ns] if half_ns is None else \
+                    [s for s in self._imu if stamp_ns - half_ns < s <= stamp_ns + half_ns]
+                if near:
+                    used_ns = max(near)
+                    imu = self._imu[used_ns]
         odom = self._odom.pop(stamp_ns)
         self._odom_arrival_ns.pop(stamp_ns, None)
-        self._drop_old(stamp_ns)
+        self._previous_step_ns = stamp_ns
+        self._drop_old(stamp_ns, max(stamp_ns, used_ns))
         result = self.filter.step(stamp_ns / NS_PER_S, odom, imu)
         if isinstance(result, str):
             return self._refuse('odom', result)
         self._publish(stamp_ns, result)
 
-    def _drop_old(self, done_ns: int) -> None:
-        """Forget the samples up to done_ns (an odometry sample older than a step is refused by the filter
-        anyway) and keep the stores bounded."""
-        for store in (self._odom, self._imu):
-            for s in [s for s in store if s <= done_ns]:
+    def _drop_old(self, done_ns: int, imu_done_ns: int) -> None:
+        """Forget the odometry samples up to done_ns (an odometry sample older than a step is refused by the
+        filter anyway) and the IMU samples up to imu_done_ns (the one used), and keep the stores bounded."""
+        for store, done in ((self._odom, done_ns), (self._imu, imu_done_ns)):
+            for s in [s for s in store if s <= done]:
                 del store[s]
             while len(store) > PENDING_STEPS:
                 del store[min(store)]

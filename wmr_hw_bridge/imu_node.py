@@ -7,8 +7,11 @@ link.SerialPort; this module wires parameters, a steady-clock poll timer and the
 executor is never blocked: the port is polled at twice the device's output rate (at least 50 Hz) and
 nothing here waits for the device.
 
-Stamps: each sample is stamped with the node clock when the poll that completed it ran (the arrival
-of its last frame, within one poll period); samples completed by the same poll share the stamp.
+Stamps: each sample is stamped with the node clock at the moment the device measured it, as well as the
+driver can know it: the poll that completed it, less half a poll period (its last frame's mean wait in the
+port) and the cycle's transmission time at the baud; samples completed by the same poll one output period
+apart (wit_driver.sample_stamps_ns, docs/imu.md "Stamps"). Stamped at the poll, the samples were 5 ms late
+against the wheel odometry, which cost the estimator 3-4× its accuracy (docs/estimation.md §6.1).
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ from .wit_driver import (
     OrientationSource,
     PlausibilityLimits,
     WitImuDriver,
+    sample_stamps_ns,
 )
 from .wit_protocol import ALL_CONTENT, OutputContent, content_from_names, content_names
 
@@ -134,7 +138,10 @@ class ImuDriverNode(Node):
         self.imu_pub = self.create_publisher(Imu, 'imu/data', qos_profile_sensor_data)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', QoSProfile(depth=10))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0 / max(MIN_POLL_HZ, 2.0 * values['output_rate_hz']), self._poll, clock=steady)
+        self.poll_period_s = 1.0 / max(MIN_POLL_HZ, 2.0 * values['output_rate_hz'])
+        self.output_period_s = 1.0 / values['output_rate_hz']
+        self._last_stamp_ns: int | None = None
+        self.create_timer(self.poll_period_s, self._poll, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, clock=steady)
 
     # --- parameters ---------------------------------------------------------------------------
@@ -166,8 +173,11 @@ class ImuDriverNode(Node):
         if phase is not was:
             self._log_phase(phase)
         if samples:
-            stamp_ns = self.get_clock().now().nanoseconds
-            for sample in samples:
+            stamps = sample_stamps_ns(self.get_clock().now().nanoseconds, len(samples), self.poll_period_s,
+                                      len(self.driver.settings.required_types), self.port.baud,
+                                      self.output_period_s, self._last_stamp_ns)
+            self._last_stamp_ns = stamps[-1]
+            for sample, stamp_ns in zip(samples, stamps):
                 if sample.orientation_xyzw is not None:
                     self._orientation_xyzw = sample.orientation_xyzw
                 self.imu_pub.publish(self.imu_encoder.encode(stamp_ns, *self._orientation_xyzw,

@@ -26,7 +26,7 @@ from .imu_mounting import (
     quaternion_from_euler,
     rotation_angle_between,
 )
-from .wit_commands import DeviceConfiguration, baud_code
+from .wit_commands import BITS_PER_BYTE, DeviceConfiguration, baud_code
 from .wit_protocol import (
     Acceleration,
     Angle,
@@ -42,8 +42,26 @@ from .wit_protocol import (
     WitParser,
     content_names,
     content_of,
+    FRAME_LEN,
     decode_frame,
 )
+
+def sample_stamps_ns(poll_ns: int, count: int, poll_period_s: float, frames_per_cycle: int, baud: int,
+                     output_period_s: float, after_ns: int | None = None) -> list[int]:
+    """The stamps of the `count` samples one poll at poll_ns completed: when the device measured them
+    (docs/imu.md "Stamps"), not when the poll ran. The last sample's set finished arriving on average half
+    a poll period before the poll (bytes wait in the port for the next poll), and its device measured it
+    one cycle's transmission earlier (frames_per_cycle × 11 bytes at `baud`); samples completed by the same
+    (late) poll came one output period apart. Stamps always increase: none is at or before after_ns (the
+    previous stamp published)."""
+    delay_s = 0.5 * poll_period_s + frames_per_cycle * FRAME_LEN * BITS_PER_BYTE / baud
+    newest_ns = poll_ns - round(delay_s * 1e9)
+    stamps = [newest_ns - round((count - 1 - i) * output_period_s * 1e9) for i in range(count)]
+    floor_ns = after_ns if after_ns is not None else -math.inf
+    for i, stamp in enumerate(stamps):
+        stamps[i] = floor_ns = max(stamp, floor_ns + 1)
+    return stamps
+
 
 # --- one sample per output cycle ------------------------------------------------------------------
 

@@ -6,6 +6,10 @@ set on it, and obeys the configuration commands. A baud mismatch is emulated thr
 speed: pyserial sets the speed on the slave, and tcgetattr on the master returns the slave's settings,
 so the emulator knows the host's baud; while it differs from its own, the emulator writes random bytes
 instead of frames and ignores what the host sends, as a UART at the wrong rate would.
+
+A cycle holds the values of the moment it starts and reaches the host after its transmission time at
+the baud (10 bits a byte), as the device's UART delivers it: imu_driver stamps samples with that moment
+(docs/imu.md "Stamps"). Written at once, the emulated cycle arrived earlier than a real one.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ import tty
 from pathlib import Path
 
 from wmr_hw_bridge.imu_mounting import quaternion_from_euler
-from wmr_hw_bridge.wit_commands import BAUD_CODES, OUTPUT_RATE_CODES, UNLOCK_KEY, UNLOCK_VALID_S, Register
+from wmr_hw_bridge.wit_commands import BAUD_CODES, BITS_PER_BYTE, OUTPUT_RATE_CODES, UNLOCK_KEY, UNLOCK_VALID_S, Register
 from wmr_hw_bridge.wit_protocol import (
     STANDARD_GRAVITY_M_S2,
     Acceleration,
@@ -62,6 +66,7 @@ class EmulatedImu:
         self._unlocked_until = -math.inf
         self._received = bytearray()
         self._rng = random.Random(3)
+        self._sending: tuple[float, bytes] | None = None   # (when its last byte is on the line, the cycle)
         self._master = self._slave = None
         self._stop = threading.Event()
         self._plug()
@@ -113,6 +118,7 @@ class EmulatedImu:
             return
         os.close(self._master)
         os.close(self._slave)
+        self._sending = None
         self._master = self._slave = None
         self.link.unlink(missing_ok=True)
 
@@ -123,13 +129,16 @@ class EmulatedImu:
             with self.lock:
                 if self._master is not None:
                     self._read_commands(now)
-                    if now >= next_cycle_s:
-                        self._write_cycle()
+                    if self._sending is not None and now >= self._sending[0]:
+                        self._write(self._sending[1])
+                        self._sending = None
+                    if now >= next_cycle_s and self._sending is None:
+                        data = self.cycle()   # measured now, on the host once transmitted
+                        self._sending = (now + len(data) * BITS_PER_BYTE / self.baud, data)
                         next_cycle_s = max(next_cycle_s + 1.0 / self.rate_hz, now)
             time.sleep(0.002)
 
-    def _write_cycle(self) -> None:
-        data = self.cycle()
+    def _write(self, data: bytes) -> None:
         if self.host_baud != self.baud:
             data = self._rng.randbytes(len(data))
         try:

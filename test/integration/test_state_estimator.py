@@ -1,5 +1,6 @@
 """state_estimator through real rclpy: the lockstep graph sim_stub(robot) → state_estimator → controller."""
 import math
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -360,3 +361,42 @@ def test_the_estimate_is_held_until_the_robot_has_stood_still_for_publish_after_
         assert spin_until(executor, lambda: len(out) == 140 - 101)
         assert out[0].header.stamp.nanosec == 510_000_000    # stood still 0.5 s (10 ms ... 510 ms)
         assert node.held == 101
+
+
+def test_real_time_a_step_takes_the_imu_sample_nearest_it_once_the_next_odometry_or_a_later_imu_sample_came():
+    """docs/estimation.md §3.5, §6.1: in real time a step is held until the IMU samples nearest it can have come
+    (the next odometry sample came, or an IMU sample stamped beyond half an odometry period after it) and takes
+    the newest one stamped within half a period of it, once; on its own arrival it took the newest sample in,
+    which in the mock-hardware graph was 4-14 ms older than the step and cost the estimator 3-5× its error."""
+    from rclpy.serialization import serialize_message  # noqa: PLC0415
+
+    with ros_executor() as executor:
+        node = StateEstimatorNode(context=executor.context)
+        used = []
+        step = node.filter.step
+        node.filter.step = lambda t, odom, imu: used.append((round(t * 1e3 - base_ms), imu and imu.gyro[2])) \
+            or step(t, odom, imu)
+        base = time.time_ns() - 1_000_000_000
+        base_ms, ms = base / 1e6, 1_000_000
+
+        def imu(stamp_ms, gyro_z):
+            msg = _imu(base + stamp_ms * ms)
+            msg.angular_velocity.z = gyro_z
+            node._on_imu(serialize_message(msg))
+
+        def odom(stamp_ms):
+            node._on_odom(serialize_message(_odometry(base + stamp_ms * ms)))
+
+        odom(0)                   # the first step: at once
+        imu(2, 0.1)
+        imu(7, 0.2)               # nearer the step of 5 than the sample of 2
+        odom(5)                   # held: the IMU has not passed 7.5
+        assert used == [(0, None)]
+        odom(10)                  # releases 5
+        imu(18, 0.3)              # past 12.5: releases 10 (no sample within 2.5 ms of it)
+        odom(15)                  # 18 is past 17.5: at once, and 18 is not within 2.5 ms of 15
+        odom(20)
+        imu(31, 0.4)              # releases 20, with 18
+        assert used == [(0, None), (5, 0.2), (10, None), (15, None), (20, 0.3)]
+        assert node.refused == {'odom': 0, 'imu': 0, 'fix': 0}
+        node.destroy_node()

@@ -34,6 +34,7 @@ from wmr_hw_bridge.wit_driver import (
     OrientationSource,
     PlausibilityLimits,
     WitImuDriver,
+    sample_stamps_ns,
 )
 from wmr_hw_bridge.wit_protocol import (
     ACCELERATION_LSB_M_S2,
@@ -601,3 +602,14 @@ def test_bit_flipped_samples_that_pass_the_checksum_are_dropped_and_counted():
         assert sample.angular_velocity_rad_s == pytest.approx((0.0, 0.0, 0.75), abs=1e-3), name
     assert driver.status().rejected_samples == len(bad_cycles)
     assert driver.status().last_rejection.startswith('temperature')
+
+
+def test_samples_are_stamped_when_the_device_measured_them_not_when_the_poll_ran():
+    """docs/imu.md "Stamps": half a poll period (the mean wait in the port) and the cycle's transmission at the
+    baud before the poll; samples completed by one late poll an output period apart; always increasing."""
+    transmission_ns = round(3 * 11 * 10 / 115200 * 1e9)        # acceleration, angular rate, angle: 2.86 ms
+    [stamp] = sample_stamps_ns(1_000_000_000, 1, 0.005, 3, 115200, 0.01)
+    assert stamp == 1_000_000_000 - 2_500_000 - transmission_ns
+    late = sample_stamps_ns(1_000_000_000, 3, 0.005, 3, 115200, 0.01)
+    assert np.diff(late).tolist() == [10_000_000, 10_000_000] and late[-1] == stamp
+    assert sample_stamps_ns(1_000_000_000, 3, 0.005, 3, 115200, 0.01, after_ns=late[1]) == [late[1] + 1, late[1] + 2, stamp]
