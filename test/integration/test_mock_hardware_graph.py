@@ -30,8 +30,12 @@ max 1.14 m at load 7) from hw_bridge stamping odometry 30 ms early (misaligned w
 accelerometer update following forces its tyre model cannot explain. After both fixes a wheel could still
 pass hw_bridge's 40 rad/s plausibility limit at the start, because mock_board's torque mode had no
 back-EMF limit (its refused samples rebaselined the counts: lost ticks, a heading error no sensor here
-sees); mock_board's drive now limits the torque by the bus voltage as the firmware does. At load 1:
-true max 21.9 / 45.7 mm, estimator RMS 24.2 mm, η̇ RMS 1.9 mm/s (no fixes: encoders and IMU only).
+sees); mock_board's drive now limits the torque by the bus voltage as the firmware does. The estimator
+was then still 3-5× worse than offline (RMS 45-83 mm from the circle at load 1): the IMU samples it took
+were 5-14 ms older than the odometry step they went with (imu_driver stamped at the poll, the node paired
+by arrival; docs/estimation.md §6.1). After that fix, at load 1: from the circle true max 9.7-21.7 /
+9.6-38.2 mm, estimator RMS 4.0-21.5 mm, η̇ RMS 1.3-1.8 mm/s; from the centre estimator RMS 19-22 mm
+(no fixes: encoders and IMU only).
 """
 import math
 import signal
