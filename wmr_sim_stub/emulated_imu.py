@@ -51,13 +51,13 @@ class EmulatedImu:
     """
 
     def __init__(self, link: Path, *, baud: int = 115200, rate_hz: float = 50.0,
-                 content: OutputContent = FACTORY_CONTENT) -> None:
+                 content: OutputContent = FACTORY_CONTENT, values: tuple | None = None) -> None:
         self.link = link
         self.flash = (content, rate_hz, baud)
         self.content, self.rate_hz, self.baud = self.flash
-        self.acceleration_m_s2 = (0.5, -0.25, STANDARD_GRAVITY_M_S2)
-        self.angular_velocity_rad_s = (0.01, -0.02, 0.75)
-        self.angles_rad = (0.02, -0.03, 1.0)
+        # the physical values (acceleration, angular velocity, angles) of the first cycle, measured at once
+        self.acceleration_m_s2, self.angular_velocity_rad_s, self.angles_rad = values or (
+            (0.5, -0.25, STANDARD_GRAVITY_M_S2), (0.01, -0.02, 0.75), (0.02, -0.03, 1.0))
         self.temperature_c = 31.5
         self.version = 0x4A2C
         self.commands: list[tuple[int, int]] = []   # understood, in arrival order

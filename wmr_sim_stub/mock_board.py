@@ -321,22 +321,27 @@ class BoardImu:
         pose = sim.ground_truth()
         self.model = RobotSensors(board.firmware.robot, sensors or RobotSensorConfig(fix_rate_hz=0.0), seed,
                                   (pose.x, pose.y, pose.yaw), fault)
-        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT)
         self._last_t: float | None = None
-        self.update()
+        # its first cycle, measured as the device starts, is of the plant, not of the emulator's defaults
+        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, values=self._values())
 
-    def update(self) -> None:
-        """Give the device the reading of the plant's present state (call after each board service)."""
+    def _values(self) -> tuple | None:
+        """The device's physical values of the plant's present state (None: the state has not moved on)."""
         with self.board.lock:
             sim = self.board.firmware.sim
             if sim.t == self._last_t:
-                return
+                return None
             reading = self.model.imu(sim, sim.t - self._last_t if self._last_t is not None else sim.control_period_s)
             self._last_t = sim.t
+        return reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)
+
+    def update(self) -> None:
+        """Give the device the reading of the plant's present state (call after each board service)."""
+        values = self._values()
+        if values is None:
+            return
         with self.device.lock:
-            self.device.acceleration_m_s2 = reading.accel
-            self.device.angular_velocity_rad_s = reading.gyro
-            self.device.angles_rad = (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)
+            self.device.acceleration_m_s2, self.device.angular_velocity_rad_s, self.device.angles_rad = values
 
     def stop(self) -> None:
         self.device.stop()
