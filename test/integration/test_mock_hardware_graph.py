@@ -34,8 +34,8 @@ sees); mock_board's drive now limits the torque by the bus voltage as the firmwa
 was then still 3-5× worse than offline (RMS 45-83 mm from the circle at load 1): the IMU samples it took
 were 5-14 ms older than the odometry step they went with (imu_driver stamped at the poll, the node paired
 by arrival; docs/estimation.md §6.1). After that fix, at load 1: from the circle true max 9.7-21.7 /
-9.6-38.2 mm, estimator RMS 4.0-21.5 mm, η̇ RMS 1.3-1.8 mm/s; from the centre estimator RMS 19-22 mm
-(no fixes: encoders and IMU only).
+9.6-38.2 mm, estimator RMS 2.2-21.5 mm, η̇ RMS 1.3-1.8 mm/s; from the centre estimator RMS 4.5-42 mm
+(16-33 before: the capture's share, not the IMU's) (no fixes: encoders and IMU only).
 """
 import math
 import signal
