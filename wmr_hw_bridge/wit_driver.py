@@ -31,6 +31,7 @@ from .wit_protocol import (
     Acceleration,
     Angle,
     AngularVelocity,
+    FRAME_LEN,
     ChipTime,
     Frame,
     FrameType,
@@ -42,9 +43,9 @@ from .wit_protocol import (
     WitParser,
     content_names,
     content_of,
-    FRAME_LEN,
     decode_frame,
 )
+
 
 def sample_stamps_ns(poll_ns: int, count: int, poll_period_s: float, frames_per_cycle: int, baud: int,
                      output_period_s: float, after_ns: int | None = None) -> list[int]:
