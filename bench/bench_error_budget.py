@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_estimator import CASES, COLUMNS, simulate_case  # noqa: E402
+from bench_estimator import CASES, COLUMNS, estimator_overrides, simulate_case  # noqa: E402
 
 TIMES_S = (1.0, 2.0, 4.0, 6.0, 10.0, 20.0, 30.0)
 
@@ -72,7 +72,7 @@ def main() -> None:
     parser.add_argument('--only', default='lemniscate', help='the cases whose label contains this')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE', help='an estimator.* value (repeatable)')
     args = parser.parse_args()
-    overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in args.set)}
+    overrides = estimator_overrides(args.set)
     for trajectory, scenario, start, fixes in CASES:
         label = f'{trajectory} {scenario} {"10 Hz fixes" if fixes else "no fixes"}'
         if args.only not in label:

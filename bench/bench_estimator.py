@@ -49,6 +49,11 @@ TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and 
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 
 
+def estimator_overrides(items: list[str]) -> dict:
+    """`--set NAME=VALUE` items as EstimatorConfig keyword values (an int where the value is whole digits)."""
+    return {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in items)}
+
+
 def simulate_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
                   sensors: RobotSensorConfig | None = None, imu: bool = True, estimator: dict | None = None,
                   imu_fault: str = ''):
@@ -124,7 +129,7 @@ def main() -> None:
     if args.table:
         table(args.seeds)
         return
-    overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split("=", 1) for item in args.set)}
+    overrides = estimator_overrides(args.set)
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run'
           + (f'; estimator {overrides}' if overrides else '') + (f'; IMU {args.imu_fault}' if args.imu_fault else ''))
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '

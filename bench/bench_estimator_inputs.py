@@ -31,7 +31,9 @@ from typing import NamedTuple
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_estimator import CASES as ISSUE_CASES, estimator_overrides  # noqa: E402
 from wmr_bringup.metrics import compute_metrics  # noqa: E402
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop  # noqa: E402
 from wmr_control.estimation import EstimatorConfig  # noqa: E402
@@ -39,10 +41,10 @@ from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
 from wmr_sim_stub.plant import scenario_by_name  # noqa: E402
-from wmr_sim_stub.sensors import RobotSensorConfig  # noqa: E402
+from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s  # noqa: E402
 
 LOST_PATH_M = 0.05          # a true max error above this: the loop lost the path
-START_POSES = {'circle': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}   # as bench_estimator.py
+START_POSES = {trajectory: start for trajectory, _, start, _ in ISSUE_CASES}   # bench_estimator.py's
 
 
 class Case(NamedTuple):
@@ -128,7 +130,8 @@ def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11, est
                                control_period_s=case.control_period_s, initial_pose=START_POSES[trajectory],
                                sensors='robot', robot_sensors=config, start_delay_s=case.start_delay_s,
                                trace=trace, imu_delivery=case.imu, counters=counters,
-                               estimator=EstimatorConfig(**estimator) if estimator else None)
+                               estimator=EstimatorConfig(**{'fix_hold_s': lockstep_fix_hold_s(config, case.control_period_s),
+                                                            **estimator}) if estimator else None)
     cpu = time.process_time() - started
     window = (duration_s / 2, duration_s)
     metrics = compute_metrics(run, window)
@@ -161,7 +164,7 @@ def main() -> int:
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='an estimator.* value for every case, e.g. distance_scale_std=0.03 (repeatable)')
     args = parser.parse_args()
-    overrides = {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in args.set)}
+    overrides = estimator_overrides(args.set)
     window = (args.duration / 2, args.duration)
     print(f'load average {", ".join(f"{v:.1f}" for v in os.getloadavg())}; friction {args.trajectory}, seed {args.seed}, '
           + (f'estimator {overrides}, ' if overrides else '') +

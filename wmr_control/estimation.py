@@ -641,10 +641,11 @@ class StateEstimator:
         gyro, bias removed, more than imu_stale_sigmas σ from the wheels' yaw rate of the same step (σ: both sensors'
         noise and model error and the bias estimate's). The wheels measure ω without slip (§1), so in a
         turn that changes fast a lagging IMU is seen at once; its accelerometer is from the same moment."""
-        m = self._model_var
+        _, wheel_yaw_rate_model, gyro_model = self._model_var
         error = gyro_z - prior.state[BG] - odom.omega_rad_s
+        variance = var_gyro + gyro_model + odom.var_omega + wheel_yaw_rate_model + prior.cov[BG, BG]
         scale = IMU_STALE_SCALE * odom.omega_rad_s
-        return error * error > self._imu_stale_chi2 * (var_gyro + m[2] + odom.var_omega + m[1] + prior.cov[BG, BG]) + scale * scale
+        return error * error > self._imu_stale_chi2 * variance + scale * scale
 
     def add_fix(self, t_f: float, fix: PoseFix) -> str:
         """Queue a fix stamped t_f; it is applied at its stamp once a step at or after
