@@ -42,6 +42,20 @@ CAPTURE_HOLD_S = 1.0   # the error within half the limit this long: the referenc
 
 
 
+def moved_on(state: PoseTwist, dt_s: float) -> PoseTwist:
+    """The state dt_s later, its pose moved on by its own twist (v, ω, η̇; heading at the interval's
+    midpoint: docs/model.md §2's ẋ = v cos θ − η̇ sin θ, ẏ = v sin θ + η̇ cos θ). A timer-stepped
+    controller compares the reference of its step's time with a measurement some ms older, by an age
+    that jitters with the executors; uncorrected, that jitter is a position error of v × age
+    (5-10 mm at 1 m/s) from one step to the next, which the gains turn into torque chatter
+    (docs/estimation.md §6.1)."""
+    heading = state.yaw + 0.5 * state.omega * dt_s
+    c, s = math.cos(heading), math.sin(heading)
+    return PoseTwist(state.x + (state.v * c - state.lateral_speed * s) * dt_s,
+                     state.y + (state.v * s + state.lateral_speed * c) * dt_s,
+                     state.yaw + state.omega * dt_s, state.v, state.omega, state.lateral_speed)
+
+
 class ImuSample(NamedTuple):
     """Gyro z [rad/s] and specific force in imu_link [m/s²]."""
 
@@ -274,6 +288,9 @@ class ControlSupervisor:
         else:
             lateral = 0.0
         state = PoseTwist(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
+        age_s = now_s - self._odom_t
+        if age_s > 0:          # a timer step after the odometry's moment: the state of the step's own time
+            state = moved_on(state, age_s)
         if not all(map(math.isfinite, state)):
             return f'measured state not finite: {tuple(state)!r}'
         return state

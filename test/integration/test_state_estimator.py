@@ -29,12 +29,14 @@ ON_CIRCLE = (5.0, 0.0, math.pi / 2)   # the circle's start point: the steady sta
 WINDOW = (6.0, DURATION_S)
 
 
-def run_graph():
-    """One lockstep run of the runner's robot-sensor graph (started on the circle), in one process."""
+def run_graph(lockstep: bool = True):
+    """One run of the runner's robot-sensor graph (started on the circle), in one process: in lockstep, or
+    with sim_stub free-running on its timer (`lockstep: false`, sim.launch.py lockstep:=false)."""
     options = RunOptions(sensors='robot', duration_s=DURATION_S)
     specs = graph_specs(options, DURATION_S, None)
     specs[-1].parameters['initial_pose'] = list(ON_CIRCLE)
     specs[-1].parameters['lockstep_timeout_s'] = 10.0    # a loaded CI machine stalls for seconds: never a missed step
+    specs[-1].parameters['lockstep'] = lockstep
     end = DURATION_S + options.start_delay_s
     with ros_executor() as executor:
         monitor = RunMonitor(context=executor.context)
@@ -84,6 +86,23 @@ def test_graph_reproduces_the_offline_loop(two_runs):
     # (a 1e-12 m change of the start moves max|e_y| by 0.5 %): the same figures within a few per cent
     for name in ('max_e_x_m', 'max_e_y_m', 'rms_e_x_m', 'rms_e_y_m'):
         assert getattr(live, name) == pytest.approx(getattr(reference, name), rel=0.05), name
+
+
+def test_free_running_graph_applies_the_late_fixes_at_their_stamps_and_tracks():
+    """sim_stub free-running (its own timer, the latest command; the nodes on its /clock) instead of in
+    lockstep, 10 Hz fixes published 80 ms after their stamps: every fix reaches the filter, none is too
+    late for its history, and the loop tracks (docs/estimation.md §6.1: real time with fixes, 2026-12-18:
+    the 60 s circle's figures equal the lockstep ones within 0.1 mm). The bound is loose: a loaded
+    machine delays the timer's steps and the commands (the latest one is applied, not the step's own)."""
+    _, run, errors, counters, status = run_graph(lockstep=False)
+    assert counters.missed == 0                      # (counts lockstep steps only: none free-running)
+    fixes = int(status['fixes_accepted']) + int(status['fixes_gated'])
+    assert fixes >= 0.8 * 10 * (DURATION_S + 1.0)    # 10 Hz over the run and its second at rest
+    assert int(status['fixes_late']) == 0 and int(status['fixes_refused']) == 0
+    assert int(status['fixes_accepted']) >= 0.9 * fixes
+    metrics = compute_metrics(run, WINDOW)
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.05
+    assert errors.max_position_m < 0.05 and errors.rms_lateral_speed_m_s < 0.01
 
 
 def _odometry(stamp_ns, frame='odom', var=1e-4, x=0.0):

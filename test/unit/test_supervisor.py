@@ -233,3 +233,21 @@ def test_a_capture_from_afar_is_allowed_while_the_error_does_not_grow():
     assert tracking(sup, 0.0, steps=5, odometry=far).health == Level.OK
     farther = far._replace(x=-1.5)
     assert tracking(sup, 0.03, odometry=farther).reason.startswith('tracking error')
+
+
+def test_a_timer_step_moves_the_odometry_on_to_its_own_time_so_a_jittering_age_makes_no_chatter():
+    """docs/estimation.md §6.1: a timer-stepped controller takes the latest odometry (an estimate) some ms
+    old, by an age that jitters with the executors. The state is moved on by its own twist to the step's
+    time: the torques are those of odometry stamped at the step (before, v × age, 2-12 mm here, entered the
+    position error and the torques jumped from step to step)."""
+    fresh, late = supervisor_with_reference(), supervisor_with_reference()
+    worst = 0.0
+    for k in range(400):                                   # 2 s on the circle, the robot on the reference
+        t = 0.05 + 0.005 * k
+        age = 0.002 if k % 2 else 0.012                    # the estimate's age at the step, jittering
+        fresh.set_odometry(t, _on_reference(t))
+        late.set_odometry(t - age, _on_reference(t - age), received_s=t - age + 0.001)
+        a, b = fresh.step(t), late.step(t)
+        assert a.health == b.health == Level.OK
+        worst = max(worst, abs(a.torque_left_nm - b.torque_left_nm), abs(a.torque_right_nm - b.torque_right_nm))
+    assert worst < 0.02, worst                             # N m (without moving it on: 2.4)
