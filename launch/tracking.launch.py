@@ -66,7 +66,10 @@ def generate_launch_description():
     def estimator_and_controller(context):
         """Behind the estimator the controller reads its estimate and no IMU of its own: two processes, or
         with one_process one (estimator_controller, which fixes those controller parameters itself)."""
+        # real time: the IMU is aligned with the odometry to a few ms only; its lateral accelerometer then
+        # corrects η̇ but not the pose (docs/estimation.md §3.16); on sim time the two share their stamps
         estimator_parameters = {'use_sim_time': use_sim_time,
+                                'estimator.accel_updates_pose': use_sim_time.perform(context) == 'true',
                                 'use_imu': LaunchConfiguration('estimator_use_imu', default='true'),
                                 'estimator.fix_hold_s': LaunchConfiguration('fix_hold_s', default='0.0'),
                                 'publish_after_rest_s': LaunchConfiguration('estimator_rest_s', default='0.0'),

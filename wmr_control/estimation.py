@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, Param, check_fields
+from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, Param, check_fields
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import RobotParams
 
@@ -47,6 +47,7 @@ ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral acceleromet
 MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
+POSE_CONSIDERED = (DX, DY, DTH)   # the accelerometer's consider states besides k with accel_updates_pose false (§3.16)
 IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
 
 
@@ -112,6 +113,9 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('imu_stale_sigmas', FLOAT, 5.0, 'an IMU sample whose gyro is farther than this many σ (and 3 %) from the wheels\' '
           'yaw rate of its step is stale: not used (§3.14)', gt=0, le=1e6),
     Param('max_dt_s', FLOAT, 0.5, 'a longer gap between steps restarts v, ω, ξ from the odometry (pose offset, biases, k, tilt kept; §3.5)', 's', gt=0, le=10.0),
+    Param('accel_updates_pose', BOOL, True, 'the lateral accelerometer also corrects the pose offset (D, δθ) through its '
+          'correlation with ξ; false: they are consider states of that update (the real-time graphs, whose IMU is '
+          'aligned with the odometry to a few ms only: §3.16)'),
 ))
 """The filter's noise model and behaviour (docs/estimation.md §4: every value and why), checked by EstimatorConfig."""
 _DEFAULTS = {p.name[len('estimator.'):]: p.default for p in ESTIMATOR_PARAMETERS}
@@ -167,6 +171,7 @@ class EstimatorConfig:
     imu_check_time_s: float = _DEFAULTS['imu_check_time_s']
     imu_stale_sigmas: float = _DEFAULTS['imu_stale_sigmas']
     max_dt_s: float = _DEFAULTS['max_dt_s']
+    accel_updates_pose: bool = _DEFAULTS['accel_updates_pose']
 
     def __post_init__(self) -> None:
         check_fields(self, ESTIMATOR_PARAMETERS, 'estimator.')
@@ -506,6 +511,7 @@ class StateEstimator:
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
         self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
+        self._accel_consider_pose = not cfg.accel_updates_pose
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self._Q_dt: dict[tuple[bool, float], np.ndarray] = {}   # Q_per_s[with accelerometer] · dt by (with, dt)
         self.reset()
@@ -967,6 +973,13 @@ class StateEstimator:
         gain = innovation / S_a
         x_new = [a + b * gain for a, b in zip(x, Ph)]
         x_new[K] = x[K]
+        if self._accel_consider_pose:     # D and δθ consider states too (§3.16): their gain rows zeroed likewise
+            for i in POSE_CONSIDERED:
+                x_new[i] = x[i]
+                for j in (*POSE_CONSIDERED, K):
+                    P[i, j] += Ph[i] * Ph[j] / S_a
+                    if j == K:
+                        P[K, i] += Ph[K] * Ph[i] / S_a
         if self._live:
             self.innovations['accel_y'].add(innovation, S_a)
         return x_new

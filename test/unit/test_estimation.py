@@ -640,3 +640,32 @@ def test_an_imu_lagging_the_odometry_is_not_used_where_it_is_stale_and_the_loop_
     stale = counters[-1][1]['imu_stale']
     assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.012, metrics
     assert (stale == 0) if lag_s == 0 else (stale > 1000), stale
+
+
+def _chattering_turn_with_a_lagging_imu(seed: int, config: EstimatorConfig) -> float:
+    """The open-loop plant, 1 s at rest then a turn whose torques chatter by ±0.6 N m at 15 Hz (as the
+    real-time graph's did, docs/estimation.md §6.1), sensed like the robot with a 100 Hz IMU one step
+    (5 ms) older than the odometry it goes with: the estimator's final position error [m]."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=seed, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), seed, (0.0, 0.0, 0.0))
+    est, previous, error = StateEstimator(ROBOT, config), None, math.nan
+    for k in range(1000):
+        odom, imu, _ = model.read(sim)
+        estimate = est.step(sim.t, odom, None if k % 2 else previous)
+        previous, truth = imu.estimator_input(), sim.ground_truth()
+        error = math.hypot(estimate.x_m - truth.x, estimate.y_m - truth.y)
+        chatter = 0.6 * math.copysign(1.0, math.sin(2 * math.pi * 15 * sim.t))
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.5 - chatter, 1.0 + chatter)))
+    return error
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_without_accel_pose_updates_a_few_ms_of_imu_lag_in_a_chattering_turn_costs_no_position(seed):
+    """§3.16: where the IMU is aligned with the odometry to a few ms only (real time), the lateral
+    accelerometer's updates of ξ moved the pose offset D by mm per sample through their correlation in a
+    transient (the mock-hardware graph's centre start scattered 6-25 mm); as consider states of that update
+    (accel_updates_pose false) the pose follows ξ's prediction only. Measured: 32-40 mm by default, 10-14 mm
+    without."""
+    default = _chattering_turn_with_a_lagging_imu(seed, EstimatorConfig())
+    considered = _chattering_turn_with_a_lagging_imu(seed, EstimatorConfig(accel_updates_pose=False))
+    assert considered < 0.02 and considered < 0.5 * default, (considered, default)
