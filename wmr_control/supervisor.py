@@ -6,7 +6,8 @@ either runs the tracking controller or commands zero torque with the reason (int
 older than its timeout, a non-finite value, e-stop). The controller's state is built as docs/controllers.md §15
 says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
 the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
-compensation off).
+compensation off). A step later than the odometry's stamp (a timer step) moves that state on by its own
+twist to the step's time (moved_on).
 
 Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived (node clock) is
 refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so

@@ -35,7 +35,9 @@ was then still 3-5× worse than offline (RMS 45-83 mm from the circle at load 1)
 were 5-14 ms older than the odometry step they went with (imu_driver stamped at the poll, the node paired
 by arrival; docs/estimation.md §6.1). After that fix, at load 1: from the circle true max 9.7-21.7 /
 9.6-38.2 mm, estimator RMS 2.2-21.5 mm, η̇ RMS 1.3-1.8 mm/s; from the centre estimator RMS 4.5-42 mm
-(16-33 before: the capture's share, not the IMU's) (no fixes: encoders and IMU only).
+(16-33 before: the capture's share, not the IMU's) (no fixes: encoders and IMU only). That scatter was the
+lateral accelerometer moving the pose offset through its correlation with η̇ in the capture, by the ms of
+the IMU's timing; in real time the pose is a consider state of that update (docs/estimation.md §3.16).
 """
 import math
 import signal
