@@ -24,6 +24,7 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -179,12 +180,20 @@ def _bound_middleware_teardown(deadline_s: float, exit_code: int) -> None:
     faulthandler.dump_traceback_later(deadline_s, exit=False)
 
 
+def _refuse_arguments(stop: StopRequest, reason: str) -> int:
+    """rcl refused the command line: `error: <reason>` and exit code 2, as for a refused parameter."""
+    print(f'error: {reason}', file=sys.stderr)
+    stop.ignore_from_now_on()
+    return 2
+
+
 def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | None = None,
               shutdown_deadline_s: float = SHUTDOWN_DEADLINE_S) -> int:
     """Init rclpy with `args` (--ros-args ...), build the nodes, spin until SIGINT/SIGTERM, exit 0.
 
     A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
-    cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback.
+    cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback;
+    so does a command line rcl refuses (an unknown ROS argument, a params file missing or not YAML).
     A node ends the process by setting its `finished` attribute (sim_stub at the end of a run).
     Once the nodes are built, the objects so far are frozen out of the cyclic GC (gc.freeze).
     A stop requested while the nodes are being built takes effect once they are built. Once the
@@ -197,7 +206,12 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
     """
     stop = StopRequest()
     stop.install()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.UnknownROSArgsError as error:   # `--ros-args --foo`
+        return _refuse_arguments(stop, f'unknown ROS arguments {error}')
+    except _rclpy.RCLError as error:   # a params file that is missing or not YAML, `-p` without name:=value, ...
+        return _refuse_arguments(stop, f'invalid ROS arguments: {error}')
     nodes: list[Node] = []
     executor = None
     result = 1   # an exception propagates

@@ -128,3 +128,33 @@ def test_a_bad_value_on_the_command_line_exits_2_with_the_reason(module, tmp_pat
                             timeout=60)
     assert result.returncode == 2, result.stderr
     assert f'error: {reason}' in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
+MALFORMED_COMMAND_LINES = {   # rcl refuses these in rclpy.init: each was a traceback, exit 1
+    'params file not YAML': (['--params-file', 'bad.yaml'], "Couldn't parse params file"),
+    'params file a list': (['--params-file', 'list.yaml'], "Couldn't parse params file"),
+    'params file missing': (['--params-file', 'missing.yaml'], 'Error opening YAML file'),
+    '-p without a value': (['-p', 'rate_hz'], "Couldn't parse parameter override rule"),
+    'unknown ROS argument': (['--foo'], "unknown ROS arguments ['--foo']"),
+}
+
+
+@pytest.mark.parametrize('case', MALFORMED_COMMAND_LINES)
+@pytest.mark.parametrize('module', ['wmr_control.controller_node', 'wmr_bringup.recorder_node'])
+def test_a_command_line_rcl_refuses_exits_2_with_the_reason(module, case, tmp_path):
+    (tmp_path / 'bad.yaml').write_text('controller:\n  ros__parameters:\n    rate_hz: [1,\n')
+    (tmp_path / 'list.yaml').write_text('- a\n- b\n')
+    arguments, reason = MALFORMED_COMMAND_LINES[case]
+    result = subprocess.run([sys.executable, '-m', module, '--ros-args', *arguments], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert 'error: ' in result.stderr and reason in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
+def test_a_wildcard_params_file_is_judged_like_any_value(tmp_path):
+    """`/**` applies to every node: a value of the wrong type in it is refused with the reason, and a name
+    no node declares is ignored (rclpy keeps undeclared overrides unused)."""
+    (tmp_path / 'all.yaml').write_text('/**:\n  ros__parameters:\n    rate_hz: fast\n    nonexistent: 3\n')
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.controller_node', '--ros-args', '--params-file',
+                             'all.yaml'], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and 'error: rate_hz must be a number' in result.stderr, result.stderr
