@@ -1,4 +1,4 @@
-"""Every executable ends cleanly on any number of SIGINT/SIGTERM, in any timing (docs/robot.md, "Stopping").
+"""Every executable ends cleanly on any number of SIGINT/SIGTERM (and on SIGHUP), in any timing (docs/robot.md, "Stopping").
 
 A terminal's Ctrl-C sends SIGINT to every process of the foreground group, and `ros2 launch` then
 sends each node its own SIGINT (then SIGTERM after sigterm_timeout, SIGKILL after sigkill_timeout).
@@ -27,13 +27,14 @@ from wmr_bringup.graph import ProcessGraph
 from wmr_bringup.runner import RunOptions, graph_specs
 
 pytestmark = pytest.mark.integration
-INT, TERM = signal.SIGINT, signal.SIGTERM
+INT, TERM, HUP = signal.SIGINT, signal.SIGTERM, signal.SIGHUP
 # (delay before the signal [s], signal): at once, and spaced so that a later one lands during the shutdown
 PATTERNS = {
     'one SIGINT': [(0.0, INT)],
     'two SIGINT at once': [(0.0, INT), (0.0, INT)],
     'three at once': [(0.0, INT), (0.0, INT), (0.0, TERM)],
     'three spaced': [(0.0, TERM), (0.05, INT), (0.3, INT)],
+    'SIGHUP': [(0.0, HUP)],                       # the terminal closed: it killed the process (exit 129)
 }
 BAD_OUTPUT = re.compile(r'FATAL|Fatal Python error|Aborted|terminate called|Traceback|KeyboardInterrupt|'
                         r'Failed to|context is invalid|error_already_set')

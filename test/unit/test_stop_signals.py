@@ -1,4 +1,4 @@
-"""StopRequest: the first SIGINT/SIGTERM is recorded, later ones change nothing, nothing is raised."""
+"""StopRequest: the first SIGINT/SIGTERM/SIGHUP is recorded, later ones change nothing, nothing is raised."""
 import os
 import signal
 
@@ -31,3 +31,15 @@ def test_after_the_stop_signals_are_ignored(saved_handlers):
     stop.ignore_from_now_on()
     os.kill(os.getpid(), signal.SIGINT)           # neither KeyboardInterrupt nor the default action
     assert not stop and all(signal.getsignal(s) is signal.SIG_IGN for s in STOP_SIGNALS)
+
+
+def test_a_hangup_is_a_stop_request_unless_the_process_was_started_under_nohup(saved_handlers):
+    stop = StopRequest()
+    stop.install()
+    os.kill(os.getpid(), signal.SIGHUP)           # the default action ended the process (exit 129)
+    assert stop.signal == signal.SIGHUP
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as nohup starts it
+    stop = StopRequest()
+    stop.install()
+    os.kill(os.getpid(), signal.SIGHUP)
+    assert not stop and signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
