@@ -27,6 +27,7 @@ import math
 import os
 import select
 import signal
+import sys
 import threading
 import time
 import tty
@@ -403,19 +404,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             truth = GroundTruthPublisher(args.namespace, DEFAULT_RATE_HZ if args.ground_truth_hz is None else args.ground_truth_hz)
         except Exception as error:   # a refused rate or namespace, or rclpy's own refusal
-            print(f'error: ground truth: {error}', flush=True)
+            say(f'error: ground truth: {error}')
             return 2
     try:
         try:
             board = MockBoard(args.link, baud=args.baud, **options)
         except (ValueError, OSError) as error:
-            print(f'error: {error}', flush=True)
+            say(f'error: {error}')
             return 2
         return serve(board, unplug_s=args.unplug_s, log_commands=args.log_commands, imu_link=args.imu_link,
                      imu_rate_hz=args.imu_rate_hz, imu_seed=args.seed, imu_fault=args.imu_fault, ground_truth=truth)
     finally:
         if truth is not None:
             truth.close()
+
+
+def say(line: str) -> None:
+    """Print a line of the board's log. A closed stdout (`mock_board ... | head -1`) loses the rest of
+    the log, not the board: the BrokenPipeError ended the process with a traceback (the host's link
+    gone with it); from then on the log goes to /dev/null."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: str | None = None,
@@ -426,26 +439,26 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
     sensing the same plant (BoardImu, broken as imu_fault says) is served beside it; ground_truth (a GroundTruthPublisher) is
     offered the plant's state after every pass."""
     def print_event(event: BoardEvent) -> None:
-        print(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip(), flush=True)
+        say(f'{event.t_s:.6f} {event.kind} {event.detail}'.rstrip())
 
-    print(board.path, flush=True)   # first line: what the host opens
-    print(f'pty {board.pty_name}', flush=True)
+    say(board.path)   # first line: what the host opens
+    say(f'pty {board.pty_name}')
     imu = None
     if imu_link:
         try:
             imu = BoardImu(imu_link, board, rate_hz=imu_rate_hz, seed=imu_seed, fault=imu_fault)
         except (ValueError, OSError) as error:
-            print(f'error: IMU: {error}', flush=True)
+            say(f'error: IMU: {error}')
             board.stop()
             return 2
-        print(f'imu {imu_link}', flush=True)
+        say(f'imu {imu_link}')
     for event in board.firmware.events:   # the boot, logged before the path could be printed
         print_event(event)
     board.firmware.on_event = print_event
     if log_commands:
         def print_command(message: Message, board_s: float) -> None:
             if isinstance(message, (WheelTorqueCommand, WheelDutyCommand)):
-                print(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}', flush=True)
+                say(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}')
         board.firmware.on_message = print_command
     requests: deque[Callable[[], None]] = deque()
     stop = StopRequest()
@@ -471,9 +484,9 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
             imu.stop()
         board.stop()
         firmware = board.firmware
-        print(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '
+        say(f'{firmware.now_s:.6f} exit tx_frames {firmware.tx_frames} tx_overflows {firmware.tx_overflows} '
               f'rx_frames {firmware.decoder.counters.frames} watchdog_trips {len(firmware.watchdog_trips)}'
-              + (f' ground_truth {ground_truth.published}' if ground_truth is not None else ''), flush=True)
+              + (f' ground_truth {ground_truth.published}' if ground_truth is not None else ''))
         stop.ignore_from_now_on()
     return 0
 

@@ -523,6 +523,39 @@ def test_the_process_prints_the_link_first_streams_telemetry_and_unplugs_on_sigu
     assert child.returncode == 0 and not os.path.lexists(link)
 
 
+@pytest.mark.realtime
+def test_a_closed_stdout_loses_the_log_not_the_board(tmp_path):
+    """`mock_board ... | head -1`: its first print into the closed pipe (BrokenPipeError) ended the process
+    with a traceback, the link gone with it. Now it serves on, through an unplug/replug and its events."""
+    link = tmp_path / 'board'
+    read_end, write_end = os.pipe()
+    os.close(read_end)                                             # the reader has gone before the first line
+    child = subprocess.Popen([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--link', str(link),
+                              '--telemetry-hz', '500', '--unplug-s', '1.0'], stdout=write_end,
+                             stderr=subprocess.PIPE, text=True)
+    os.close(write_end)
+
+    def telemetry_flows() -> bool:
+        port, decoder, telemetry = open_port(link), FrameDecoder(), []
+        deadline = time.monotonic() + 10
+        while len(telemetry) < 50 and time.monotonic() < deadline and child.poll() is None:
+            telemetry += [m for m in read_all(port, decoder) if isinstance(m, Telemetry)]
+            time.sleep(0.01)
+        port.close()
+        return len(telemetry) >= 50
+    try:
+        assert wait_until(lambda: os.path.lexists(link) or child.poll() is not None, timeout_s=30)
+        assert telemetry_flows(), child.poll()
+        child.send_signal(signal.SIGUSR1)                          # events printed: unplugged, replugged
+        assert wait_until(lambda: not os.path.lexists(link), timeout_s=30), 'no unplug'
+        assert wait_until(lambda: os.path.lexists(link) or child.poll() is not None, timeout_s=30), 'no replug'
+        assert telemetry_flows(), child.poll()
+    finally:
+        child.terminate()
+        stderr = child.communicate(timeout=20)[1]
+    assert child.returncode == 0 and 'Traceback' not in stderr, stderr
+
+
 def test_the_process_refuses_bad_arguments():
     result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', '--telemetry-hz', '5000'],
                             capture_output=True, text=True, timeout=60)
