@@ -22,9 +22,15 @@ def ros_parameters(path: Path) -> dict[str, Any]:
     """The `/**: ros__parameters:` mapping of a ROS parameter YAML file."""
     import yaml  # only needed when reading files
 
-    with open(path, encoding='utf-8') as f:
-        document = yaml.safe_load(f) or {}
     try:
-        return document['/**']['ros__parameters']
+        with open(path, encoding='utf-8') as f:
+            document = yaml.safe_load(f) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as error:   # ValueError with the file named, not a traceback
+        raise ValueError(f'{path}: not a YAML file: {error}') from None
+    try:
+        parameters = document['/**']['ros__parameters']
     except (KeyError, TypeError):
         raise ValueError(f'{path}: expected a "/**: ros__parameters:" block') from None
+    if not isinstance(parameters, dict):
+        raise ValueError(f'{path}: "/**: ros__parameters:" must be a mapping, got {parameters!r}')
+    return parameters

@@ -29,6 +29,8 @@ from wmr_common.parameters import FLOAT, Param, check_fields, require_number
 from wmr_control.geometry import wrap_angle
 from wmr_control.trajectories import (
     COLLINEAR_TURN_RAD,
+    MAX_COORDINATE_M,
+    MIN_LEG_M,
     DensePoints,
     TrajectorySample,
     Trajectory,
@@ -41,10 +43,6 @@ MAX_PLAN_POSES = 10_000
 MAX_CORNERS = 1_000
 """Most vertices a simplified plan may keep: more is noise, not a route (and bounds the simplification's
 time, one vectorised split per vertex)."""
-MAX_COORDINATE_M = 1e6
-"""Plan positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
-DUPLICATE_DISTANCE_M = 1e-6
-"""Consecutive poses closer than this are one point (a repeated pose carries no direction)."""
 REVERSAL_TURN_RAD = math.radians(150.0)
 """A simplified corner turning more than this is a reversal: the robot only drives forward."""
 REST_SPEED_M_S = 0.05
@@ -123,7 +121,7 @@ def check_plan(xy: np.ndarray) -> np.ndarray:
     if len(xy) == 1:
         raise ValueError('plan has one pose: a path needs at least two')
     step = np.hypot(*np.diff(xy, axis=0).T)
-    distinct = np.concatenate(([True], step > DUPLICATE_DISTANCE_M))
+    distinct = np.concatenate(([True], step > MIN_LEG_M))
     xy = xy[distinct]
     if len(xy) < 2:
         raise ValueError('plan poses are all the same point: nothing to follow')
@@ -264,7 +262,7 @@ def plan_path(plan_xy: np.ndarray, start: StartState, limits: PlanLimits) -> Way
             rejoin = simplified[k - 1] + (reach - along[k - 1]) / (along[k] - along[k - 1]) * (simplified[k] - simplified[k - 1])
         head = [origin, origin + length * heading] if moving else [origin]
         polyline = np.vstack(head + [rejoin[None], simplified[k:]])
-        polyline = polyline[np.concatenate(([True], np.hypot(*np.diff(polyline, axis=0).T) > DUPLICATE_DISTANCE_M))]
+        polyline = polyline[np.concatenate(([True], np.hypot(*np.diff(polyline, axis=0).T) > MIN_LEG_M))]
         if len(polyline) < 2:
             raise ValueError('the robot is already at the end of the plan')
         try:

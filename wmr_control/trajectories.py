@@ -215,6 +215,11 @@ class _Phase(NamedTuple):
 
 
 COLLINEAR_TURN_RAD = 1e-9  # a smaller turn at a waypoint is rounding of collinear points: no fillet
+MAX_COORDINATE_M = 1e6
+"""Waypoint (and plan) positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
+MIN_LEG_M = 1e-6
+"""Consecutive waypoints closer than this are one point (a repeated point carries no direction). Shorter
+legs broke the timing: 1e-13 m gave no phase at all (IndexError); 1e300 m a cruise at speed 0 (ZeroDivisionError)."""
 
 
 class WaypointPath(Trajectory):
@@ -344,9 +349,13 @@ class WaypointPath(Trajectory):
                 pieces = [(accel_len, a, peak2), (length - accel_len, -a, u_out)]
             s, speed = seg.s0, math.sqrt(u_in)
             for piece_len, accel, end2 in pieces:  # end2: v² at the end, exact (not accumulated)
-                if piece_len <= 1e-12 * max(length, 1.0):
-                    continue
                 end_speed = math.sqrt(end2)
+                if piece_len <= 1e-12 * max(length, 1.0):
+                    speed = end_speed   # the next piece starts at this one's end speed, not at its start
+                    continue
+                if accel == 0.0 and speed == 0.0:   # v² of the limit underflowed (max_speed_m_s = 1e-200)
+                    raise ValueError(f'segment {k} would be driven at 0 m/s: max_speed_m_s = {self.max_speed_m_s} '
+                                     f'and max_lateral_accel_m_s2 = {self.max_lateral_accel_m_s2} are too small')
                 duration = piece_len / speed if accel == 0.0 else (end_speed - speed) / accel
                 phases.append(_Phase(t, duration, s, speed, accel, k))
                 t += duration
@@ -382,9 +391,13 @@ def _checked_waypoints(waypoints: Sequence[Sequence[float]]) -> tuple[tuple[floa
         points.append((require_number(f'waypoints[{i}].x', point[0]), require_number(f'waypoints[{i}].y', point[1])))
     if len(points) < 2:
         raise ValueError(f'a waypoint path needs at least 2 waypoints, got {len(points)}')
+    for i, (x, y) in enumerate(points):
+        if max(abs(x), abs(y)) > MAX_COORDINATE_M:
+            raise ValueError(f'waypoints[{i}] {points[i]} is more than {MAX_COORDINATE_M:g} m from the origin')
     for i in range(len(points) - 1):
-        if points[i] == points[i + 1]:
-            raise ValueError(f'waypoints {i} and {i + 1} are the same point {points[i]}')
+        if math.dist(points[i], points[i + 1]) < MIN_LEG_M:
+            raise ValueError(f'waypoints {i} and {i + 1} are the same point {points[i]}'
+                             + ('' if points[i] == points[i + 1] else f' (closer than {MIN_LEG_M:g} m: {points[i + 1]})'))
     return tuple(points)
 
 

@@ -132,6 +132,19 @@ def test_user_errors_are_clear_messages_not_tracebacks(argv, message, capfd):
     assert err.startswith('wmr: error:') and message in err and 'Traceback' not in err
 
 
+@pytest.mark.parametrize('waypoints, message', [
+    ('[0.0, 0.0,\n', 'not a YAML file'),                                  # yaml's ParserError: a traceback
+    ('[0.0, 0.0, 1.0e+300, 0.0]\n', 'more than 1e+06 m from the origin'),  # ZeroDivisionError: a traceback
+    ('[0.0, 0.0, 1.0e-13, 0.0]\n', 'closer than 1e-06 m'),                 # IndexError: a traceback
+], ids=['not YAML', 'huge', 'a 1e-13 m leg'])
+def test_a_hostile_waypoint_file_is_a_clear_message(tmp_path, capfd, waypoints, message):
+    path = tmp_path / 'waypoints.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    waypoints: ' + waypoints)
+    assert main(['run', '--trajectory', str(path), '--duration', '0.5']) == 2
+    err = capfd.readouterr().err
+    assert err.startswith('wmr: error:') and message in err and 'Traceback' not in err, err
+
+
 def test_a_bag_without_the_needed_topics_is_refused(tmp_path, capfd):
     with BagWriter(tmp_path / 'diagnostics_only') as writer:
         writer.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',

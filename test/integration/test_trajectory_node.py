@@ -175,6 +175,22 @@ def test_invalid_parameter_in_a_process_exits_with_the_reason():
     assert "unknown trajectory 'spiral'" in result.stderr and 'Traceback' not in result.stderr
 
 
+@pytest.mark.parametrize('setting, reason', [
+    ('waypoints:=[0.0, 0.0, 1.0e-13, 0.0]', 'closer than 1e-06 m'),          # IndexError in the timing
+    ('waypoints:=[0.0, 0.0, 1.0e+300, 0.0]', 'more than 1e+06 m from the origin'),   # ZeroDivisionError
+    ('path.max_speed_m_s:=1.0e-200', 'would be driven at 0 m/s'),              # ZeroDivisionError
+    ('trajectory:=not_yaml.yaml', 'not a YAML file'),                          # yaml's ParserError
+], ids=['1e-13 m leg', 'huge', 'speed limit 1e-200', 'file not YAML'])
+def test_a_waypoint_path_no_check_foresaw_exits_2_with_the_reason(tmp_path, setting, reason):
+    """Each was a traceback (exit 1) from building the path at start-up."""
+    (tmp_path / 'not_yaml.yaml').write_text('/**:\n  ros__parameters:\n    waypoints: [0.0,\n')
+    trajectory = [] if setting.startswith('trajectory') else ['-p', 'trajectory:=room']
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.trajectory_node', '--ros-args', *trajectory,
+                             '-p', setting], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert reason in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
 def test_reports_what_it_published_on_diagnostics():
     with ros_executor() as executor:
         listener = Node('diagnostics_listener', context=executor.context)

@@ -300,6 +300,11 @@ def test_waypoint_file_and_parameter_override(tmp_path):
     (lambda: WaypointPath([(0, 0)]), 'at least 2 waypoints'),
     (lambda: WaypointPath([(0, 0), (1, 0), (1, 0), (2, 0)]), 'waypoints 1 and 2 are the same point'),
     (lambda: WaypointPath([(0, 0), (1, float('nan'))]), r'waypoints\[1\].y must be finite'),
+    # each of these four crashed the timing (IndexError: no phase; ZeroDivisionError: a cruise at 0 m/s)
+    (lambda: WaypointPath([(0, 0), (1e-13, 0)]), r'waypoints 0 and 1 are the same point .* \(closer than 1e-06 m'),
+    (lambda: WaypointPath([(0, 0), (1e300, 0)]), r'waypoints\[1\] .* is more than 1e\+06 m from the origin'),
+    (lambda: WaypointPath([(-1e308, 0), (1e308, 0)]), r'waypoints\[0\] .* is more than 1e\+06 m'),
+    (lambda: WaypointPath([(0, 0), (1, 0)], max_speed_m_s=1e-200), 'segment 0 would be driven at 0 m/s'),
     (lambda: WaypointPath([(0, 0), (1, 0, 0)]), r'waypoints\[1\] must be an \(x, y\) pair'),
     (lambda: WaypointPath([(0, 0), (1, 0), (0, 0)]), 'waypoint 1 .* reverses the direction'),
     (lambda: WaypointPath([(0, 0), (1, 0), (1, 1)], corner_radius_m=1.5), 'corner_radius_m = 1.5 m is too big'),
@@ -321,7 +326,26 @@ def test_bad_input_is_refused_with_the_reason(build, reason):
         build()
 
 
+def test_the_longest_legs_and_the_slowest_limits_accepted_are_timed():
+    """At the bounds just inside the refusals above: a finite, positive duration."""
+    for path in (WaypointPath([(-1e6, -1e6), (1e6, 1e6)]), WaypointPath([(0, 0), (1e-6, 0)]),
+                 WaypointPath([(0, 0), (1, 0), (1, 1)], max_speed_m_s=1e-150)):
+        assert 0 < path.duration_s < math.inf
+
+
 def test_bad_waypoint_files_are_refused(tmp_path):
+    not_yaml = tmp_path / 'not_yaml.yaml'
+    not_yaml.write_text('/**:\n  ros__parameters:\n    waypoints: [0.0, 0.0,\n')   # a YAMLError: a traceback
+    with pytest.raises(ValueError, match='not_yaml.yaml: not a YAML file'):
+        load_waypoints(not_yaml)
+    binary = tmp_path / 'binary.yaml'
+    binary.write_bytes(b'\x00\xff\xfe')
+    with pytest.raises(ValueError, match='binary.yaml: not a YAML file'):
+        load_waypoints(binary)
+    scalar = tmp_path / 'scalar.yaml'
+    scalar.write_text('/**:\n  ros__parameters: 5\n')
+    with pytest.raises(ValueError, match='must be a mapping'):
+        load_waypoints(scalar)
     flat = tmp_path / 'flat.yaml'
     flat.write_text('waypoints: [0, 0, 1, 0]\n')
     with pytest.raises(ValueError, match='ros__parameters'):
