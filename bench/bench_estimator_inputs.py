@@ -148,6 +148,7 @@ def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11, est
               'eta_rms': float(np.sqrt(np.mean(eta ** 2))),
               'finite': bool(np.isfinite(rows[:, col['est_x']:col['var_lateral_speed'] + 1]).all()),
               'counters': end, 'cpu_s': cpu,
+              'scales_released_s': next((t for t, c in counters if c['scale_releases']), None),
               'fixes_lost': fixes_still_come and end['fixes_accepted'] == last_quarter['fixes_accepted']}
     result['failed'] = [why for why, bad in (('NON-FINITE', not result['finite']),
                                              ('LOST THE PATH', max(metrics.max_e_x_m, metrics.max_e_y_m) > LOST_PATH_M),
@@ -181,6 +182,10 @@ def main() -> int:
         extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'),
                                                                  ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'),
                                                                  ('resets', 'resets')) if c[key])
+        if r['scales_released_s'] is not None:
+            extra += f' scales released at {r["scales_released_s"]:.0f} s'
+        elif c['scale_statistic_peak']:
+            extra += f' scale score peak {c["scale_statistic_peak"]:.1f}'
         failures += bool(r['failed'])
         print(f'{name:48s} {1e3 * r["max_e_x"]:7.2f} / {1e3 * r["max_e_y"]:7.2f} '
               f'{1e3 * r["est_rms"]:6.2f} / {1e3 * r["est_max"]:6.2f} {1e3 * r["eta_rms"]:7.2f} '

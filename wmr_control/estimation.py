@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, Param, check_fields
+from wmr_common.parameters import FLOAT, FLOAT_LIST, INT, STR, Param, check_fields
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import RobotParams
 
@@ -78,10 +78,17 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('initial_gyro_bias_rad_s', FLOAT, 0.01, 'initial σ of the gyro bias', 'rad/s', gt=0, le=1e6),
     Param('initial_accel_bias_m_s2', FLOAT, 0.1, 'initial σ of the accelerometer bias', 'm/s²', gt=0, le=1e6),
     Param('initial_force_scale_std', FLOAT, 0.25, 'initial σ of the lateral-force scale k', gt=0, le=1e6),
-    Param('distance_scale_std', FLOAT, 0.0, 'initial σ of the odometry distance scale ρ (wheel radius error); 0: ρ = 1, '
-          'not estimated; 0.03 for a robot.yaml not calibrated (§3.15)', ge=0, le=1.0),
-    Param('turn_scale_std', FLOAT, 0.0, 'initial σ of the odometry turn scale λ (track / radius error); 0: λ = 1, '
-          'not estimated; 0.03 for a robot.yaml not calibrated (§3.15)', ge=0, le=1.0),
+    Param('odometry_scales', STR, 'auto', 'the odometry scales ρ, λ: off (1, not estimated), on (estimated from the start) '
+          'or auto (1 until the fixes\' score test finds a scale error, then estimated for the run; §3.15)',
+          choices=('off', 'auto', 'on')),
+    Param('distance_scale_std', FLOAT, 0.03, 'σ of the odometry distance scale ρ (wheel radius error) once estimated; 0: ρ = 1, '
+          'never estimated (§3.15)', ge=0, le=1.0),
+    Param('turn_scale_std', FLOAT, 0.03, 'σ of the odometry turn scale λ (track / radius error) once estimated; 0: λ = 1, '
+          'never estimated (§3.15)', ge=0, le=1.0),
+    Param('scale_release_chi2', FLOAT, 30.0, 'auto: the score statistic of the scales (χ² with one degree per estimated scale) '
+          'above which they are released (§3.15)', gt=0, le=1e6),
+    Param('scale_test_fixes', INT, 600, 'auto: the exponential window of the score test, in accepted fixes (§3.15)',
+          ge=1, le=1000000),
     Param('rest_speed_m_s', FLOAT, 0.01, 'standstill: odometry speed below this', 'm/s', gt=0, le=1e6),
     Param('rest_yaw_rate_rad_s', FLOAT, 0.03, 'standstill: odometry yaw rate below this', 'rad/s', gt=0, le=1e6),
     Param('rest_time_s', FLOAT, 0.1, 'standstill: for this long (then the biases are calibrated)', 's', gt=0, le=1e6),
@@ -145,8 +152,11 @@ class EstimatorConfig:
     initial_gyro_bias_rad_s: float = _DEFAULTS['initial_gyro_bias_rad_s']
     initial_accel_bias_m_s2: float = _DEFAULTS['initial_accel_bias_m_s2']
     initial_force_scale_std: float = _DEFAULTS['initial_force_scale_std']
+    odometry_scales: str = _DEFAULTS['odometry_scales']
     distance_scale_std: float = _DEFAULTS['distance_scale_std']
     turn_scale_std: float = _DEFAULTS['turn_scale_std']
+    scale_release_chi2: float = _DEFAULTS['scale_release_chi2']
+    scale_test_fixes: int = _DEFAULTS['scale_test_fixes']
     rest_speed_m_s: float = _DEFAULTS['rest_speed_m_s']
     rest_yaw_rate_rad_s: float = _DEFAULTS['rest_yaw_rate_rad_s']
     rest_time_s: float = _DEFAULTS['rest_time_s']
@@ -347,6 +357,19 @@ class _Record:
     log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
     fix_distance_mean: float = 3.0  # exponentially weighted mean of the fixes' capped χ²(3) distances (§3.13)
     log_fix_noise_scale: float = 0.0   # ln of the factor on the fixes' covariance after this event (§3.13)
+    scales_released: bool = False   # odometry_scales auto: ρ, λ estimated from this event on (§3.15)
+    scale_sensitivity: tuple | None = None   # auto, while testing: Ψ = ∂(x, y, θ)/∂(ρ, λ), row-major 3 × 2 (§3.15)
+    scale_test: tuple | None = None   # auto: the score test's _ScaleTest after this event (§3.15)
+
+
+class _ScaleTest(NamedTuple):
+    """The score (Lagrange multiplier) test of the odometry scales at ρ = λ = 1 (docs/estimation.md §3.15),
+    sums over the accepted fixes with exponential weights w; 2 × 2 symmetric matrices as (00, 01, 11)."""
+
+    score: tuple = (0.0, 0.0)             # Σ w Ψᵀ S⁻¹ ν
+    variance: tuple = (0.0, 0.0, 0.0)     # the score's covariance at ρ = λ = 1: Σ w² Ψᵀ S⁻¹ Ψ
+    information: tuple = (0.0, 0.0, 0.0)  # Σ w Ψᵀ S⁻¹ Ψ (the scales' estimate at the release, §3.15)
+    statistic: float = 0.0                # scoreᵀ variance⁻¹ score: χ²(scales tested) when calibrated
 
 
 class Counters:
@@ -366,6 +389,8 @@ class Counters:
         self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.share seen (IMU_CHECK_REFUSE refuses): the margin
         self.fixes_refused = 0
         self.fixes_late = 0
+        self.scale_releases = 0           # odometry_scales auto: runs in which the score test released ρ, λ (§3.15)
+        self.scale_statistic_peak = 0.0   # the largest score statistic seen before a release (§3.15)
         self.resets = 0
         self.replays = 0
         self.last_refusal = ''
@@ -495,11 +520,18 @@ class StateEstimator:
         self._model_var = (cfg.wheel_speed_model_m_s ** 2, cfg.wheel_yaw_rate_model_rad_s ** 2, cfg.gyro_model_rad_s ** 2)
         lever = robot.imu_offset_m[0] - robot.cg_offset_m     # the ω̇ of the lateral force acts at d_x − a
         self._accel_model_var = cfg.accel_model_m_s2 ** 2 + (lever * cfg.yaw_rate_derivative_noise_rad_s2) ** 2
+        on = cfg.odometry_scales == 'on'
+        self._scales_from_start = on
+        # auto (§3.15): which scales the score test covers and is to release (0/1), their walks once released
+        auto = cfg.odometry_scales == 'auto' and bool(cfg.distance_scale_std or cfg.turn_scale_std)
+        self._scale_mask = (float(cfg.distance_scale_std > 0), float(cfg.turn_scale_std > 0))
+        self._scale_walk = (cfg.distance_scale_per_s * self._scale_mask[0], cfg.turn_scale_per_s * self._scale_mask[1])
+        self._scale_test_start = (_ScaleTest(), (0.0,) * 6) if auto else (None, None)
         rates = [cfg.drift_position_m2_per_s, cfg.drift_position_m2_per_s, cfg.drift_yaw_rad2_per_s,
                  cfg.speed_accel_m2_s3, cfg.yaw_accel_rad2_s3, cfg.lateral_accel_m2_s3,
                  cfg.gyro_bias_rad2_s3, cfg.accel_bias_m2_s5, cfg.accel_bias_m2_s5, cfg.force_scale_per_s,
-                 cfg.distance_scale_per_s if cfg.distance_scale_std else 0.0,   # a scale not estimated stays 1
-                 cfg.turn_scale_per_s if cfg.turn_scale_std else 0.0]
+                 cfg.distance_scale_per_s if on and cfg.distance_scale_std else 0.0,   # a scale not estimated stays 1
+                 cfg.turn_scale_per_s if on and cfg.turn_scale_std else 0.0]
         # process noise per second, without and with the accelerometer driving v (§3.1)
         self._k_noise_rate = cfg.force_scale_per_s
         self._slip_drift = cfg.slip_drift_s
@@ -546,6 +578,7 @@ class StateEstimator:
         """Forget everything (a new run): the next step initialises the filter on its odometry.
         keep_calibration (a gap in the same run): the tilt and the calibration state stay."""
         self._restart_from: tuple | None = None       # (state, covariance, gap s) carried over a gap
+        self._restart_scales: tuple = (False, *self._scale_test_start)   # (released, test, Ψ) carried over a gap
         self._history: list[_Record] = []
         self._pending_fixes: list[tuple[float, PoseFix]] = []
         self._next_fix_due = math.inf                    # the earliest t_f + fix_hold_s of the pending fixes
@@ -558,6 +591,7 @@ class StateEstimator:
         if not keep_calibration:
             self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
             self.calibration = 'waiting for rest'
+            self.scales_released_at: float | None = None     # the time of the step that released ρ, λ (§3.15)
         self.last_estimate: Estimate | None = None
 
     # --- inputs -------------------------------------------------------------------------------
@@ -595,6 +629,7 @@ class StateEstimator:
                 last = history[-1]
                 self.reset(keep_calibration=True)
                 self._restart_from = (last.state, last.cov, t - last_t)
+                self._restart_scales = (last.scales_released, last.scale_test, last.scale_sensitivity)
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
@@ -617,6 +652,7 @@ class StateEstimator:
         self._last_step = record
         if not history:
             record.state, record.cov = self._initial(odom)
+            record.scales_released, record.scale_test, record.scale_sensitivity = self._restart_scales
             if self._restart_from is not None:
                 self._carry_over(record.state, record.cov, *self._restart_from)
                 self._restart_from = None
@@ -627,6 +663,12 @@ class StateEstimator:
         self.counters.steps += 1
         self._release_fixes(t)
         self._trim(t)
+        newest = history[-1]
+        if newest.scale_sensitivity is not None:
+            self.counters.scale_statistic_peak = max(self.counters.scale_statistic_peak, newest.scale_test.statistic)
+        elif newest.scales_released and self.scales_released_at is None:
+            self.scales_released_at = t
+            self.counters.scale_releases += 1
         estimate = self._estimate(history[-1])
         if estimate is None:
             self.counters.resets += 1
@@ -726,7 +768,8 @@ class StateEstimator:
         P = np.diag([sx ** 2, sy ** 2, sth ** 2, odom.var_v, odom.var_omega, 0.01 ** 2,
                      cfg.initial_gyro_bias_rad_s ** 2, cfg.initial_accel_bias_m_s2 ** 2,
                      cfg.initial_accel_bias_m_s2 ** 2, cfg.initial_force_scale_std ** 2,
-                     cfg.distance_scale_std ** 2, cfg.turn_scale_std ** 2])
+                     cfg.distance_scale_std ** 2 if self._scales_from_start else 0.0,
+                     cfg.turn_scale_std ** 2 if self._scales_from_start else 0.0])
         return x, P
 
     _CARRIED = [DX, DY, DTH, BG, BAX, BAY, K, RHO, LAM]     # what a gap in the odometry does not change (§3.5)
@@ -757,8 +800,15 @@ class StateEstimator:
                                 step.var_accel if accel_x is not None else 0.0)
             if prev.log_k_noise_scale:
                 P[K, K] += self._k_noise_rate * math.expm1(prev.log_k_noise_scale) * dt
+            if prev.scales_released:      # auto: the scales' walks once the score test released them (§3.15)
+                P[RHO, RHO] += self._scale_walk[0] * dt
+                P[LAM, LAM] += self._scale_walk[1] * dt
+            psi = prev.scale_sensitivity
+            rec.scale_sensitivity = None if psi is None else self._propagate_scale_sensitivity(psi)
         else:            # a record's state and covariance are never changed once stored
             x, P = prev.state, prev.cov.copy()
+            rec.scale_sensitivity = prev.scale_sensitivity
+        rec.scales_released, rec.scale_test = prev.scales_released, prev.scale_test
         if rec.kind == 0:
             odom = rec.odom
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
@@ -1010,10 +1060,76 @@ class StateEstimator:
         if d2 > self.config.fix_gate_chi2:
             return x, P, f'gated (Mahalanobis² {d2:.1f})'
         self._adapt_k_noise(rec, innovation, S_inv)
+        if rec.scale_sensitivity is not None:
+            self._score_scales(rec, innovation, S_inv, P[:3, :3])
         K = P[:, :3] @ S_inv
         x = x + K @ innovation
         P = P - K @ P[:3, :]
+        if rec.scales_released and not prev.scales_released:
+            self._release_scales(x, P, rec)
         return x, P, f'ok {d2:.4f}'
+
+    def _propagate_scale_sensitivity(self, psi: tuple) -> tuple:
+        """The score test's Ψ = ∂(pose)/∂(ρ, λ) over the prediction just made (docs/estimation.md §3.15):
+        Ψ ← F_pp Ψ + F_p,scales, from the pose rows of the prediction's Jacobian (self._F, just written)."""
+        F = self._F
+        f_x, f_y = F.item(DX, DTH), F.item(DY, DTH)
+        mask_rho, mask_lam = self._scale_mask
+        x_rho, x_lam, y_rho, y_lam, th_rho, th_lam = psi
+        return (x_rho + f_x * th_rho + mask_rho * F.item(DX, RHO), x_lam + f_x * th_lam,
+                y_rho + f_y * th_rho + mask_rho * F.item(DY, RHO), y_lam + f_y * th_lam,
+                th_rho, th_lam + mask_lam * F.item(DTH, LAM))
+
+    def _score_scales(self, rec: _Record, innovation: np.ndarray, S_inv: np.ndarray, P_pose: np.ndarray) -> None:
+        """One accepted fix in the score test of ρ = λ = 1 (docs/estimation.md §3.15), on rec: the score
+        Ψᵀ S⁻¹ ν and its information Ψᵀ S⁻¹ Ψ join the exponentially weighted sums (window
+        scale_test_fixes), Ψ takes the fix's update (I − P_pp S⁻¹) Ψ, and a statistic scoreᵀ Var⁻¹ score
+        above scale_release_chi2 releases the scales for the rest of the run."""
+        test = rec.scale_test
+        psi = np.array(rec.scale_sensitivity).reshape(3, 2)
+        weighted = S_inv @ psi
+        g0, g1 = (innovation @ weighted).tolist()
+        (j00, j01), (_, j11) = (psi.T @ weighted).tolist()
+        keep = 1.0 - 1.0 / self.config.scale_test_fixes
+        u0, u1 = keep * test.score[0] + g0, keep * test.score[1] + g1
+        v00, v01, v11 = (keep * keep * v + j for v, j in zip(test.variance, (j00, j01, j11)))
+        information = tuple(keep * i + j for i, j in zip(test.information, (j00, j01, j11)))
+        det = v00 * v11 - v01 * v01
+        if det > 1e-6 * v00 * v11 > 0:
+            statistic = (v11 * u0 * u0 - 2.0 * v01 * u0 * u1 + v00 * u1 * u1) / det
+        elif v00 >= v11:      # one scale tested, or the two not told apart yet: the better observed one
+            statistic = u0 * u0 / v00 if v00 > 0 else 0.0
+        else:
+            statistic = u1 * u1 / v11
+        rec.scale_test = _ScaleTest((u0, u1), (v00, v01, v11), information, statistic)
+        rec.scale_sensitivity = tuple((psi - P_pose @ weighted).ravel().tolist())
+        rec.scales_released = statistic > self.config.scale_release_chi2
+
+    def _release_scales(self, x: np.ndarray, P: np.ndarray, rec: _Record) -> None:
+        """Release ρ, λ at the fix that made the score test fire (docs/estimation.md §3.15), in place on the
+        updated x and P: the scales take their estimate from the test's sums and the prior σ (linearised
+        least squares over the fixes so far, β = (Σ₀⁻¹ + Σ w Ψᵀ S⁻¹ Ψ)⁻¹ Σ w Ψᵀ S⁻¹ ν, P_β its inverse
+        information), the pose what that β would have made of it (Ψ β, covariance Ψ P_β Ψᵀ, cross Ψ P_β):
+        the two-stage (bias-separated) filter's recombination, so the evidence gathered before the release
+        is not lost. Ψ stops there."""
+        test, psi = rec.scale_test, np.array(rec.scale_sensitivity).reshape(3, 2)
+        rec.scale_sensitivity = None
+        i00, i01, i11 = test.information
+        cfg = self.config
+        active = [i for i, std in enumerate((cfg.distance_scale_std, cfg.turn_scale_std)) if std > 0]
+        information = np.array([[i00, i01], [i01, i11]])[np.ix_(active, active)]
+        information += np.diag([1.0 / (cfg.distance_scale_std, cfg.turn_scale_std)[i] ** 2 for i in active])
+        P_beta = np.linalg.inv(information)
+        beta = P_beta @ np.array(test.score)[active]
+        psi = psi[:, active]
+        scales = [(RHO, LAM)[i] for i in active]
+        x[scales] += beta
+        x[:3] += psi @ beta
+        cross = psi @ P_beta
+        P[:3, :3] += cross @ psi.T
+        P[np.ix_([0, 1, 2], scales)] = cross
+        P[np.ix_(scales, [0, 1, 2])] = cross.T
+        P[np.ix_(scales, scales)] = P_beta
 
     def _adapt_k_noise(self, rec: _Record, innovation: np.ndarray, S_inv: np.ndarray) -> None:
         """Covariance matching on k's process noise (docs/estimation.md §3.9), on rec: the accepted fixes'
@@ -1053,6 +1169,12 @@ class StateEstimator:
         else:
             return
         rec.log_fix_noise_scale = min(max(prev.log_fix_noise_scale + step, 0.0), self._log_fix_noise_max)
+
+    @property
+    def scale_statistic(self) -> float | None:
+        """odometry_scales auto: the score statistic of ρ = λ = 1 now (§3.15); None when not testing."""
+        test = self._history[-1].scale_test if self._history else None
+        return test.statistic if test is not None and not self._history[-1].scales_released else None
 
     @property
     def fix_noise_scale(self) -> float:

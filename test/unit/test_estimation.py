@@ -167,13 +167,13 @@ def test_configuration_values_of_any_type_are_refused_with_the_reason():
         EstimatorConfig(initial_pose_std=(1.0, 1.0))
 
 
-@pytest.mark.parametrize('scales_std', [0.0, 0.03])
-def test_estimates_are_consistent_over_20_seeds(scales_std):
+@pytest.mark.parametrize('scales', ['off', 'auto', 'on'])
+def test_estimates_are_consistent_over_20_seeds(scales):
     """The closed loop on the friction circle with 10 Hz fixes (started on the circle, 1 s at rest first):
     the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20;
-    also with the odometry scales estimated (§3.15)."""
+    also with the odometry scales estimated from the start or released by their score test (§3.15)."""
     robot, reference = ROBOT, discretise(make_trajectory('circle', duration_s=6.0), 100)
-    config = EstimatorConfig(distance_scale_std=scales_std, turn_scale_std=scales_std)
+    config = EstimatorConfig(odometry_scales=scales)
     per_seed = []
     for seed in range(20):
         trace = []
@@ -262,7 +262,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
     """predict + update_measurements (batched, whitened, sparse) against `_reference_step`, to 1e-9."""
     rng = np.random.default_rng(7)
     for _ in range(20):
-        est = StateEstimator(ROBOT, EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))   # the scales estimated
+        est = StateEstimator(ROBOT, EstimatorConfig(odometry_scales='on'))   # the scales estimated
         scale = SCALE.copy()
         x = (np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0, 1.01, 0.99])
              + rng.normal(0, 1, N_STATES) * scale)
@@ -331,8 +331,8 @@ def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
     driven, and a 0.3 m offset is no longer a lost filter but a plausible scale error."""
     sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
     model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
-    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, distance_scale_std=1e-3,
-                                                turn_scale_std=1e-3))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, odometry_scales='on',
+                                                distance_scale_std=1e-3, turn_scale_std=1e-3))
     cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
     for k in range(1000):
         odom, imu, _ = model.read(sim)
@@ -453,7 +453,7 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     uncalibrated = RobotSensorConfig(radius_error=0.01, track_error=-0.01)
     truth = (1 / 1.01, 0.99 / 1.01)
     errors = {}
-    for name, config in (('fixed', EstimatorConfig()), ('estimated', EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))):
+    for name, config in (('fixed', EstimatorConfig(odometry_scales='off')), ('estimated', EstimatorConfig(odometry_scales='on'))):
         est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=config)
         errors[name] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
         if name == 'fixed':
