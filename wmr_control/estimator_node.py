@@ -493,8 +493,19 @@ class StateEstimatorNode(Node):
             values['lateral_force_scale'] = f'{state[9]:.4f}'
             values['force_scale_noise_factor'] = f'{f.k_noise_scale:.3g}'   # docs/estimation.md §3.9
             values['fix_covariance_factor'] = f'{f.fix_noise_scale:.3g}'    # docs/estimation.md §3.13
-            values['odometry_scales'] = f'{state[10]:.5f} {state[11]:.5f}'   # distance ρ, turn λ: §3.15 (1 1 when not estimated)
+            values['odometry_scales'] = f'{state[10]:.5f} {state[11]:.5f} ({self._scales_mode()})'   # distance ρ, turn λ: §3.15
+            values['odometry_scale_releases'] = c.scale_releases
         return diagnostics.status(level, 'state_estimator', message, 'wmr_state_estimator', values)
+
+    def _scales_mode(self) -> str:
+        """odometry_scales' mode and, under auto, the score test's state (docs/estimation.md §3.15)."""
+        f, mode = self.filter, self.filter.config.odometry_scales
+        if mode != 'auto':
+            return mode
+        if f.scales_released_at is not None:
+            return f'auto: released at {f.scales_released_at:.1f} s'
+        statistic = f.scale_statistic
+        return 'auto: held at 1' + ('' if statistic is None else f', score {statistic:.1f} of {f.config.scale_release_chi2:g}')
 
     def _publish_diagnostics(self) -> None:
         diagnostics.publish(self.diagnostics_pub, self.get_clock().now().to_msg(), self.diagnostics_status())

@@ -71,7 +71,9 @@ def test_graph_is_deterministic_and_tracks_within_2_cm(two_runs):
     assert int(status['fix_recoveries']) == 0      # 1 % outliers never gate fix_recovery_count fixes in a row
     assert 1.0 <= float(status['force_scale_noise_factor']) < 2.0   # consistent fixes: k's noise barely adapted
     assert float(status['fix_covariance_factor']) == 1.0            # and their covariance believed (§3.13)
-    assert status['odometry_scales'] == '1.00000 1.00000'           # not estimated by default (§3.15)
+    # calibrated: the score test never releases the scales (§3.15)
+    assert status['odometry_scales'].startswith('1.00000 1.00000 (auto: held at 1, score ')
+    assert int(status['odometry_scale_releases']) == 0
 
 
 def test_graph_reproduces_the_offline_loop(two_runs):

@@ -473,6 +473,39 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     assert est.counters.resets == 2 and est.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
 
 
+def _same_estimates(rows_a, rows_b) -> bool:
+    return len(rows_a) == len(rows_b) and all(all(np.array_equal(u, v) for u, v in zip(a[1], b[1]))
+                                              for a, b in zip(rows_a, rows_b))
+
+
+def test_the_odometry_scales_auto_stay_1_on_a_calibrated_robot_and_release_on_a_radius_error():
+    """§3.15, odometry_scales auto: on a calibrated robot (10 Hz fixes, 40 s turning) the score test stays
+    quiet (its statistic active but under the threshold, no release) and every estimate is bit-equal to
+    the scales-off filter's; with robot.yaml's wheel radius 1 % off it releases the scales within 10 s,
+    counted once, ρ and λ reach 1/1.01 and the estimate stays within 1.5 cm where the scales-off filter
+    drifts past 5 cm. A replay of 16-step-late fixes decides and releases exactly as in order."""
+    off, _, rows_off = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='off'))
+    auto, _, rows_auto = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='auto'))
+    assert _same_estimates(rows_off, rows_auto) and np.array_equal(off.covariance, auto.covariance)
+    assert auto.counters.scale_releases == 0 and auto.scales_released_at is None
+    assert 0.0 < auto.counters.scale_statistic_peak < auto.config.scale_release_chi2
+    assert auto.scale_statistic is not None and auto.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
+    assert off.scale_statistic is None and off.counters.scale_statistic_peak == 0.0
+
+    uncalibrated = RobotSensorConfig(radius_error=0.01)
+    errors = {}
+    for mode in ('off', 'auto'):
+        est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=EstimatorConfig(odometry_scales=mode))
+        errors[mode] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
+    assert errors['auto'] < 0.015 and errors['off'] > 0.05, errors
+    assert est.counters.scale_releases == 1 and est.scales_released_at < 1.0 + 10.0 and est.scale_statistic is None
+    assert est.state[[RHO, LAM]] == pytest.approx([1 / 1.01, 1 / 1.01], abs=5e-4)   # the radius scales the turn too
+    late, _, _ = drive(3000, seed=1, sensors=uncalibrated, fixes_late_by=16)
+    on_time, _, _ = drive(3000, seed=1, sensors=uncalibrated)
+    assert on_time.counters.scale_releases == late.counters.scale_releases == 1
+    assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
+
+
 def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
     """§3.10: the prediction adds slip_drift_s (u sech²u η̇)² dt along the body's lateral axis only;
     nothing at rest or in full saturation, ≈ u² η̇² at small slip."""
