@@ -7,7 +7,10 @@ before the reference starts (standstill calibration); errors are TRUE errors (gr
 steady window (second half). Prints, per case and seed: the controller's max |e_x| / |e_y|, the
 estimator's position RMS / max and η̇ RMS, the filter's NEES over the fixes' (x, y, θ), and the
 estimator step (median, p90; a step with a late fix includes its replay) against the controller step
-of the same run (the ratio is the figure to compare: the machine's speed varies 2-3x with its load).
+of the same run (the ratio is the figure to compare: the machine's speed varies 2-3x with its load);
+then the whole run's early part: the estimator's position RMS / max over the start transient (0-4 s
+of the reference) and the first half, and the controller's true max error from 10 s to the second
+half (before 10 s the robot approaches the path from its start pose: that is not tracking).
 
     .venv/bin/python bench/bench_estimator.py [--seeds 3] [--quick] [--only lemniscate] [--set NAME=VALUE] [--table]
 """
@@ -47,6 +50,8 @@ CASES = [  # (trajectory, scenario, start pose, fixes)
 TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and C_α scaled, nominal friction
     Scenario('grip_x0.7', grip_scale=0.7), Scenario('grip_x1.3', grip_scale=1.3))}
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
+START_S = 4.0     # the start transient (full torque from the rest pose, the tyres slipping hardest): its own figure
+SETTLED_S = 10.0  # the controller's early figure starts here: the approach from the start pose is over (4-7 s)
 
 
 def estimator_overrides(items: list[str]) -> dict:
@@ -78,9 +83,12 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     run, tr, timings, window = simulate_case(trajectory, scenario, start, fixes, seed, duration_s, sensors, imu,
                                              estimator, imu_fault)
     metrics = compute_metrics(run, window)
+    settled = compute_metrics(run, (SETTLED_S, window[0]))    # the approach from the start pose is not tracking
     c = COLUMNS
-    inside = (tr[:, c['t']] >= window[0]) & (tr[:, c['t']] <= window[1])
+    t = tr[:, c['t']]
+    inside = (t >= window[0]) & (t <= window[1])
     ex, ey = tr[:, c['est_x']] - tr[:, c['x']], tr[:, c['est_y']] - tr[:, c['y']]
+    start, early = (t >= 0.0) & (t <= START_S), (t >= 0.0) & (t < window[0])
     eth = np.remainder(tr[:, c['est_yaw']] - tr[:, c['yaw']] + np.pi, 2 * np.pi) - np.pi
     position = np.hypot(ex, ey)[inside]
     lateral = (tr[:, c['est_lateral_speed']] - tr[:, c['lateral_speed']])[inside]
@@ -88,6 +96,9 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     return {'max_e_x': metrics.max_e_x_m, 'max_e_y': metrics.max_e_y_m,
             'est_rms': float(np.sqrt(np.mean(position ** 2))), 'est_max': float(position.max()),
             'eta_rms': float(np.sqrt(np.mean(lateral ** 2))), 'nees': float(np.mean(nees)),
+            'start_rms': float(np.sqrt(np.mean(np.hypot(ex, ey)[start] ** 2))), 'start_max': float(np.hypot(ex, ey)[start].max()),
+            'early_rms': float(np.sqrt(np.mean(np.hypot(ex, ey)[early] ** 2))), 'early_max': float(np.hypot(ex, ey)[early].max()),
+            'early_track_max': max(settled.max_e_x_m, settled.max_e_y_m),
             'estimator_us': statistics.median(timings['estimator']) * 1e6,
             'estimator_p90_us': statistics.quantiles(timings['estimator'], n=10)[-1] * 1e6,
             'controller_us': statistics.median(timings['controller']) * 1e6}
@@ -133,7 +144,10 @@ def main() -> None:
     print('AFNNDSC, robust gains, 200 Hz, robot sensors; true errors over the second half of each run'
           + (f'; estimator {overrides}' if overrides else '') + (f'; IMU {args.imu_fault}' if args.imu_fault else ''))
     print(f'{"case":34} {"seed":>4} {"max|e_x|":>9} {"max|e_y|":>9} {"est RMS":>8} {"est max":>8} {"η̇ RMS":>7} '
-          f'{"NEES(3)":>7} {"est µs p50/p90":>14} {"ctl µs":>7} {"est/ctl":>7}')
+          f'{"NEES(3)":>7} {"est µs p50/p90":>14} {"ctl µs":>7} {"est/ctl":>7}  '
+          f'{"est 0-4 s":>13} {"est 1st half":>13} {"max 10 s-":>9}')
+    print(f'{"":34} (whole run: est 0-4 s and est 1st half are the estimator\'s position RMS / max [mm] from the '
+          f'reference\'s start; max 10 s- the controller\'s true max error [mm] from 10 s to the second half, after the approach)')
     started = time.monotonic()
     for trajectory, scenario, start, fixes in CASES:
         label = f'{trajectory} {scenario} {"10 Hz fixes" if fixes else "no fixes"}'
@@ -148,7 +162,9 @@ def main() -> None:
             print(f'{label:34} {base + k:4d} {r["max_e_x"] * 1e3:7.2f}mm {r["max_e_y"] * 1e3:7.2f}mm '
                   f'{r["est_rms"] * 1e3:6.2f}mm {r["est_max"] * 1e3:6.2f}mm {r["eta_rms"] * 1e3:7.2f} '
                   f'{r["nees"]:7.2f} {r["estimator_us"]:6.0f} / {r["estimator_p90_us"]:5.0f} {r["controller_us"]:7.0f} '
-                  f'{r["estimator_us"] / r["controller_us"]:6.2f}x', flush=True)
+                  f'{r["estimator_us"] / r["controller_us"]:6.2f}x  '
+                  f'{r["start_rms"] * 1e3:5.1f} / {r["start_max"] * 1e3:5.1f} {r["early_rms"] * 1e3:5.1f} / {r["early_max"] * 1e3:5.1f} '
+                  f'{r["early_track_max"] * 1e3:9.2f}', flush=True)
         worst = max(max(r['max_e_x'], r['max_e_y']) for r in rows)
         print(f'{"":34} worst max error {worst * 1e3:.2f} mm, mean est RMS '
               f'{np.mean([r["est_rms"] for r in rows]) * 1e3:.2f} mm, mean η̇ RMS {np.mean([r["eta_rms"] for r in rows]) * 1e3:.2f} mm/s, '

@@ -503,6 +503,7 @@ class StateEstimator:
         # process noise per second, without and with the accelerometer driving v (§3.1)
         self._k_noise_rate = cfg.force_scale_per_s
         self._slip_drift = cfg.slip_drift_s
+        self._k_prior_var = cfg.initial_force_scale_std ** 2
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
         self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
@@ -809,7 +810,10 @@ class StateEstimator:
             P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
             c, s, eta_dot = self._slip_axis
-            q = self._slip_drift * self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot * dt
+            a = self.lateral.a
+            var_eta = P[XI, XI] - 2.0 * a * P[XI, W] + a * a * P[W, W]     # the filter's own η̇ variance
+            model = self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot
+            q = self._slip_drift * min(model, var_eta * self._k_prior_var / P[K, K]) * dt
             cross = -q * s * c
             P_new[DX, DX] += q * s * s
             P_new[DY, DY] += q * c * c

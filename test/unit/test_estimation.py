@@ -213,7 +213,10 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     u = (ROBOT.cornering_stiffness_n_per_rad / (ROBOT.tyre_friction_coefficient * ROBOT.wheel_normal_load_n)
          * eta_dot / math.hypot(x_prior[V], ROBOT.slip_regularisation_speed_m_s))
     sensitivity = u / math.cosh(u) ** 2          # ∂(F/μN)/∂ln C_α of F = μN tanh(u)
-    Q += cfg.slip_drift_s * sensitivity ** 2 * eta_dot ** 2 * dt * np.outer(lateral_axis, lateral_axis)
+    to_eta = np.zeros(N_STATES)
+    to_eta[[XI, W]] = 1.0, -est.lateral.a
+    cap = to_eta @ P @ to_eta * cfg.initial_force_scale_std ** 2 / P[K, K]     # η̇'s variance × k's prior / its own
+    Q += cfg.slip_drift_s * min(sensitivity ** 2 * eta_dot ** 2, cap) * dt * np.outer(lateral_axis, lateral_axis)
     P = F @ P @ F.T + Q
     rows = []
 
@@ -497,6 +500,53 @@ def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_se
     assert expected > 1e-9
     assert np.allclose(added[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18)
     assert np.count_nonzero(added[2:]) == 0 and np.count_nonzero(added[:, 2:]) == 0
+
+
+def test_the_slip_drift_is_at_most_the_filters_own_slip_variance_scaled_by_what_k_has_learnt():
+    """§3.10: the drift's slip error is capped at var(η̇) · σ_k0² / P_kk. In the full-torque start (η̇
+    0.25 m/s, u ≈ 0.8, k still at its prior) the model term (u sech²u η̇)² is 300× the filter's own η̇
+    variance, and the drift made D's σ 40-60 mm while the prediction stayed within 3 mm: the cap makes it
+    var(η̇) there; once k is learnt (σ_k 0.25 → 0.01) the cap is 625 × var(η̇) and the model term holds."""
+    cfg = EstimatorConfig()
+    est = StateEstimator(ROBOT, cfg)
+    v, omega, eta_dot = 1.8, 1.5, -0.25
+    x = [0.0, 0.0, 0.0, v, omega, eta_dot + ROBOT.cg_offset_m * omega, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+    theta = 0.3
+    pose0, pose1 = (0.0, 0.0, theta), (0.009 * math.cos(theta), 0.009 * math.sin(theta), theta)
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    model = cfg.slip_drift_s * est.lateral.stiffness_sensitivity_sq(v, eta_dot) * eta_dot ** 2 * PERIOD
+    var_xi, var_omega = 6e-3 ** 2, 1e-4      # the filter's η̇ σ in the start transient: ≈ 6 mm/s
+    var_eta = var_xi + ROBOT.cg_offset_m ** 2 * var_omega      # η̇ = ξ − a ω
+    for sigma_k, expected in ((cfg.initial_force_scale_std, cfg.slip_drift_s * var_eta * PERIOD), (0.01, model)):
+        P = np.diag([1e-6, 1e-6, 1e-6, 1e-4, var_omega, var_xi, 1e-8, 1e-4, 1e-4, sigma_k ** 2, 0.0, 0.0])
+        _, P_on = est.predict(x, P, PERIOD, pose0, pose1, None)
+        _, P_off = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=0.0)).predict(x, P, PERIOD, pose0, pose1, None)
+        assert np.allclose((P_on - P_off)[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18), sigma_k
+    assert model > 300 * cfg.slip_drift_s * var_eta * PERIOD
+
+
+def test_in_the_start_transient_the_estimate_with_fixes_is_no_worse_than_without():
+    """§3.10, the offline closed loop (AFNNDSC, friction, 1 s at rest, then full torque from the rest
+    pose): over the first 4 s the estimator's position RMS with 10 Hz fixes (σ 2 cm) against the same run
+    without them, mean over the circle (seeds 11-13) and the lemniscate (33-35). With the drift uncapped
+    its σ of 40-60 mm made the filter follow the fixes' noise: 7.0 mm with fixes against 4.6 without."""
+    rms = {True: [], False: []}
+    for trajectory, start, seeds in (('circle', (0.0, 0.0, 0.0), (11, 12, 13)), ('lemniscate', (0.0, -0.5, 0.0), (33, 34, 35))):
+        reference = discretise(make_trajectory(trajectory, duration_s=4.0), 200)
+        for seed in seeds:
+            for fixes in (True, False):
+                sensors = RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0)
+                trace = []
+                simulate_closed_loop(ROBOT, ControllerConfig(algorithm='afnndsc'), reference, scenario_by_name('friction'),
+                                     4.0, seed=seed, initial_pose=start, sensors='robot', robot_sensors=sensors,
+                                     estimator=EstimatorConfig(fix_hold_s=sensors.fix_latency_s + PERIOD),
+                                     start_delay_s=1.0, trace=trace)
+                rows = np.array(trace)
+                c = {name: i for i, name in enumerate(TRACE_FIELDS)}
+                error = np.hypot(rows[:, c['est_x']] - rows[:, c['x']], rows[:, c['est_y']] - rows[:, c['y']])
+                rms[fixes].append(float(np.sqrt(np.mean(error ** 2))))
+    print('0-4 s estimator RMS [mm], with fixes', np.round(np.array(rms[True]) * 1e3, 1), 'without', np.round(np.array(rms[False]) * 1e3, 1))
+    assert np.mean(rms[True]) <= np.mean(rms[False]), rms
 
 
 def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
