@@ -167,13 +167,13 @@ def test_configuration_values_of_any_type_are_refused_with_the_reason():
         EstimatorConfig(initial_pose_std=(1.0, 1.0))
 
 
-@pytest.mark.parametrize('scales_std', [0.0, 0.03])
-def test_estimates_are_consistent_over_20_seeds(scales_std):
+@pytest.mark.parametrize('scales', ['off', 'auto', 'on'])
+def test_estimates_are_consistent_over_20_seeds(scales):
     """The closed loop on the friction circle with 10 Hz fixes (started on the circle, 1 s at rest first):
     the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20;
-    also with the odometry scales estimated (§3.15)."""
+    also with the odometry scales estimated from the start or released by their score test (§3.15)."""
     robot, reference = ROBOT, discretise(make_trajectory('circle', duration_s=6.0), 100)
-    config = EstimatorConfig(distance_scale_std=scales_std, turn_scale_std=scales_std)
+    config = EstimatorConfig(odometry_scales=scales)
     per_seed = []
     for seed in range(20):
         trace = []
@@ -213,7 +213,10 @@ def _reference_step(est, x, P, dt, pose0, pose1, accel, wheel, gyro, at_rest, om
     u = (ROBOT.cornering_stiffness_n_per_rad / (ROBOT.tyre_friction_coefficient * ROBOT.wheel_normal_load_n)
          * eta_dot / math.hypot(x_prior[V], ROBOT.slip_regularisation_speed_m_s))
     sensitivity = u / math.cosh(u) ** 2          # ∂(F/μN)/∂ln C_α of F = μN tanh(u)
-    Q += cfg.slip_drift_s * sensitivity ** 2 * eta_dot ** 2 * dt * np.outer(lateral_axis, lateral_axis)
+    to_eta = np.zeros(N_STATES)
+    to_eta[[XI, W]] = 1.0, -est.lateral.a
+    cap = to_eta @ P @ to_eta * cfg.initial_force_scale_std ** 2 / P[K, K]     # η̇'s variance × k's prior / its own
+    Q += cfg.slip_drift_s * min(sensitivity ** 2 * eta_dot ** 2, cap) * dt * np.outer(lateral_axis, lateral_axis)
     P = F @ P @ F.T + Q
     rows = []
 
@@ -262,7 +265,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
     """predict + update_measurements (batched, whitened, sparse) against `_reference_step`, to 1e-9."""
     rng = np.random.default_rng(7)
     for _ in range(20):
-        est = StateEstimator(ROBOT, EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))   # the scales estimated
+        est = StateEstimator(ROBOT, EstimatorConfig(odometry_scales='on'))   # the scales estimated
         scale = SCALE.copy()
         x = (np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0, 1.01, 0.99])
              + rng.normal(0, 1, N_STATES) * scale)
@@ -331,8 +334,8 @@ def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
     driven, and a 0.3 m offset is no longer a lost filter but a plausible scale error."""
     sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
     model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
-    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, distance_scale_std=1e-3,
-                                                turn_scale_std=1e-3))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, odometry_scales='on',
+                                                distance_scale_std=1e-3, turn_scale_std=1e-3))
     cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
     for k in range(1000):
         odom, imu, _ = model.read(sim)
@@ -453,7 +456,7 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     uncalibrated = RobotSensorConfig(radius_error=0.01, track_error=-0.01)
     truth = (1 / 1.01, 0.99 / 1.01)
     errors = {}
-    for name, config in (('fixed', EstimatorConfig()), ('estimated', EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))):
+    for name, config in (('fixed', EstimatorConfig(odometry_scales='off')), ('estimated', EstimatorConfig(odometry_scales='on'))):
         est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=config)
         errors[name] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
         if name == 'fixed':
@@ -471,6 +474,39 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     assert est.counters.resets == 1 and est.state[[RHO, LAM]] == pytest.approx(learnt, abs=1e-6)
     est.step(0.1, at_rest)                                                      # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
+
+
+def _same_estimates(rows_a, rows_b) -> bool:
+    return len(rows_a) == len(rows_b) and all(all(np.array_equal(u, v) for u, v in zip(a[1], b[1]))
+                                              for a, b in zip(rows_a, rows_b))
+
+
+def test_the_odometry_scales_auto_stay_1_on_a_calibrated_robot_and_release_on_a_radius_error():
+    """§3.15, odometry_scales auto: on a calibrated robot (10 Hz fixes, 40 s turning) the score test stays
+    quiet (its statistic active but under the threshold, no release) and every estimate is bit-equal to
+    the scales-off filter's; with robot.yaml's wheel radius 1 % off it releases the scales within 10 s,
+    counted once, ρ and λ reach 1/1.01 and the estimate stays within 1.5 cm where the scales-off filter
+    drifts past 5 cm. A replay of 16-step-late fixes decides and releases exactly as in order."""
+    off, _, rows_off = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='off'))
+    auto, _, rows_auto = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='auto'))
+    assert _same_estimates(rows_off, rows_auto) and np.array_equal(off.covariance, auto.covariance)
+    assert auto.counters.scale_releases == 0 and auto.scales_released_at is None
+    assert 0.0 < auto.counters.scale_statistic_peak < auto.config.scale_release_chi2
+    assert auto.scale_statistic is not None and auto.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
+    assert off.scale_statistic is None and off.counters.scale_statistic_peak == 0.0
+
+    uncalibrated = RobotSensorConfig(radius_error=0.01)
+    errors = {}
+    for mode in ('off', 'auto'):
+        est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=EstimatorConfig(odometry_scales=mode))
+        errors[mode] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
+    assert errors['auto'] < 0.015 and errors['off'] > 0.05, errors
+    assert est.counters.scale_releases == 1 and est.scales_released_at < 1.0 + 10.0 and est.scale_statistic is None
+    assert est.state[[RHO, LAM]] == pytest.approx([1 / 1.01, 1 / 1.01], abs=5e-4)   # the radius scales the turn too
+    late, _, _ = drive(3000, seed=1, sensors=uncalibrated, fixes_late_by=16)
+    on_time, _, _ = drive(3000, seed=1, sensors=uncalibrated)
+    assert on_time.counters.scale_releases == late.counters.scale_releases == 1
+    assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
 
 
 def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
@@ -497,6 +533,53 @@ def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_se
     assert expected > 1e-9
     assert np.allclose(added[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18)
     assert np.count_nonzero(added[2:]) == 0 and np.count_nonzero(added[:, 2:]) == 0
+
+
+def test_the_slip_drift_is_at_most_the_filters_own_slip_variance_scaled_by_what_k_has_learnt():
+    """§3.10: the drift's slip error is capped at var(η̇) · σ_k0² / P_kk. In the full-torque start (η̇
+    0.25 m/s, u ≈ 0.8, k still at its prior) the model term (u sech²u η̇)² is 300× the filter's own η̇
+    variance, and the drift made D's σ 40-60 mm while the prediction stayed within 3 mm: the cap makes it
+    var(η̇) there; once k is learnt (σ_k 0.25 → 0.01) the cap is 625 × var(η̇) and the model term holds."""
+    cfg = EstimatorConfig()
+    est = StateEstimator(ROBOT, cfg)
+    v, omega, eta_dot = 1.8, 1.5, -0.25
+    x = [0.0, 0.0, 0.0, v, omega, eta_dot + ROBOT.cg_offset_m * omega, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+    theta = 0.3
+    pose0, pose1 = (0.0, 0.0, theta), (0.009 * math.cos(theta), 0.009 * math.sin(theta), theta)
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    model = cfg.slip_drift_s * est.lateral.stiffness_sensitivity_sq(v, eta_dot) * eta_dot ** 2 * PERIOD
+    var_xi, var_omega = 6e-3 ** 2, 1e-4      # the filter's η̇ σ in the start transient: ≈ 6 mm/s
+    var_eta = var_xi + ROBOT.cg_offset_m ** 2 * var_omega      # η̇ = ξ − a ω
+    for sigma_k, expected in ((cfg.initial_force_scale_std, cfg.slip_drift_s * var_eta * PERIOD), (0.01, model)):
+        P = np.diag([1e-6, 1e-6, 1e-6, 1e-4, var_omega, var_xi, 1e-8, 1e-4, 1e-4, sigma_k ** 2, 0.0, 0.0])
+        _, P_on = est.predict(x, P, PERIOD, pose0, pose1, None)
+        _, P_off = StateEstimator(ROBOT, EstimatorConfig(slip_drift_s=0.0)).predict(x, P, PERIOD, pose0, pose1, None)
+        assert np.allclose((P_on - P_off)[:2, :2], expected * np.outer(n, n), rtol=1e-6, atol=1e-18), sigma_k
+    assert model > 300 * cfg.slip_drift_s * var_eta * PERIOD
+
+
+def test_in_the_start_transient_the_estimate_with_fixes_is_no_worse_than_without():
+    """§3.10, the offline closed loop (AFNNDSC, friction, 1 s at rest, then full torque from the rest
+    pose): over the first 4 s the estimator's position RMS with 10 Hz fixes (σ 2 cm) against the same run
+    without them, mean over the circle (seeds 11-13) and the lemniscate (33-35). With the drift uncapped
+    its σ of 40-60 mm made the filter follow the fixes' noise: 7.0 mm with fixes against 4.6 without."""
+    rms = {True: [], False: []}
+    for trajectory, start, seeds in (('circle', (0.0, 0.0, 0.0), (11, 12, 13)), ('lemniscate', (0.0, -0.5, 0.0), (33, 34, 35))):
+        reference = discretise(make_trajectory(trajectory, duration_s=4.0), 200)
+        for seed in seeds:
+            for fixes in (True, False):
+                sensors = RobotSensorConfig(fix_rate_hz=10.0 if fixes else 0.0)
+                trace = []
+                simulate_closed_loop(ROBOT, ControllerConfig(algorithm='afnndsc'), reference, scenario_by_name('friction'),
+                                     4.0, seed=seed, initial_pose=start, sensors='robot', robot_sensors=sensors,
+                                     estimator=EstimatorConfig(fix_hold_s=sensors.fix_latency_s + PERIOD),
+                                     start_delay_s=1.0, trace=trace)
+                rows = np.array(trace)
+                c = {name: i for i, name in enumerate(TRACE_FIELDS)}
+                error = np.hypot(rows[:, c['est_x']] - rows[:, c['x']], rows[:, c['est_y']] - rows[:, c['y']])
+                rms[fixes].append(float(np.sqrt(np.mean(error ** 2))))
+    print('0-4 s estimator RMS [mm], with fixes', np.round(np.array(rms[True]) * 1e3, 1), 'without', np.round(np.array(rms[False]) * 1e3, 1))
+    assert np.mean(rms[True]) <= np.mean(rms[False]), rms
 
 
 def test_a_fix_stamped_far_after_the_odometry_is_refused_not_queued_for_good():
