@@ -57,6 +57,7 @@ class Case(NamedTuple):
     imu: ImuDelivery = ImuDelivery()
     encoder_ticks_scale: float = 1.0    # encoder resolution over robot.yaml's
     fixes_stop_half_way: bool = False   # the localiser fails at the window's start
+    imu_fault: str = ''                 # one of wmr_sim_stub.sensors.IMU_FAULTS
 
 
 BIASED = dict(gyro_bias_std_rad_s=math.radians(0.5), mount_roll_rad=math.radians(4.0), mount_pitch_rad=math.radians(-3.0))
@@ -95,6 +96,12 @@ CASES = {
     'IMU lagging 20 ms': Case(imu=ImuDelivery(lag_s=0.02)),
     'IMU lagging 40 ms': Case(imu=ImuDelivery(lag_s=0.04)),
     'IMU lagging 40 ms, no fixes': Case(sensors=dict(fix_rate_hz=0.0), imu=ImuDelivery(lag_s=0.04)),
+    'accelerometer stuck (gyro working)': Case(imu_fault='accel_stuck'),
+    'accelerometer stuck, no fixes': Case(sensors=dict(fix_rate_hz=0.0), imu_fault='accel_stuck'),
+    'accelerometer reads zeros': Case(imu_fault='accel_zero'),
+    'accelerometer reads zeros, no fixes': Case(sensors=dict(fix_rate_hz=0.0), imu_fault='accel_zero'),
+    'accelerometer x, y clipped at 0.5 m/s2': Case(imu_fault='accel_clipped'),
+    'accelerometer x, y clipped at 0.5 m/s2, no fixes': Case(sensors=dict(fix_rate_hz=0.0), imu_fault='accel_clipped'),
     # the fixes
     'no fixes': Case(sensors=dict(fix_rate_hz=0.0)),
     'fixes 1 Hz, 0.3 s late, 5 cm, 10 % outliers': Case(sensors=dict(fix_rate_hz=1.0, **BAD_FIXES)),
@@ -129,7 +136,7 @@ def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11, est
     run = simulate_closed_loop(robot, ControllerConfig(), points, scenario, duration_s, seed=seed,
                                control_period_s=case.control_period_s, initial_pose=START_POSES[trajectory],
                                sensors='robot', robot_sensors=config, start_delay_s=case.start_delay_s,
-                               trace=trace, imu_delivery=case.imu, counters=counters,
+                               trace=trace, imu_delivery=case.imu, counters=counters, imu_fault=case.imu_fault,
                                estimator=EstimatorConfig(**{'fix_hold_s': lockstep_fix_hold_s(config, case.control_period_s),
                                                             **estimator}) if estimator else None)
     cpu = time.process_time() - started
@@ -179,7 +186,7 @@ def main() -> int:
         r = run_case(case, args.trajectory, args.duration, args.seed, overrides)
         c = r['counters']
         extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'),
-                                                                 ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'),
+                                                                 ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'), ('accel lagging', 'accel_lagging'), ('accel failed', 'accel_failed'),
                                                                  ('resets', 'resets')) if c[key])
         failures += bool(r['failed'])
         print(f'{name:48s} {1e3 * r["max_e_x"]:7.2f} / {1e3 * r["max_e_y"]:7.2f} '

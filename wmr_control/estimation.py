@@ -48,6 +48,8 @@ MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source w
 IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that stops / resumes using the IMU (§3.12)
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
 IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
+IMU_LAGGING_SHARE = 0.1    # a share of stale samples above this: the IMU lags, its accelerometer is not used (§3.14)
+ACCEL_STUCK_SAMPLES = 20   # an accelerometer axis repeating one value this many samples while moving has failed (§3.16)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -363,6 +365,8 @@ class Counters:
         self.imu_disagreed = 0   # IMU samples not used: the IMU refused, its gyro contradicting the wheels' yaw rate (§3.12)
         self.imu_outside_band = 0   # single IMU samples not used, the gyro outside the wheels' band, the IMU not refused (§3.12)
         self.imu_stale = 0          # single IMU samples not used, the gyro 5 σ off the wheels' ω of its step (§3.14)
+        self.accel_lagging = 0      # IMU samples whose accelerometer is not used: the IMU lags (stale share > 0.1, §3.14)
+        self.accel_failed = 0       # IMU samples whose accelerometer is not used: it has failed (stuck, zeros, clipped; §3.16)
         self.imu_disagreement_peak = 0.0   # the largest ImuAgreement.share seen (IMU_CHECK_REFUSE refuses): the margin
         self.fixes_refused = 0
         self.fixes_late = 0
@@ -556,6 +560,10 @@ class StateEstimator:
         self._tilt_sum = [0.0, 0.0, 0.0]
         self._tilt_n = 0
         self.imu_check = ImuAgreement(self.config, self.imu_check.rest_offset if keep_calibration else 0.0)
+        self.imu_stale_share = 0.0     # the stale samples' share, averaged over imu_check_time_s (§3.14)
+        self._accel_last = (math.nan, math.nan)   # the accelerometer's last x, y and how often each repeated in a row
+        self._accel_repeats = [0, 0]
+        self.accel_failure = ''        # why the accelerometer is not used for the rest of the run ('' while it is: §3.16)
         if not keep_calibration:
             self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
             self.calibration = 'waiting for rest'
@@ -599,6 +607,10 @@ class StateEstimator:
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
+        moving = abs(odom.v_m_s) >= self.config.rest_speed_m_s or abs(odom.omega_rad_s) >= self.config.rest_yaw_rate_rad_s
+        if imu is not None and (self.accel_failure or self._accel_has_failed(imu.accel, moving)):
+            self.counters.accel_failed += 1
+            accel_base, var_accel = None, 0.0
         imu_agrees = self.imu_check.update(t, odom.omega_rad_s, gyro_z, at_rest, self._rest_since == t)
         self.counters.imu_disagreement_peak = max(self.counters.imu_disagreement_peak, self.imu_check.share)
         if not imu_agrees:
@@ -608,9 +620,16 @@ class StateEstimator:
             else:
                 self.counters.imu_outside_band += 1
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
-        elif gyro_z is not None and history and self._imu_is_stale(history[-1], odom, gyro_z, var_gyro):
-            self.counters.imu_stale += 1
-            accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
+        elif gyro_z is not None and history:
+            stale = self._imu_is_stale(history[-1], odom, gyro_z, var_gyro)
+            weight = min(1.0, (t - history[-1].t) / self.config.imu_check_time_s)
+            self.imu_stale_share += weight * (stale - self.imu_stale_share)
+            if stale:
+                self.counters.imu_stale += 1
+                accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
+            elif accel_base is not None and self.imu_stale_share > IMU_LAGGING_SHARE:
+                self.counters.accel_lagging += 1    # its gyro passed, but v̇ and the lateral force lag on their own
+                accel_base, var_accel = None, 0.0
         last = self._last_step
         omega_dot = (odom.omega_rad_s - last.odom.omega_rad_s) / (t - last.t) if history and last is not None else 0.0
         record = _Record(t, 0, (odom.x_m, odom.y_m, odom.yaw_rad), odom, accel_base, gyro_z, var_gyro, var_accel,
@@ -636,6 +655,23 @@ class StateEstimator:
             return self.counters.last_refusal
         self.last_estimate = estimate
         return estimate
+
+    def _accel_has_failed(self, accel, moving: bool) -> bool:
+        """Whether the accelerometer has failed (docs/estimation.md §3.16): its x or y axis repeated one value
+        for ACCEL_STUCK_SAMPLES samples in a row while the robot moves. A working MEMS accelerometer's
+        noise spans many of its steps (the HWT901B: σ 0.1 m/s², steps of 4.8 mm/s²), so that is a stuck
+        sensor, one reading zeros, or an axis clipped at its full scale; it stays refused for the run."""
+        repeats, last = self._accel_repeats, self._accel_last
+        for axis in (0, 1):
+            repeats[axis] = repeats[axis] + 1 if accel[axis] == last[axis] and moving else 0
+        self._accel_last = (accel[0], accel[1])
+        axis = 0 if repeats[0] >= ACCEL_STUCK_SAMPLES - 1 else 1 if repeats[1] >= ACCEL_STUCK_SAMPLES - 1 else -1
+        if axis < 0:
+            return False
+        self.accel_failure = (f'accelerometer {"xy"[axis]} read {accel[axis]:.4f} m/s² for {ACCEL_STUCK_SAMPLES} samples '
+                              'in a row while moving (stuck, zeros or clipped): not used for the rest of the run')
+        self.counters.last_refusal = self.accel_failure
+        return True
 
     def _imu_is_stale(self, prior: _Record, odom: OdometryInput, gyro_z: float, var_gyro: float) -> bool:
         """Whether the IMU sample of this step is older than its stamp says (docs/estimation.md §3.14): its

@@ -35,7 +35,8 @@ GYRO_RESOLUTION_RAD_S = math.radians(2000) / 32768
 ANGLE_RESOLUTION_RAD = math.pi / 32768
 LATERAL_SPEED_UNKNOWN_VARIANCE = 1e6   # twist covariance[7]: encoders cannot see slip (as hw_bridge)
 POSE_COVARIANCE_DIAGONAL = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)   # hw_bridge's default
-IMU_FAULTS = ('frozen', 'upside_down')
+IMU_FAULTS = ('frozen', 'upside_down', 'accel_stuck', 'accel_zero', 'accel_clipped')
+ACCEL_CLIP_M_S2 = 0.5      # the 'accel_clipped' fault's full scale on x and y (docs/estimation.md §3.16)
 """Broken IMUs the estimator must not trust (docs/estimation.md §3.12): `frozen` repeats its first reading
 (the robot at rest: gyro at its bias, a level robot's specific force); `upside_down` has its y and z axes
 flipped while its reported roll/pitch stay the mount's (a wrong frame in the driver)."""
@@ -260,6 +261,15 @@ class RobotSensors:
             return self._frozen
         if self.imu_fault == 'upside_down':
             return reading._replace(gyro=(gyro_q[0], -gyro_q[1], -gyro_q[2]), accel=(force_q[0], -force_q[1], -force_q[2]))
+        # a failed accelerometer beside a working gyro (§3.16): stuck at its first reading, reading zeros,
+        # or its x and y axes clipped at ±ACCEL_CLIP_M_S2
+        if self.imu_fault == 'accel_stuck':
+            self._frozen = self._frozen or reading
+            return reading._replace(accel=self._frozen.accel)
+        if self.imu_fault == 'accel_zero':
+            return reading._replace(accel=(0.0, 0.0, 0.0))
+        if self.imu_fault == 'accel_clipped':
+            return reading._replace(accel=(*(min(max(f, -ACCEL_CLIP_M_S2), ACCEL_CLIP_M_S2) for f in force_q[:2]), force_q[2]))
         return reading
 
     def _fixes(self, sim) -> list[FixReading]:

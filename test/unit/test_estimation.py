@@ -690,3 +690,40 @@ def test_an_imu_lagging_the_odometry_is_not_used_where_it_is_stale_and_the_loop_
     stale = counters[-1][1]['imu_stale']
     assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.012, metrics
     assert (stale == 0) if lag_s == 0 else (stale > 1000), stale
+    assert (counters[-1][1]['accel_lagging'] == 0) if lag_s == 0 else (counters[-1][1]['accel_lagging'] > 1000), counters[-1]
+
+
+@pytest.mark.parametrize('fault', ['accel_stuck', 'accel_zero', 'accel_clipped', ''])
+def test_a_failed_accelerometer_beside_a_working_gyro_is_refused_with_the_reason_and_the_loop_tracks(fault):
+    """§3.16, the offline closed loop (friction circle, 30 s, no fixes): an accelerometer stuck at its
+    first reading, reading zeros, or with x and y clipped at ±0.5 m/s², its gyro working. Fused, each lost
+    the path (0.8-8 m); refused once an axis repeats one value for ACCEL_STUCK_SAMPLES samples while
+    moving, the loop runs on the wheels and the gyro. A working accelerometer is never refused."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    counters = []
+    run = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'), 30.0,
+                               seed=11, sensors='robot', robot_sensors=RobotSensorConfig(fix_rate_hz=0.0), start_delay_s=1.0,
+                               imu_fault=fault, counters=counters)
+    metrics = compute_metrics(run, (15.0, 30.0))
+    end = counters[-1][1]
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.03, metrics
+    if fault:
+        assert end['accel_failed'] > 5000 and 'for the rest of the run' in end['last_refusal'], end   # from its first 0.1 s of motion
+        assert end['imu_disagreed'] == 0      # the gyro is used throughout
+    else:
+        assert end['accel_failed'] == 0, end
+
+
+def test_an_imu_lagging_40_ms_without_fixes_has_its_accelerometer_set_aside_and_the_loop_tracks():
+    """§3.14, the same loop without fixes: the gyro's stale test passes the samples taken where ω
+    happens to be steady, but their accelerometer lags v̇ and the lateral force all the same; fused, it
+    drove k to its bound 0.2 within 6 s and the loop lost the path (84 / 152 mm). While the stale share
+    is above IMU_LAGGING_SHARE the accelerometer is not used (the gyro still is, sample by sample)."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    counters = []
+    run = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'), 30.0,
+                               seed=11, sensors='robot', robot_sensors=RobotSensorConfig(fix_rate_hz=0.0), start_delay_s=1.0,
+                               imu_delivery=ImuDelivery(lag_s=0.04), counters=counters)
+    metrics = compute_metrics(run, (15.0, 30.0))
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.03, metrics
+    assert counters[-1][1]['accel_lagging'] > 1000, counters[-1]
