@@ -462,6 +462,8 @@ class StateEstimatorNode(Node):
             level, message = DiagnosticStatus.WARN, f'IMU refused: {self.reasons["imu"]}: wheels only'
         elif f.imu_check.disagrees:
             level, message = DiagnosticStatus.WARN, f'{f.imu_check.reason}: wheels only'
+        elif f.accel_failure:        # docs/estimation.md §3.16: the gyro is still fused
+            level, message = DiagnosticStatus.WARN, f.accel_failure
         elif self.refused['fix'] and not c.fixes_accepted:
             level, message = DiagnosticStatus.WARN, f'fixes refused: {self.reasons["fix"]}'
         elif self._holding:

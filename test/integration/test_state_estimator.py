@@ -400,3 +400,22 @@ def test_real_time_a_step_takes_the_imu_sample_nearest_it_once_the_next_odometry
         assert used == [(0, None), (5, 0.2), (10, None), (15, None), (20, 0.3)]
         assert node.refused == {'odom': 0, 'imu': 0, 'fix': 0}
         node.destroy_node()
+
+
+def test_a_stuck_accelerometer_is_refused_with_a_warning_and_the_gyro_still_fused():
+    """docs/estimation.md §3.16: the robot drives (0.5 m/s) while the IMU's accelerometer repeats one
+    reading: after ACCEL_STUCK_SAMPLES samples it is refused for the run, diagnostics WARN with the reason
+    and count the samples; the estimates keep coming (wheels and gyro)."""
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=50, imu_wait_s=60.0)
+        assert spin_until(executor, lambda: node.count_publishers('odom') and feeder.count_subscribers('odometry/filtered'))
+        for k in range(1, 41):
+            odom = _odometry(k * 5_000_000, x=0.0025 * k)
+            odom.twist.twist.linear.x = 0.5
+            imu_pub.publish(_imu(k * 5_000_000))
+            odom_pub.publish(odom)
+            assert spin_until(executor, lambda: len(out) == k)
+        status = node.diagnostics_status()
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.level == DiagnosticStatus.WARN and 'for the rest of the run' in status.message, status.message
+        assert int(values['accel_failed']) >= 20 and values['imu_disagreed'] == '0', values
