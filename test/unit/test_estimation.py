@@ -167,13 +167,13 @@ def test_configuration_values_of_any_type_are_refused_with_the_reason():
         EstimatorConfig(initial_pose_std=(1.0, 1.0))
 
 
-@pytest.mark.parametrize('scales_std', [0.0, 0.03])
-def test_estimates_are_consistent_over_20_seeds(scales_std):
+@pytest.mark.parametrize('scales', ['off', 'auto', 'on'])
+def test_estimates_are_consistent_over_20_seeds(scales):
     """The closed loop on the friction circle with 10 Hz fixes (started on the circle, 1 s at rest first):
     the average NEES of (x, y, θ) over 20 seeds lies within the two-sided 95 % bounds of χ²(3·20)/20;
-    also with the odometry scales estimated (§3.15)."""
+    also with the odometry scales estimated from the start or released by their score test (§3.15)."""
     robot, reference = ROBOT, discretise(make_trajectory('circle', duration_s=6.0), 100)
-    config = EstimatorConfig(distance_scale_std=scales_std, turn_scale_std=scales_std)
+    config = EstimatorConfig(odometry_scales=scales)
     per_seed = []
     for seed in range(20):
         trace = []
@@ -265,7 +265,7 @@ def test_the_fast_step_equals_the_textbook_formulation_on_random_states(case):
     """predict + update_measurements (batched, whitened, sparse) against `_reference_step`, to 1e-9."""
     rng = np.random.default_rng(7)
     for _ in range(20):
-        est = StateEstimator(ROBOT, EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))   # the scales estimated
+        est = StateEstimator(ROBOT, EstimatorConfig(odometry_scales='on'))   # the scales estimated
         scale = SCALE.copy()
         x = (np.array([0.01, -0.02, 0.003, 1.0, 0.2, 0.0, 0.001, 0.02, -0.03, 1.0, 1.01, 0.99])
              + rng.normal(0, 1, N_STATES) * scale)
@@ -334,8 +334,8 @@ def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
     driven, and a 0.3 m offset is no longer a lost filter but a plausible scale error."""
     sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
     model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
-    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, distance_scale_std=1e-3,
-                                                turn_scale_std=1e-3))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_count=recovery_count, odometry_scales='on',
+                                                distance_scale_std=1e-3, turn_scale_std=1e-3))
     cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
     for k in range(1000):
         odom, imu, _ = model.read(sim)
@@ -456,7 +456,7 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     uncalibrated = RobotSensorConfig(radius_error=0.01, track_error=-0.01)
     truth = (1 / 1.01, 0.99 / 1.01)
     errors = {}
-    for name, config in (('fixed', EstimatorConfig()), ('estimated', EstimatorConfig(distance_scale_std=0.03, turn_scale_std=0.03))):
+    for name, config in (('fixed', EstimatorConfig(odometry_scales='off')), ('estimated', EstimatorConfig(odometry_scales='on'))):
         est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=config)
         errors[name] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
         if name == 'fixed':
@@ -474,6 +474,39 @@ def test_the_odometry_scales_learn_an_uncalibrated_robot_yaml_from_the_fixes_and
     assert est.counters.resets == 1 and est.state[[RHO, LAM]] == pytest.approx(learnt, abs=1e-6)
     est.step(0.1, at_rest)                                                      # the clock jumped back: a new run
     assert est.counters.resets == 2 and est.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
+
+
+def _same_estimates(rows_a, rows_b) -> bool:
+    return len(rows_a) == len(rows_b) and all(all(np.array_equal(u, v) for u, v in zip(a[1], b[1]))
+                                              for a, b in zip(rows_a, rows_b))
+
+
+def test_the_odometry_scales_auto_stay_1_on_a_calibrated_robot_and_release_on_a_radius_error():
+    """§3.15, odometry_scales auto: on a calibrated robot (10 Hz fixes, 40 s turning) the score test stays
+    quiet (its statistic active but under the threshold, no release) and every estimate is bit-equal to
+    the scales-off filter's; with robot.yaml's wheel radius 1 % off it releases the scales within 10 s,
+    counted once, ρ and λ reach 1/1.01 and the estimate stays within 1.5 cm where the scales-off filter
+    drifts past 5 cm. A replay of 16-step-late fixes decides and releases exactly as in order."""
+    off, _, rows_off = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='off'))
+    auto, _, rows_auto = drive(8000, seed=1, config=EstimatorConfig(odometry_scales='auto'))
+    assert _same_estimates(rows_off, rows_auto) and np.array_equal(off.covariance, auto.covariance)
+    assert auto.counters.scale_releases == 0 and auto.scales_released_at is None
+    assert 0.0 < auto.counters.scale_statistic_peak < auto.config.scale_release_chi2
+    assert auto.scale_statistic is not None and auto.state[[RHO, LAM]] == pytest.approx([1.0, 1.0], abs=0)
+    assert off.scale_statistic is None and off.counters.scale_statistic_peak == 0.0
+
+    uncalibrated = RobotSensorConfig(radius_error=0.01)
+    errors = {}
+    for mode in ('off', 'auto'):
+        est, _, rows = drive(8000, seed=1, sensors=uncalibrated, config=EstimatorConfig(odometry_scales=mode))
+        errors[mode] = max(math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows[4000:])
+    assert errors['auto'] < 0.015 and errors['off'] > 0.05, errors
+    assert est.counters.scale_releases == 1 and est.scales_released_at < 1.0 + 10.0 and est.scale_statistic is None
+    assert est.state[[RHO, LAM]] == pytest.approx([1 / 1.01, 1 / 1.01], abs=5e-4)   # the radius scales the turn too
+    late, _, _ = drive(3000, seed=1, sensors=uncalibrated, fixes_late_by=16)
+    on_time, _, _ = drive(3000, seed=1, sensors=uncalibrated)
+    assert on_time.counters.scale_releases == late.counters.scale_releases == 1
+    assert np.array_equal(on_time.state, late.state) and np.array_equal(on_time.covariance, late.covariance)
 
 
 def test_the_slip_drift_grows_d_along_the_lateral_axis_by_the_tyres_stiffness_sensitivity():
