@@ -37,7 +37,7 @@ by arrival; docs/estimation.md §6.1). After that fix, at load 1: from the circl
 9.6-38.2 mm, estimator RMS 2.2-21.5 mm, η̇ RMS 1.3-1.8 mm/s; from the centre estimator RMS 4.5-42 mm
 (16-33 before: the capture's share, not the IMU's) (no fixes: encoders and IMU only). That scatter was the
 lateral accelerometer moving the pose offset through its correlation with η̇ in the capture, by the ms of
-the IMU's timing; in real time the pose is a consider state of that update (docs/estimation.md §3.16).
+the IMU's timing; in real time the pose is a consider state of that update (docs/estimation.md §3.17).
 """
 import math
 import signal

@@ -723,32 +723,66 @@ def test_an_imu_lagging_the_odometry_is_not_used_where_it_is_stale_and_the_loop_
     stale = counters[-1][1]['imu_stale']
     assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.012, metrics
     assert (stale == 0) if lag_s == 0 else (stale > 1000), stale
+    assert (counters[-1][1]['accel_lagging'] == 0) if lag_s == 0 else (counters[-1][1]['accel_lagging'] > 1000), counters[-1]
 
 
-def _chattering_turn_with_a_lagging_imu(seed: int, config: EstimatorConfig) -> float:
-    """The open-loop plant, 1 s at rest then a turn whose torques chatter by ±0.6 N m at 15 Hz (as the
-    real-time graph's did, docs/estimation.md §6.1), sensed like the robot with a 100 Hz IMU one step
-    (5 ms) older than the odometry it goes with: the estimator's final position error [m]."""
-    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=seed, control_period_s=PERIOD)
-    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), seed, (0.0, 0.0, 0.0))
-    est, previous, error = StateEstimator(ROBOT, config), None, math.nan
-    for k in range(1000):
-        odom, imu, _ = model.read(sim)
-        estimate = est.step(sim.t, odom, None if k % 2 else previous)
-        previous, truth = imu.estimator_input(), sim.ground_truth()
-        error = math.hypot(estimate.x_m - truth.x, estimate.y_m - truth.y)
-        chatter = 0.6 * math.copysign(1.0, math.sin(2 * math.pi * 15 * sim.t))
-        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.5 - chatter, 1.0 + chatter)))
-    return error
+@pytest.mark.parametrize('fault', ['accel_stuck', 'accel_zero', 'accel_clipped', ''])
+def test_a_failed_accelerometer_beside_a_working_gyro_is_refused_with_the_reason_and_the_loop_tracks(fault):
+    """§3.16, the offline closed loop (friction circle, 30 s, no fixes): an accelerometer stuck at its
+    first reading, reading zeros, or with x and y clipped at ±0.5 m/s², its gyro working. Fused, each lost
+    the path (0.8-8 m); refused once an axis repeats one value for ACCEL_STUCK_SAMPLES samples while
+    moving, the loop runs on the wheels and the gyro. A working accelerometer is never refused."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    counters = []
+    run = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'), 30.0,
+                               seed=11, sensors='robot', robot_sensors=RobotSensorConfig(fix_rate_hz=0.0), start_delay_s=1.0,
+                               imu_fault=fault, counters=counters)
+    metrics = compute_metrics(run, (15.0, 30.0))
+    end = counters[-1][1]
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.03, metrics
+    if fault:
+        assert end['accel_failed'] > 5000 and 'for the rest of the run' in end['last_refusal'], end   # from its first 0.1 s of motion
+        assert end['imu_disagreed'] == 0      # the gyro is used throughout
+    else:
+        assert end['accel_failed'] == 0, end
 
 
-@pytest.mark.parametrize('seed', [0, 1, 2])
-def test_without_accel_pose_updates_a_few_ms_of_imu_lag_in_a_chattering_turn_costs_no_position(seed):
-    """§3.16: where the IMU is aligned with the odometry to a few ms only (real time), the lateral
-    accelerometer's updates of ξ moved the pose offset D by mm per sample through their correlation in a
-    transient (the mock-hardware graph's centre start scattered 6-25 mm); as consider states of that update
-    (accel_updates_pose false) the pose follows ξ's prediction only. Measured: 32-40 mm by default, 10-14 mm
-    without."""
-    default = _chattering_turn_with_a_lagging_imu(seed, EstimatorConfig())
-    considered = _chattering_turn_with_a_lagging_imu(seed, EstimatorConfig(accel_updates_pose=False))
-    assert considered < 0.02 and considered < 0.5 * default, (considered, default)
+def test_an_imu_lagging_40_ms_without_fixes_has_its_accelerometer_set_aside_and_the_loop_tracks():
+    """§3.14, the same loop without fixes: the gyro's stale test passes the samples taken where ω
+    happens to be steady, but their accelerometer lags v̇ and the lateral force all the same; fused, it
+    drove k to its bound 0.2 within 6 s and the loop lost the path (84 / 152 mm). While the stale share
+    is above IMU_LAGGING_SHARE the accelerometer is not used (the gyro still is, sample by sample)."""
+    reference = make_trajectory('circle', duration_s=30.0)
+    counters = []
+    run = simulate_closed_loop(ROBOT, ControllerConfig(), discretise(reference, 100), scenario_by_name('friction'), 30.0,
+                               seed=11, sensors='robot', robot_sensors=RobotSensorConfig(fix_rate_hz=0.0), start_delay_s=1.0,
+                               imu_delivery=ImuDelivery(lag_s=0.04), counters=counters)
+    metrics = compute_metrics(run, (15.0, 30.0))
+    assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.03, metrics
+    assert counters[-1][1]['accel_lagging'] > 1000, counters[-1]
+
+
+def test_without_accel_pose_updates_the_accelerometer_leaves_the_pose_offset_and_its_covariance_as_they_were():
+    """§3.17: with accel_updates_pose false the lateral accelerometer's update is a Schmidt (consider) update
+    for D, δθ and k: their values and their block of P stay as they were, every other state and covariance
+    entry is the standard update's. By default the update moves D through its correlation with ξ (in the
+    mock-hardware graph's capture by 3-5 mm per sample, by the ms of the IMU's timing: §6.1)."""
+    est, _, _ = drive(600)                      # 1 s at rest, 2 s of a turn: D correlated with ξ
+    considering = StateEstimator(ROBOT, EstimatorConfig(accel_updates_pose=False))
+    record = est._history[-1]
+    x, P = list(record.state), record.cov
+    value, _ = est.accel_y_model(np.array(x), 0.0)
+    results = {}
+    for name, f in (('default', est), ('considered', considering)):
+        cov = P.copy()
+        results[name] = (np.array(f._accel_update(list(x), cov, value + 0.3, 0.01, 0.0)), cov)
+    (x_d, P_d), (x_c, P_c) = results['default'], results['considered']
+    kept, others = [DX, DY, DTH, K], [i for i in range(N_STATES) if i not in (DX, DY, DTH, K)]
+    assert np.abs(x_d[[DX, DY]] - np.array(x)[[DX, DY]]).max() > 1e-7          # by default D moves
+    assert np.array_equal(x_c[kept], np.array(x)[kept])
+    assert np.allclose(x_c[others], x_d[others], rtol=0, atol=1e-15)
+    assert np.array_equal(P_c[np.ix_(kept, kept)], P[np.ix_(kept, kept)]) or \
+        np.allclose(P_c[np.ix_(kept, kept)], P[np.ix_(kept, kept)], rtol=1e-12, atol=1e-18)
+    assert np.allclose(P_c[np.ix_(others, others)], P_d[np.ix_(others, others)], rtol=1e-12, atol=1e-18)
+    assert np.allclose(P_c[np.ix_(kept, others)], P_d[np.ix_(kept, others)], rtol=1e-12, atol=1e-18)
+    assert np.allclose(P_c, P_c.T, rtol=0, atol=1e-18)
