@@ -5,13 +5,22 @@ Every parameter is declared with dynamic typing, so rcl never throws at a value 
 (`-p baud:=fast`, a scalar for a list): the table judges it and the node exits with
 `error: <reason>` (node_runtime.run_nodes). At run time a change is validated with all the other
 values (Schema.update); a refused change keeps every old value and returns the reason; an accepted
-one reaches the node's `apply(values, changed_names)` after rclpy stored it.
+one reaches the node's `apply(values, changed_names)` after rclpy stored it. A request rclpy's own
+parameter services cannot convert is answered with the reason (guard_parameter_services).
 """
 from __future__ import annotations
 
 from typing import Any, Callable, Mapping
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.srv import (
+    DescribeParameters,
+    GetParameters,
+    GetParameterTypes,
+    ListParameters,
+    SetParameters,
+    SetParametersAtomically,
+)
 from rclpy.node import Node
 
 from wmr_common.parameters import Param, ParameterError, Schema
@@ -65,6 +74,7 @@ class NodeParameters:
         self._pending: dict[str, Any] | None = None
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._on_post_set)
+        guard_parameter_services(node)
 
     def __getitem__(self, name: str) -> Any:
         return self.values[name]
@@ -91,3 +101,58 @@ class NodeParameters:
         self.values = pending
         if self._apply is not None:
             self._apply(pending, changed)
+
+
+def guard_parameter_services(node: Node) -> None:
+    """Answer a malformed request to the node's parameter services with the reason instead of dying.
+
+    rclpy's services (rclpy/parameter_service.py) convert the request before any of our checks and
+    let what that raises out of the executor: a SetParameters request whose ParameterValue has an
+    unknown type (255) ended every node with `ValueError: 255 is not a valid Parameter.Type`. Each
+    parameter of a SetParameters request is now set on its own, as rclpy does, and one that raises is
+    refused with the reason; a failing atomic set is refused as a whole (nothing was set: the
+    conversion comes first); a failing query gets an empty answer. The guard wraps the callbacks once.
+    """
+    for service in node.services:
+        original = service.callback
+        if getattr(original, '_wmr_guarded', False):
+            continue
+        if service.srv_type is SetParameters:
+            service.callback = _guarded_set(original, node)
+        elif service.srv_type is SetParametersAtomically:
+            service.callback = _guarded(original, node, lambda response, reason: setattr(
+                response, 'result', SetParametersResult(successful=False, reason=reason)))
+        elif service.srv_type in (DescribeParameters, GetParameters, GetParameterTypes, ListParameters):
+            service.callback = _guarded(original, node, lambda response, reason: None)
+
+
+def _reason(request_name: str, error: Exception) -> str:
+    return f'{request_name}: {type(error).__name__}: {error}'
+
+
+def _guarded(original, node: Node, refuse):
+    def callback(request, response):
+        try:
+            return original(request, response)
+        except Exception as error:   # a malformed request: answered, the node runs on
+            answer = type(response)()
+            reason = _reason('malformed request', error)
+            refuse(answer, reason)
+            node.get_logger().warning(f'parameter service: {reason}', throttle_duration_sec=5.0)
+            return answer
+    callback._wmr_guarded = True
+    return callback
+
+
+def _guarded_set(original, node: Node):
+    def callback(request, response):
+        for parameter in request.parameters:
+            try:
+                result = original(SetParameters.Request(parameters=[parameter]), SetParameters.Response()).results[0]
+            except Exception as error:   # refused with the reason; the others are set as usual
+                result = SetParametersResult(successful=False, reason=_reason(parameter.name, error))
+                node.get_logger().warning(f'parameter service: {result.reason}', throttle_duration_sec=5.0)
+            response.results.append(result)
+        return response
+    callback._wmr_guarded = True
+    return callback

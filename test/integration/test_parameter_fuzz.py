@@ -12,9 +12,13 @@ import sys
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from rcl_interfaces.msg import Parameter as RosParameter
+from rcl_interfaces.msg import ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from support import ros_executor
+from support import ros_executor, spin_until
 from wmr_bringup.recorder_node import RecorderNode
 from wmr_control.controller_node import ControllerNode
 from wmr_control.estimator_node import StateEstimatorNode
@@ -158,3 +162,38 @@ def test_a_wildcard_params_file_is_judged_like_any_value(tmp_path):
     result = subprocess.run([sys.executable, '-m', 'wmr_control.controller_node', '--ros-args', '--params-file',
                              'all.yaml'], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'error: rate_hz must be a number' in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+def test_a_malformed_parameter_service_request_is_answered_and_the_node_stays_up(name, tmp_path):
+    """A ParameterValue of an unknown type (255) in a SetParameters request raised out of rclpy's parameter
+    service (`ValueError: 255 is not a valid Parameter.Type`) and ended every node. Now that parameter
+    is refused with the reason, the others of the request are answered as usual, an atomic request is
+    refused whole, and the node's values still agree with its ROS parameters."""
+    cls, required = NODES[name]
+    with ros_executor() as executor:
+        node = build(cls, executor.context, required(tmp_path))
+        client_node = Node('parameter_attacker', context=executor.context)
+        executor.add_node(node)
+        executor.add_node(client_node)
+        service = f'{node.get_fully_qualified_name()}/'
+        first = node.parameters.schema.params[0].name
+        valid = Parameter('use_sim_time', value=node.get_parameter('use_sim_time').value).to_parameter_msg()  # as it is
+        bad = RosParameter(name=first, value=ParameterValue(type=255))
+
+        def call(srv_type, suffix, request):
+            client = client_node.create_client(srv_type, service + suffix)
+            assert spin_until(executor, client.service_is_ready, timeout_s=30)
+            future = client.call_async(request)
+            assert spin_until(executor, future.done, timeout_s=30), f'{suffix}: no answer'
+            return future.result()
+
+        results = call(SetParameters, 'set_parameters', SetParameters.Request(parameters=[bad, valid])).results
+        as_usual = node.set_parameters([Parameter.from_parameter_msg(valid)])[0]   # what the node says to it alone
+        assert not results[0].successful and results[1] == as_usual, results
+        assert '255 is not a valid Parameter.Type' in results[0].reason
+        result = call(SetParametersAtomically, 'set_parameters_atomically',
+                      SetParametersAtomically.Request(parameters=[valid, bad])).result
+        assert not result.successful and '255' in result.reason
+        assert call(GetParameters, 'get_parameters', GetParameters.Request(names=[first])).values
+        assert_consistent(node)
