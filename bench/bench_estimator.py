@@ -55,8 +55,16 @@ SETTLED_S = 10.0  # the controller's early figure starts here: the approach from
 
 
 def estimator_overrides(items: list[str]) -> dict:
-    """`--set NAME=VALUE` items as EstimatorConfig keyword values (an int where the value is whole digits)."""
-    return {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in items)}
+    """`--set NAME=VALUE` items as EstimatorConfig keyword values (an int where the value is whole digits, a
+    string where it is no number, e.g. odometry_scales=off)."""
+    def value(text: str):
+        if text.isdigit():
+            return int(text)
+        try:
+            return float(text)
+        except ValueError:
+            return text
+    return {name: value(text) for name, text in (item.split('=', 1) for item in items)}
 
 
 def simulate_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
