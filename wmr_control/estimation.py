@@ -85,7 +85,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
           'never estimated (§3.15)', ge=0, le=1.0),
     Param('turn_scale_std', FLOAT, 0.03, 'σ of the odometry turn scale λ (track / radius error) once estimated; 0: λ = 1, '
           'never estimated (§3.15)', ge=0, le=1.0),
-    Param('scale_release_chi2', FLOAT, 30.0, 'auto: the score statistic of the scales (χ² with one degree per estimated scale) '
+    Param('scale_release_chi2', FLOAT, 50.0, 'auto: the score statistic of the scales (χ² with one degree per estimated scale) '
           'above which they are released (§3.15)', gt=0, le=1e6),
     Param('scale_test_fixes', INT, 600, 'auto: the exponential window of the score test, in accepted fixes (§3.15)',
           ge=1, le=1000000),
