@@ -51,7 +51,7 @@ TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and 
     Scenario('grip_x0.7', grip_scale=0.7), Scenario('grip_x1.3', grip_scale=1.3))}
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 START_S = 4.0     # the start transient (full torque from the rest pose, the tyres slipping hardest): its own figure
-SETTLED_S = 10.0  # the controller's early figure starts here: the approach from the start pose is over (4-7 s)
+SETTLED_S = 10.0  # the controller's early figure starts here (a --quick run's: at a quarter): the approach is over (4-7 s)
 
 
 def estimator_overrides(items: list[str]) -> dict:
@@ -83,7 +83,7 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     run, tr, timings, window = simulate_case(trajectory, scenario, start, fixes, seed, duration_s, sensors, imu,
                                              estimator, imu_fault)
     metrics = compute_metrics(run, window)
-    settled = compute_metrics(run, (SETTLED_S, window[0]))    # the approach from the start pose is not tracking
+    settled = compute_metrics(run, (min(SETTLED_S, window[0] / 2), window[0]))   # the approach is not tracking
     c = COLUMNS
     t = tr[:, c['t']]
     inside = (t >= window[0]) & (t <= window[1])
