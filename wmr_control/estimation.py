@@ -49,7 +49,7 @@ IMU_CHECK_REFUSE, IMU_CHECK_ACCEPT = 0.6, 0.2   # the disagreeing share that sto
 IMU_CHECK_LAGS = 11        # candidate IMU lags, 0 to imu_check_window_s (cells of 25 ms by default; §3.12)
 IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
 IMU_LAGGING_SHARE = 0.1    # a share of stale samples above this: the IMU lags, its accelerometer is not used (§3.14)
-ACCEL_STUCK_SAMPLES = 20   # an accelerometer axis repeating one value this many samples while moving has failed (§3.16)
+ACCEL_STUCK_SAMPLES = 20   # an accelerometer whose x or y repeats for this many samples while moving has failed (§3.16)
 
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
@@ -543,6 +543,7 @@ class StateEstimator:
         self._log_k_noise_max = math.log(cfg.force_scale_adapt_max)
         self._log_fix_noise_max = math.log(cfg.fix_noise_adapt_max)
         self._imu_stale_chi2 = cfg.imu_stale_sigmas ** 2
+        self._inv_imu_check_time = 1.0 / cfg.imu_check_time_s
         self._Q_per_s = {False: np.diag(rates), True: np.diag(rates[:V] + [cfg.speed_with_imu_m2_s3] + rates[V + 1:])}
         self._Q_dt: dict[tuple[bool, float], np.ndarray] = {}   # Q_per_s[with accelerometer] · dt by (with, dt)
         self.reset()
@@ -594,8 +595,8 @@ class StateEstimator:
         self._tilt_n = 0
         self.imu_check = ImuAgreement(self.config, self.imu_check.rest_offset if keep_calibration else 0.0)
         self.imu_stale_share = 0.0     # the stale samples' share, averaged over imu_check_time_s (§3.14)
-        self._accel_last = (math.nan, math.nan)   # the accelerometer's last x, y and how often each repeated in a row
-        self._accel_repeats = [0, 0]
+        self._accel_last = (math.nan, math.nan)   # the accelerometer's last reading, and for how many samples
+        self._accel_repeats = 0                    # in a row (moving) its x or y has repeated
         self.accel_failure = ''        # why the accelerometer is not used for the rest of the run ('' while it is: §3.16)
         if not keep_calibration:
             self.tilt: tuple[float, float] | None = None     # (roll, pitch) of imu_link from the last rest
@@ -642,10 +643,16 @@ class StateEstimator:
                 history = self._history
         at_rest = self._update_rest(t, odom)
         accel_base, gyro_z, var_gyro, var_accel = self._imu_in_base(imu, at_rest) if imu else (None, None, 0.0, 0.0)
-        moving = abs(odom.v_m_s) >= self.config.rest_speed_m_s or abs(odom.omega_rad_s) >= self.config.rest_yaw_rate_rad_s
-        if imu is not None and (self.accel_failure or self._accel_has_failed(imu.accel, moving)):
-            self.counters.accel_failed += 1
-            accel_base, var_accel = None, 0.0
+        if imu is not None:
+            accel, last = imu.accel, self._accel_last
+            self._accel_last = accel
+            if accel[0] != last[0] and accel[1] != last[1]:     # the common case: both axes moved on
+                self._accel_repeats = 0
+            elif not self.accel_failure:
+                self._accel_has_failed(accel, last, odom)
+            if self.accel_failure:
+                self.counters.accel_failed += 1
+                accel_base, var_accel = None, 0.0
         imu_agrees = self.imu_check.update(t, odom.omega_rad_s, gyro_z, at_rest, self._rest_since == t)
         self.counters.imu_disagreement_peak = max(self.counters.imu_disagreement_peak, self.imu_check.share)
         if not imu_agrees:
@@ -657,7 +664,7 @@ class StateEstimator:
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         elif gyro_z is not None and history:
             stale = self._imu_is_stale(history[-1], odom, gyro_z, var_gyro)
-            weight = min(1.0, (t - history[-1].t) / self.config.imu_check_time_s)
+            weight = min(1.0, (t - history[-1].t) * self._inv_imu_check_time)
             self.imu_stale_share += weight * (stale - self.imu_stale_share)
             if stale:
                 self.counters.imu_stale += 1
@@ -698,22 +705,23 @@ class StateEstimator:
         self.last_estimate = estimate
         return estimate
 
-    def _accel_has_failed(self, accel, moving: bool) -> bool:
-        """Whether the accelerometer has failed (docs/estimation.md §3.16): its x or y axis repeated one value
-        for ACCEL_STUCK_SAMPLES samples in a row while the robot moves. A working MEMS accelerometer's
+    def _accel_has_failed(self, accel, last, odom: OdometryInput) -> None:
+        """A sample whose x or y equals the last one's: count it while the robot moves; ACCEL_STUCK_SAMPLES
+        in a row and the accelerometer has failed (docs/estimation.md §3.16). A working MEMS accelerometer's
         noise spans many of its steps (the HWT901B: σ 0.1 m/s², steps of 4.8 mm/s²), so that is a stuck
-        sensor, one reading zeros, or an axis clipped at its full scale; it stays refused for the run."""
-        repeats, last = self._accel_repeats, self._accel_last
-        for axis in (0, 1):
-            repeats[axis] = repeats[axis] + 1 if accel[axis] == last[axis] and moving else 0
-        self._accel_last = (accel[0], accel[1])
-        axis = 0 if repeats[0] >= ACCEL_STUCK_SAMPLES - 1 else 1 if repeats[1] >= ACCEL_STUCK_SAMPLES - 1 else -1
-        if axis < 0:
-            return False
+        sensor, one reading zeros, or an axis clipped at its full scale; it stays refused for the run
+        (`accel_failure` says why)."""
+        cfg = self.config
+        if abs(odom.v_m_s) < cfg.rest_speed_m_s and abs(odom.omega_rad_s) < cfg.rest_yaw_rate_rad_s:
+            self._accel_repeats = 0       # at rest a noise-free (simulated) accelerometer repeats: not judged
+            return
+        self._accel_repeats += 1
+        if self._accel_repeats < ACCEL_STUCK_SAMPLES - 1:
+            return
+        axis = 0 if accel[0] == last[0] else 1
         self.accel_failure = (f'accelerometer {"xy"[axis]} read {accel[axis]:.4f} m/s² for {ACCEL_STUCK_SAMPLES} samples '
                               'in a row while moving (stuck, zeros or clipped): not used for the rest of the run')
         self.counters.last_refusal = self.accel_failure
-        return True
 
     def _imu_is_stale(self, prior: _Record, odom: OdometryInput, gyro_z: float, var_gyro: float) -> bool:
         """Whether the IMU sample of this step is older than its stamp says (docs/estimation.md §3.14): its
