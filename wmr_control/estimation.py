@@ -664,8 +664,9 @@ class StateEstimator:
             accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
         elif gyro_z is not None and history:
             stale = self._imu_is_stale(history[-1], odom, gyro_z, var_gyro)
-            weight = min(1.0, (t - history[-1].t) * self._inv_imu_check_time)
-            self.imu_stale_share += weight * (stale - self.imu_stale_share)
+            if stale or self.imu_stale_share:      # (a prompt IMU's share stays exactly 0)
+                weight = min(1.0, (t - history[-1].t) * self._inv_imu_check_time)
+                self.imu_stale_share += weight * (stale - self.imu_stale_share)
             if stale:
                 self.counters.imu_stale += 1
                 accel_base, gyro_z, var_gyro, var_accel = None, None, 0.0, 0.0
@@ -904,10 +905,10 @@ class StateEstimator:
             P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
             c, s, eta_dot = self._slip_axis
-            a = self.lateral.a
-            var_eta = P[XI, XI] - 2.0 * a * P[XI, W] + a * a * P[W, W]     # the filter's own η̇ variance
+            a, item = self.lateral.a, P.item
+            var_eta = item(XI, XI) - 2.0 * a * item(XI, W) + a * a * item(W, W)     # the filter's own η̇ variance
             model = self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot
-            q = self._slip_drift * min(model, var_eta * self._k_prior_var / P[K, K]) * dt
+            q = self._slip_drift * min(model, var_eta * self._k_prior_var / item(K, K)) * dt
             cross = -q * s * c
             P_new[DX, DX] += q * s * s
             P_new[DY, DY] += q * c * c
