@@ -378,7 +378,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--imu-link', help='also emulate the HWT901B on a second pty linked here, sensing the same '
                         'simulated robot with the robot sensor model (docs/estimation.md)')
     parser.add_argument('--imu-fault', choices=IMU_FAULTS, default='',
-                        help='a broken emulated IMU (docs/estimation.md §3.12): frozen at its first reading, or its y and z axes flipped')
+                        help='a broken emulated IMU (docs/estimation.md §3.12, §3.16): frozen at its first reading, its y and z '
+                        'axes flipped, or only its accelerometer stuck, reading zeros or clipped at ±0.5 m/s² on x, y')
     parser.add_argument('--imu-rate-hz', type=float, default=100.0, help='output rate of the emulated IMU')
     parser.add_argument('--ground-truth', action='store_true',
                         help='publish the simulated robot\'s true state on ground_truth/odom (ROS) for scoring')
