@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from wmr_common.cdr_messages import clock_from_cdr
 from wmr_common.exit_timer import ExitTimer
-from wmr_common.stop_signals import StopRequest
+from wmr_common.stop_signals import StopRequest, stop_request
 
 SHUTDOWN_DEADLINE_S = 8.0
 """How long the teardown after the spin loop may take: ros2 launch sends SIGKILL 10 s after its SIGINT
@@ -204,8 +204,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
     destroying the DDS participant, then rclpy's shutdown and the interpreter's) may take as long, then
     the stacks are printed and the process ends with the run's own exit code, its work being done.
     """
-    stop = StopRequest()
-    stop.install()
+    stop = stop_request()   # (installed at the process's start in a node executable)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.UnknownROSArgsError as error:   # `--ros-args --foo`

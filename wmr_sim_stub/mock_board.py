@@ -35,7 +35,7 @@ from collections import deque
 from pathlib import Path
 from typing import Callable, Sequence
 
-from wmr_common.stop_signals import StopRequest
+from wmr_common.stop_signals import stop_request
 from wmr_hw_bridge.link import DEFAULT_BAUD
 from wmr_hw_bridge.messages import (
     Capability,
@@ -461,12 +461,11 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
                 say(f'{board_s:.6f} command {message!r} monotonic {time.monotonic():.6f}')
         board.firmware.on_message = print_command
     requests: deque[Callable[[], None]] = deque()
-    stop = StopRequest()
 
     def toggle_button() -> None:
         (board.release_estop_button if board.firmware.estop_button else board.press_estop_button)()
 
-    stop.install()
+    stop = stop_request()   # with a stop requested since the process started
     signal.signal(signal.SIGUSR1, lambda *_: requests.append(lambda: board.unplug_for(unplug_s)))
     signal.signal(signal.SIGUSR2, lambda *_: requests.append(toggle_button))
     try:
