@@ -51,12 +51,20 @@ TYRE_SCENARIOS = {s.name: s for s in (   # other tyres than the model's: μ and 
     Scenario('grip_x0.7', grip_scale=0.7), Scenario('grip_x1.3', grip_scale=1.3))}
 COLUMNS = {name: i for i, name in enumerate(TRACE_FIELDS)}
 START_S = 4.0     # the start transient (full torque from the rest pose, the tyres slipping hardest): its own figure
-SETTLED_S = 10.0  # the controller's early figure starts here: the approach from the start pose is over (4-7 s)
+SETTLED_S = 10.0  # the controller's early figure starts here (a --quick run's: at a quarter): the approach is over (4-7 s)
 
 
 def estimator_overrides(items: list[str]) -> dict:
-    """`--set NAME=VALUE` items as EstimatorConfig keyword values (an int where the value is whole digits)."""
-    return {name: int(value) if value.isdigit() else float(value) for name, value in (item.split('=', 1) for item in items)}
+    """`--set NAME=VALUE` items as EstimatorConfig keyword values (an int where the value is whole digits, a
+    string where it is no number, e.g. odometry_scales=off)."""
+    def value(text: str):
+        if text.isdigit():
+            return int(text)
+        try:
+            return float(text)
+        except ValueError:
+            return text
+    return {name: value(text) for name, text in (item.split('=', 1) for item in items)}
 
 
 def simulate_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, duration_s: float | None,
@@ -83,7 +91,7 @@ def run_case(trajectory: str, scenario: str, start, fixes: bool, seed: int, dura
     run, tr, timings, window = simulate_case(trajectory, scenario, start, fixes, seed, duration_s, sensors, imu,
                                              estimator, imu_fault)
     metrics = compute_metrics(run, window)
-    settled = compute_metrics(run, (SETTLED_S, window[0]))    # the approach from the start pose is not tracking
+    settled = compute_metrics(run, (min(SETTLED_S, window[0] / 2), window[0]))   # the approach is not tracking
     c = COLUMNS
     t = tr[:, c['t']]
     inside = (t >= window[0]) & (t <= window[1])
