@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from wmr_bringup.metrics import Run
-from wmr_control.estimation import EstimatorConfig, StateEstimator
+from wmr_control.estimation.config import EstimatorConfig
+from wmr_control.estimation.filter import StateEstimator
 from wmr_control.geometry import PoseTwist
 from wmr_control.model import RobotParams
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig

@@ -34,8 +34,9 @@ from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S
-from wmr_control.estimation import (ESTIMATOR_PARAMETERS, EstimatorConfig, ImuInput, OdometryInput, PoseFix,
-                                    StateEstimator, check_imu, check_odometry)
+from wmr_control.estimation.config import ESTIMATOR_PARAMETERS, EstimatorConfig
+from wmr_control.estimation.filter import StateEstimator
+from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix, check_imu, check_odometry
 from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 

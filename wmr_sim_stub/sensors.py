@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from wmr_common.parameters import BOOL, FLOAT, Param
-from wmr_control.estimation import ImuInput, OdometryInput, PoseFix
+from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix
 from wmr_control.model import RobotParams
 from wmr_hw_bridge.wheel_odometry import WheelOdometry
 

@@ -1,4 +1,4 @@
-"""The state estimator's core (wmr_control/estimation.py, docs/estimation.md)."""
+"""The state estimator's core (wmr_control/estimation/, docs/estimation.md)."""
 import math
 
 import numpy as np
@@ -6,8 +6,11 @@ import pytest
 
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop
-from wmr_control.estimation import (ACCEL_GATE_CHI2, BAY, BG, DTH, DX, DY, K, LAM, N_STATES, RHO, V, W, XI, EstimatorConfig, ImuInput, LateralModel, OdometryInput,
-                                    PoseFix, StateEstimator)
+from wmr_control.estimation.config import EstimatorConfig
+from wmr_control.estimation.filter import ACCEL_GATE_CHI2, StateEstimator
+from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix
+from wmr_control.estimation.lateral_model import LateralModel
+from wmr_control.estimation.state import BAY, BG, DTH, DX, DY, K, LAM, N_STATES, RHO, V, W, XI
 from wmr_control.geometry import wrap_angle
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ControllerConfig

@@ -18,7 +18,8 @@ from bisect import bisect_right
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wmr_control.estimation import IMU_CHECK_ACCEPT, IMU_CHECK_LAGS, IMU_CHECK_REFUSE, EstimatorConfig, ImuAgreement
+from wmr_control.estimation.config import EstimatorConfig
+from wmr_control.estimation.imu_check import IMU_CHECK_ACCEPT, IMU_CHECK_LAGS, IMU_CHECK_REFUSE, ImuAgreement
 
 
 class CellWalk:
