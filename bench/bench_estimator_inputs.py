@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_estimator import CASES as ISSUE_CASES, estimator_overrides  # noqa: E402
 from wmr_bringup.metrics import compute_metrics  # noqa: E402
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop  # noqa: E402
-from wmr_control.estimation.config import EstimatorConfig
+from wmr_control.estimation.config import EstimatorConfig  # noqa: E402
 from wmr_control.model import load_robot_params  # noqa: E402
 from wmr_control.tracking import ControllerConfig  # noqa: E402
 from wmr_control.trajectories import discretise, make_trajectory  # noqa: E402
