@@ -46,8 +46,16 @@ def unique_namespace(label: str) -> str:
 
 
 def start(module: str, *arguments: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', module, *arguments], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    """The executable as a terminal starts it: SIGHUP at its default action even when this test runs
+    under nohup (which a node keeps ignoring, docs/robot.md "Stopping"), so that the SIGHUP pattern tests
+    the terminal's case wherever the suite runs."""
+    inherited = signal.signal(HUP, signal.SIG_DFL)
+    try:
+        return subprocess.Popen([sys.executable, '-m', module, *arguments], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+    finally:
+        if inherited is not None:   # None: set outside Python, which Python cannot put back
+            signal.signal(HUP, inherited)
 
 
 def send(processes: list[subprocess.Popen], pattern) -> None:

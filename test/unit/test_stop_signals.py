@@ -40,6 +40,7 @@ def test_after_the_stop_signals_are_ignored(saved_handlers):
 
 
 def test_a_hangup_is_a_stop_request_unless_the_process_was_started_under_nohup(saved_handlers):
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)  # as a terminal starts it (this test may itself run under nohup)
     stop = StopRequest()
     stop.install()
     os.kill(os.getpid(), signal.SIGHUP)           # the default action ended the process (exit 129)
