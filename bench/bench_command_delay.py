@@ -1,0 +1,75 @@
+"""The loop's latency against its torque chatter: AFNNDSC (robust gains, 200 Hz) on the friction circle,
+ideal sensors, each command applied `delay` control periods after the state it was computed from.
+
+The real-time mock-hardware graph chatters by 0.6-0.7 N m step to step (offline 0.03-0.05,
+docs/estimation.md §6.1, §8), its estimate reaching the timer-stepped controller 7-12 ms old. This
+prints the step-to-step RMS of the left torque and the true max position error over 15-30 s per delay,
+without and with the state handed to the controller predicted over the torques still in flight (an
+upper bound: the plant itself stepped forward, as a Smith predictor with a perfect model would).
+
+    .venv/bin/python bench/bench_command_delay.py [--delays 0 1 2 3 4 6]
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import copy
+import math
+
+import numpy as np
+
+from wmr_control.model import load_robot_params
+from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
+from wmr_control.tracking import ControllerConfig, TrackingController
+from wmr_control.trajectories import discretise, interpolate, make_trajectory
+from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
+
+PERIOD_S = 0.005
+START_S, WINDOW_S, END_S = 1.0, 16.0, 31.0   # rest, then the reference; scored over its 15-30 s
+
+
+def run(delay_steps: int, predicted: bool) -> tuple[float, float]:
+    """(torque step-to-step RMS [N m], true max position error [m]) over the window."""
+    robot = load_robot_params()
+    sim = Simulator(robot, scenario_by_name('friction'), seed=11, control_period_s=PERIOD_S,
+                    initial_pose=(5.0, 0.0, math.pi / 2), sensor_noise=SensorNoise())
+    guard = ControlSupervisor(TrackingController(robot, ControllerConfig()), SupervisorConfig())
+    points = discretise(make_trajectory('circle', duration_s=END_S - START_S), 100)
+    guard.set_trajectory(points, START_S)
+    in_flight = collections.deque([(0.0, 0.0)] * delay_steps)
+    torques, errors = [], []
+    for _ in range(round(END_S / PERIOD_S)):
+        seen = sim
+        if predicted:                     # the state when the command will act: the plant over the torques in flight
+            seen = copy.deepcopy(sim)
+            for torque in in_flight:
+                seen.step(*torque)
+        imu = seen.imu()
+        guard.set_imu(seen.t, ImuSample(imu.gyro_z, imu.accel_x, imu.accel_y))
+        guard.set_odometry(seen.t, seen.odometry())
+        result = guard.step(seen.t)
+        in_flight.append((result.torque_left_nm, result.torque_right_nm))
+        left, right = in_flight.popleft()
+        if sim.t >= WINDOW_S:
+            truth, reference = sim.ground_truth(), interpolate(points, sim.t - START_S)
+            torques.append(left)
+            errors.append(math.hypot(truth.x - reference.x, truth.y - reference.y))
+        sim.step(left, right)
+    steps = np.diff(torques)
+    return float(np.sqrt(np.mean(steps * steps))), max(errors)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--delays', type=int, nargs='+', default=[0, 1, 2, 3, 4, 6], help='in control periods')
+    args = parser.parse_args()
+    print('AFNNDSC robust, 200 Hz, friction circle seed 11, ideal sensors; 15-30 s')
+    print('delay    torque step RMS [N m]   max error [mm]   | state predicted over the torques in flight')
+    for delay in args.delays:
+        plain, ahead = run(delay, False), run(delay, True) if delay else None
+        tail = '' if ahead is None else f'   | {ahead[0]:.3f} N m, {1000 * ahead[1]:.1f} mm'
+        print(f'{delay * PERIOD_S * 1000:3.0f} ms   {plain[0]:.3f}                   {1000 * plain[1]:6.1f}{tail}', flush=True)
+
+
+if __name__ == '__main__':
+    main()
