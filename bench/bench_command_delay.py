@@ -3,11 +3,13 @@ ideal sensors, each command applied `delay` control periods after the state it w
 
 The real-time mock-hardware graph chatters by 0.6-0.7 N m step to step (offline 0.03-0.05,
 docs/estimation.md §6.1, §8), its estimate reaching the timer-stepped controller 7-12 ms old. This
-prints the step-to-step RMS of the left torque and the true max position error over 15-30 s per delay,
-without and with the state handed to the controller predicted over the torques still in flight (an
-upper bound: the plant itself stepped forward, as a Smith predictor with a perfect model would).
+prints the step-to-step RMS of the left torque and the true max position error over 15-30 s per delay
+and scenario, without and with the state handed to the controller predicted over the torques still in
+flight, to the moment its command acts (a Smith predictor): by the plant itself (a perfect model, the
+upper bound) and by the robot model's nominal body dynamics (docs/model.md §3.5, Euler over the
+control periods, no disturbance, the nominal mass: what a controller could do).
 
-    .venv/bin/python bench/bench_command_delay.py [--delays 0 1 2 3 4 6]
+    .venv/bin/python bench/bench_command_delay.py [--delays 0 1 2 3 4 6] [--scenarios friction mismatch]
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ import math
 
 import numpy as np
 
-from wmr_control.model import load_robot_params
+from wmr_control.geometry import PoseTwist
+from wmr_control.model import RobotParams, body_acceleration, load_robot_params
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, interpolate, make_trajectory
@@ -28,10 +31,24 @@ PERIOD_S = 0.005
 START_S, WINDOW_S, END_S = 1.0, 16.0, 31.0   # rest, then the reference; scored over its 15-30 s
 
 
-def run(delay_steps: int, predicted: bool) -> tuple[float, float]:
-    """(torque step-to-step RMS [N m], true max position error [m]) over the window."""
+def nominal_prediction(robot: RobotParams, state: PoseTwist, torques) -> PoseTwist:
+    """The state after the (left, right) torques, one control period each, by the nominal body dynamics."""
+    x, y, yaw, v, omega, eta_dot = state
+    for left, right in torques:
+        v_dot, omega_dot, eta_ddot = body_acceleration(robot, v, omega, eta_dot, right, left)
+        heading = yaw + 0.5 * omega * PERIOD_S
+        x += (v * math.cos(heading) - eta_dot * math.sin(heading)) * PERIOD_S
+        y += (v * math.sin(heading) + eta_dot * math.cos(heading)) * PERIOD_S
+        yaw += omega * PERIOD_S
+        v, omega, eta_dot = v + v_dot * PERIOD_S, omega + omega_dot * PERIOD_S, eta_dot + eta_ddot * PERIOD_S
+    return PoseTwist(x, y, yaw, v, omega, eta_dot)
+
+
+def run(delay_steps: int, prediction: str, scenario: str) -> tuple[float, float]:
+    """(torque step-to-step RMS [N m], true max position error [m]) over the window; prediction one of
+    'none', 'plant', 'nominal'."""
     robot = load_robot_params()
-    sim = Simulator(robot, scenario_by_name('friction'), seed=11, control_period_s=PERIOD_S,
+    sim = Simulator(robot, scenario_by_name(scenario), seed=11, control_period_s=PERIOD_S,
                     initial_pose=(5.0, 0.0, math.pi / 2), sensor_noise=SensorNoise())
     guard = ControlSupervisor(TrackingController(robot, ControllerConfig()), SupervisorConfig())
     points = discretise(make_trajectory('circle', duration_s=END_S - START_S), 100)
@@ -39,15 +56,21 @@ def run(delay_steps: int, predicted: bool) -> tuple[float, float]:
     in_flight = collections.deque([(0.0, 0.0)] * delay_steps)
     torques, errors = [], []
     for _ in range(round(END_S / PERIOD_S)):
-        seen = sim
-        if predicted:                     # the state when the command will act: the plant over the torques in flight
+        acts_s = sim.t + delay_steps * PERIOD_S     # when this step's command will act
+        if prediction == 'plant':                   # the state then: the plant over the torques in flight
             seen = copy.deepcopy(sim)
             for torque in in_flight:
                 seen.step(*torque)
-        imu = seen.imu()
-        guard.set_imu(seen.t, ImuSample(imu.gyro_z, imu.accel_x, imu.accel_y))
-        guard.set_odometry(seen.t, seen.odometry())
-        result = guard.step(seen.t)
+            state, gyro_z = seen.odometry(), seen.imu().gyro_z
+        elif prediction == 'nominal':
+            state = nominal_prediction(robot, sim.odometry(), in_flight)
+            gyro_z = state.omega
+        else:
+            state, gyro_z, acts_s = sim.odometry(), sim.imu().gyro_z, sim.t
+        imu = sim.imu()
+        guard.set_imu(acts_s, ImuSample(gyro_z, imu.accel_x, imu.accel_y))
+        guard.set_odometry(acts_s, state)
+        result = guard.step(acts_s)
         in_flight.append((result.torque_left_nm, result.torque_right_nm))
         left, right = in_flight.popleft()
         if sim.t >= WINDOW_S:
@@ -62,13 +85,16 @@ def run(delay_steps: int, predicted: bool) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--delays', type=int, nargs='+', default=[0, 1, 2, 3, 4, 6], help='in control periods')
+    parser.add_argument('--scenarios', nargs='+', default=['friction', 'mismatch'])
     args = parser.parse_args()
-    print('AFNNDSC robust, 200 Hz, friction circle seed 11, ideal sensors; 15-30 s')
-    print('delay    torque step RMS [N m]   max error [mm]   | state predicted over the torques in flight')
-    for delay in args.delays:
-        plain, ahead = run(delay, False), run(delay, True) if delay else None
-        tail = '' if ahead is None else f'   | {ahead[0]:.3f} N m, {1000 * ahead[1]:.1f} mm'
-        print(f'{delay * PERIOD_S * 1000:3.0f} ms   {plain[0]:.3f}                   {1000 * plain[1]:6.1f}{tail}', flush=True)
+    print('AFNNDSC robust, 200 Hz, circle seed 11, ideal sensors, 15-30 s: torque step-to-step RMS [N m] / '
+          'true max position error [mm]')
+    print('scenario   delay   no prediction     predicted: plant   nominal model')
+    for scenario in args.scenarios:
+        for delay in args.delays:
+            cells = [run(delay, prediction, scenario) for prediction in ('none', 'plant', 'nominal')]
+            print(f'{scenario:9s} {delay * PERIOD_S * 1000:4.0f} ms  '
+                  + '   '.join(f'{rms:.3f} / {1000 * error:5.1f}' for rms, error in cells), flush=True)
 
 
 if __name__ == '__main__':
