@@ -36,10 +36,12 @@ ANGLE_RESOLUTION_RAD = math.pi / 32768
 LATERAL_SPEED_UNKNOWN_VARIANCE = 1e6   # twist covariance[7]: encoders cannot see slip (as hw_bridge)
 POSE_COVARIANCE_DIAGONAL = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)   # hw_bridge's default
 IMU_FAULTS = ('frozen', 'upside_down', 'accel_stuck', 'accel_zero', 'accel_clipped')
-ACCEL_CLIP_M_S2 = 0.5      # the 'accel_clipped' fault's full scale on x and y (docs/estimation.md §3.16)
-"""Broken IMUs the estimator must not trust (docs/estimation.md §3.12): `frozen` repeats its first reading
-(the robot at rest: gyro at its bias, a level robot's specific force); `upside_down` has its y and z axes
-flipped while its reported roll/pitch stay the mount's (a wrong frame in the driver)."""
+"""Broken IMUs the estimator must not trust (docs/estimation.md §3.12, §3.16): `frozen` repeats its first
+reading (the robot at rest: gyro at its bias, a level robot's specific force); `upside_down` has its y and z
+axes flipped while its reported roll/pitch stay the mount's (a wrong frame in the driver); the `accel_*`
+faults break the accelerometer only, beside a working gyro: stuck at its first reading, reading zeros, or x
+and y clipped at ±ACCEL_CLIP_M_S2."""
+ACCEL_CLIP_M_S2 = 0.5      # the 'accel_clipped' fault's full scale on x and y
 
 
 SENSOR_PARAMETERS = (

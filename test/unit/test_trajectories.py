@@ -333,27 +333,21 @@ def test_the_longest_legs_and_the_slowest_limits_accepted_are_timed():
         assert 0 < path.duration_s < math.inf
 
 
-def test_bad_waypoint_files_are_refused(tmp_path):
-    not_yaml = tmp_path / 'not_yaml.yaml'
-    not_yaml.write_text('/**:\n  ros__parameters:\n    waypoints: [0.0, 0.0,\n')   # a YAMLError: a traceback
-    with pytest.raises(ValueError, match='not_yaml.yaml: not a YAML file'):
-        load_waypoints(not_yaml)
-    binary = tmp_path / 'binary.yaml'
-    binary.write_bytes(b'\x00\xff\xfe')
-    with pytest.raises(ValueError, match='binary.yaml: not a YAML file'):
-        load_waypoints(binary)
-    scalar = tmp_path / 'scalar.yaml'
-    scalar.write_text('/**:\n  ros__parameters: 5\n')
-    with pytest.raises(ValueError, match='must be a mapping'):
-        load_waypoints(scalar)
-    flat = tmp_path / 'flat.yaml'
-    flat.write_text('waypoints: [0, 0, 1, 0]\n')
-    with pytest.raises(ValueError, match='ros__parameters'):
-        load_waypoints(flat)
-    missing = tmp_path / 'missing.yaml'
-    missing.write_text('/**:\n  ros__parameters:\n    corner_radius_m: 1.0\n')
-    with pytest.raises(ValueError, match='expected a "waypoints'):
-        load_waypoints(missing)
+BAD_WAYPOINT_FILES = [   # (file name, content, the reason expected)
+    ('not_yaml.yaml', b'/**:\n  ros__parameters:\n    waypoints: [0.0, 0.0,\n', 'not_yaml.yaml: not a YAML file'),  # was a traceback
+    ('binary.yaml', b'\x00\xff\xfe', 'binary.yaml: not a YAML file'),
+    ('scalar.yaml', b'/**:\n  ros__parameters: 5\n', 'must be a mapping'),
+    ('flat.yaml', b'waypoints: [0, 0, 1, 0]\n', 'ros__parameters'),
+    ('missing.yaml', b'/**:\n  ros__parameters:\n    corner_radius_m: 1.0\n', 'expected a "waypoints'),
+]
+
+
+@pytest.mark.parametrize('name, content, reason', BAD_WAYPOINT_FILES, ids=[case[0] for case in BAD_WAYPOINT_FILES])
+def test_bad_waypoint_files_are_refused(tmp_path, name, content, reason):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=reason):
+        load_waypoints(path)
 
 
 # --- dense points and interpolation -----------------------------------------------------------------
