@@ -6,8 +6,9 @@ docs/estimation.md §6.1, §8), its estimate reaching the timer-stepped controll
 prints the step-to-step RMS of the left torque and the true max position error over 15-30 s per delay
 and scenario, without and with the state handed to the controller predicted over the torques still in
 flight, to the moment its command acts (a Smith predictor): by the plant itself (a perfect model, the
-upper bound) and by the robot model's nominal body dynamics (docs/model.md §3.5, Euler over the
-control periods, no disturbance, the nominal mass: what a controller could do).
+upper bound) and by the robot model's nominal body dynamics (docs/model.md §3.5, no disturbance, the
+nominal mass): the controller's own predictor, `command_latency_s` set to the delay
+(wmr_control/latency_compensation.py, docs/controllers.md §16).
 
     .venv/bin/python bench/bench_command_delay.py [--delays 0 1 2 3 4 6] [--scenarios friction mismatch]
 """
@@ -20,8 +21,7 @@ import math
 
 import numpy as np
 
-from wmr_control.geometry import PoseTwist
-from wmr_control.model import RobotParams, body_acceleration, load_robot_params
+from wmr_control.model import load_robot_params
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, interpolate, make_trajectory
@@ -31,26 +31,14 @@ PERIOD_S = 0.005
 START_S, WINDOW_S, END_S = 1.0, 16.0, 31.0   # rest, then the reference; scored over its 15-30 s
 
 
-def nominal_prediction(robot: RobotParams, state: PoseTwist, torques) -> PoseTwist:
-    """The state after the (left, right) torques, one control period each, by the nominal body dynamics."""
-    x, y, yaw, v, omega, eta_dot = state
-    for left, right in torques:
-        v_dot, omega_dot, eta_ddot = body_acceleration(robot, v, omega, eta_dot, right, left)
-        heading = yaw + 0.5 * omega * PERIOD_S
-        x += (v * math.cos(heading) - eta_dot * math.sin(heading)) * PERIOD_S
-        y += (v * math.sin(heading) + eta_dot * math.cos(heading)) * PERIOD_S
-        yaw += omega * PERIOD_S
-        v, omega, eta_dot = v + v_dot * PERIOD_S, omega + omega_dot * PERIOD_S, eta_dot + eta_ddot * PERIOD_S
-    return PoseTwist(x, y, yaw, v, omega, eta_dot)
-
-
 def run(delay_steps: int, prediction: str, scenario: str) -> tuple[float, float]:
     """(torque step-to-step RMS [N m], true max position error [m]) over the window; prediction one of
     'none', 'plant', 'nominal'."""
     robot = load_robot_params()
     sim = Simulator(robot, scenario_by_name(scenario), seed=11, control_period_s=PERIOD_S,
                     initial_pose=(5.0, 0.0, math.pi / 2), sensor_noise=SensorNoise())
-    guard = ControlSupervisor(TrackingController(robot, ControllerConfig()), SupervisorConfig())
+    latency_s = delay_steps * PERIOD_S if prediction == 'nominal' else 0.0
+    guard = ControlSupervisor(TrackingController(robot, ControllerConfig()), SupervisorConfig(command_latency_s=latency_s))
     points = discretise(make_trajectory('circle', duration_s=END_S - START_S), 100)
     guard.set_trajectory(points, START_S)
     in_flight = collections.deque([(0.0, 0.0)] * delay_steps)
@@ -62,10 +50,7 @@ def run(delay_steps: int, prediction: str, scenario: str) -> tuple[float, float]
             for torque in in_flight:
                 seen.step(*torque)
             state, gyro_z = seen.odometry(), seen.imu().gyro_z
-        elif prediction == 'nominal':
-            state = nominal_prediction(robot, sim.odometry(), in_flight)
-            gyro_z = state.omega
-        else:
+        else:                                       # 'nominal': the supervisor predicts it (command_latency_s)
             state, gyro_z, acts_s = sim.odometry(), sim.imu().gyro_z, sim.t
         imu = sim.imu()
         guard.set_imu(acts_s, ImuSample(gyro_z, imu.accel_x, imu.accel_y))

@@ -7,7 +7,10 @@ older than its timeout, a non-finite value, e-stop). The controller's state is b
 says: pose and v from odometry, yaw rate from the IMU gyro when one is present, lateral slip speed from
 the odometry twist (`slip_source = odom`), from the IMU observer (`imu`) or not at all (`none`, slip
 compensation off). A step later than the odometry's stamp (a timer step) moves that state on by its own
-twist to the step's time (moved_on).
+twist to the step's time (latency_compensation.moved_on). With `command_latency_s` > 0 (the wall-clock
+graphs) the state is predicted instead to the moment the step's command will act, over the torques
+commanded meanwhile by the robot model's nominal body dynamics, and the controller tracks the reference
+of that moment (a Smith predictor: latency_compensation.py, docs/controllers.md §16).
 
 Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived (node clock) is
 refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so
@@ -28,6 +31,8 @@ from wmr_common.config import config_file, ros_parameters
 from wmr_common.health import Level
 from wmr_common.parameters import FLOAT, STR, Param, check_fields, require_number
 from wmr_control.geometry import PoseTwist, wrap_angle
+from wmr_control.latency_compensation import CommandHistory, predicted_state
+from wmr_control.model import make_body_acceleration
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, DenseSampler, reference_problem
@@ -41,20 +46,6 @@ NO_TRAJECTORY = 'no trajectory received yet'
 MAX_TRACKING_ERROR_M = 10.0
 CAPTURE_HOLD_S = 1.0   # the error within half the limit this long: the reference is captured
 
-
-
-def moved_on(state: PoseTwist, dt_s: float) -> PoseTwist:
-    """The state dt_s later, its pose moved on by its own twist (v, ω, η̇; heading at the interval's
-    midpoint: docs/model.md §2's ẋ = v cos θ − η̇ sin θ, ẏ = v sin θ + η̇ cos θ). A timer-stepped
-    controller compares the reference of its step's time with a measurement some ms older, by an age
-    that jitters with the executors; uncorrected, that jitter is a position error of v × age
-    (5-10 mm at 1 m/s) from one step to the next, which the gains turn into torque chatter
-    (docs/estimation.md §6.1)."""
-    heading = state.yaw + 0.5 * state.omega * dt_s
-    c, s = math.cos(heading), math.sin(heading)
-    return PoseTwist(state.x + (state.v * c - state.lateral_speed * s) * dt_s,
-                     state.y + (state.v * s + state.lateral_speed * c) * dt_s,
-                     state.yaw + state.omega * dt_s, state.v, state.omega, state.lateral_speed)
 
 
 class ImuSample(NamedTuple):
@@ -75,6 +66,7 @@ class StepResult(NamedTuple):
 
 
 MAX_TIMEOUT_S = 0.5
+MAX_COMMAND_LATENCY_S = 0.05
 """Upper bound of every staleness limit and of the future-stamp tolerance: older inputs than this must
 never drive the wheels (issue 10.3)."""
 SUPERVISOR_PARAMETERS = (
@@ -91,6 +83,9 @@ SUPERVISOR_PARAMETERS = (
           le=MAX_TRACKING_ERROR_M, dynamic=True),
     Param('on_trajectory_end', STR, 'stop', 'stop: zero torque after the last point | hold: hold the last point',
           choices=TRAJECTORY_END_ACTIONS, dynamic=True),
+    Param('command_latency_s', FLOAT, 0.0, "from a step to when its command acts on the wheels; > 0: the state is "
+          'predicted over the torques in flight to that moment, against the reference of that moment (0: off; '
+          'the wall-clock launch files set it, docs/controllers.md §16)', 's', ge=0, le=MAX_COMMAND_LATENCY_S),
 )
 
 
@@ -102,6 +97,7 @@ class SupervisorConfig:
     on_trajectory_end: str = 'stop'
     future_stamp_tolerance_s: float = 0.05
     max_tracking_error_m: float = 1.0
+    command_latency_s: float = 0.0
     reference_max_speed_m_s: float = math.inf          # the robot's limits (controller_node: config/*.yaml)
     reference_max_acceleration_m_s2: float = math.inf
 
@@ -147,6 +143,8 @@ class ControlSupervisor:
         self._last_step_s: float | None = None   # None: the next step starts the controller afresh
         self._observer_t = -math.inf
         self.estop = False
+        self._commands = CommandHistory()   # with command_latency_s > 0: the torques commanded, as they act
+        self._dynamics = (None, None)       # (robot, its body_acceleration) for the prediction
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -256,19 +254,37 @@ class ControlSupervisor:
         self._last_step_s = None
         self._tracking_lost = ''
         self._error_bound_m = math.inf
+        self._commands.clear()
 
     # --- the step -----------------------------------------------------------------------------
 
-    def _zero(self, reason: str, health: Level = Level.ERROR, reference=None, output=None) -> StepResult:
+    def _record(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
+        """The step's command, acting from now + command_latency_s (kept only with a latency)."""
+        latency_s = self.config.command_latency_s
+        if latency_s > 0:
+            self._commands.record(now_s + latency_s, torque_left_nm, torque_right_nm)
+
+    def _zero(self, now_s: float, reason: str, health: Level = Level.ERROR, reference=None,
+              output=None) -> StepResult:
         """Zero torque; tracking resumes later from a fresh controller state (no filter or weight
-        update is integrated over the time the wheels were not driven)."""
+        update is integrated over the time the wheels were not driven). The prediction knows the zero."""
         if self._last_step_s is not None:
             self.controller.reset()
             self._last_step_s = None
+        self._record(now_s, 0.0, 0.0)
         return StepResult(0.0, 0.0, health, reason, reference, output)
 
-    def _measured_state(self, now_s: float) -> PoseTwist | str:
-        """The controller's state, or the reason there is none."""
+    def _predicted(self, state: PoseTwist, acts_s: float) -> PoseTwist:
+        """The odometry's state at acts_s: over the commands recorded (latency_compensation.predicted_state)."""
+        robot, acceleration = self._dynamics
+        if robot is not self.controller.robot:
+            robot = self.controller.robot
+            acceleration = make_body_acceleration(robot)
+            self._dynamics = (robot, acceleration)
+        return predicted_state(state, self._odom_t, acts_s, self._commands, acceleration)
+
+    def _measured_state(self, now_s: float, acts_s: float) -> PoseTwist | str:
+        """The controller's state at acts_s (when the step's command acts), or the reason there is none."""
         cfg, odom = self.config, self._odom
         if odom is None:
             return 'no odometry received yet'
@@ -289,18 +305,25 @@ class ControlSupervisor:
         else:
             lateral = 0.0
         state = PoseTwist(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
-        age_s = now_s - self._odom_t
-        if age_s > 0:          # a timer step after the odometry's moment: the state of the step's own time
-            state = moved_on(state, age_s)
+        if acts_s > self._odom_t:   # a timer step after the odometry's moment, or a latency: the state then
+            state = self._predicted(state, acts_s)
         if not all(map(math.isfinite, state)):
             return f'measured state not finite: {tuple(state)!r}'
         return state
 
-    def _reference(self, now_s: float) -> ReferenceSample | str:
-        points = self._sampler
+    def _references(self, now_s: float, acts_s: float) -> tuple[ReferenceSample | str, ReferenceSample | None]:
+        """(the reference the step's command tracks: of acts_s, or the reason there is none; the reference
+        of the step's time now_s, which the node publishes as controller/reference, or None). A zero-stamp
+        reference starts at the step that first samples it."""
         if self.start_s is None:
             self.start_s = now_s
-        t = now_s - self.start_s
+        reference = self._reference(acts_s)
+        published = reference if acts_s == now_s else self._reference(now_s)
+        return reference, published if not isinstance(published, str) else None
+
+    def _reference(self, t_s: float) -> ReferenceSample | str:
+        points = self._sampler
+        t = t_s - self.start_s
         first, last = points.start_s, points.end_s
         if t < first:
             return f'trajectory starts in {first - t:.3f} s'
@@ -332,32 +355,34 @@ class ControlSupervisor:
         return ''
 
     def step(self, now_s: float) -> StepResult:
-        """One control step at time now_s (sim time or the node clock)."""
+        """One control step at time now_s (sim time or the node clock); its command acts at
+        now_s + command_latency_s."""
         if self._incoming is not None and self._incoming_due(now_s):
             self._take_incoming(now_s)
         if self.estop:
-            return self._zero('e-stop active')
+            return self._zero(now_s, 'e-stop active')
         if self.intake and self._points is None:   # with a reference in use, it goes on meanwhile
-            return self._zero(self.intake, Level.WARN)
+            return self._zero(now_s, self.intake, Level.WARN)
         if self._points is None:
-            return self._zero(NO_TRAJECTORY)
+            return self._zero(now_s, NO_TRAJECTORY)
+        acts_s = now_s + self.config.command_latency_s
         if self._tracking_lost:   # the reference goes on being published, so a run can be followed
-            reference = self._reference(now_s)
-            return self._zero(self._tracking_lost, reference=reference if not isinstance(reference, str) else None)
-        measured = self._measured_state(now_s)
+            return self._zero(now_s, self._tracking_lost, reference=self._references(now_s, acts_s)[1])
+        measured = self._measured_state(now_s, acts_s)
         if isinstance(measured, str):
-            return self._zero(measured)
-        reference = self._reference(now_s)
+            return self._zero(now_s, measured)
+        reference, published = self._references(now_s, acts_s)
         if isinstance(reference, str):
             waiting = reference.startswith('trajectory starts')
-            return self._zero(reference, Level.WARN if waiting else Level.ERROR)
+            return self._zero(now_s, reference, Level.WARN if waiting else Level.ERROR, reference=published)
         dt_s = 0.0 if self._last_step_s is None else now_s - self._last_step_s
         output = self.controller.step(measured, reference, dt_s)
         if output.fault_reason:
-            return self._zero(output.fault_reason, reference=reference, output=output)
+            return self._zero(now_s, output.fault_reason, reference=published, output=output)
         lost = self._check_tracking_error(output, now_s)
         if lost:
             self._tracking_lost = lost
-            return self._zero(lost, reference=reference, output=output)
+            return self._zero(now_s, lost, reference=published, output=output)
         self._last_step_s = now_s
-        return StepResult(output.torque_left_nm, output.torque_right_nm, Level.OK, '', reference, output)
+        self._record(now_s, output.torque_left_nm, output.torque_right_nm)
+        return StepResult(output.torque_left_nm, output.torque_right_nm, Level.OK, '', published, output)
