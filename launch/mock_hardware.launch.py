@@ -22,7 +22,7 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
-from wmr_bringup.launch_arguments import reject_unknown_arguments
+from wmr_bringup.launch_arguments import COMMAND_LATENCY_S, reject_unknown_arguments
 from wmr_sim_stub.plant import SCENARIOS   # the registry of scenarios (docs/extending.md)
 
 
@@ -35,7 +35,8 @@ def generate_launch_description():
         launch_arguments=[('trigger', 'timer'), ('slip_source', 'none'), ('use_sim_time', 'false'),
                           ('estimator', LaunchConfiguration('estimator')), ('estimator_use_imu', 'true'),
                           ('estimator_rest_s', '1.0'),
-                          ('one_process', LaunchConfiguration('one_process'))])
+                          ('one_process', LaunchConfiguration('one_process')),
+                          ('command_latency_s', LaunchConfiguration('command_latency_s'))])
     arguments = [
         DeclareLaunchArgument('board_device', default_value='/tmp/wmr-board',
                               description='path of the symbolic link to the mock board\'s pseudo-terminal'),
@@ -46,6 +47,9 @@ def generate_launch_description():
         DeclareLaunchArgument('one_process', default_value='false', choices=['true', 'false'],
                               description='with the estimator: state_estimator and the controller in one process '
                                           '(estimator_controller, one executor) instead of two'),
+        DeclareLaunchArgument('command_latency_s', default_value=COMMAND_LATENCY_S,
+                              description="from a control step to its torque acting (the controller predicts the "
+                                          "state to then; docs/controllers.md §16); 0: off"),
         DeclareLaunchArgument('scenario', default_value='friction', choices=list(SCENARIOS),
                               description='disturbances of the simulated robot behind the board (docs/simulator.md)'),
     ]

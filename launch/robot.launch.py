@@ -23,7 +23,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
-from wmr_bringup.launch_arguments import reject_unknown_arguments
+from wmr_bringup.launch_arguments import COMMAND_LATENCY_S, reject_unknown_arguments
 
 
 def generate_launch_description():
@@ -47,6 +47,9 @@ def generate_launch_description():
                               description='without the estimator: lateral slip speed none, or the IMU observer'),
         DeclareLaunchArgument('localization_topic', default_value='localization/pose',
                               description='an external localiser\'s fixes for state_estimator (AMCL: amcl_pose)'),
+        DeclareLaunchArgument('command_latency_s', default_value=COMMAND_LATENCY_S,
+                              description="from a control step to its torque acting (the controller predicts the "
+                                          "state to then; docs/controllers.md §16); 0: off"),
         DeclareLaunchArgument('world_frame', default_value='odom',
                               description='frame of the fixes, of the estimate and of the reference (AMCL, '
                                           'slam_toolbox: map; wheel odometry stays in odom, REP-105)'),
@@ -58,7 +61,8 @@ def generate_launch_description():
                           ('estimator_use_imu', LaunchConfiguration('use_imu')), ('estimator_rest_s', '1.0'),
                           ('one_process', LaunchConfiguration('one_process')),
                           ('localization_topic', LaunchConfiguration('localization_topic')),
-                          ('world_frame', LaunchConfiguration('world_frame'))])
+                          ('world_frame', LaunchConfiguration('world_frame')),
+                          ('command_latency_s', LaunchConfiguration('command_latency_s'))])
     bridge = Node(package='wmr', executable='hw_bridge', namespace=namespace, output='screen',
                   on_exit=Shutdown(reason='hw_bridge exited: the graph cannot run without it'),
                   parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'motor.yaml'),

@@ -5,7 +5,7 @@ the slip source, the clock and whether state_estimator stands between the sensor
 (`estimator`: the controller's odom is then odometry/filtered, slip_source odom, no IMU of its own;
 docs/estimation.md) for their robot through the include's launch arguments (`trigger`, `slip_source`,
 `use_sim_time`, `estimator`, `estimator_use_imu`, `one_process`, `start_time_s`, `fix_hold_s`,
-`localization_topic`, `world_frame`: not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
+`localization_topic`, `world_frame`, `command_latency_s`: not declared here, so `--show-args` does not offer what the including file fixes); on its own it tracks on a timer, on wall time, without a slip estimate, against whatever
 publishes `odom` in the namespace. Every node is required: when one exits (a refused parameter, a
 crash) the whole launch shuts down. An argument nobody declares is refused before anything starts.
 Parameters: config/trajectory.yaml, config/robot.yaml and config/controller.yaml from the installed
@@ -48,6 +48,9 @@ def generate_launch_description():
     use_sim_time = LaunchConfiguration('use_sim_time', default='false')
     estimator = LaunchConfiguration('estimator', default='false')
     world_frame = ParameterValue(LaunchConfiguration('world_frame', default='odom'), value_type=str)   # reference, fixes, estimate
+    # on the wall clock: the step's command acts this much later; the controller predicts the state to then
+    # (docs/controllers.md §16); 0 in lockstep
+    command_latency = LaunchConfiguration('command_latency_s', default='0.0')
     arguments = [
         DeclareLaunchArgument('namespace', default_value='', description='namespace of every node (e.g. robot1)'),
         DeclareLaunchArgument('algorithm', default_value='afnndsc', choices=list(ALGORITHMS),
@@ -81,7 +84,8 @@ def generate_launch_description():
                          parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
                                      os.path.join(config, 'estimator.yaml'),
                                      {'algorithm': LaunchConfiguration('algorithm'),
-                                      'gain_set': LaunchConfiguration('gain_set'), 'trigger': trigger},
+                                      'gain_set': LaunchConfiguration('gain_set'), 'trigger': trigger,
+                                      'command_latency_s': command_latency},
                                      estimator_parameters],
                          remappings=localization)]
         return [controller(None, {'use_imu': False, 'slip_source': 'odom'}, [('odom', 'odometry/filtered')]),
@@ -96,7 +100,7 @@ def generate_launch_description():
                     parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
                                 {'algorithm': LaunchConfiguration('algorithm'), 'gain_set': LaunchConfiguration('gain_set'),
                                  'trigger': trigger, 'slip_source': slip_source, 'use_sim_time': use_sim_time,
-                                 **extra}],
+                                 'command_latency_s': command_latency, **extra}],
                     remappings=remappings)
 
     nodes = [

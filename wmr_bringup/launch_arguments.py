@@ -17,6 +17,9 @@ from typing import Iterable, Sequence
 # launch configurations that launch itself reads (launch.descriptions.Executable, ExecuteLocal)
 LAUNCH_OWN_ARGUMENTS = ('launch-prefix', 'launch-prefix-filter', 'sigterm_timeout', 'sigkill_timeout')
 CHECKED = 'wmr_launch_arguments_checked'     # launch-context global: the outermost file has checked
+COMMAND_LATENCY_S = '0.002'
+"""The wall-clock graphs' `command_latency_s` (mock_hardware.launch.py, robot.launch.py): measured on the
+mock-hardware graph (bench/bench_command_latency.py, docs/controllers.md §16)."""
 
 
 def command_line_names(argv: Sequence[str]) -> list[str]:

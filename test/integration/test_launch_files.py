@@ -173,6 +173,20 @@ def test_arguments_reach_the_controller_and_the_reference(launch, name):
     assert overrides(nodes['trajectory_publisher'])['trajectory'] == '/tmp/path 1.yaml'
 
 
+@pytest.mark.parametrize('name', LAUNCH_FILES)
+def test_the_wall_clock_graphs_predict_over_the_command_latency_and_the_simulation_does_not(launch, name):
+    """docs/controllers.md §16: the controller of mock_hardware and robot predicts its state over the
+    measured command latency (an argument); sim (lockstep, and free-running: measured 0) and tracking alone
+    do not. One process or two, the controller gets the same value."""
+    expected = 0.002 if name in ('mock_hardware', 'robot') else 0.0
+    assert overrides(nodes_by_executable(launch(name))['controller'])['command_latency_s'] == expected
+    if name in ('mock_hardware', 'robot'):
+        assert overrides(nodes_by_executable(launch(name, command_latency_s='0.004'))['controller'])[
+            'command_latency_s'] == 0.004
+        one = nodes_by_executable(launch(name, one_process='true'))['estimator_controller']
+        assert overrides(one)['command_latency_s'] == expected
+
+
 @pytest.mark.parametrize('arguments, reason', [
     ({'algorithm': 'pid'}, 'Valid options'),
     ({'record': 'yes'}, 'Valid options'),
@@ -202,10 +216,10 @@ SHOW_ARGS = {   # exactly what a user may set, with the defaults that really app
     'sim': {'sensors': 'ideal', 'fix_rate_hz': '10.0', **TRACKING_ARGUMENTS, 'scenario': 'friction', 'seed': '0',
             'lockstep': 'true', 'settle_s': '2.0', 'at_end': 'exit'},
     'mock_hardware': {'board_device': '/tmp/wmr-board', 'imu_device': '/tmp/wmr-imu', 'estimator': 'true',
-                      'one_process': 'false', 'scenario': 'friction', **TRACKING_ARGUMENTS},
+                      'one_process': 'false', 'command_latency_s': '0.002', 'scenario': 'friction', **TRACKING_ARGUMENTS},
     'robot': {'board_device': '/dev/wmr_board', 'imu_device': '/dev/wmr_imu', 'use_imu': 'true', 'estimator': 'true',
-              'one_process': 'false', 'slip_source': 'none', 'localization_topic': 'localization/pose', 'world_frame': 'odom',
-              **TRACKING_ARGUMENTS},
+              'one_process': 'false', 'slip_source': 'none', 'localization_topic': 'localization/pose',
+              'command_latency_s': '0.002', 'world_frame': 'odom', **TRACKING_ARGUMENTS},
 }
 
 
@@ -314,6 +328,7 @@ CASES = [('sim', {}), ('sim', {'record': 'true', 'namespace': 'robot1'}), ('mock
          ('sim', {'sensors': 'robot', 'fix_rate_hz': '0'}),
          ('robot', {'namespace': 'robot1', 'slip_source': 'imu', 'estimator': 'false'}),
          ('robot', {'record': 'true', 'use_imu': 'false'}), ('mock_hardware', {'one_process': 'true'}),
+         ('mock_hardware', {'command_latency_s': '0.01'}),
          ('robot', {'one_process': 'true', 'namespace': 'robot1', 'use_imu': 'false'}),
          ('tracking', {'algorithm': 'afdsc', 'gain_set': 'robust', 'trajectory': 'room'})]
 

@@ -78,10 +78,14 @@ def run_graph(prefix, standin, tmp_path, start_pose, run_s, window):
     analysis = analyze_bag(tmp_path / 'bag', window)
     m, e = analysis.metrics, analysis.estimator
     where = 'the circle' if start_pose else "the circle's centre"
+    run = analysis.run
+    scored = (run.t >= window[0]) & (run.t <= window[1])
+    chatter = np.diff(run.torque_left[scored])   # torque step to step (docs/controllers.md §16)
     print(f'\nmock-hardware graph, emulated IMU, {run_s:.0f} s of the friction circle from {where}, window {window} s: '
           f'true max |e_x| {m.max_e_x_m * 1e3:.1f} mm, |e_y| {m.max_e_y_m * 1e3:.1f} mm, RMS {m.rms_e_x_m * 1e3:.1f} / '
           f'{m.rms_e_y_m * 1e3:.1f} mm; estimator position RMS {e.rms_position_m * 1e3:.1f} mm, max '
-          f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; notes: {analysis.notes}')
+          f'{e.max_position_m * 1e3:.1f} mm, η̇ RMS {e.rms_lateral_speed_m_s * 1e3:.2f} mm/s; left torque step to step '
+          f'RMS {np.sqrt(np.mean(chatter * chatter)):.3f} N m; notes: {analysis.notes}')
     return codes, board_log, analysis, output, estimator_diagnostics(tmp_path / 'bag')
 
 
