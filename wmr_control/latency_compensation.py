@@ -7,49 +7,48 @@ controller's `command_latency_s`). From about 10 ms of that delay the AFNNDSC lo
 state predicted to the moment its command acts, by the robot model's nominal body dynamics over the
 torques commanded meanwhile (a Smith predictor), the loop behaves as without the delay.
 
-`moved_on` is the step of that prediction (the pose moved by the twist, heading at the interval's
-midpoint; the twist by an acceleration, Euler); over an interval where no torque is known it is taken
-with no acceleration (the twist held: kinematics only), which is how a timer step without latency
-compensation moves the estimate on to its own time (docs/estimation.md §6.1).
+Each step of the prediction moves the pose by the twist (heading at the step's midpoint) and the twist
+by the body acceleration (explicit Euler); over an interval where no torque is known the twist is held
+(kinematics only: `moved_on`), which is how a timer step without latency compensation moves the
+estimate on to its own time (docs/estimation.md §6.1).
 """
 from __future__ import annotations
 
 import collections
 import math
-from typing import Callable, Iterator, Optional, Tuple
+from typing import Iterator, Optional, Tuple
 
 from wmr_control.geometry import PoseTwist
+from wmr_control.model import BodyDynamics
 
 MAX_PREDICTION_HORIZON_S = 0.1
 """Torques are kept for a prediction at most this long; over an older part of the interval (an estimate
 this old is stopped by the timeouts anyway) the state is moved on by its twist only."""
-MAX_EULER_STEP_S = 0.001
+MAX_EULER_STEP_S = 0.002
 """Longest Euler step of the dynamic prediction: the lateral tyre channel's time constant is
-m·v₀ / (2 C_α) ≈ 1.6 ms at rest (docs/model.md §3.4), faster than a 5 ms control period."""
+m·v₀ / (2 C_α) ≈ 1.6 ms at rest (docs/model.md §3.4), faster than a 5 ms control period; explicit Euler
+is stable below twice that."""
 MAX_COMMANDS = 1000
 """History bound in commands: MAX_PREDICTION_HORIZON_S at 10 kHz (a guard; the time bound acts first)."""
-NO_ACCELERATION = (0.0, 0.0, 0.0)
 
 Torques = Tuple[float, float]   # (left, right) [N m]
-Acceleration = Callable[[float, float, float, float, float], Tuple[float, float, float]]
-"""(v, ω, η̇, τ_right, τ_left) -> (v̇, ω̇, η̈): wmr_control.model.body_acceleration bound to a robot."""
 
 
-def moved_on(state: PoseTwist, dt_s: float, acceleration: Tuple[float, float, float] = NO_ACCELERATION) -> PoseTwist:
-    """The state dt_s later: the pose moved on by its own twist (v, ω, η̇; heading at the interval's
-    midpoint: docs/model.md §2's ẋ = v cos θ − η̇ sin θ, ẏ = v sin θ + η̇ cos θ), the twist by
-    `acceleration` (v̇, ω̇, η̈; explicit Euler). With no acceleration the twist is held: a timer-stepped
+def _moved_pose(x: float, y: float, yaw: float, v: float, omega: float, eta_dot: float,
+                dt_s: float) -> tuple[float, float, float]:
+    heading = yaw + 0.5 * omega * dt_s
+    c, s = math.cos(heading), math.sin(heading)
+    return x + (v * c - eta_dot * s) * dt_s, y + (v * s + eta_dot * c) * dt_s, yaw + omega * dt_s
+
+
+def moved_on(state: PoseTwist, dt_s: float) -> PoseTwist:
+    """The state dt_s later, its pose moved on by its own twist (v, ω, η̇; heading at the interval's
+    midpoint: docs/model.md §2's ẋ = v cos θ − η̇ sin θ, ẏ = v sin θ + η̇ cos θ), the twist held. A timer-stepped
     controller compares the reference of its step's time with a measurement some ms older, by an age
     that jitters with the executors; uncorrected, that jitter is a position error of v × age (5-10 mm at
     1 m/s) from one step to the next, which the gains turn into torque chatter (docs/estimation.md §6.1)."""
     x, y, yaw, v, omega, eta_dot = state
-    heading = yaw + 0.5 * omega * dt_s
-    c, s = math.cos(heading), math.sin(heading)
-    pose = (x + (v * c - eta_dot * s) * dt_s, y + (v * s + eta_dot * c) * dt_s, yaw + omega * dt_s)
-    if acceleration is NO_ACCELERATION:
-        return PoseTwist(*pose, v, omega, eta_dot)
-    v_dot, omega_dot, eta_ddot = acceleration
-    return PoseTwist(*pose, v + v_dot * dt_s, omega + omega_dot * dt_s, eta_dot + eta_ddot * dt_s)
+    return PoseTwist(*_moved_pose(x, y, yaw, v, omega, eta_dot, dt_s), v, omega, eta_dot)
 
 
 class CommandHistory:
@@ -100,19 +99,25 @@ class CommandHistory:
 
 
 def predicted_state(state: PoseTwist, from_s: float, to_s: float, commands: CommandHistory | None = None,
-                    acceleration: Acceleration | None = None) -> PoseTwist:
+                    dynamics: BodyDynamics | None = None) -> PoseTwist:
     """`state` (of the moment from_s) at to_s: over each interval with a known command by the nominal body
-    dynamics under its torques (`acceleration`, Euler in steps of at most MAX_EULER_STEP_S), elsewhere
-    moved on by its twist in one step. Without commands: moved_on(state, to_s − from_s)."""
-    if commands is None or acceleration is None or not commands:
+    dynamics under its torques (`dynamics`: wmr_control.model.make_body_dynamics of the robot; moved_on's
+    Euler in steps of at most MAX_EULER_STEP_S), elsewhere moved on by its twist in one step. Without
+    commands: moved_on(state, to_s − from_s)."""
+    if commands is None or dynamics is None or not commands:
         return moved_on(state, to_s - from_s)
+    x, y, yaw, v, omega, eta_dot = state
+    stage_inputs, rate = dynamics
     for duration_s, torques in commands.segments(from_s, to_s):
         if torques is None:
-            state = moved_on(state, duration_s)
+            x, y, yaw = _moved_pose(x, y, yaw, v, omega, eta_dot, duration_s)
             continue
         left, right = torques
+        inputs = stage_inputs(right, left)
         steps = max(1, math.ceil(duration_s / MAX_EULER_STEP_S - 1e-9))
         dt_s = duration_s / steps
         for _ in range(steps):
-            state = moved_on(state, dt_s, acceleration(state.v, state.omega, state.lateral_speed, right, left))
-    return state
+            v_dot, omega_dot, eta_ddot = rate(v, omega, eta_dot, inputs)
+            x, y, yaw = _moved_pose(x, y, yaw, v, omega, eta_dot, dt_s)
+            v, omega, eta_dot = v + v_dot * dt_s, omega + omega_dot * dt_s, eta_dot + eta_ddot * dt_s
+    return PoseTwist(x, y, yaw, v, omega, eta_dot)

@@ -32,7 +32,7 @@ from wmr_common.health import Level
 from wmr_common.parameters import FLOAT, STR, Param, check_fields, require_number
 from wmr_control.geometry import PoseTwist, wrap_angle
 from wmr_control.latency_compensation import CommandHistory, predicted_state
-from wmr_control.model import make_body_acceleration
+from wmr_control.model import make_body_dynamics
 from wmr_control.slip_observer import SlipObserver
 from wmr_control.tracking import ControlOutput, ReferenceSample, TrackingController
 from wmr_control.trajectories import DensePoints, DenseSampler, reference_problem
@@ -144,7 +144,7 @@ class ControlSupervisor:
         self._observer_t = -math.inf
         self.estop = False
         self._commands = CommandHistory()   # with command_latency_s > 0: the torques commanded, as they act
-        self._dynamics = (None, None)       # (robot, its body_acceleration) for the prediction
+        self._dynamics = (None, None)       # (robot, its make_body_dynamics) for the prediction
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -276,12 +276,12 @@ class ControlSupervisor:
 
     def _predicted(self, state: PoseTwist, acts_s: float) -> PoseTwist:
         """The odometry's state at acts_s: over the commands recorded (latency_compensation.predicted_state)."""
-        robot, acceleration = self._dynamics
+        robot, dynamics = self._dynamics
         if robot is not self.controller.robot:
             robot = self.controller.robot
-            acceleration = make_body_acceleration(robot)
-            self._dynamics = (robot, acceleration)
-        return predicted_state(state, self._odom_t, acts_s, self._commands, acceleration)
+            dynamics = make_body_dynamics(robot)
+            self._dynamics = (robot, dynamics)
+        return predicted_state(state, self._odom_t, acts_s, self._commands, dynamics)
 
     def _measured_state(self, now_s: float, acts_s: float) -> PoseTwist | str:
         """The controller's state at acts_s (when the step's command acts), or the reason there is none."""

@@ -9,14 +9,14 @@ import pytest
 from wmr_control.geometry import PoseTwist
 from wmr_control.latency_compensation import (MAX_COMMANDS, MAX_PREDICTION_HORIZON_S, CommandHistory, moved_on,
                                               predicted_state)
-from wmr_control.model import body_acceleration, load_robot_params, make_body_acceleration
+from wmr_control.model import body_acceleration, load_robot_params, make_body_dynamics
 from wmr_control.supervisor import ControlSupervisor, ImuSample, SupervisorConfig
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, interpolate, make_trajectory
 from wmr_sim_stub.plant import SensorNoise, Simulator, scenario_by_name
 
 ROBOT = load_robot_params()
-ACCELERATION = make_body_acceleration(ROBOT)
+DYNAMICS = make_body_dynamics(ROBOT)
 MOVING = PoseTwist(1.0, -2.0, 0.7, 0.9, 0.4, -0.006)
 CIRCLE = discretise(make_trajectory('circle', duration_s=30.0), 100)
 
@@ -33,7 +33,7 @@ def test_without_commands_the_prediction_is_the_twist_moved_on_as_before_bit_for
                 y + (v * math.sin(heading) + eta_dot * math.cos(heading)) * dt, yaw + omega * dt, v, omega, eta_dot)
     assert tuple(moved_on(MOVING, dt)) == expected
     assert tuple(predicted_state(MOVING, 3.0, 3.0 + dt)) == tuple(moved_on(MOVING, (3.0 + dt) - 3.0))
-    assert tuple(predicted_state(MOVING, 3.0, 3.0 + dt, CommandHistory(), ACCELERATION)) == \
+    assert tuple(predicted_state(MOVING, 3.0, 3.0 + dt, CommandHistory(), DYNAMICS)) == \
         tuple(moved_on(MOVING, (3.0 + dt) - 3.0))
 
 
@@ -55,10 +55,10 @@ def test_a_supervisor_without_latency_keeps_no_commands_and_steps_as_before():
         assert len(off._commands) == 0
 
 
-def explicit_euler(state, segments, dt):
-    """Euler of body_acceleration in steps of dt over [(steps, (left, right))]."""
+def explicit_euler(state, segments):
+    """Euler of body_acceleration over [(steps, dt, (left, right))]."""
     x, y, yaw, v, omega, eta_dot = state
-    for steps, (left, right) in segments:
+    for steps, dt, (left, right) in segments:
         for _ in range(steps):
             v_dot, omega_dot, eta_ddot = body_acceleration(ROBOT, v, omega, eta_dot, right, left)
             heading = yaw + 0.5 * omega * dt
@@ -71,12 +71,12 @@ def explicit_euler(state, segments, dt):
 
 def test_the_prediction_over_known_torques_is_the_euler_integration_of_the_body_dynamics():
     """Each command acts from its own time until the next: from the odometry's stamp (3 ms into the first
-    one) to the moment the step's command acts, 1 ms Euler steps of the nominal ν̇ under each."""
+    one) to the moment the step's command acts, Euler steps of the nominal ν̇ under each, of at most 2 ms."""
     history = CommandHistory()
     for acts_s, torques in ((0.005, (-2.0, 2.0)), (0.010, (1.5, 0.5)), (0.015, (2.5, 2.5)), (0.020, (-1.0, 0.3))):
         history.record(acts_s, *torques)
-    got = predicted_state(MOVING, 0.013, 0.023, history, ACCELERATION)
-    want = explicit_euler(MOVING, [(2, (1.5, 0.5)), (5, (2.5, 2.5)), (3, (-1.0, 0.3))], 0.001)
+    got = predicted_state(MOVING, 0.013, 0.023, history, DYNAMICS)
+    want = explicit_euler(MOVING, [(1, 0.002, (1.5, 0.5)), (3, 0.005 / 3, (2.5, 2.5)), (2, 0.0015, (-1.0, 0.3))])
     assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
     kinematic = moved_on(MOVING, 0.010)
     assert abs(got.v - kinematic.v) > 0.01 and abs(got.omega - kinematic.omega) > 1e-4   # the torques matter
@@ -85,8 +85,8 @@ def test_the_prediction_over_known_torques_is_the_euler_integration_of_the_body_
 def test_before_the_first_known_command_the_twist_is_held():
     history = CommandHistory()
     history.record(0.020, 1.0, 1.0)
-    got = predicted_state(MOVING, 0.010, 0.025, history, ACCELERATION)
-    want = explicit_euler(moved_on(MOVING, 0.010), [(5, (1.0, 1.0))], 0.001)
+    got = predicted_state(MOVING, 0.010, 0.025, history, DYNAMICS)
+    want = explicit_euler(moved_on(MOVING, 0.010), [(3, 0.005 / 3, (1.0, 1.0))])
     assert got == pytest.approx(want, rel=1e-12, abs=1e-15)
 
 
