@@ -107,7 +107,7 @@ def run_mock_hardware_graph(prefix, standin, tmp_path: Path, run_s: float, added
         for process in processes.values():
             if process.poll() is None:
                 process.kill()
-                process.wait()
+                process.wait(timeout=10)
         for log in logs.values():
             log.close()
     return codes, (tmp_path / 'mock_board.log').read_text(), output

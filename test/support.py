@@ -72,7 +72,14 @@ class PtyBoard:
 def ros_executor() -> Iterator:
     """A fresh rclpy context and the package's executor (wmr_common.node_runtime.make_executor: the
     EventsExecutor, or the SingleThreadedExecutor with WMR_EXECUTOR=single); nodes added to it are
-    destroyed after."""
+    destroyed after.
+
+    The teardown runs in the order rclpy's own examples use (executor, then nodes, then context): the
+    executor is shut down while its nodes are still alive, so that it lets go of their entities without
+    destroying any. Destroying the nodes first (the order here before) leaves every entity the
+    EventsExecutor holds (`with handle:`) to be destroyed by its shutdown, under its spin lock and the
+    GIL; a fresh-clone CI run hung there for 12 min. Any hang is ended by test/conftest.py's bound on
+    each test phase, with every thread's stack printed."""
     import rclpy
     from rclpy.context import Context
 
@@ -84,11 +91,20 @@ def ros_executor() -> Iterator:
     try:
         yield executor
     finally:
-        for node in list(executor.get_nodes()):
-            executor.remove_node(node)
-            node.destroy_node()
+        nodes = list(executor.get_nodes())
         executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def destroy_node_now(executor, node) -> None:
+    """Remove `node` from the spinning `executor` and destroy it at once (a recorder's bag closed before
+    the test reads it): the removal is spun through first, so that the executor lets go of the node's
+    entities before they are destroyed, not later inside its shutdown (ros_executor)."""
+    executor.remove_node(node)
+    executor.spin_once(timeout_sec=0.05)
+    node.destroy_node()
 
 
 def spin_until(executor, predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:

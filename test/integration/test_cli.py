@@ -113,6 +113,7 @@ def test_sweep_prints_the_spread_writes_plots_and_resumes(tmp_path, capfd):
     assert '8 cases were already in' in out and '2 cases,' in out
 
 
+@pytest.mark.hang_bound_s(450)   # the run's own timeout: 300 s
 def test_the_command_runs_as_a_console_script():
     result = subprocess.run([sys.executable, '-m', 'wmr_bringup.cli', 'run', '--duration', '2', '--controller', 'afdsc',
                              '--trajectory', 'lemniscate', '--scenario', 'nominal'],

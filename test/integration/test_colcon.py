@@ -22,7 +22,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from support import ros_executor, spin_until
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-pytestmark = pytest.mark.integration
+# colcon build (its own timeout: 600 s) sets the module up; colcon test and pytest --collect-only take up to 900 s
+pytestmark = [pytest.mark.integration, pytest.mark.hang_bound_s(1200)]
 REPO = Path(__file__).resolve().parents[2]
 VENV = Path(sys.prefix)
 COLCON = Path(sys.executable).parent / 'colcon'

@@ -2,6 +2,7 @@
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -31,7 +32,7 @@ from wmr_control.trajectory_node import REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.plant import SCENARIOS
 from wmr_sim_stub.sim_node import SimStubNode
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.hang_bound_s(900)]   # circle_runs: 3 runs of up to 250 s each
 SIM_TIME = [Parameter('use_sim_time', value=True)]
 ROBOT = load_robot_params()
 NAMESPACE = '/robot1'
@@ -230,7 +231,9 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
             reasons.append(result.reason)
             return result
         controller.supervisor.step = recorded_step
+        deadline = time.monotonic() + 60.0   # a hang guard: the intake takes a few seconds under load
         while True:
+            assert time.monotonic() < deadline, 'the reference was never taken in'
             reasons.clear()
             executor.spin_once(timeout_sec=0.01)
             if controller._intake is None:

@@ -92,7 +92,7 @@ def test_a_teardown_that_hangs_ends_the_process_with_the_stacks(hang, exit_code,
         ended_after_s = time.monotonic() - stopped_at
     finally:
         process.kill()
-        stderr = process.communicate()[1]
+        stderr = process.communicate(timeout=10)[1]
     assert returncode == exit_code, stderr
     assert ended_after_s >= 1.0   # not before the deadline
     assert 'Timeout (0:00:01)!' in stderr and frame in stderr, stderr

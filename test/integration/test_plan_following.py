@@ -24,7 +24,7 @@ from wmr_control.trajectory_msgs_codec import points_from_cdr
 from wmr_control.trajectory_node import PLAN_QOS, REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.sim_node import SimStubNode
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.hang_bound_s(1200)]   # run_scripted_plans: waits of up to 600 s
 SIM_TIME = [Parameter('use_sim_time', value=True)]
 ROOM = room_grid()
 

@@ -18,7 +18,7 @@ from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray
-from support import ros_executor, spin_until
+from support import destroy_node_now, ros_executor, spin_until
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_bringup import recorder_node
@@ -106,8 +106,7 @@ def test_records_every_message_of_several_types_and_the_latched_trajectory(tmp_p
         streams = {f'/{t}' for t in publishers.streams}
         assert spin_until(executor, lambda: all(recorder.bag.topic_message_counts()[t] >= 200 for t in streams))
         spin_until(executor, lambda: False, timeout_s=0.3)   # nothing more arrives
-        executor.remove_node(recorder)
-        recorder.destroy_node()                               # closes the bag
+        destroy_node_now(executor, recorder)                  # closes the bag
     report = inspect_bag(bag)
     assert not report.truncated and report.custom_data == {'algorithm': 'afnndsc', 'seed': '4'}
     assert {t: report.topic_message_counts[t] for t in streams} == {t: 200 for t in streams}
@@ -164,8 +163,7 @@ def test_under_sim_time_log_times_and_file_splits_follow_the_simulated_clock(tmp
                 odom.publish(Odometry())
                 expected.append(seconds * 10**9)
             assert spin_until(executor, lambda: recorder.bag.topic_message_counts()['/odom'] == len(expected))
-        executor.remove_node(recorder)
-        recorder.destroy_node()
+        destroy_node_now(executor, recorder)
     with AnyReader([bag]) as reader:
         assert [t for c, t, _ in reader.messages() if c.topic == '/odom'] == expected
     files = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['files']
@@ -217,8 +215,7 @@ def test_a_topic_without_installed_msg_files_gets_its_schema_from_the_type_descr
             msg.pose.pose.position.x = float(i)
             odom.publish(msg)
         assert spin_until(executor, lambda: recorder.bag.topic_message_counts().get('/odom') == 10)
-        executor.remove_node(recorder)
-        recorder.destroy_node()
+        destroy_node_now(executor, recorder)
     with AnyReader([bag]) as reader:
         connection, = reader.connections
         assert connection.msgdef.data == definition_from_share('nav_msgs/msg/Odometry')

@@ -36,9 +36,8 @@ def foreign_graph():
     try:
         yield domain_id
     finally:
-        executor.remove_node(node)
+        executor.shutdown()     # before the node, as in support.ros_executor: no destroy inside the shutdown
         node.destroy_node()
-        executor.shutdown()
         rclpy.shutdown(context=context)
 
 

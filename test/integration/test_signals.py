@@ -71,7 +71,7 @@ def finish(process: subprocess.Popen, what: str) -> str:
         output = process.communicate(timeout=30)[0]
     except subprocess.TimeoutExpired:
         process.kill()
-        output = process.communicate()[0]
+        output = process.communicate(timeout=10)[0]
         pytest.fail(f'{what} still ran 30 s after the signals:\n{output}')
     assert process.returncode == 0, f'{what} exited {process.returncode}:\n{output}'
     assert not BAD_OUTPUT.search(output), f'{what}:\n{output}'
@@ -84,7 +84,7 @@ def wait_until_in_graph(executor, listener: Node, namespace: str, processes) -> 
     assert spin_until(executor, lambda: up() or any(p.poll() is not None for p in processes), timeout_s=60), \
         f'nothing came up in {namespace}'
     for process in processes:
-        assert process.poll() is None, process.communicate()[0]
+        assert process.poll() is None, process.communicate(timeout=10)[0]
 
 
 NODES = {   # executable -> (module, extra --ros-args parameters given a scratch folder)

@@ -22,7 +22,7 @@ from wmr_control.tracking import ControllerConfig
 from wmr_control.trajectories import discretise, make_trajectory
 from wmr_sim_stub.plant import SCENARIOS
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.hang_bound_s(900)]   # two_runs: 2 graphs of up to 310 s each
 ROBOT = load_robot_params()
 DURATION_S = 12.0
 ON_CIRCLE = (5.0, 0.0, math.pi / 2)   # the circle's start point: the steady state comes within seconds
