@@ -52,6 +52,12 @@ def _stamp_ns(msg) -> int:
     return msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
 
 
+def _shares_clock(rows: dict, stamps) -> bool:
+    """Whether rows were sampled at (most of) these stamps, as in lockstep; on a clock of its own (mock_board's
+    truth, a timer step's odometry) a stamp may still coincide to the ns now and then (1 in 7000 once)."""
+    return 2 * len(stamps.keys() & rows.keys()) > len(stamps)
+
+
 def hold_measurements(measured: dict, stamps) -> dict:
     """`measured` rows re-keyed to `stamps`: for each, the newest measurement stamped at or before it
     (a timer-stepped controller computes on the latest odometry, whose stamp is not the step's)."""
@@ -192,9 +198,9 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                          f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
     reference, start_ns = _reference(rows, notes)
     measured, truth = rows[measured_topic], rows['ground_truth/odom']
-    if rows[ESTIMATE_TOPIC] and truth and not set(truth) & set(rows[ESTIMATE_TOPIC]):   # a truth on its own clock (mock_board)
+    if rows[ESTIMATE_TOPIC] and truth and not _shares_clock(truth, rows[ESTIMATE_TOPIC]):   # mock_board's own clock
         truth = interpolated_rows(truth, rows[ESTIMATE_TOPIC])
-    if not set(measured) & set(rows[COMMAND_TOPIC]):
+    if not _shares_clock(measured, rows[COMMAND_TOPIC]):
         if measured_topic == 'ground_truth/odom':
             measured = interpolated_rows(measured, rows[COMMAND_TOPIC])
             notes.append('ground truth on its own clock: interpolated at each control step and estimate')

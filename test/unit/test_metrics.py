@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from wmr_bringup.bag_analysis import hold_measurements
+from wmr_bringup.bag_analysis import _shares_clock, hold_measurements
 from wmr_bringup.metrics import Run, compute_metrics, flip_fraction, interpolated_rows
 from wmr_bringup.metrics import join_on_stamps
 
@@ -102,3 +102,14 @@ def test_the_reference_is_rebuilt_from_the_trajectories_and_the_debug_samples():
     # a single reference of known start needs no samples
     rows, _ = rebuilt_reference([(0, circle)], {}, stamps[:100])
     assert rows == {s: truth[s] for s in stamps[:100]}
+
+
+def test_a_truth_on_its_own_clock_stays_interpolated_where_one_stamp_coincides_with_an_estimate():
+    """bag_analysis joins mock_board's truth (its own 200 Hz clock) with the estimates by interpolation;
+    one estimate stamped to the ns like a truth sample (it happened: 1 of 7124) had made it take the one
+    shared stamp as the join and fail ('fewer than 2 estimates'). In lockstep every stamp is shared."""
+    truth = {k * 5_000_000: (0.0,) * 5 for k in range(100)}
+    own_clock = {k * 5_000_000 + 1_234_567: (0.0,) * 5 for k in range(99)}
+    own_clock[40 * 5_000_000] = (0.0,) * 5                     # the coincidence
+    assert not _shares_clock(truth, own_clock)
+    assert _shares_clock(truth, {k * 5_000_000: (0.0,) * 5 for k in range(3, 90)})
