@@ -96,7 +96,7 @@ def generate_launch_description():
                     parameters=[os.path.join(config, 'robot.yaml'), os.path.join(config, 'controller.yaml'),
                                 {'algorithm': LaunchConfiguration('algorithm'), 'gain_set': LaunchConfiguration('gain_set'),
                                  'trigger': trigger, 'slip_source': slip_source, 'use_sim_time': use_sim_time,
-                                 **extra}],
+                                 'world_frame': world_frame, **extra}],
                     remappings=remappings)
 
     nodes = [

@@ -105,6 +105,9 @@ PARAMETERS = Schema('controller', (
     SUPERVISOR_PARAMETERS[0],
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
+    Param('world_frame', STR, 'odom', 'frame of the reference it takes (trajectory header.frame_id) and of its debug '
+          "outputs: the trajectory_publisher's frame_id and state_estimator's world_frame ('map' beside AMCL, "
+          'docs/robot.md)', non_empty=True),
     Param('use_imu', BOOL, True, 'subscribe to imu/data (false behind state_estimator: ω and η̇ come from '
           'odometry/filtered, docs/estimation.md)'),
     Param('poll_inputs', BOOL, True, 'trigger timer: take odom and imu/data at each step instead of in callbacks of '
@@ -149,6 +152,7 @@ class ControllerNode(Node):
         self.supervisor = ControlSupervisor(TrackingController(self.robot, controller_config(values)),
                                             supervisor_config(values))
         self.max_trajectory_points = values['max_trajectory_points']
+        self.world_frame = values['world_frame']
         self._now_ns = clock_reader(self.get_clock())   # read on every input and step (docs/robot.md §6)
 
         # the outputs as CDR templates, published raw (wmr_common/cdr_messages.py; docs/simulator.md "Speed")
@@ -260,7 +264,7 @@ class ControllerNode(Node):
         """A reference, as its serialized bytes: decoded on a worker thread (points_from_cdr, numpy),
         so the executor goes on answering until it is taken in (_finish_intake): tracking the reference
         in use, else with zero torque."""
-        self._intake = self._decoder.submit(_decode_reference, serialized, self.max_trajectory_points)
+        self._intake = self._decoder.submit(_decode_reference, serialized, self.world_frame, self.max_trajectory_points)
         self._intake_timer.reset()
         self.supervisor.intake = f'taking in a new trajectory ({len(serialized) / 1e6:.1f} MB)'
 
@@ -348,9 +352,9 @@ class ControllerNode(Node):
 
     def _build_debug_messages(self) -> None:
         """The debug outputs' messages, built once and refilled on each publication."""
-        self._reference_encoder = OdometryEncoder('odom', 'base_link')
+        self._reference_encoder = OdometryEncoder(self.world_frame, 'base_link')
         self.error_msg = Vector3Stamped()
-        self.error_msg.header.frame_id = 'odom'
+        self.error_msg.header.frame_id = self.world_frame
         self.state_msg = Float64MultiArray()
         self.state_msg.layout.dim = [MultiArrayDimension(label=STATE_LAYOUT_LABEL, size=len(SIGNAL_NAMES),
                                                          stride=len(SIGNAL_NAMES))]
@@ -409,10 +413,10 @@ class ControllerNode(Node):
         super().destroy_node()
 
 
-def _decode_reference(serialized: bytes, max_points: int):
-    """(digest, start stamp ns, points, their DenseSampler) of a serialized reference; runs on the
-    decoder thread, so that no O(n) work is left for the executor."""
-    start_ns, points = points_from_cdr(serialized, max_points=max_points)
+def _decode_reference(serialized: bytes, frame_id: str, max_points: int):
+    """(digest, start stamp ns, points, their DenseSampler) of a serialized reference in frame_id; runs on
+    the decoder thread, so that no O(n) work is left for the executor."""
+    start_ns, points = points_from_cdr(serialized, frame_id, max_points=max_points)
     return hashlib.blake2b(serialized, digest_size=16).digest(), start_ns, points, DenseSampler(points)
 
 

@@ -5,7 +5,8 @@ them with estimator:=true: the controller tracks the estimate (its `odom` remapp
 `odometry/filtered`), takes no IMU of its own (`use_imu` false) and its lateral slip from the estimate
 (`slip_source` odom). Those three are fixed here, on the controller alone; every other parameter
 comes from the process's command line (--params-file, -p) and each node takes the ones it declares:
-only `use_imu` is in both tables, and the command line's is the estimator's. One process instead of
+only `use_imu` and `world_frame` are in both tables: the command line's `use_imu` is the estimator's,
+and `world_frame` is the frame of both (the estimate's and the reference's, docs/robot.md). One process instead of
 two saves an interpreter, a DDS participant and a hand-over between processes for every estimate;
 whether that buys a share of a Nano core is measured by bench/bench_nano_budget.py --one-process.
 """

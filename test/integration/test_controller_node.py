@@ -253,6 +253,29 @@ def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_i
         assert spin_until(executor, lambda: controller.refused_trajectories == 2, timeout_s=60)
 
 
+def test_a_controller_in_map_tracks_a_reference_in_map_one_in_odom_refuses_it_with_the_reason():
+    """robot.launch.py world_frame:=map (AMCL): trajectory_publisher publishes the reference in map and the
+    controller is given world_frame map; a controller left on odom refused every such reference (it stood
+    still with 'no trajectory received yet'), so the AMCL graph never moved."""
+    with ros_executor() as executor:
+        context = executor.context
+        robot = FakeRobot(context)
+        trajectory = TrajectoryPublisher(context=context, parameter_overrides=[Parameter('frame_id', value='map')])
+        in_map = ControllerNode(context=context, parameter_overrides=[
+            Parameter('trigger', value='timer'), Parameter('world_frame', value='map')])
+        in_odom = ControllerNode(context=context, namespace='/in_odom', parameter_overrides=[Parameter('trigger', value='timer')])
+        references = []
+        robot.create_subscription(Odometry, 'controller/reference', references.append, QoSProfile(depth=10))
+        publisher = robot.create_publisher(MultiDOFJointTrajectory, '/in_odom/trajectory', REFERENCE_QOS)
+        for node in (robot, trajectory, in_map, in_odom):
+            executor.add_node(node)
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20 and references, timeout_s=30)
+        assert in_map.refused_trajectories == 0 and references[-1].header.frame_id == 'map'
+        publisher.publish(points_to_cdr(discretise(make_trajectory('circle'), 100.0), 'map'))
+        assert spin_until(executor, lambda: in_odom.refused_trajectories == 1, timeout_s=30)
+        assert in_odom.supervisor.step(in_odom._now_ns() / 1e9).reason == 'no trajectory received yet'
+
+
 def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():
     with ros_executor() as executor:
         robot, controller = timer_graph(executor)

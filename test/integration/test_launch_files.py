@@ -276,6 +276,7 @@ def test_robot_uses_the_devices_given_and_the_imu_only_when_asked(launch):
     # AMCL's fixes in map: the estimate and the reference in map, wheel odometry still in odom (odom_frame's default)
     assert overrides(in_map['state_estimator'])['world_frame'] == 'map'
     assert overrides(in_map['trajectory_publisher'])['frame_id'] == 'map'
+    assert overrides(in_map['controller'])['world_frame'] == 'map'      # it takes the reference in map
     with pytest.raises(RuntimeError, match='Valid options'):
         launch('robot', slip_source='odom')    # wheel odometry cannot see lateral slip
 
@@ -314,7 +315,7 @@ CASES = [('sim', {}), ('sim', {'record': 'true', 'namespace': 'robot1'}), ('mock
          ('sim', {'sensors': 'robot', 'fix_rate_hz': '0'}),
          ('robot', {'namespace': 'robot1', 'slip_source': 'imu', 'estimator': 'false'}),
          ('robot', {'record': 'true', 'use_imu': 'false'}), ('mock_hardware', {'one_process': 'true'}),
-         ('robot', {'one_process': 'true', 'namespace': 'robot1', 'use_imu': 'false'}),
+         ('robot', {'one_process': 'true', 'namespace': 'robot1', 'use_imu': 'false', 'world_frame': 'map'}),
          ('tracking', {'algorithm': 'afdsc', 'gain_set': 'robust', 'trajectory': 'room'})]
 
 
