@@ -1,5 +1,5 @@
 """Time a plan's way through trajectory_publisher (docs/trajectories.md "Planned paths"): decoding the
-nav_msgs/Path (plan_to_xy), checking and simplifying it, and the whole plan → dense trajectory.
+nav_msgs/Path from its serialized bytes (plan_from_cdr, as the node takes it), checking and simplifying it, and the whole plan → dense trajectory.
 
 Plans: the corridor's grid path (a grid planner's 290 poses, test/grid_planner.py), the same path
 resampled to 1 cm (1400 poses), and the largest accepted plan, MAX_PLAN_POSES poses, as a 500 m grid
@@ -25,12 +25,13 @@ sys.path[:0] = [str(ROOT), str(ROOT / 'test')]
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from grid_planner import corridor_grid, plan  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 from wmr_control.path_smoothing import (MAX_PLAN_POSES, PlanLimits, StartState, check_plan,  # noqa: E402
                                         plan_trajectory, simplify_polyline)
 from wmr_control.trajectories import discretise  # noqa: E402
-from wmr_control.trajectory_msgs_codec import plan_to_xy  # noqa: E402
+from wmr_control.trajectory_msgs_codec import plan_from_cdr  # noqa: E402
 
 
 def path_msg(xy: np.ndarray) -> PathMsg:
@@ -80,8 +81,8 @@ def main() -> int:
     per_pose = {}
     for name, xy in [('corridor grid path', grid), ('corridor at 1 cm', fine),
                      ('staircase, maximum size', staircase), ('random walk, maximum size', noise)]:
-        msg = path_msg(xy)
-        decode = median_ms(lambda: plan_to_xy(msg), repeat)
+        serialized = serialize_message(path_msg(xy))
+        decode = median_ms(lambda: plan_from_cdr(serialized), repeat)
         simplify = median_ms(lambda: simplified(xy), repeat)
         whole = median_ms(lambda: to_trajectory(xy), repeat)
         points = to_trajectory(xy)

@@ -9,7 +9,9 @@ bytes rclpy makes of `trajectory_to_msg` / `trajectory_to_path`, built with nump
 serialized bytes (a raw subscription: rclpy's own deserialization builds a Python object per point,
 62 s for 300,001 points) and decodes them with `points_from_cdr`, numpy views of the CDR buffer
 (docs/trajectories.md gives the figures), then samples it with `trajectories.interpolate`. A planner's
-nav_msgs/Path (`plan`) is decoded by `plan_to_xy` for path_smoothing. Imports message types only, no
+nav_msgs/Path (`plan`) is taken as its serialized bytes too and decoded by `plan_from_cdr` for
+path_smoothing, its pose count checked before any pose is read (rclpy's deserialization of a
+10^6-pose Path took 28 s of CPU before the node could refuse it). Imports message types only, no
 rclpy, so it is unit-tested directly.
 """
 from __future__ import annotations
@@ -157,10 +159,11 @@ def path_to_cdr(points: DensePoints, frame_id: str = 'odom', start_time_s: float
 
 
 class _CdrReader:
-    """Sequential reads of the header fields of a little-endian CDR buffer (offsets from the data start)."""
+    """Sequential reads of the header fields of a little-endian CDR buffer (offsets from the data start);
+    `what` names the message in the errors."""
 
-    def __init__(self, data: memoryview) -> None:
-        self.data, self.offset = data, 0
+    def __init__(self, data: memoryview, what: str = 'trajectory') -> None:
+        self.data, self.offset, self.what = data, 0, what
 
     def align(self, size: int) -> None:
         self.offset += -self.offset % size
@@ -169,7 +172,7 @@ class _CdrReader:
         self.align(size)
         end = self.offset + struct.calcsize(fmt)
         if end > len(self.data):
-            raise ValueError('trajectory message is truncated')
+            raise ValueError(f'{self.what} message is truncated')
         values = struct.unpack_from(fmt, self.data, self.offset)
         self.offset = end
         return values
@@ -178,7 +181,7 @@ class _CdrReader:
         (length,) = self.unpack('<I', 4)
         end = self.offset + length
         if length == 0 or end > len(self.data) or self.data[end - 1] != 0:
-            raise ValueError('trajectory message has a malformed string')
+            raise ValueError(f'{self.what} message has a malformed string')
         text = bytes(self.data[self.offset:end - 1]).decode('utf-8', errors='replace')
         self.offset = end
         return text
@@ -261,22 +264,48 @@ def points_from_cdr(serialized: bytes, frame_id: str = 'odom', max_points: int |
     return sec * NANOSECONDS + nanosec, DensePoints(*columns, speed, curvature)
 
 
-def plan_to_xy(msg: Path, frame_id: str = 'odom') -> np.ndarray:
-    """The (n, 2) positions of a planner's path, checking the frame (the path's and every pose's, empty
-    allowed for a pose) and the pose count before touching the poses, so decoding time is bounded by
-    MAX_PLAN_POSES; orientations are not used (the path's tangent sets the heading) but must be finite.
-    ValueError says what is wrong; the geometry is checked by path_smoothing.check_plan."""
-    if msg.header.frame_id != frame_id:
-        raise ValueError(f'plan frame is {msg.header.frame_id!r}, expected the world frame {frame_id!r}')
-    poses = msg.poses
-    if len(poses) > MAX_PLAN_POSES:
-        raise ValueError(f'plan has {len(poses)} poses, more than the maximum {MAX_PLAN_POSES}')
-    frames = {pose.header.frame_id for pose in poses} - {'', frame_id}
+def _plan_header(serialized: bytes) -> tuple[_CdrReader, int, str, int]:
+    """(reader at the first pose, header stamp s, header frame, pose count) of a serialized nav_msgs/Path."""
+    buffer = memoryview(serialized).cast('B')
+    if len(buffer) < 4 or bytes(buffer[:2]) != CDR_LITTLE_ENDIAN:
+        raise ValueError('plan message is not little-endian CDR')
+    reader = _CdrReader(buffer[4:], 'plan')
+    sec, nanosec = reader.unpack('<iI', 4)
+    header_frame = reader.string()
+    (count,) = reader.unpack('<I', 4)
+    return reader, sec + nanosec / NANOSECONDS, header_frame, count   # as stamp_to_seconds
+
+
+def plan_pose_count(serialized: bytes) -> int | None:
+    """The pose count a serialized nav_msgs/Path declares (None: its header is malformed), for a refusal's report."""
+    try:
+        return _plan_header(serialized)[3]
+    except ValueError:
+        return None
+
+
+def plan_from_cdr(serialized: bytes, frame_id: str = 'odom') -> tuple[float, np.ndarray]:
+    """(header stamp s, the (n, 2) positions) of a serialized nav_msgs/Path (a raw subscription's bytes),
+    checking the frame (the path's and every pose's, empty allowed for a pose) and the pose count before
+    reading a pose, so decoding time and memory are bounded by MAX_PLAN_POSES whatever the message holds;
+    orientations are not used (the path's tangent sets the heading) but must be finite. ValueError says
+    what is wrong; the geometry is checked by path_smoothing.check_plan."""
+    reader, stamp_s, header_frame, count = _plan_header(serialized)
+    if header_frame != frame_id:
+        raise ValueError(f'plan frame is {header_frame!r}, expected the world frame {frame_id!r}')
+    if count > MAX_PLAN_POSES:
+        raise ValueError(f'plan has {count} poses, more than the maximum {MAX_PLAN_POSES}')
+    table = np.empty((count, 6))
+    frames = set()
+    for index in range(count):
+        reader.unpack('<iI', 4)
+        frames.add(reader.string())
+        x, y, _, *orientation = reader.unpack('<7d', 8)
+        table[index] = (x, y, *orientation)
+    frames -= {'', frame_id}
     if frames:
         raise ValueError(f'plan poses are in frame(s) {sorted(frames)}, expected {frame_id!r}')
-    table = np.array([(p.pose.position.x, p.pose.position.y, p.pose.orientation.x, p.pose.orientation.y,
-                       p.pose.orientation.z, p.pose.orientation.w) for p in poses], dtype=float).reshape(-1, 6)
     bad = np.flatnonzero(~np.all(np.isfinite(table), axis=1))
     if len(bad):
         raise ValueError(f'plan pose {bad[0]} is not finite: {tuple(table[bad[0]])}')
-    return table[:, :2].copy()
+    return stamp_s, table[:, :2].copy()

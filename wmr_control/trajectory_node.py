@@ -44,7 +44,7 @@ from wmr_control.trajectories import (
     trajectory_class,
     waypoints_from_flat,
 )
-from wmr_control.trajectory_msgs_codec import path_to_cdr, plan_to_xy, points_to_cdr, stamp_to_seconds
+from wmr_control.trajectory_msgs_codec import path_to_cdr, plan_from_cdr, plan_pose_count, points_to_cdr
 
 NODE_NAME = 'trajectory_publisher'
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -146,7 +146,8 @@ class TrajectoryPublisher(Node):
         self._odometry: dict[str, bytes] = {}   # the latest serialized Odometry per topic, decoded only for a plan
         self.plans_accepted = self.plans_refused = 0
         if self.parameters['plans']:
-            self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS)
+            # raw: the pose count is checked before a pose is read (rclpy's deserialization of 10^6 poses took 28 s)
+            self.create_subscription(Path, 'plan', self._on_plan, PLAN_QOS, raw=True)
             for topic in ODOMETRY_TOPICS:
                 self.create_subscription(Odometry, topic, lambda msg, topic=topic: self._odometry.__setitem__(topic, msg),
                                          qos_profile_sensor_data, raw=True)
@@ -202,15 +203,15 @@ class TrajectoryPublisher(Node):
             return StartState(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), max(msg.linear_x, 0.0))
         return None
 
-    def _on_plan(self, msg: Path) -> None:
+    def _on_plan(self, serialized: bytes) -> None:
         values = self.parameters.values
         try:
-            xy = plan_to_xy(msg, values['frame_id'])
+            stamp_s, xy = plan_from_cdr(serialized, values['frame_id'])
             if self._last_plan is not None and np.array_equal(xy, self._last_plan):
                 return   # the same plan again (a planner republishing it): the reference stays as it is
             now_s = self.get_clock().now().nanoseconds / NS_PER_S
             lead_time_s = float(values['plan.lead_time_s'])
-            made_s = plan_time(stamp_to_seconds(msg.header.stamp), now_s, lead_time_s)
+            made_s = plan_time(stamp_s, now_s, lead_time_s)
             limits = plan_limits(values)
             spliced = active_at(self._current, made_s)
             followed, reference = splice(self._current, made_s, lead_time_s, float(values['rate_hz']),
@@ -219,7 +220,8 @@ class TrajectoryPublisher(Node):
                 raise ValueError(f'the trajectory would have {len(followed.points.t)} points, more than {MAX_POINTS}')
         except (ValueError, ArithmeticError) as error:   # arithmetic: a plan no check foresaw, refused all the same
             self.plans_refused += 1
-            reason = f'plan refused ({len(msg.poses)} poses): {error}; the previous reference stays'
+            count = plan_pose_count(serialized)
+            reason = f'plan refused ({"?" if count is None else count} poses): {error}; the previous reference stays'
             self.get_logger().error(reason)
             self._status = diagnostics.status(DiagnosticStatus.WARN, NODE_NAME, reason, HARDWARE_ID, {
                 'plans_accepted': self.plans_accepted, 'plans_refused': self.plans_refused})

@@ -20,7 +20,8 @@ from wmr_bringup.run_monitor import RunMonitor
 from wmr_common.ros_time import ns_from_stamp
 from wmr_control.controller_node import ControllerNode
 from wmr_control.path_smoothing import MAX_PLAN_POSES
-from wmr_control.trajectory_msgs_codec import points_from_cdr
+from wmr_control.trajectories import discretise, make_trajectory
+from wmr_control.trajectory_msgs_codec import path_to_cdr, points_from_cdr
 from wmr_control.trajectory_node import PLAN_QOS, REFERENCE_QOS, TrajectoryPublisher
 from wmr_sim_stub.sim_node import SimStubNode
 
@@ -92,7 +93,13 @@ def test_a_plan_becomes_a_trajectory_from_the_robot_and_bad_plans_are_refused_wi
                (path_msg(nan_plan), 'plan pose 5 is not finite'),
                (path_msg([(1.0, 1.0)] * 4), 'all the same point'),
                (path_msg([(0.0, 0.0), (2.0, 0.0), (0.3, 0.05)]), 'reverses'),
-               (path_msg(np.zeros((MAX_PLAN_POSES + 1, 2))), 'more than the maximum')]
+               (path_msg([(1.0, 1.0)] * 2), 'all the same point'),
+               (path_msg(np.zeros((MAX_PLAN_POSES + 1, 2))), 'more than the maximum'),
+               # 10^6 poses (80 MB): refused from the declared count; rclpy's deserialization of it took 28 s of
+               # CPU and about a gigabyte before the node could even count them
+               (path_to_cdr(discretise(make_trajectory('line', duration_s=9999.99), 100.0)),
+                'plan refused (1000000 poses): plan has 1000000 poses, more than the maximum 10000'),
+               (b'\x00\x01\x00\x00', 'plan refused (? poses): plan message is truncated')]
         for msg, reason in bad:
             refused = publisher.plans_refused
             listener.plan_pub.publish(msg)

@@ -17,8 +17,8 @@ from wmr_control.path_smoothing import PlanLimits, Reference, StartState, plan_p
 from wmr_control.geometry import PoseTwist
 from wmr_control.supervisor import ControlSupervisor
 from wmr_control.tracking import ControllerConfig, TrackingController
-from wmr_control.trajectories import DensePoints, discretise, interpolate
-from wmr_control.trajectory_msgs_codec import plan_to_xy, points_from_cdr, trajectory_to_msg
+from wmr_control.trajectories import DensePoints, discretise, interpolate, make_trajectory
+from wmr_control.trajectory_msgs_codec import path_to_cdr, plan_from_cdr, plan_pose_count, points_from_cdr, trajectory_to_msg
 
 LIMITS = PlanLimits()
 RATE_HZ = 100.0
@@ -206,22 +206,53 @@ def path_msg(xy, frame='odom', pose_frame='odom'):
     return msg
 
 
-def test_the_plan_message_is_decoded_and_checked():
+def test_the_plan_message_is_decoded_from_its_bytes_and_checked():
     xy = plan(room_grid(), (0.0, 0.0), (2.0, 2.0))
-    np.testing.assert_array_equal(plan_to_xy(path_msg(xy)), xy)
-    assert plan_to_xy(path_msg(xy, pose_frame='')).shape == xy.shape
-    assert plan_to_xy(path_msg([])).shape == (0, 2)
+
+    def decoded(msg):
+        return plan_from_cdr(serialize_message(msg))
+
+    stamped = path_msg(xy)
+    stamped.header.stamp.sec, stamped.header.stamp.nanosec = 12, 500_000_000
+    stamp_s, positions = decoded(stamped)
+    assert stamp_s == 12.5
+    np.testing.assert_array_equal(positions, xy)
+    assert decoded(path_msg(xy, pose_frame=''))[1].shape == xy.shape
+    mixed = path_msg(xy)
+    mixed.poses[2].header.frame_id = ''                  # a mix of frame lengths
+    np.testing.assert_array_equal(decoded(mixed)[1], xy)
+    assert decoded(path_msg([]))[1].shape == (0, 2)
     with pytest.raises(ValueError, match="plan frame is 'map', expected the world frame 'odom'"):
-        plan_to_xy(path_msg(xy, frame='map'))
+        decoded(path_msg(xy, frame='map'))
     with pytest.raises(ValueError, match=r"plan poses are in frame\(s\) \['map'\]"):
-        plan_to_xy(path_msg(xy, pose_frame='map'))
+        decoded(path_msg(xy, pose_frame='map'))
     bad = path_msg(xy)
     bad.poses[3].pose.orientation.z = math.inf
     with pytest.raises(ValueError, match='plan pose 3 is not finite'):
-        plan_to_xy(bad)
-    huge = Path(header=Header(frame_id='odom'), poses=[PoseStamped()] * (ps.MAX_PLAN_POSES + 1))
+        decoded(bad)
+    data = serialize_message(path_msg(xy))
+    for broken, reason in ((data[:-8], 'plan message is truncated'), (b'\x01\x00', 'not little-endian CDR'),
+                           (data[:12] + b'\xff\xff\xff\x7f' + data[16:], 'malformed string')):
+        with pytest.raises(ValueError, match=reason):
+            plan_from_cdr(broken)
+    assert plan_pose_count(data) == len(xy) and plan_pose_count(b'\x00') is None
+
+
+def test_a_plan_of_a_million_poses_is_refused_from_its_declared_count_without_reading_them():
+    """The count is read from the sequence length: a 10^6-pose Path (80 MB; rclpy's deserialization took 28 s
+    of CPU) is refused as it is, and so is a short buffer that only claims 10^6 poses."""
+    million = path_to_cdr(discretise(make_trajectory('line', duration_s=9999.99), 100.0))
+    assert plan_pose_count(million) == 1_000_000
+    with pytest.raises(ValueError, match='plan has 1000000 poses, more than the maximum 10000'):
+        plan_from_cdr(million)
+    data = serialize_message(path_msg([(0.0, 0.0), (1.0, 0.0)]))
+    claims = data[:24] + (1_000_000).to_bytes(4, 'little') + data[28:]
+    assert plan_pose_count(claims) == 1_000_000
     with pytest.raises(ValueError, match='more than the maximum'):
-        plan_to_xy(huge)
+        plan_from_cdr(claims)
+    lying = data[:24] + (3).to_bytes(4, 'little') + data[28:]      # 3 poses declared, 2 sent
+    with pytest.raises(ValueError, match='plan message is truncated'):
+        plan_from_cdr(lying)
 
 
 # --- the controller side: continuation or new run ---------------------------------------------------
