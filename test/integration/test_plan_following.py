@@ -60,6 +60,9 @@ class Listener(Node):
 
 
 def test_a_plan_becomes_a_trajectory_from_the_robot_and_bad_plans_are_refused_with_the_reason():
+    # 10^6 poses (80 MB), made before the odometry below goes stale: refused from the declared count;
+    # rclpy's deserialization of it took 28 s of CPU and about a gigabyte before the node could count them
+    million = path_to_cdr(discretise(make_trajectory('line', duration_s=9999.99), 100.0))
     with ros_executor() as executor:
         publisher = TrajectoryPublisher(context=executor.context, parameter_overrides=[
             Parameter('trajectory', value='none')])
@@ -95,10 +98,7 @@ def test_a_plan_becomes_a_trajectory_from_the_robot_and_bad_plans_are_refused_wi
                (path_msg([(0.0, 0.0), (2.0, 0.0), (0.3, 0.05)]), 'reverses'),
                (path_msg([(1.0, 1.0)] * 2), 'all the same point'),
                (path_msg(np.zeros((MAX_PLAN_POSES + 1, 2))), 'more than the maximum'),
-               # 10^6 poses (80 MB): refused from the declared count; rclpy's deserialization of it took 28 s of
-               # CPU and about a gigabyte before the node could even count them
-               (path_to_cdr(discretise(make_trajectory('line', duration_s=9999.99), 100.0)),
-                'plan refused (1000000 poses): plan has 1000000 poses, more than the maximum 10000'),
+               (million, 'plan refused (1000000 poses): plan has 1000000 poses, more than the maximum 10000'),
                (b'\x00\x01\x00\x00', 'plan refused (? poses): plan message is truncated')]
         for msg, reason in bad:
             refused = publisher.plans_refused
