@@ -29,6 +29,14 @@ from wmr_control.geometry import wrap_angle
 MAX_SPEED_M_S = 5.0
 MAX_ACCEL_M_S2 = 10.0
 """Upper bounds of the speed and acceleration limits of a reference (no drive of this size goes faster)."""
+MAX_COORDINATE_M = 1e6
+"""Waypoint (and plan) positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
+MIN_SIZE_M = 1e-3
+PERIOD_RANGE_S = (0.1, 1e6)
+"""The analytic shapes' sizes lie in [MIN_SIZE_M, MAX_COORDINATE_M], their periods in PERIOD_RANGE_S and a
+line's speed is at least MIN_SIZE_M per second: a radius of 5e-324 m or a period of 1e300 s made the speed
+underflow to 0 (ZeroDivisionError in the yaw rate), a radius of 1e155 m overflowed its square, and
+trajectory_publisher went down on the change (the run-time fuzz of test_parameter_fuzz.py)."""
 DURATION = Param('duration_s', FLOAT, 60.0, "the trajectory's length in time", 's', gt=0)
 
 
@@ -121,8 +129,8 @@ class Circle(_AnalyticTrajectory):
     centre_y_m: float = 0.0
     duration_s: float = 60.0
 
-    PARAMETERS = (_shape('radius_m', 5.0, 'circle radius', 'm', gt=0),
-                  _shape('period_s', 30.0, 'time of one lap', 's', gt=0),
+    PARAMETERS = (_shape('radius_m', 5.0, 'circle radius', 'm', ge=MIN_SIZE_M, le=MAX_COORDINATE_M),
+                  _shape('period_s', 30.0, 'time of one lap', 's', ge=PERIOD_RANGE_S[0], le=PERIOD_RANGE_S[1]),
                   _shape('centre_x_m', 0.0, 'centre x', 'm'), _shape('centre_y_m', 0.0, 'centre y', 'm'))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
@@ -146,7 +154,7 @@ class Line(_AnalyticTrajectory):
 
     PARAMETERS = (_shape('start_x_m', 0.0, 'start x', 'm'), _shape('start_y_m', 1.0, 'start y', 'm'),
                   _shape('heading_rad', math.atan2(5.0, 3.0), 'direction of travel', 'rad'),
-                  _shape('speed_m_s', 1.0, 'constant speed', 'm/s', gt=0, le=MAX_SPEED_M_S))
+                  _shape('speed_m_s', 1.0, 'constant speed', 'm/s', ge=MIN_SIZE_M, le=MAX_SPEED_M_S))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         vx = self.speed_m_s * math.cos(self.heading_rad)
@@ -169,9 +177,9 @@ class Lemniscate(_AnalyticTrajectory):
     centre_y_m: float = 0.0
     duration_s: float = 40.0
 
-    PARAMETERS = (_shape('amplitude_x_m', 4.0, 'half-width in x', 'm', gt=0),
-                  _shape('amplitude_y_m', 2.0, 'half-height in y', 'm', gt=0),
-                  _shape('period_s', 20.0, 'time of one figure', 's', gt=0),
+    PARAMETERS = (_shape('amplitude_x_m', 4.0, 'half-width in x', 'm', ge=MIN_SIZE_M, le=MAX_COORDINATE_M),
+                  _shape('amplitude_y_m', 2.0, 'half-height in y', 'm', ge=MIN_SIZE_M, le=MAX_COORDINATE_M),
+                  _shape('period_s', 20.0, 'time of one figure', 's', ge=PERIOD_RANGE_S[0], le=PERIOD_RANGE_S[1]),
                   _shape('centre_x_m', 0.0, 'centre x', 'm'), _shape('centre_y_m', 0.0, 'centre y', 'm'))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
@@ -215,8 +223,6 @@ class _Phase(NamedTuple):
 
 
 COLLINEAR_TURN_RAD = 1e-9  # a smaller turn at a waypoint is rounding of collinear points: no fillet
-MAX_COORDINATE_M = 1e6
-"""Waypoint (and plan) positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
 MIN_LEG_M = 1e-6
 """Consecutive waypoints closer than this are one point (a repeated point carries no direction). Shorter
 legs broke the timing: 1e-13 m gave no phase at all (IndexError); 1e300 m a cruise at speed 0 (ZeroDivisionError)."""

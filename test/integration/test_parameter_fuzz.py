@@ -10,7 +10,7 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from rcl_interfaces.msg import Parameter as RosParameter
 from rcl_interfaces.msg import ParameterValue
@@ -73,11 +73,16 @@ def assert_consistent(node):
 
 @pytest.mark.parametrize('name', sorted(NODES))
 def test_any_start_up_value_starts_the_node_or_is_refused_with_the_reason(name, tmp_path):
+    """The examples: robot constants hypothesis drew, which an OverflowError / ZeroDivisionError took
+    sim_stub and state_estimator down with (a node without robot.* ignores the override); now refused
+    by the table's bounds (test/unit/test_parameter_extremes.py runs the cores at every bound)."""
     cls, required = NODES[name]
     names = [p.name for p in sys.modules[cls.__module__].PARAMETERS.params]
     with ros_executor() as executor:
         @FUZZ
         @given(parameter=st.sampled_from(names), value=ROS_VALUES)
+        @example(parameter='robot.slip_regularisation_speed_m_s', value=2.0 ** 512)   # its square overflowed (CI)
+        @example(parameter='robot.track_width_m', value=5e-324)                      # divided by zero
         def start(parameter, value):
             try:
                 node = build(cls, executor.context, {**required(tmp_path), parameter: value})

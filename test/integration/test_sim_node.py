@@ -122,7 +122,7 @@ def test_bad_parameters_are_refused_with_the_reason():
             make_sim(executor.context, scenario='ice')
         with pytest.raises(ValueError, match='control_period_s must be'):
             make_sim(executor.context, control_period_s=-0.01)
-        with pytest.raises(ValueError, match='robot.wheel_radius_m must be > 0'):
+        with pytest.raises(ValueError, match='robot.wheel_radius_m must be >= 0.001'):
             make_sim(executor.context, **{'robot.wheel_radius_m': 0.0})
         sim = make_sim(executor.context)
         result = sim.set_parameters([Parameter('real_time_factor', value=-2.0)])[0]

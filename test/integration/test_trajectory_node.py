@@ -88,7 +88,7 @@ def test_parameter_changes_republish_and_bad_values_are_refused_with_the_reason(
         assert spin_until(executor, lambda: len(listener.trajectories) == 2, timeout_s=20)
         assert_is_reference(listener.trajectories[-1], make_trajectory('lemniscate', period_s=16.0))
         # Refused: the reason comes back, the old value and the old (latched) reference stay.
-        for name, value, reason in [('lemniscate.period_s', -1.0, 'period_s must be > 0'),
+        for name, value, reason in [('lemniscate.period_s', -1.0, 'period_s must be >= 0.1'),
                                     ('trajectory', 'spiral', "unknown trajectory 'spiral'"),
                                     ('rate_hz', 20.0, 'rate_hz must be >= 50'),
                                     ('duration_s', 1e6, 'more than 100000'),
@@ -129,7 +129,7 @@ def test_waypoint_paths_and_their_parameter_rules():
 
 def test_invalid_start_up_parameters_raise_with_the_reason():
     with ros_executor() as executor:
-        with pytest.raises(ValueError, match='circle.radius_m must be > 0'):
+        with pytest.raises(ValueError, match='circle.radius_m must be >= 0.001'):
             make_publisher(executor, **{'circle.radius_m': -5.0})
         with pytest.raises(ValueError, match='rate_hz must be >= 50'):
             make_publisher(executor, rate_hz=10.0)

@@ -144,7 +144,7 @@ def test_load_rejects_bad_files(tmp_path):
         path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'robot': robot}}}))
         return path
     robot = dict(good['/**']['ros__parameters']['robot'])
-    with pytest.raises(ValueError, match='wheel_radius_m must be > 0'):
+    with pytest.raises(ValueError, match='wheel_radius_m must be >= 0.001 and <= 10'):
         load_robot_params(write({**robot, 'wheel_radius_m': 0.0}))
     with pytest.raises(ValueError, match='finite'):
         load_robot_params(write({**robot, 'mass_kg': float('nan')}))

@@ -35,7 +35,7 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('initial_pose_std', FLOAT_LIST, (1e-3, 1e-3, 1e-3), 'initial σ of [x m, y m, yaw rad]', length=3, gt=0, le=1e3),
     Param('initial_gyro_bias_rad_s', FLOAT, 0.01, 'initial σ of the gyro bias', 'rad/s', gt=0, le=1e6),
     Param('initial_accel_bias_m_s2', FLOAT, 0.1, 'initial σ of the accelerometer bias', 'm/s²', gt=0, le=1e6),
-    Param('initial_force_scale_std', FLOAT, 0.25, 'initial σ of the lateral-force scale k', gt=0, le=1e6),
+    Param('initial_force_scale_std', FLOAT, 0.25, 'initial σ of the lateral-force scale k', ge=1e-3, le=10.0),
     Param('odometry_scales', STR, 'auto', 'the odometry scales ρ, λ: off (1, not estimated), on (estimated from the start) '
           'or auto (1 until the fixes\' score test finds a scale error, then estimated for the run; §3.15)',
           choices=('off', 'auto', 'on')),
