@@ -3,7 +3,7 @@ pure cores: no accepted value may crash a node (docs/parameters.md). The start-u
 test_parameter_fuzz.py lost such a case in CI (state_estimator); hypothesis' 2**512 ≈ 1.34e154 for
 robot.slip_regularisation_speed_m_s overflowed its square in sim_stub and state_estimator, a track of
 5e-324 divided by zero, σ_k = 1e6 made a fix's NIS negative (math domain error) in the estimator's first
-fixes; a circle of radius 5e-324 m (the run-time fuzz) took trajectory_publisher down. The ranges now end
+fixes, scale σs of 5e-324 a division by zero at their release; a circle of radius 5e-324 m (the run-time fuzz) took trajectory_publisher down. The ranges now end
 where the models stay finite."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from wmr_common.parameters import FLOAT, FLOAT_LIST, INT
-from wmr_control.estimation.config import ESTIMATOR_PARAMETERS, EstimatorConfig
+from wmr_control.estimation.config import ESTIMATOR_PARAMETERS, MIN_SCALE_STD, EstimatorConfig
 from wmr_control.estimation.filter import StateEstimator
 from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams, load_robot_params
@@ -68,6 +68,17 @@ def test_an_estimator_constant_at_an_end_of_its_range_runs_the_filter(name, valu
     except ValueError:
         return   # refused by a check across the constants (history_s below fix_hold_s)
     run_estimator(load_robot_params(), config)
+
+
+@pytest.mark.parametrize('mode', ['auto', 'on'])
+def test_the_odometry_scales_at_their_smallest_sigma_are_released_and_estimated(mode):
+    """The new modes together (§3.15): released at the first fix (any statistic passes 5e-324), both
+    scales at MIN_SCALE_STD; a smaller σ is refused with the reason."""
+    run_estimator(load_robot_params(), EstimatorConfig(
+        odometry_scales=mode, scale_release_chi2=5e-324, scale_test_fixes=1, accel_updates_pose=False,
+        distance_scale_std=MIN_SCALE_STD, turn_scale_std=MIN_SCALE_STD))
+    with pytest.raises(ValueError, match='turn_scale_std must be 0 .never estimated. or at least 1e-06, got 5e-324'):
+        EstimatorConfig(turn_scale_std=5e-324)
 
 
 SHAPE_CASES = [pytest.param(shape, name, value, id=f'{shape}.{name}={value}')

@@ -7,6 +7,7 @@ from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, INT, STR, Param, chec
 
 
 CHI2_3_999 = 16.266   # 99.9 % quantile of χ²(3): the fix gate
+MIN_SCALE_STD = 1e-6  # a smaller σ of ρ or λ (not 0) underflowed 1/σ² at the scales' release (ZeroDivisionError)
 
 ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('drift_position_m2_per_s', FLOAT, 1e-7, 'process noise: longitudinal wheel slip / radius error on D', 'm²/s', gt=0, le=1e6),
@@ -40,9 +41,9 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
           'or auto (1 until the fixes\' score test finds a scale error, then estimated for the run; §3.15)',
           choices=('off', 'auto', 'on')),
     Param('distance_scale_std', FLOAT, 0.03, 'σ of the odometry distance scale ρ (wheel radius error) once estimated; 0: ρ = 1, '
-          'never estimated (§3.15)', ge=0, le=1.0),
+          f'never estimated; otherwise at least {MIN_SCALE_STD:g} (§3.15)', ge=0, le=1.0),
     Param('turn_scale_std', FLOAT, 0.03, 'σ of the odometry turn scale λ (track / radius error) once estimated; 0: λ = 1, '
-          'never estimated (§3.15)', ge=0, le=1.0),
+          f'never estimated; otherwise at least {MIN_SCALE_STD:g} (§3.15)', ge=0, le=1.0),
     Param('scale_release_chi2', FLOAT, 50.0, 'auto: the score statistic of the scales (χ² with one degree per estimated scale) '
           'above which they are released (§3.15)', gt=0, le=1e6),
     Param('scale_test_fixes', INT, 600, 'auto: the exponential window of the score test, in accepted fixes (§3.15)',
@@ -144,3 +145,7 @@ class EstimatorConfig:
         check_fields(self, ESTIMATOR_PARAMETERS, 'estimator.')
         if self.history_s < self.fix_hold_s:
             raise ValueError('estimator history_s must be at least fix_hold_s')
+        for name in ('distance_scale_std', 'turn_scale_std'):
+            if 0 < getattr(self, name) < MIN_SCALE_STD:
+                raise ValueError(f'estimator.{name} must be 0 (never estimated) or at least {MIN_SCALE_STD:g}, '
+                                 f'got {getattr(self, name)!r}')
