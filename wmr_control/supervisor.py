@@ -274,14 +274,19 @@ class ControlSupervisor:
         self._record(now_s, 0.0, 0.0)
         return StepResult(0.0, 0.0, health, reason, reference, output)
 
-    def _predicted(self, state: PoseTwist, acts_s: float) -> PoseTwist:
-        """The odometry's state at acts_s: over the commands recorded (latency_compensation.predicted_state)."""
+    def _predicted(self, state: PoseTwist, acts_s: float) -> PoseTwist | str:
+        """The odometry's state at acts_s: over the commands recorded (latency_compensation.predicted_state),
+        or the reason there is none (an infinite rate, or Euler steps diverging under extreme robot
+        constants: the cosine of an infinite heading raises)."""
         robot, dynamics = self._dynamics
         if robot is not self.controller.robot:
             robot = self.controller.robot
             dynamics = make_body_dynamics(robot)
             self._dynamics = (robot, dynamics)
-        return predicted_state(state, self._odom_t, acts_s, self._commands, dynamics)
+        try:
+            return predicted_state(state, self._odom_t, acts_s, self._commands, dynamics)
+        except (ValueError, OverflowError) as error:
+            return f'the state predicted to the command\'s moment is not finite ({error})'
 
     def _measured_state(self, now_s: float, acts_s: float) -> PoseTwist | str:
         """The controller's state at acts_s (when the step's command acts), or the reason there is none."""
@@ -307,6 +312,8 @@ class ControlSupervisor:
         state = PoseTwist(odom.x, odom.y, odom.yaw, odom.v, omega, lateral)
         if acts_s > self._odom_t:   # a timer step after the odometry's moment, or a latency: the state then
             state = self._predicted(state, acts_s)
+            if isinstance(state, str):
+                return state
         if not all(map(math.isfinite, state)):
             return f'measured state not finite: {tuple(state)!r}'
         return state

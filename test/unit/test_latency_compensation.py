@@ -162,3 +162,18 @@ def test_a_delayed_loop_chatters_without_the_prediction_and_not_with_it(delay_st
     assert chatter_off > 0.3, chatter_off
     assert chatter_on < 0.05, chatter_on
     assert error_on < 0.005, error_on
+
+
+
+@pytest.mark.parametrize('latency_s', [0.0, 0.01])
+def test_an_infinite_rate_in_the_odometry_is_zero_torque_with_the_reason_not_a_crash(latency_s):
+    """Moving a state of ω = ∞ on takes the cosine of an infinite heading (a ValueError, which took the
+    step down before); now the step commands zero torque and says why."""
+    sup = supervisor(command_latency_s=latency_s)
+    sup.set_trajectory(CIRCLE, 0.0)
+    sup.set_odometry(0.0, PoseTwist(5.0, 0.0, math.pi / 2, 0.8, 0.16, 0.0))
+    assert sup.step(0.0).reason == ''
+    sup.set_odometry(0.001, PoseTwist(5.0, 0.0, math.pi / 2, 0.8, math.inf, 0.0), received_s=0.005)
+    result = sup.step(0.005)
+    assert (result.torque_left_nm, result.torque_right_nm) == (0.0, 0.0)
+    assert 'not finite' in result.reason, result.reason
