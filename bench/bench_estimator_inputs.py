@@ -5,8 +5,9 @@ The offline closed loop (wmr_bringup/offline.py, proven equal to the lockstep gr
 sensors and then one change at a time: no standstill before the run; the plant heavier, lighter, on
 other tyres, or with a wheel radius / track off robot.yaml's (the encoders mis-measure); the IMU
 biased, tilted, mis-scaled, slower than the odometry, lagging or without attitude; fixes slow, fast,
-late, noisier than they claim, with outliers or stopping half-way; odometry noisier or coarser, at
-100 or 50 Hz. Prints per case the TRUE max |e_x| / |e_y| of the controller, the estimator's position
+late, noisier than they claim, with outliers, stopping half-way, frozen (the same pose re-sent) or
+offset for a third of the run (a localiser jump); odometry noisier or coarser, at 100 or 50 Hz; and
+combinations of these (the harsh cases: docs/estimation.md §7.2). Prints per case the TRUE max |e_x| / |e_y| of the controller, the estimator's position
 RMS / max and η̇ RMS over the second half, the fixes accepted / gated (refused and late besides, when
 any) and the lateral accelerometer samples gated. A case FAILS when the estimate goes non-finite, the
 loop loses the path (true max error > 5 cm) or the filter stops accepting fixes for good (none
@@ -14,7 +15,8 @@ accepted over the last quarter while they still come): docs/estimation.md §7.2.
 (zero covariances, IMU rates and stamps, frames, bytes) are integration tests
 (test/integration/test_state_estimator.py).
 
-    .venv/bin/python bench/bench_estimator_inputs.py [--duration 30] [--trajectory circle|lemniscate] [--only SUBSTRING ...]
+    .venv/bin/python bench/bench_estimator_inputs.py [--duration 30] [--trajectory circle|lemniscate|line|room|corridor]
+        [--seed 11] [--only SUBSTRING ...]
         [--set NAME=VALUE ...]   (an estimator.* value for every case, e.g. distance_scale_std=0.03)
 """
 from __future__ import annotations
@@ -45,6 +47,8 @@ from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s  # noqa:
 
 LOST_PATH_M = 0.05          # a true max error above this: the loop lost the path
 START_POSES = {trajectory: start for trajectory, _, start, _ in ISSUE_CASES}   # bench_estimator.py's
+WAYPOINT_PATHS = ('room', 'corridor')   # their own duration (the --duration is the analytic paths')
+START_POSES.update({name: tuple(make_trajectory(name).sample(0.0)[1:4]) for name in ('line', *WAYPOINT_PATHS)})   # on the path
 
 
 class Case(NamedTuple):
@@ -57,11 +61,16 @@ class Case(NamedTuple):
     imu: ImuDelivery = ImuDelivery()
     encoder_ticks_scale: float = 1.0    # encoder resolution over robot.yaml's
     fixes_stop_half_way: bool = False   # the localiser fails at the window's start
+    fixes_offset_m: tuple = ()          # (x, y): the fixes of the run's second third are off by this (a localiser jump)
+    fixes_freeze: bool = False          # the localiser re-sends its last pose from half-way for a sixth of the run
     imu_fault: str = ''                 # one of wmr_sim_stub.sensors.IMU_FAULTS
 
 
 BIASED = dict(gyro_bias_std_rad_s=math.radians(0.5), mount_roll_rad=math.radians(4.0), mount_pitch_rad=math.radians(-3.0))
 BAD_FIXES = dict(fix_latency_s=0.3, fix_position_std_m=0.05, fix_outlier_rate=0.1)
+AMCL_LIKE = dict(fix_rate_hz=5.0, fix_latency_s=0.15, fix_position_std_m=0.03)
+NO_FIXES = dict(fix_rate_hz=0.0)
+HEAVY_SLIPPERY = dict(mass_scale=1.5, inertia_scale=1.5, grip_scale=0.7)
 CASES = {
     'default robot sensors': Case(),
     'no standstill before the run': Case(start_delay_s=0.0),
@@ -113,6 +122,27 @@ CASES = {
     'fixes 2 Hz': Case(sensors=dict(fix_rate_hz=2.0)),
     'fixes 50 Hz': Case(sensors=dict(fix_rate_hz=50.0)),
     'fixes stop half-way': Case(fixes_stop_half_way=True),
+    'fixes 5 Hz, 0.15 s late, 3 cm (AMCL-like)': Case(sensors=AMCL_LIKE),
+    'fixes frozen for 5 s': Case(fixes_freeze=True),
+    'fixes frozen for 5 s, AMCL-like': Case(sensors=AMCL_LIKE, fixes_freeze=True),
+    'fixes frozen for 5 s, at 50 Hz': Case(sensors=dict(fix_rate_hz=50.0), fixes_freeze=True),
+    'fixes 5 cm off for 10 s (a localiser jump)': Case(fixes_offset_m=(0.035, -0.035)),
+    'fixes 8 cm off for 10 s': Case(fixes_offset_m=(0.08, 0.0)),
+    # combinations (the harsh sweep, §7.2)
+    '1.5x heavier on grip 0.7x, biased IMU, bad fixes': Case(plant=HEAVY_SLIPPERY, sensors={**BIASED, **BAD_FIXES}),
+    '1.5x heavier on grip 0.7x, AMCL-like fixes': Case(plant=HEAVY_SLIPPERY, sensors={**BIASED, **AMCL_LIKE}),
+    '1.5x heavier on grip 0.7x, no fixes': Case(plant=HEAVY_SLIPPERY, sensors=NO_FIXES),
+    '2x heavier on grip 0.5x, biased IMU, bad fixes': Case(plant=dict(mass_scale=2.0, inertia_scale=2.0, grip_scale=0.5),
+                                                           sensors={**BIASED, **BAD_FIXES}),
+    '0.5x lighter on grip 2x, biased IMU, no fixes': Case(plant=dict(mass_scale=0.5, inertia_scale=0.5, grip_scale=2.0),
+                                                          sensors={**BIASED, **NO_FIXES}),
+    'no standstill, biased IMU, accelerometer bias, no fixes': Case(sensors={**BIASED, 'accel_bias_std_m_s2': 0.3, **NO_FIXES},
+                                                                    start_delay_s=0.0),
+    'no standstill, gyro scale +2 %, biased IMU, no fixes': Case(sensors={**BIASED, 'gyro_scale_error': 0.02, **NO_FIXES},
+                                                                 start_delay_s=0.0),
+    'IMU 50 Hz lagging 20 ms, biased, bad fixes': Case(sensors={**BIASED, **BAD_FIXES}, imu=ImuDelivery(rate_hz=50.0, lag_s=0.02)),
+    'radius +1 %, 1.5x heavier on grip 0.7x, biased, bad fixes': Case(plant=HEAVY_SLIPPERY,
+                                                                     sensors=dict(radius_error=0.01, **BIASED, **BAD_FIXES)),
     # the odometry
     'wheel rate noise 5x (twist covariance 25x)': Case(sensors=dict(wheel_rate_noise_rad_s=0.1)),
     'encoder ticks 4x coarser': Case(encoder_ticks_scale=0.25),
@@ -129,8 +159,15 @@ def run_case(case: Case, trajectory: str, duration_s: float, seed: int = 11, est
     config = RobotSensorConfig(**case.sensors)
     if case.fixes_stop_half_way:
         config = replace(config, fix_stop_s=case.start_delay_s + duration_s / 2)
+    if case.fixes_offset_m:
+        config = replace(config, fix_offset_x_m=case.fixes_offset_m[0], fix_offset_y_m=case.fixes_offset_m[1],
+                         fix_offset_start_s=case.start_delay_s + duration_s / 3, fix_offset_duration_s=duration_s / 3)
+    if case.fixes_freeze:
+        config = replace(config, fix_freeze_start_s=case.start_delay_s + duration_s / 2, fix_freeze_duration_s=duration_s / 6)
     scenario = replace(scenario_by_name('friction'), name='case', **case.plant) if case.plant else scenario_by_name('friction')
-    points = discretise(make_trajectory(trajectory, duration_s=duration_s), 100)
+    path = make_trajectory(trajectory) if trajectory in WAYPOINT_PATHS else make_trajectory(trajectory, duration_s=duration_s)
+    duration_s = path.duration_s
+    points = discretise(path, 100)
     trace, counters = [], []
     started = time.process_time()
     run = simulate_closed_loop(robot, ControllerConfig(), points, scenario, duration_s, seed=seed,
@@ -176,9 +213,9 @@ def main() -> int:
     window = (args.duration / 2, args.duration)
     print(f'load average {", ".join(f"{v:.1f}" for v in os.getloadavg())}; friction {args.trajectory}, seed {args.seed}, '
           + (f'estimator {overrides}, ' if overrides else '') +
-          f'{args.duration:g} s, window {window[0]:g}-{window[1]:g} s; true errors [mm], eta_dot [mm/s]; '
+          f'{args.duration:g} s, window {window[0]:g}-{window[1]:g} s (room, corridor: their own duration, its second half); true errors [mm], eta_dot [mm/s]; '
           'fixes accepted / gated (refused, late), lateral accelerometer samples gated')
-    print(f'{"case":48s} {"max|e_x| / |e_y|":>17s} {"est RMS / max":>15s} {"eta RMS":>7s} {"fixes acc/gated":>15s} '
+    print(f'{"case":58s} {"max|e_x| / |e_y|":>17s} {"est RMS / max":>15s} {"eta RMS":>7s} {"fixes acc/gated":>15s} '
           f'{"acc gated":>9s} {"CPU s":>5s}')
     failures = 0
     for name, case in CASES.items():
@@ -186,7 +223,7 @@ def main() -> int:
             continue
         r = run_case(case, args.trajectory, args.duration, args.seed, overrides)
         c = r['counters']
-        extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'),
+        extra = ''.join(f' {label} {c[key]}' for label, key in (('refused', 'fixes_refused'), ('late', 'fixes_late'), ('frozen', 'fixes_frozen'),
                                                                  ('recoveries', 'fix_recoveries'), ('IMU refused', 'imu_disagreed'), ('IMU stale', 'imu_stale'), ('accel lagging', 'accel_lagging'), ('accel failed', 'accel_failed'),
                                                                  ('resets', 'resets')) if c[key])
         if r['scales_released_s'] is not None:
@@ -194,7 +231,7 @@ def main() -> int:
         elif c['scale_statistic_peak']:
             extra += f' scale score peak {c["scale_statistic_peak"]:.1f}'
         failures += bool(r['failed'])
-        print(f'{name:48s} {1e3 * r["max_e_x"]:7.2f} / {1e3 * r["max_e_y"]:7.2f} '
+        print(f'{name:58s} {1e3 * r["max_e_x"]:7.2f} / {1e3 * r["max_e_y"]:7.2f} '
               f'{1e3 * r["est_rms"]:6.2f} / {1e3 * r["est_max"]:6.2f} {1e3 * r["eta_rms"]:7.2f} '
               f'{c["fixes_accepted"]:7d} / {c["fixes_gated"]:5d} {c["accel_gated"]:9d} {r["cpu_s"]:5.1f}{extra}'
               + ''.join(f'  {why}' for why in r['failed']), flush=True)

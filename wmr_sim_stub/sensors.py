@@ -13,7 +13,8 @@ seed, so the readings of a seed never depend on which other sensors are on.
   (roll, pitch) against base_link; orientation = the device's attitude with noise and a drifting yaw.
 * Localisation: fixes of the true pose at `rate_hz`, Gaussian noise, a fraction of outliers, stamped
   at the measurement and handed out `latency_s` later; optionally with a published covariance other
-  than the true noise's, and stopping at `stop_s`.
+  than the true noise's, stopping at `stop_s`, shifted by a constant offset for a while (a localiser
+  that jumps or mis-registers, then comes back) or frozen (the same pose repeated with new stamps).
 """
 from __future__ import annotations
 
@@ -81,6 +82,16 @@ SENSOR_PARAMETERS = (
           'that under-states its noise)', gt=0, le=1e6),
     Param('localization.stop_s', FLOAT, 0.0, 'no fixes are measured from this sim time on (a localiser that fails); 0: never',
           's', ge=0, le=1e6),
+    Param('localization.offset_x_m', FLOAT, 0.0, 'fixes measured from offset_start_s for offset_duration_s are shifted '
+          'by this along the world x axis (a localiser that jumps or mis-registers, then comes back)', 'm',
+          ge=-100.0, le=100.0),
+    Param('localization.offset_y_m', FLOAT, 0.0, 'the same along the world y axis', 'm', ge=-100.0, le=100.0),
+    Param('localization.offset_start_s', FLOAT, 0.0, 'sim time the offset starts', 's', ge=0, le=1e6),
+    Param('localization.offset_duration_s', FLOAT, 0.0, 'how long the offset lasts (0: no offset)', 's', ge=0, le=1e6),
+    Param('localization.freeze_start_s', FLOAT, 0.0, 'from this sim time on the localiser repeats its last fix '
+          'before it, with new stamps (a frozen localiser)', 's', ge=0, le=1e6),
+    Param('localization.freeze_duration_s', FLOAT, 0.0, 'how long the localiser stays frozen (0: never frozen)', 's',
+          ge=0, le=1e6),
 )
 """sim_stub's robot sensor model (docs/simulator.md "Robot sensors"), checked by RobotSensorConfig."""
 
@@ -123,6 +134,12 @@ class RobotSensorConfig:
     fix_outlier_m: float = _DEFAULTS['fix_outlier_m']
     fix_covariance_scale: float = _DEFAULTS['fix_covariance_scale']
     fix_stop_s: float = _DEFAULTS['fix_stop_s']
+    fix_offset_x_m: float = _DEFAULTS['fix_offset_x_m']
+    fix_offset_y_m: float = _DEFAULTS['fix_offset_y_m']
+    fix_offset_start_s: float = _DEFAULTS['fix_offset_start_s']
+    fix_offset_duration_s: float = _DEFAULTS['fix_offset_duration_s']
+    fix_freeze_start_s: float = _DEFAULTS['fix_freeze_start_s']
+    fix_freeze_duration_s: float = _DEFAULTS['fix_freeze_duration_s']
 
     def __post_init__(self) -> None:
         for param in SENSOR_PARAMETERS:
@@ -213,6 +230,7 @@ class RobotSensors:
         self._last_t: float | None = None
         self._fix_index = 0
         self._queued_fixes: list[tuple[float, FixReading]] = []
+        self._last_fix: FixReading | None = None
 
     def read(self, sim) -> tuple[OdometryInput, ImuReading, list[FixReading]]:
         """Odometry and IMU of the simulator's present time, and the fixes that arrive now."""
@@ -284,9 +302,16 @@ class RobotSensors:
             if rng.random() < c.fix_outlier_rate:
                 bearing = rng.uniform(-math.pi, math.pi)
                 dx, dy = dx + c.fix_outlier_m * math.cos(bearing), dy + c.fix_outlier_m * math.sin(bearing)
+            if c.fix_offset_start_s <= t < c.fix_offset_start_s + c.fix_offset_duration_s:
+                dx, dy = dx + c.fix_offset_x_m, dy + c.fix_offset_y_m
             fix = FixReading(t, s.x + dx, s.y + dy, math.remainder(s.theta + rng.normal(0.0, c.fix_yaw_std_rad), 2 * math.pi),
                              max(c.fix_covariance_scale * c.fix_position_std_m ** 2, 1e-12),
                              max(c.fix_covariance_scale * c.fix_yaw_std_rad ** 2, 1e-12))
+            frozen = c.fix_freeze_start_s <= t < c.fix_freeze_start_s + c.fix_freeze_duration_s
+            if frozen and self._last_fix is not None:
+                fix = self._last_fix._replace(stamp_s=t)    # the noise drawn all the same: the streams stay aligned
+            else:
+                self._last_fix = fix
             self._queued_fixes.append((t + c.fix_latency_s, fix))
             self._fix_index = math.floor(t * c.fix_rate_hz + 1e-6) + 1
         due = [fix for at, fix in self._queued_fixes if at <= t + 1e-9]

@@ -358,6 +358,31 @@ def test_a_lost_filter_recovers_after_fixes_keep_being_gated(recovery_count):
         assert error > 0.25
 
 
+def test_a_frozen_localiser_is_not_fused_and_repeats_at_rest_are():
+    """docs/estimation.md §3.18: from 3 s the localiser re-sends its last pose with new stamps for 3 s
+    while the robot drives (10 Hz, σ 2 cm). Its repeats are refused as frozen once the encoders have moved
+    more than the fix's σ (neither accepted nor gated: the lost-filter net of §3.7 never fires), the
+    estimate dead-reckons through the freeze and takes the fixes again after it. Before this check the
+    gated repeats fired the net, which pulled the estimate back to the frozen pose (3 m off here).
+    At rest the same repeated pose is a measurement like any other and is accepted."""
+    frozen = RobotSensorConfig(fix_freeze_start_s=3.0, fix_freeze_duration_s=3.0)
+    est, _, rows = drive(1600, seed=2, sensors=frozen)
+    errors = [math.hypot(e.x_m - t.x, e.y_m - t.y) for t, e in rows]
+    assert max(errors) < 0.02, max(errors)
+    c = est.counters
+    assert 25 <= c.fixes_frozen <= 30 and c.fix_recoveries == 0, vars(c)
+    assert c.fixes_accepted + c.fixes_gated + c.fixes_frozen == 80
+    assert 'frozen localiser' in c.last_refusal
+    resting = StateEstimator(ROBOT)
+    odom = OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-4, 1e-4)
+    fix = PoseFix(0.01, -0.01, 0.0, (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4))
+    for k in range(400):
+        resting.step(k * PERIOD, odom)
+        if k % 20 == 0:
+            resting.add_fix(k * PERIOD, fix)
+    assert resting.counters.fixes_accepted == 20 and resting.counters.fixes_frozen == 0
+
+
 def test_simulated_one_percent_outliers_never_trigger_the_recovery():
     """1 % outliers of 0.4 m (the simulator's default) are gated one at a time: five in a row has a
     probability of 1e-10 per fix, so the safety net (§3.7) stays unused over a whole run."""

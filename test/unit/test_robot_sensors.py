@@ -56,6 +56,27 @@ def test_fixes_publish_the_scaled_covariance_and_stop_at_their_stop_time():
     assert sum(e * e for e in errors) / len(errors) > 2 * (2 * 0.02 ** 2)   # the real noise is larger than claimed
 
 
+
+def test_fixes_are_offset_over_their_window_and_a_frozen_localiser_resends_its_last_pose():
+    """A localiser jump: the fixes measured within [offset_start_s, + offset_duration_s) are shifted by
+    (offset_x_m, offset_y_m), the others are not. A frozen localiser: from freeze_start_s for
+    freeze_duration_s each fix repeats the last pose before it, with its own new stamp."""
+    base = dict(fix_rate_hz=20.0, fix_latency_s=0.0, fix_outlier_rate=0.0, fix_position_std_m=0.001)
+    rows = _turn(RobotSensorConfig(**base, fix_offset_x_m=0.08, fix_offset_y_m=-0.05, fix_offset_start_s=0.5,
+                                   fix_offset_duration_s=0.5))
+    for _, truth, _, _, _, fixes in rows:
+        for f in fixes:
+            shift = (0.08, -0.05) if 0.5 <= f.stamp_s < 1.0 else (0.0, 0.0)
+            assert abs(f.x_m - truth.x - shift[0]) < 0.005 and abs(f.y_m - truth.y - shift[1]) < 0.005, f
+    rows = _turn(RobotSensorConfig(**base, fix_freeze_start_s=0.5, fix_freeze_duration_s=0.5))
+    fixes = [f for *_, fs in rows for f in fs]
+    assert len(fixes) == 40 and [f.stamp_s for f in fixes] == sorted({f.stamp_s for f in fixes})
+    last_before = max((f for f in fixes if f.stamp_s < 0.5), key=lambda f: f.stamp_s)
+    frozen = [f for f in fixes if 0.5 <= f.stamp_s < 1.0]
+    assert len(frozen) == 10 and all(f[1:] == last_before[1:] for f in frozen)
+    after = [f for f in fixes if f.stamp_s >= 1.0]
+    assert after and all(f[1:3] != last_before[1:3] for f in after)
+
 @pytest.mark.parametrize('value', [-0.3, 0.3, math.nan, 'x'])
 def test_calibration_errors_out_of_range_or_of_another_type_are_refused(value):
     with pytest.raises(ValueError):

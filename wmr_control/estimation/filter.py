@@ -48,6 +48,7 @@ class _Record:
     fix_result: str = ''
     counted: bool = False
     gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
+    repeated_fix: tuple | None = None   # (x, y, yaw) of the last fix and the encoder pose where it first came (§3.18)
     fix_mean: tuple = (0.0, 0.0, 0.0)   # exponentially weighted mean of the accepted fixes' innovations (§3.9)
     log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
     fix_distance_mean: float = 3.0  # exponentially weighted mean of the fixes' capped χ²(3) distances (§3.13)
@@ -77,6 +78,7 @@ class Counters:
         self.fixes_accepted = 0
         self.fixes_gated = 0
         self.fix_recoveries = 0  # runs of fix_recovery_count gated fixes that inflated the pose covariance
+        self.fixes_frozen = 0    # fixes repeating the last one to the bit while the robot moved: a frozen localiser (§3.18)
         self.accel_gated = 0     # lateral accelerometer samples refused by the gate
         self.imu_disagreed = 0   # IMU samples not used: the IMU refused, its gyro contradicting the wheels' yaw rate (§3.12)
         self.imu_outside_band = 0   # single IMU samples not used, the gyro outside the wheels' band, the IMU not refused (§3.12)
@@ -462,9 +464,14 @@ class StateEstimator:
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
             x = self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
                                          rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
+            rec.gated_run, rec.repeated_fix = prev.gated_run, prev.repeated_fix
+            rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
+            rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
+        elif self._fix_is_frozen(rec, prev):    # §3.18: not used, neither accepted nor gated
             rec.gated_run = prev.gated_run
             rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
             rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
+            rec.fix_result = 'frozen: the same pose as the last fix while the robot moved (a frozen localiser)'
         else:
             x, P, rec.fix_result = self._update_fix(np.array(x), P, rec, prev)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
@@ -685,6 +692,23 @@ class StateEstimator:
             innovations[name].add(e, var)
 
     @staticmethod
+    def _fix_is_frozen(rec: _Record, prev: _Record) -> bool:
+        """docs/estimation.md §3.18: a fix whose pose equals the last fix's to the bit, after the encoders
+        have moved more than the fix's own σ (position or yaw) since that pose first came, is a frozen
+        localiser's (the same pose re-sent with new stamps); a measured pose never repeats to the bit while
+        the robot moves. Sets rec.repeated_fix (the pose and the encoder pose where it first came)."""
+        fix, pose = rec.fix, rec.odom_pose
+        value = (fix.x_m, fix.y_m, fix.yaw_rad)
+        last = prev.repeated_fix
+        if last is None or last[0] != value:
+            rec.repeated_fix = (value, pose)
+            return False
+        rec.repeated_fix = last
+        first, cov = last[1], fix.covariance
+        return ((pose[0] - first[0]) ** 2 + (pose[1] - first[1]) ** 2 > max(cov[0], cov[4])
+                or wrap_angle(pose[2] - first[2]) ** 2 > cov[8])
+
+    @staticmethod
     def _fix_innovation(x, rec: _Record) -> np.ndarray:
         fix, pose = rec.fix, rec.odom_pose
         return np.array([fix.x_m - (pose[0] + x[DX]), fix.y_m - (pose[1] + x[DY]),
@@ -895,7 +919,10 @@ class StateEstimator:
             if rec.kind != 1 or rec.counted:
                 continue
             rec.counted = True
-            if rec.fix_result.startswith('ok'):
+            if rec.fix_result.startswith('frozen'):
+                self.counters.fixes_frozen += 1
+                self.counters.last_refusal = f'fix {rec.fix_result}'
+            elif rec.fix_result.startswith('ok'):
                 self.counters.fixes_accepted += 1
                 nis = float(rec.fix_result.split()[1])
                 self.recent_fix_nis = (self.recent_fix_nis + [nis])[-50:]
