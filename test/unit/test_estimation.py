@@ -383,6 +383,20 @@ def test_a_frozen_localiser_is_not_fused_and_repeats_at_rest_are():
     assert resting.counters.fixes_accepted == 20 and resting.counters.fixes_frozen == 0
 
 
+def test_a_fix_stamped_within_a_nanosecond_after_the_newest_step_is_applied_at_that_step():
+    """A fix is released when stamp + fix_hold_s <= the newest step + 1 ns (the stamps' resolution); one
+    stamped in that nanosecond after the newest step has no later step to interpolate its encoder pose
+    between: it is applied at that step (it raised StopIteration, which stops the node)."""
+    est = StateEstimator(ROBOT)
+    odom = OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-4, 1e-4)
+    for k in range(10):
+        est.step(k * PERIOD, odom)
+    fix = PoseFix(0.001, 0.0, 0.0, (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4))
+    assert est.add_fix(9 * PERIOD + 5e-10, fix) == ''
+    assert est.counters.fixes_accepted == 1
+    assert est.step(10 * PERIOD, odom).x_m > 0.0
+
+
 def test_simulated_one_percent_outliers_never_trigger_the_recovery():
     """1 % outliers of 0.4 m (the simulator's default) are gated one at a time: five in a row has a
     probability of 1e-10 per fix, so the safety net (§3.7) stays unused over a whole run."""

@@ -906,11 +906,14 @@ class StateEstimator:
             pose = before.odom_pose
         else:
             prev_step = next(r for r in reversed(history[:index]) if r.kind == 0)
-            after = next(r for r in history[index:] if r.kind == 0)
-            w = (t_f - prev_step.t) / (after.t - prev_step.t)
-            p0, p1 = prev_step.odom_pose, after.odom_pose
-            pose = (p0[0] + w * (p1[0] - p0[0]), p0[1] + w * (p1[1] - p0[1]),
-                    wrap_angle(p0[2] + w * wrap_angle(p1[2] - p0[2])))
+            after = next((r for r in history[index:] if r.kind == 0), None)
+            if after is None:      # stamped within the release's 1 ns after the newest step: at that step
+                pose = prev_step.odom_pose
+            else:
+                w = (t_f - prev_step.t) / (after.t - prev_step.t)
+                p0, p1 = prev_step.odom_pose, after.odom_pose
+                pose = (p0[0] + w * (p1[0] - p0[0]), p0[1] + w * (p1[1] - p0[1]),
+                        wrap_angle(p0[2] + w * wrap_angle(p1[2] - p0[2])))
         history.insert(index, _Record(t_f, 1, pose, None, None, None, 0.0, 0.0, False, fix))
         return index
 
