@@ -16,7 +16,7 @@ from array import array
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -29,9 +29,11 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from wmr_common import diagnostics
 from wmr_common.cdr_messages import JointStateEncoder, OdometryEncoder, imu_from_cdr, odometry_from_cdr
+from wmr_common.health import Level
 from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, INT, STR, Param, Schema, group_values
 from wmr_common.polled_subscription import PolledSubscription
+from wmr_common.qos_report import IncompatibleQos
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S, stamp_from_ns
 from wmr_common.wheel_command import WHEEL_JOINTS
@@ -182,6 +184,8 @@ class ControllerNode(Node):
         # raw: the few fields a step reads, decoded from the bytes (wmr_common/cdr_messages.py). On the timer
         # they are taken at each step, not in callbacks of their own: one executor wake-up per step instead
         # of one per message (wmr_common/polled_subscription.py; docs/controller.md, docs/robot.md §6)
+        # (best effort, volatile: every publisher's QoS reaches them). A publisher whose QoS cannot reach the
+        # latched inputs is counted and reported (wmr_common/qos_report.py)
         inputs = [(Odometry, 'odom', self._on_odom)] + ([(Imu, 'imu/data', self._on_imu)] if values['use_imu'] else [])
         self._polled_inputs = []
         for msg_type, topic, take in inputs:
@@ -189,8 +193,11 @@ class ControllerNode(Node):
                 self._polled_inputs.append((PolledSubscription(self, msg_type, topic, qos_profile_sensor_data), take))
             else:
                 self.create_subscription(msg_type, topic, take, qos_profile_sensor_data, raw=True)
-        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True)
-        self.create_subscription(Bool, 'estop', self._on_estop, latched)
+        self.incompatible_qos = IncompatibleQos(self)
+        self.create_subscription(MultiDOFJointTrajectory, 'trajectory', self._on_trajectory, latched, raw=True,
+                                 event_callbacks=self.incompatible_qos.callbacks('trajectory', latched))
+        self.create_subscription(Bool, 'estop', self._on_estop, latched,
+                                 event_callbacks=self.incompatible_qos.callbacks('estop', latched))
         self.create_service(Trigger, 'controller/reset', self._on_reset)
         if self.trigger == 'timer':
             self.create_timer(1.0 / values['rate_hz'], self._on_timer)
@@ -392,14 +399,19 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         result = self._last_result
         if result is None:
-            level, message = DiagnosticStatus.WARN, 'no control step yet (waiting for odometry)'
+            level, message = Level.WARN, 'no control step yet (waiting for odometry)'
         else:
             level, message = result.health, result.reason or 'tracking'
+        incompatible = self.incompatible_qos.summary()
+        if incompatible:   # an e-stop or a reference that can never arrive (a volatile or best-effort publisher)
+            level = max(level, Level.ERROR if self.incompatible_qos.has('estop') else Level.WARN)
+            message = f'{message}; QoS incompatible, nothing arrives from: {incompatible}'
         values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps,
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
                   'refused_trajectories': self.refused_trajectories,
-                  'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs}
+                  'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs,
+                  'incompatible_qos': incompatible or 'none'}
         if self.supervisor.waiting_start_s is not None:
             values['next_reference_start_s'] = f'{self.supervisor.waiting_start_s:.3f}'   # taken at that step
         status = diagnostics.status(level, 'controller', message, 'wmr_controller', values)

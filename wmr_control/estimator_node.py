@@ -32,6 +32,7 @@ from wmr_common.cdr_messages import (ImuFields, OdometryEncoder, OdometryFields,
                                       odometry_from_cdr, pose_with_covariance_from_cdr)
 from wmr_common.node_runtime import clock_reader, run_nodes
 from wmr_common.parameters import BOOL, FLOAT, FLOAT_LIST, STR, Param, Schema, group_values
+from wmr_common.qos_report import IncompatibleQos
 from wmr_common.ros_params import NodeParameters
 from wmr_common.ros_time import NS_PER_S
 from wmr_control.estimation.config import ESTIMATOR_PARAMETERS, EstimatorConfig
@@ -201,10 +202,15 @@ class StateEstimatorNode(Node):
         reliable = QoSProfile(depth=10)
         self.pub = self.create_publisher(Odometry, 'odometry/filtered', reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, 'diagnostics', reliable)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data, raw=True)
+        # inputs a publisher's QoS cannot reach are counted and reported (wmr_common/qos_report.py)
+        self.incompatible_qos = IncompatibleQos(self)
+        inputs = [(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)]
         if self.use_imu:
-            self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data, raw=True)
-        self.create_subscription(PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable, raw=True)
+            inputs.append((Imu, 'imu/data', self._on_imu, qos_profile_sensor_data))
+        inputs.append((PoseWithCovarianceStamped, 'localization/pose', self._on_fix, reliable))
+        for msg_type, topic, callback, qos in inputs:
+            self.create_subscription(msg_type, topic, callback, qos, raw=True,
+                                     event_callbacks=self.incompatible_qos.callbacks(topic, qos))
         self.create_timer(period, self._publish_diagnostics, clock=self._steady)
         if self.use_imu and self.sim_time:
             self.create_timer(min(0.05, values['imu_wait_s'] / 2), self._step_waiting, clock=self._steady)
@@ -475,7 +481,11 @@ class StateEstimatorNode(Node):
         elif any(self.defaulted.values()):
             level, message = DiagnosticStatus.WARN, ('covariance unknown (0) on ' + ', '.join(
                 name for name, count in self.defaulted.items() if count) + ': defaults used')
-        values = {'published': self.published, 'held': self.held, 'steps': c.steps, 'calibration': f.calibration,
+        incompatible = self.incompatible_qos.summary()
+        if incompatible:     # a publisher that can never deliver: say so whatever else is reported
+            level = max(level, DiagnosticStatus.WARN)
+            message = f'{message}; QoS incompatible, nothing arrives from: {incompatible}'
+        values = {'published': self.published, 'held': self.held, 'incompatible_qos': incompatible or 'none', 'steps': c.steps, 'calibration': f.calibration,
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
                   'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
                   'fix_recoveries': c.fix_recoveries, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,

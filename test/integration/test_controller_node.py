@@ -279,6 +279,27 @@ def test_a_controller_in_map_tracks_a_reference_in_map_one_in_odom_refuses_it_wi
         assert in_odom.supervisor.step(in_odom._now_ns() / 1e9).reason == 'no trajectory received yet'
 
 
+def test_a_volatile_trajectory_or_estop_publisher_is_reported_it_can_never_reach_the_controller():
+    """trajectory and estop are transient_local: a publisher with ROS's default QoS (volatile) delivers nothing,
+    and a script's e-stop so published never stopped the robot without a word; now counted, logged, and
+    diagnostics say it (ERROR for the e-stop)."""
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor)
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        assert controller.incompatible_qos.summary() == ''
+        robot.create_publisher(MultiDOFJointTrajectory, 'trajectory', QoSProfile(depth=1))
+        assert spin_until(executor, lambda: controller.incompatible_qos.has('trajectory'), timeout_s=10)
+        assert spin_until(executor, lambda: robot.diagnostics[-1].message == 'tracking; QoS incompatible, nothing '
+                          'arrives from: /trajectory: 1 publisher(s) with incompatible DURABILITY', timeout_s=10)
+        assert robot.diagnostics[-1].level == DiagnosticStatus.WARN
+        estop = robot.create_publisher(Bool, 'estop', QoSProfile(depth=1))
+        assert spin_until(executor, lambda: controller.incompatible_qos.has('estop'), timeout_s=10)
+        estop.publish(Bool(data=True))
+        assert spin_until(executor, lambda: robot.diagnostics[-1].level == DiagnosticStatus.ERROR, timeout_s=10)
+        assert '/estop: 1 publisher(s) with incompatible DURABILITY' in robot.diagnostics[-1].message
+        assert not controller.supervisor.estop         # (it never arrived: what the report is for)
+
+
 def test_estop_zeroes_the_torque_until_it_clears_and_reset_is_served():
     with ros_executor() as executor:
         robot, controller = timer_graph(executor)

@@ -345,6 +345,35 @@ def test_fixes_in_map_with_odometry_in_odom_give_the_estimate_in_map():
         assert node.reasons['fix'] == "frame 'odom', expected 'map'"
 
 
+def test_a_localiser_whose_qos_cannot_reach_the_fixes_input_is_reported_and_amcl_qos_is_heard():
+    """localization/pose is reliable: a best-effort localiser (some motion-capture and SLAM drivers) delivers
+    nothing, which the node only showed as fixes never accepted; it is now counted with the policy at fault,
+    logged and in diagnostics. AMCL's amcl_pose QoS (reliable, transient_local, depth 1) is heard."""
+    from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data  # noqa: PLC0415
+
+    with ros_executor() as executor:
+        node, feeder, odom_pub, imu_pub, out = _estimator_and_feeder(executor, depth=10, use_imu=False)
+        amcl = feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose',
+                                       QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        assert spin_until(executor, lambda: node.count_publishers('localization/pose') == 1)
+        assert node.incompatible_qos.summary() == ''
+        feeder.create_publisher(PoseWithCovarianceStamped, 'localization/pose', qos_profile_sensor_data)
+        assert spin_until(executor, lambda: node.incompatible_qos.topics)
+        assert node.incompatible_qos.summary() == '/localization/pose: 1 publisher(s) with incompatible RELIABILITY'
+        status = node.diagnostics_status()
+        assert status.level == DiagnosticStatus.ERROR           # no odometry yet, and the localiser said too
+        assert status.message == ('no odometry; QoS incompatible, nothing arrives from: '
+                                  '/localization/pose: 1 publisher(s) with incompatible RELIABILITY')
+        for k in range(1, 4):
+            odom_pub.publish(_odometry(k * 10_000_000))
+            if k == 2:
+                amcl.publish(_fix(k * 10_000_000, variance=1e-4))
+            assert spin_until(executor, lambda: len(out) == k)
+        assert spin_until(executor, lambda: node.filter.counters.fixes_accepted == 1)
+        values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+        assert values['incompatible_qos'] == '/localization/pose: 1 publisher(s) with incompatible RELIABILITY'
+
+
 def test_a_new_simulation_forgets_what_the_last_run_taught_about_the_imu():
     """The clock jumps back (a new run, sim_stub restarted): the filter resets, and the node forgets the
     last run's IMU stamps, so lockstep waits for the IMU of each step again (deterministic), whichever
