@@ -66,9 +66,11 @@ class StepResult(NamedTuple):
 
 
 MAX_TIMEOUT_S = 0.5
-MAX_COMMAND_LATENCY_S = 0.05
 """Upper bound of every staleness limit and of the future-stamp tolerance: older inputs than this must
 never drive the wheels (issue 10.3)."""
+MAX_COMMAND_LATENCY_S = 0.05
+"""Upper bound of `command_latency_s` (measured on the mock-hardware graph: 0-1.5 ms, docs/controllers.md
+§16): half the torque history the prediction keeps (latency_compensation.MAX_PREDICTION_HORIZON_S)."""
 SUPERVISOR_PARAMETERS = (
     Param('slip_source', STR, 'odom', 'lateral slip speed from: odom (twist linear.y) | imu (observer) | none',
           choices=SLIP_SOURCES, dynamic=True),
