@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -193,6 +194,8 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
 
     A ValueError while building (an invalid parameter) or an OSError (e.g. an output folder that
     cannot be created) is printed as `error: <reason>` and gives exit code 2 instead of a traceback;
+    so is rclpy's own refusal of a parameter it declares itself (`-p use_sim_time:=abc`, a `/**`
+    params file with `use_sim_time: 1`: rclpy's TimeSource declares it as a bool in Node.__init__);
     so does a command line rcl refuses (an unknown ROS argument, a params file missing or not YAML).
     A node ends the process by setting its `finished` attribute (sim_stub at the end of a run).
     Once the nodes are built, the objects so far are frozen out of the cyclic GC (gc.freeze).
@@ -217,7 +220,7 @@ def run_nodes(make_nodes: Callable[[], Sequence[Node]], args: Sequence[str] | No
     try:
         try:
             nodes = list(make_nodes())
-        except (ValueError, OSError) as error:
+        except (ValueError, OSError, InvalidParameterTypeException, InvalidParameterValueException) as error:
             print(f'error: {error}', file=sys.stderr)
             result = 2
             return result

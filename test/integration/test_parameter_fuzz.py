@@ -169,6 +169,20 @@ def test_a_wildcard_params_file_is_judged_like_any_value(tmp_path):
     assert result.returncode == 2 and 'error: rate_hz must be a number' in result.stderr, result.stderr
 
 
+@pytest.mark.parametrize('arguments', [['-p', 'use_sim_time:=abc'], ['--params-file', 'all.yaml']],
+                         ids=['-p', '/** params file'])
+def test_a_use_sim_time_of_another_type_exits_2_with_the_reason(arguments, tmp_path):
+    """rclpy's TimeSource declares use_sim_time as a bool in Node.__init__, before the table sees any value:
+    a string or an integer for it raised InvalidParameterTypeException out of the node's constructor (a
+    traceback, exit 1; found 2026-12-18)."""
+    (tmp_path / 'all.yaml').write_text('/**:\n  ros__parameters:\n    use_sim_time: 1\n')
+    result = subprocess.run([sys.executable, '-m', 'wmr_control.controller_node', '--ros-args', *arguments],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "error: Trying to set parameter 'use_sim_time'" in result.stderr, result.stderr
+    assert "expecting type 'BOOL'" in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
 @pytest.mark.parametrize('name', sorted(NODES))
 def test_a_malformed_parameter_service_request_is_answered_and_the_node_stays_up(name, tmp_path):
     """A ParameterValue of an unknown type (255) in a SetParameters request raised out of rclpy's parameter
