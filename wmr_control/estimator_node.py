@@ -38,7 +38,7 @@ from wmr_common.ros_time import NS_PER_S
 from wmr_control.estimation.config import ESTIMATOR_PARAMETERS, EstimatorConfig
 from wmr_control.estimation.filter import StateEstimator
 from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix, check_imu, check_odometry
-from wmr_control.geometry import quaternion_to_yaw, yaw_to_quaternion
+from wmr_control.geometry import check_unit_quaternion, quaternion_to_yaw, yaw_to_quaternion
 from wmr_control.model import ROBOT_PARAMETERS, RobotParams
 
 UNKNOWN_VARIANCE = 1e6          # covariance of the components the filter does not estimate (z, roll, pitch)
@@ -49,7 +49,8 @@ REFUSED_IN_A_ROW = 10           # diagnostics: this many samples refused in a ro
 
 
 def roll_pitch_of(x: float, y: float, z: float, w: float) -> tuple[float, float]:
-    """Roll and pitch (ZYX Euler) of the quaternion (x, y, z, w)."""
+    """Roll and pitch (ZYX Euler) of the unit quaternion (x, y, z, w); ValueError for one that is not a rotation."""
+    check_unit_quaternion(x, y, z, w)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     return roll, pitch
@@ -66,7 +67,8 @@ class UnknownCovariance(NamedTuple):
 
 
 def odometry_input(msg: OdometryFields, unknown: UnknownCovariance) -> tuple[OdometryInput, bool]:
-    """The filter's sample and whether a twist variance was 0 (unknown: the documented default used)."""
+    """The filter's sample and whether a twist variance was 0 (unknown: the documented default used);
+    ValueError for an orientation that is not a unit quaternion."""
     c = msg.twist_covariance
     var_v, var_omega = c[0], c[35]
     defaulted = var_v == 0 or var_omega == 0
@@ -80,7 +82,8 @@ def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | st
     """The filter's sample (or why it cannot be one) and whether a variance was 0 (unknown: default used).
 
     sensor_msgs/Imu: covariance[0] = -1 means "no estimate" of that quantity: without an attitude the
-    filter levels with the standstill tilt (§3.3); without a gyro or an accelerometer the sample is refused."""
+    filter levels with the standstill tilt (§3.3); without a gyro or an accelerometer, or with an attitude
+    that is not a unit quaternion, the sample is refused."""
     if msg.angular_velocity_covariance[0] == -1 or msg.linear_acceleration_covariance[0] == -1:
         return 'IMU reports no angular velocity or no linear acceleration (covariance[0] = -1): set use_imu false', False
     has_attitude = msg.orientation_covariance[0] >= 0   # -1: no orientation estimate (sensor_msgs/Imu)
@@ -89,8 +92,11 @@ def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | st
     defaulted = var_gyro == 0 or var_accel == 0
     if defaulted:
         var_gyro, var_accel = var_gyro or unknown.var_gyro, var_accel or unknown.var_accel
-    return ImuInput((msg.gyro_x, msg.gyro_y, msg.gyro_z), (msg.accel_x, msg.accel_y, msg.accel_z),
-                    roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw) if has_attitude else None,
+    try:
+        attitude = roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw) if has_attitude else None
+    except ValueError as error:
+        return str(error), False
+    return ImuInput((msg.gyro_x, msg.gyro_y, msg.gyro_z), (msg.accel_x, msg.accel_y, msg.accel_z), attitude,
                     var_gyro, var_accel), defaulted
 
 
@@ -98,7 +104,8 @@ _FIX_BLOCK = (0, 1, 5, 6, 7, 11, 30, 31, 35)    # (x, y, yaw) rows and columns o
 
 
 def pose_fix(msg: PoseWithCovarianceFields, unknown: UnknownCovariance) -> tuple[PoseFix, bool]:
-    """The filter's fix and whether an axis's variance was unknown (0 with its whole row 0): the default used."""
+    """The filter's fix and whether an axis's variance was unknown (0 with its whole row 0): the default used;
+    ValueError for an orientation that is not a unit quaternion."""
     c = msg.covariance
     cov = [c[i] for i in _FIX_BLOCK]
     defaulted = False
@@ -258,7 +265,10 @@ class StateEstimatorNode(Node):
             return
         if self._answered is not None and stamp_ns < self._answered[0] - self.history_ns:
             self._new_run()
-        sample, defaulted = odometry_input(msg, self.unknown)
+        try:
+            sample, defaulted = odometry_input(msg, self.unknown)
+        except ValueError as error:
+            return self._refuse('odom', str(error))
         reason = check_odometry(sample)
         if reason:
             return self._refuse('odom', reason)
@@ -324,7 +334,10 @@ class StateEstimatorNode(Node):
         problem = self._stamp_problem(stamp_ns, now_ns)
         if problem:
             return self._refuse('fix', problem)
-        fix, defaulted = pose_fix(msg, self.unknown)
+        try:
+            fix, defaulted = pose_fix(msg, self.unknown)
+        except ValueError as error:
+            return self._refuse('fix', str(error))
         reason = self.filter.add_fix(stamp_ns / NS_PER_S, fix)
         if reason:
             self.reasons['fix'] = reason

@@ -27,7 +27,7 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from wmr_common.cdr_messages import CDR_LITTLE_ENDIAN
-from wmr_control.geometry import yaw_to_quaternion
+from wmr_control.geometry import QUATERNION_NORM_TOLERANCE, yaw_to_quaternion
 from wmr_control.path_smoothing import MAX_PLAN_POSES
 from wmr_control.trajectories import DensePoints
 
@@ -251,6 +251,12 @@ def points_from_cdr(serialized: bytes, frame_id: str = 'odom', max_points: int |
 
     t = column('sec') + column('nanosec') / NANOSECONDS
     qx, qy, qz, qw = (column('rotation', i) for i in range(4))
+    norm2 = qx * qx + qy * qy + qz * qz + qw * qw
+    off_unit = np.abs(norm2 - 1) > QUATERNION_NORM_TOLERANCE   # geometry.check_unit_quaternion (NaN: below)
+    if off_unit.any():
+        index = int(np.argmax(off_unit))
+        raise ValueError(f'trajectory point {index}: orientation is not a unit quaternion (squared norm '
+                         f'{norm2[index]:g})')
     yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))   # geometry.quaternion_to_yaw
     columns = [t, column('translation', 0), column('translation', 1), yaw, column('linear_velocity', 0),
                column('linear_velocity', 1), column('angular_velocity', 2), column('linear_acceleration', 0),

@@ -196,11 +196,11 @@ class TrajectoryPublisher(Node):
             serialized = self._odometry.get(topic)
             try:
                 msg = None if serialized is None else odometry_from_cdr(serialized)
+                if msg is None or msg.frame_id != frame_id or now_s - msg.stamp_ns / NS_PER_S > ODOMETRY_TIMEOUT_S:
+                    continue
+                return StartState(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), max(msg.linear_x, 0.0))
             except ValueError:
-                msg = None   # malformed: as if none had come
-            if msg is None or msg.frame_id != frame_id or now_s - msg.stamp_ns / NS_PER_S > ODOMETRY_TIMEOUT_S:
-                continue
-            return StartState(msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), max(msg.linear_x, 0.0))
+                continue   # malformed (bytes, or an orientation that is no rotation): as if none had come
         return None
 
     def _on_plan(self, serialized: bytes) -> None:

@@ -126,6 +126,7 @@ class FakeRobot(Node):
     def __init__(self, context):
         super().__init__('fake_robot', context=context)
         self.publishing = True
+        self.orientation = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))   # heading along the circle
         self.last_odom_ns = None
         self.commands, self.diagnostics = [], []
         self.odom_pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
@@ -142,8 +143,9 @@ class FakeRobot(Node):
             return
         msg = Odometry()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.pose.pose.position.x = 5.0                       # on the circle's start, heading along it
-        msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
+        msg.pose.pose.position.x = 5.0                       # on the circle's start
+        q = msg.pose.pose.orientation
+        q.x, q.y, q.z, q.w = self.orientation
         msg.twist.twist.linear.x = math.pi / 3
         self.odom_pub.publish(msg)
         self.last_odom_ns = ns_from_stamp(msg.header.stamp)
@@ -201,6 +203,22 @@ def test_one_odometry_stamped_an_hour_ahead_then_silence_gives_zero_torque():
         assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
         assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
         assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+
+def test_odometry_whose_orientation_is_no_rotation_gives_zero_torque_after_the_timeout():
+    """A zero quaternion (an uninitialised message) was tracked as yaw 0: torque on a heading the robot did not
+    have. Now that odometry is refused, so the last good one ages out (docs/interfaces.md, "Orientations")."""
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor, odom_timeout_s=0.1)
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        robot.orientation = (0.0, 0.0, 0.0, 0.0)
+        spin_until(executor, lambda: False, timeout_s=0.05)   # (a good sample may be in flight)
+        zeroed_ns = robot.get_clock().now().nanoseconds
+        assert spin_until(executor, lambda: ns_from_stamp(robot.commands[-1].header.stamp) > zeroed_ns + 0.4e9,
+                          timeout_s=30)
+        late = [c for c in robot.commands if ns_from_stamp(c.header.stamp) > zeroed_ns + 0.2e9]
+        assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
+        assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
 
 
 def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_is_refused():
