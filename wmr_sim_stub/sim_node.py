@@ -4,7 +4,7 @@ Publishes `/clock`, `odom`, `imu/data`, `ground_truth/odom`, `joint_states`, `di
 consumes `cmd_wheel_effort` (interfaces.md). In lockstep each step's sensors go out stamped t_k and
 the step [t_k, t_k + T] is integrated on the command stamped t_k (wmr_sim_stub.lockstep); free-running,
 a steady-clock timer steps at `real_time_factor` and a command older than `command_timeout_s` of sim
-time counts as zero torque. The node never uses its own ROS clock: it is the clock.
+time, or stamped further ahead than that, counts as zero torque. The node never uses its own ROS clock: it is the clock.
 
 The run can end (docs/robot.md, "When a simulation ends"): with `end_after_reference_s` >= 0 the
 simulator stops stepping that many sim seconds after the last point of the reference on `trajectory`
@@ -219,6 +219,13 @@ class SimStubNode(Node):
             return
         stamp_ns = msg.stamp_ns
         if not self.lockstep:
+            ahead_s = (stamp_ns - self.stamp_ns) / 1e9
+            if ahead_s > self.command_timeout_s:   # would count as fresh until sim time reached its stamp
+                self.invalid_commands += 1
+                self.command_stamp_ns = None       # zero torque at once
+                self.get_logger().warning(f'command stamped {ahead_s:.3f} s of sim time ahead of the simulation '
+                                          f'(more than command_timeout_s): zero torque', throttle_duration_sec=5.0)
+                return
             self.command, self.command_stamp_ns = torques, stamp_ns or self.stamp_ns
         elif self.started and self.gate.command(stamp_ns):
             self._advance(*torques)

@@ -14,7 +14,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 from support import ros_executor, spin_until
 
-from wmr_common.ros_time import ns_from_stamp
+from wmr_common.ros_time import ns_from_stamp, stamp_from_ns
 from wmr_control.model import load_robot_params
 from wmr_sim_stub.open_loop import OpenLoopDriver
 from wmr_sim_stub.plant import SCENARIOS, Simulator
@@ -175,3 +175,26 @@ def test_invalid_parameter_in_a_process_exits_with_the_reason():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert 'error: scenario must be one of nominal' in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_free_running_zeroes_a_command_stamped_ahead_of_the_simulation():
+    """A command stamped 1 h of sim time ahead counted as fresh until the simulation reached its stamp: one
+    message, then silence, drove the wheels for an hour. Now it is refused and counted."""
+    with ros_executor() as executor:
+        node = Node('teleop', context=executor.context)
+        pub = node.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
+        joints = []
+        node.create_subscription(JointState, 'joint_states', joints.append, QoSProfile(depth=100))
+        sim = make_sim(executor.context, lockstep=False, real_time_factor=5.0, command_timeout_s=0.05)
+        executor.add_node(node)
+        executor.add_node(sim)
+        assert spin_until(executor, lambda: len(joints) >= 5, timeout_s=30)
+        pub.publish(JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[1.5, 1.0]))
+        assert spin_until(executor, lambda: joints[-1].effort[0] == 1.5, timeout_s=30)
+        ahead = JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[2.0, 2.0])
+        ahead.header.stamp = stamp_from_ns(sim.stamp_ns + 3600 * 10**9)
+        pub.publish(ahead)
+        count = len(joints)
+        assert spin_until(executor, lambda: len(joints) >= count + 60, timeout_s=30)   # 0.3 s of sim time
+        assert all(list(j.effort) == [0.0, 0.0] for j in joints[-20:]), joints[-1].effort
+        assert sim.invalid_commands == 1
