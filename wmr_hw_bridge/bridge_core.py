@@ -82,7 +82,7 @@ BRIDGE_PARAMETERS = (
     Param('control_mode', STR, 'torque', 'torque (board current loop, WHEEL_TORQUE) | duty (motor model, WHEEL_DUTY)',
           choices=tuple(CONTROL_MODES)),
     Param('command_timeout_s', FLOAT, 0.1, 'a command older than this (since it arrived, or by its stamp when '
-          'it arrived) gives zero torque and disarms; capped by watchdog_ms', 's', gt=0, le=MAX_COMMAND_TIMEOUT_S,
+          'it arrived), or stamped this far ahead, gives zero torque and disarms; capped by watchdog_ms', 's', gt=0, le=MAX_COMMAND_TIMEOUT_S,
           dynamic=True),
     Param('telemetry_timeout_s', FLOAT, 0.1, 'no TELEMETRY this long: zero torque, disarmed until telemetry returns and a '
           'fresh command arrives', 's', gt=0,
@@ -351,7 +351,8 @@ class BridgeCore:
 
     def on_command(self, left_nm: float, right_nm: float, now_s: float, stamp_age_s: float | None = None) -> None:
         """A wheel-torque command (N·m, REP-103 signs) received at now_s; stamp_age_s = arrival minus
-        its header stamp (None: unstamped). A bad command zeroes the target, then raises ValueError."""
+        its header stamp (None: unstamped). A bad command (also one stamped further from its arrival than
+        the command time-out, in the past or in the future) zeroes the target, then raises ValueError."""
         limit = self.config.torque_limit_nm
         problem = ''
         if not (math.isfinite(left_nm) and math.isfinite(right_nm)):
@@ -360,6 +361,9 @@ class BridgeCore:
             problem = f'command ({left_nm:g}, {right_nm:g}) N·m beyond the torque limit {limit:g} N·m'
         elif stamp_age_s is not None and stamp_age_s > self.config.effective_command_timeout_s:
             problem = (f'command stamped {stamp_age_s:.3f} s before it arrived '
+                       f'(command time-out {self.config.effective_command_timeout_s:g} s)')
+        elif stamp_age_s is not None and -stamp_age_s > self.config.effective_command_timeout_s:
+            problem = (f'command stamped {-stamp_age_s:.3f} s after it arrived: a clock that is not the host\'s '
                        f'(command time-out {self.config.effective_command_timeout_s:g} s)')
         if problem:
             self.refuse_command(now_s)

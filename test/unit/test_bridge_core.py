@@ -304,6 +304,8 @@ def test_a_stale_command_becomes_zero_torque_at_once_then_the_board_is_disarmed(
     (0.0, math.inf, None, 'not finite'),
     (2.6, 0.0, None, 'beyond the torque limit 2.5'),
     (1.0, 1.0, 0.5, 'stamped 0.500 s before it arrived'),
+    (1.0, 1.0, -3600.0, 'stamped 3600.000 s after it arrived'),   # was taken as fresh (2026-12-18)
+    (1.0, 1.0, -0.101, 'stamped 0.101 s after it arrived'),
 ])
 def test_bad_commands_zero_the_torque_and_raise(left, right, age, reason):
     h = Harness().ready()
