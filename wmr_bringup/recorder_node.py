@@ -126,6 +126,7 @@ class RecorderNode(Node):
         self.bag = BagWriter(p['output'], compression=p['compression'], max_file_size_bytes=p['max_file_size_bytes'],
                              max_file_duration_ns=round(p['max_file_duration_s'] * 1e9), custom_data=run_description)
         self.subscriptions_by_topic: dict[str, object] = {}
+        self.recorded_types: dict[str, str] = {}       # topic -> the type it is recorded as
         self.last_message: dict[str, bytes] = {}       # topic -> the last message recorded (see last_stamp_ns)
         self._publisher_checks: dict[str, tuple[int, float]] = {}   # topic -> (publishers, wall time) of the last check
         self.problems: dict[str, str] = {}             # topic -> why it is not (fully) recorded
@@ -236,6 +237,7 @@ class RecorderNode(Node):
 
         self.subscriptions_by_topic[topic] = self.create_subscription(
             message_class(type_name), topic, record, qos, raw=True)
+        self.recorded_types[topic] = type_name
         self.get_logger().info(f'recording {topic} ({type_name}, {qos.reliability.name.lower()}, '
                                f'{qos.durability.name.lower()})')
 
@@ -247,12 +249,18 @@ class RecorderNode(Node):
         if last is not None and last[0] == count and now - last[1] < FULL_CHECK_PERIOD_S:
             return
         self._publisher_checks[topic] = (count, now)
-        requested = self.subscriptions_by_topic[topic].qos_profile
+        requested, recorded_type = self.subscriptions_by_topic[topic].qos_profile, self.recorded_types[topic]
+        reasons = []   # one problem per topic: every publisher left out, said at once (no flip-flop in the log)
         for info in self.get_publishers_info_by_topic(topic):
-            if not accepts(requested, info.qos_profile):
-                self._problem(topic, f'publisher {info.node_name} offers {info.qos_profile.reliability.name.lower()}, '
-                                     f'{info.qos_profile.durability.name.lower()}: incompatible with the '
-                                     'subscription, its messages are not recorded')
+            if info.topic_type != recorded_type:   # DDS matches no other type: nothing of it arrives
+                reasons.append(f'publisher {info.node_name} publishes {info.topic_type}, the topic is recorded '
+                               f'as {recorded_type}: its messages are not recorded')
+            elif not accepts(requested, info.qos_profile):
+                reasons.append(f'publisher {info.node_name} offers {info.qos_profile.reliability.name.lower()}, '
+                               f'{info.qos_profile.durability.name.lower()}: incompatible with the '
+                               'subscription, its messages are not recorded')
+        if reasons:
+            self._problem(topic, '; '.join(reasons))
 
     def _problem(self, topic: str, reason: str) -> None:
         if self.problems.get(topic) != reason:

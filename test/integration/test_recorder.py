@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -194,6 +195,19 @@ def test_mixed_publishers_are_all_reached_and_an_incompatible_late_one_is_report
         assert spin_until(executor, lambda: '/odom' in recorder.problems)
         assert 'incompatible' in recorder.problems['/odom']
         assert recorder.diagnostics_status().level == DiagnosticStatus.WARN
+        # another type on a recorded topic (from a participant of its own: one refuses a second type) is reported too
+        other_context = rclpy.Context()
+        rclpy.init(context=other_context)
+        try:
+            other = Node('fake_odom', context=other_context)
+            other.create_publisher(Float64MultiArray, 'odom', QoSProfile(depth=10))
+            assert spin_until(executor, lambda: 'fake_odom' in recorder.problems['/odom'])
+            other.destroy_node()
+        finally:
+            rclpy.shutdown(context=other_context)
+        problem = recorder.problems['/odom']   # both publishers left out, in one problem
+        assert ('publisher fake_odom publishes std_msgs/msg/Float64MultiArray, the topic is recorded as '
+                'nav_msgs/msg/Odometry: its messages are not recorded') in problem and 'incompatible' in problem
     _, qos = read_back(bag)
     assert sorted(q.reliability.name for q in qos['/controller/state']) == ['BEST_EFFORT', 'RELIABLE']
 
