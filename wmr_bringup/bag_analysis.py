@@ -26,6 +26,9 @@ MEASURED_TOPICS = ('ground_truth/odom', 'odom')   # ground truth when a simulato
 REFERENCE_TOPIC, COMMAND_TOPIC, STATE_TOPIC = 'controller/reference', 'cmd_wheel_effort', 'controller/state'
 TRAJECTORY_TOPIC = 'trajectory'
 ESTIMATE_TOPIC = 'odometry/filtered'
+TOPIC_TYPES = {**dict.fromkeys((*MEASURED_TOPICS, REFERENCE_TOPIC, ESTIMATE_TOPIC), 'nav_msgs/msg/Odometry'),
+               COMMAND_TOPIC: 'sensor_msgs/msg/JointState', STATE_TOPIC: 'std_msgs/msg/Float64MultiArray',
+               TRAJECTORY_TOPIC: 'trajectory_msgs/msg/MultiDOFJointTrajectory'}   # docs/interfaces.md
 
 
 @dataclass
@@ -133,12 +136,16 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                                                 TRAJECTORY_TOPIC, ESTIMATE_TOPIC)}
     factory = DecoderFactory()
     layout: list[str] = []
+    foreign: dict[str, str] = {}   # topic -> why: a contract topic recorded with another type is not read
 
     by_length = sorted(rows, key=len, reverse=True)   # '/ground_truth/odom' is not 'odom'
 
     def on_channel(channel, schema) -> None:
         name = next((n for n in by_length if _matches(channel.topic, n)), None)
-        if name is not None:
+        type_name = None if schema is None else schema.name
+        if name is not None and type_name != TOPIC_TYPES[name]:
+            foreign[channel.topic] = f'{channel.topic} is {type_name or "without a schema"}, not {TOPIC_TYPES[name]}: ignored'
+        elif name is not None:
             fast = FAST_DECODERS.get(schema.name) if schema is not None and channel.message_encoding == 'cdr' else None
             decoders[channel.id] = (name, factory.decoder_for(channel.message_encoding, schema), fast)
 
@@ -184,7 +191,7 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
     if not rows[MEASURED_TOPICS[0]]:
         for channel, message in odometry_kept:
             decode_message(*decoders[channel.id], message)
-    notes = []
+    notes = list(foreign.values())
     if report.truncated:
         notes.append(f'bag truncated (recorder stopped without closing it): {report.message_count} messages '
                      f'recovered from the complete chunks, {report.lost_bytes} bytes at the end unreadable')
@@ -195,7 +202,8 @@ def analyze_bag(path: Path | str, window: tuple[float, float] | None = None) -> 
                                     (COMMAND_TOPIC, rows[COMMAND_TOPIC])) if not present]
     if missing:
         raise ValueError(f'{path}: the bag has no {", ".join(missing)} '
-                         f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})')
+                         f'(topics: {", ".join(sorted(report.topic_message_counts)) or "none"})'
+                         + ''.join(f'; {note}' for note in foreign.values()))
     reference, start_ns = _reference(rows, notes)
     measured, truth = rows[measured_topic], rows['ground_truth/odom']
     if rows[ESTIMATE_TOPIC] and truth and not _shares_clock(truth, rows[ESTIMATE_TOPIC]):   # mock_board's own clock

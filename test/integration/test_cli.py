@@ -126,6 +126,8 @@ def test_the_command_runs_as_a_console_script():
     (['analyze', '/nonexistent/bag'], 'no bag at'),
     (['run', '--gains', 'paper'], 'loop gain'),
     (['run', '--record', '.'], 'is not empty'),
+    (['run', '--duration', '1e308'], 'duration must be > 0 s and <= 2000 s'),   # OverflowError: a traceback
+    (['run', '--rate', '1e308'], 'rate_hz must be > 0 and <= 5000'),            # ZeroDivisionError: a traceback
 ])
 def test_user_errors_are_clear_messages_not_tracebacks(argv, message, capfd):
     assert main(argv) == 2
@@ -153,6 +155,20 @@ def test_a_bag_without_the_needed_topics_is_refused(tmp_path, capfd):
     assert main(['analyze', str(tmp_path / 'diagnostics_only')]) == 2
     err = capfd.readouterr().err
     assert 'has no ground_truth/odom or odom, controller/reference or trajectory, cmd_wheel_effort' in err
+
+
+def test_a_contract_topic_recorded_with_another_type_is_ignored_and_said(tmp_path, capfd):
+    """A String on `odom` (a recorder records a topic as its first publishers' type) was decoded as
+    Odometry: AttributeError, a traceback."""
+    from rclpy.serialization import serialize_message   # noqa: PLC0415
+    from std_msgs.msg import String   # noqa: PLC0415
+    with BagWriter(tmp_path / 'foreign') as writer:
+        writer.add_topic('/odom', 'std_msgs/msg/String', definition_from_share('std_msgs/msg/String'), [qos_profile()])
+        writer.write('/odom', 1, serialize_message(String(data='not odometry')))
+    assert main(['analyze', str(tmp_path / 'foreign')]) == 2
+    err = capfd.readouterr().err
+    assert 'has no ground_truth/odom or odom' in err and 'Traceback' not in err, err
+    assert '/odom is std_msgs/msg/String, not nav_msgs/msg/Odometry: ignored' in err, err
 
 
 def test_bad_arguments_exit_non_zero_with_usage():
