@@ -5,7 +5,21 @@ wmr_bringup.sweep), so both set a run up the same way.
 """
 from __future__ import annotations
 
+from wmr_control.tracking import MAX_CONTROL_RATE_HZ
 from wmr_control.trajectories import Trajectory, make_trajectory, takes_duration
+
+MAX_DURATION_S = 2000.0
+"""The longest run: trajectory_publisher's longest reference (MAX_POINTS at MIN_RATE_HZ; test/unit/test_sweep.py
+checks they agree). A longer one overflowed the run's end stamp (a traceback)."""
+
+
+def check_rate_and_duration(rate_hz, duration_s) -> None:
+    """ValueError unless the control rate is in (0, MAX_CONTROL_RATE_HZ] and the duration (None: the
+    trajectory's own) in (0, MAX_DURATION_S]: `wmr run`, `compare` and `sweep` alike."""
+    if not (isinstance(rate_hz, (int, float)) and 0 < rate_hz <= MAX_CONTROL_RATE_HZ):   # (NaN: refused)
+        raise ValueError(f'rate must be > 0 Hz and <= {MAX_CONTROL_RATE_HZ:g} Hz, got {rate_hz!r}')
+    if duration_s is not None and not (isinstance(duration_s, (int, float)) and 0 < duration_s <= MAX_DURATION_S):
+        raise ValueError(f'duration must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration_s!r}')
 
 # The paper's starts (docs/controllers.md §10); other references start on their first point.
 START_POSES = {'circle': (0.0, 0.0, 0.0), 'line': (0.0, 0.0, 0.0), 'lemniscate': (0.0, -0.5, 0.0)}

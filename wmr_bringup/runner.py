@@ -14,7 +14,6 @@ start (another graph on a domain given with --domain-id) stops: `another ROS gra
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import tempfile
 import time
@@ -24,15 +23,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-from wmr_bringup.experiment import NOISE_SEEDS, reference, start_pose, steady_window
+from wmr_bringup.experiment import NOISE_SEEDS, check_rate_and_duration, reference, start_pose, steady_window
 from wmr_bringup.metrics import EstimatorErrors, Metrics, Run, compute_metrics, estimator_errors
 from wmr_common.ros_time import NS_PER_S
-from wmr_control.controller_node import PARAMETERS as CONTROLLER_PARAMETERS
 from wmr_control.gains import gain_set
 from wmr_control.model import load_robot_params
 from wmr_control.tracking import ALGORITHMS, ControllerConfig
 from wmr_control.trajectories import TRAJECTORY_NAMES, takes_duration
-from wmr_control.trajectory_node import MAX_POINTS, MIN_RATE_HZ
 from wmr_sim_stub.plant import scenario_by_name
 from wmr_sim_stub.sensors import RobotSensorConfig, lockstep_fix_hold_s
 
@@ -59,10 +56,6 @@ IN_PROCESS_SETTLE_S = 0.02
 # messages already sent: the run waits until the recorder has the last step's messages on these topics
 # (each published at every step, with a header stamp), at most DRAIN_S
 LAST_STEP_TOPICS = ('ground_truth/odom', 'joint_states', 'imu/data', 'odometry/filtered', 'odom', 'cmd_wheel_effort')
-
-
-MAX_DURATION_S = MAX_POINTS / MIN_RATE_HZ
-"""The longest reference trajectory_publisher publishes (a longer `duration` overflowed the run's end stamp)."""
 
 
 @dataclass(frozen=True)
@@ -95,9 +88,7 @@ class RunOptions:
         if self.trajectory not in TRAJECTORY_NAMES and not Path(self.trajectory).is_file():
             raise ValueError(f'unknown trajectory {self.trajectory!r}: neither one of {", ".join(TRAJECTORY_NAMES)} '
                              f'nor a waypoint file')
-        CONTROLLER_PARAMETERS.by_name['rate_hz'].check(self.rate_hz)   # (1e308: a zero period, a traceback)
-        if self.duration_s is not None and not (math.isfinite(self.duration_s) and 0 < self.duration_s <= MAX_DURATION_S):
-            raise ValueError(f'duration must be > 0 s and <= {MAX_DURATION_S:g} s, got {self.duration_s!r}')
+        check_rate_and_duration(self.rate_hz, self.duration_s)   # (a 1e308 Hz rate: a zero period, a traceback)
         if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f'seed must be an integer >= 0, got {self.seed!r}')
         # the controller refuses gains the rate cannot carry (docs/controllers.md §15) before anything starts

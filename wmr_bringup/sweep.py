@@ -26,7 +26,7 @@ from itertools import product
 from pathlib import Path
 from typing import Callable, Iterable, Sequence, TextIO
 
-from wmr_bringup.experiment import reference, start_pose, steady_window
+from wmr_bringup.experiment import check_rate_and_duration, reference, start_pose, steady_window
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import simulate_closed_loop
 from wmr_control.gains import gain_set
@@ -79,10 +79,10 @@ class SweepSettings:
     reference_rate_hz: float = 100.0     # points per second of the reference (trajectory_publisher's default)
 
     def __post_init__(self) -> None:
-        for name in ('rate_hz', 'reference_rate_hz') + (('duration_s',) if self.duration_s is not None else ()):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+        check_rate_and_duration(self.rate_hz, self.duration_s)
+        if not (isinstance(self.reference_rate_hz, (int, float)) and math.isfinite(self.reference_rate_hz)
+                and self.reference_rate_hz > 0):
+            raise ValueError(f'reference_rate_hz must be a finite number > 0, got {self.reference_rate_hz!r}')
         gain_set(self.gains)
 
 

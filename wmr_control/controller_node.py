@@ -49,13 +49,12 @@ from wmr_control.supervisor import (
     SupervisorConfig,
     robot_reference_limits,
 )
-from wmr_control.tracking import ALGORITHMS, SIGNAL_NAMES, ControllerConfig, TrackingController
+from wmr_control.tracking import ALGORITHMS, MAX_CONTROL_RATE_HZ, SIGNAL_NAMES, ControllerConfig, TrackingController
 from wmr_control.trajectory_msgs_codec import points_from_cdr
 from wmr_control.trajectories import DenseSampler
 
 TRIGGERS = ('auto', 'odom', 'timer')
 STATE_LAYOUT_LABEL = ','.join(SIGNAL_NAMES)
-MAX_RATE_HZ = 5000.0
 MAX_TRAJECTORY_POINTS_LIMIT = 2_000_000   # upper bound of max_trajectory_points (368 MB of message)
 INTAKE_POLL_S = 0.01                      # how often a reference being decoded is looked for (only then)
 REFERENCE_LIMITS = ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2')
@@ -103,7 +102,7 @@ PARAMETERS = Schema('controller', (
     Param('trigger', STR, 'auto', 'odom: step on each odometry message; timer: at rate_hz; auto: odom under sim '
           'time, else timer', choices=TRIGGERS),
     Param('rate_hz', FLOAT, 200.0, 'control rate (timer trigger) / expected odometry rate (odom trigger); also the '
-          "loop-gain guard's period", 'Hz', gt=0, le=MAX_RATE_HZ, dynamic=True),
+          "loop-gain guard's period", 'Hz', gt=0, le=MAX_CONTROL_RATE_HZ, dynamic=True),
     SUPERVISOR_PARAMETERS[0],
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
@@ -122,7 +121,7 @@ PARAMETERS = Schema('controller', (
           '2 robot.torque_limit_nm / (r m)', 'm/s²', gt=0, le=100.0, optional=True, dynamic=True),
     Param('debug_rate_hz', FLOAT, None, 'rate of controller/reference, tracking_error and state, each only while it '
           'has a subscriber; unset: every control step (the contract, docs/interfaces.md); 0: off', 'Hz', ge=0,
-          le=MAX_RATE_HZ, optional=True, dynamic=True),
+          le=MAX_CONTROL_RATE_HZ, optional=True, dynamic=True),
     Param('max_trajectory_points', INT, 500_000, 'larger references are refused (decoded with numpy off the '
           'executor thread: docs/controller.md)', ge=2,
           le=MAX_TRAJECTORY_POINTS_LIMIT),

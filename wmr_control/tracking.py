@@ -38,6 +38,9 @@ class Algorithm(NamedTuple):
     description: str
 
 
+MAX_CONTROL_RATE_HZ = 5000.0
+"""The highest control rate: the controller's `rate_hz` bound, and `wmr run` / `sweep`'s `--rate`."""
+
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm('dsc', 'DSC', False, False, 'dynamic surface control with fixed gains (§4, §5)'),
     Algorithm('afdsc', 'AFDSC', True, False, 'DSC with fuzzy-scheduled gains (§6)'),

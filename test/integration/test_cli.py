@@ -127,7 +127,7 @@ def test_the_command_runs_as_a_console_script():
     (['run', '--gains', 'paper'], 'loop gain'),
     (['run', '--record', '.'], 'is not empty'),
     (['run', '--duration', '1e308'], 'duration must be > 0 s and <= 2000 s'),   # OverflowError: a traceback
-    (['run', '--rate', '1e308'], 'rate_hz must be > 0 and <= 5000'),            # ZeroDivisionError: a traceback
+    (['run', '--rate', '1e308'], 'rate must be > 0 Hz and <= 5000 Hz'),            # ZeroDivisionError: a traceback
 ])
 def test_user_errors_are_clear_messages_not_tracebacks(argv, message, capfd):
     assert main(argv) == 2

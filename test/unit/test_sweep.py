@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from wmr_bringup.experiment import steady_window
+from wmr_bringup.experiment import MAX_DURATION_S, steady_window
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import simulate_closed_loop
 from wmr_bringup.sweep import (RESULTS_FILE, Case, SweepSettings, _run_inputs, expand_cases, run_sweep, spread,
@@ -31,6 +31,23 @@ def test_noisy_scenarios_get_every_seed_and_deterministic_ones_one():
 def test_bad_dimensions_are_refused(arguments, reason):
     with pytest.raises(ValueError, match=reason):
         expand_cases(*arguments)
+
+
+@pytest.mark.parametrize('settings, reason', [
+    ({'rate_hz': 1e308}, 'rate must be > 0 Hz and <= 5000 Hz'),          # OverflowError: a traceback
+    ({'rate_hz': math.nan}, 'rate must be'),
+    ({'duration_s': 1e308}, 'duration must be > 0 s and <= 2000 s'),     # OverflowError: a traceback
+    ({'duration_s': -1.0}, 'duration must be'),
+    ({'reference_rate_hz': math.inf}, 'reference_rate_hz must be a finite number > 0'),
+])
+def test_settings_out_of_bounds_are_refused_with_the_reason(settings, reason):
+    with pytest.raises(ValueError, match=reason):
+        SweepSettings(**settings)
+
+
+def test_the_longest_run_is_the_longest_reference_trajectory_publisher_publishes():
+    from wmr_control.trajectory_node import MAX_POINTS, MIN_RATE_HZ   # noqa: PLC0415 (rclpy)
+    assert MAX_DURATION_S == MAX_POINTS / MIN_RATE_HZ
 
 
 def test_parallel_sweep_records_the_metrics_of_a_direct_run(tmp_path):
