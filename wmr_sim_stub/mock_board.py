@@ -76,6 +76,7 @@ class MockBoard:
             raise ValueError(f'baud must be a positive integer, got {baud!r}')
         self.firmware = firmware if firmware is not None else BoardFirmware(**firmware_options)
         self.link = Path(link) if link is not None else None
+        check_link_path(self.link, '--link')
         self.baud = baud
         self.lock = threading.RLock()
         self._clock = clock
@@ -356,6 +357,14 @@ def publish_ground_truth(board: MockBoard, publisher) -> None:
     publisher.offer(truth, t_sim_s, board_now_s)
 
 
+def check_link_path(path: Path | None, option: str) -> None:
+    """ValueError for a link path that holds anything but a symbolic link (a stale one of a killed run is
+    replaced): the link is made by replacing what is there and removed at exit, so a regular file given
+    by mistake (`--link config/robot.yaml`) was deleted."""
+    if path is not None and os.path.lexists(path) and not path.is_symlink():
+        raise ValueError(f'{option} {path} exists and is not a symbolic link: give a path to make the link at')
+
+
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='mock_board', description=(
         'Emulate the wmr STM32 motor board on a pseudo-terminal. Prints the device path on the first '
@@ -394,6 +403,13 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point `mock_board`."""
     args = _parse_args(argv)
+    try:
+        check_link_path(None if args.imu_link is None else Path(args.imu_link), '--imu-link')
+        if args.imu_link is not None and args.link is not None and os.path.abspath(args.imu_link) == os.path.abspath(args.link):
+            raise ValueError(f'--imu-link must differ from --link, got {args.link} for both')
+    except ValueError as error:
+        say(f'error: {error}')
+        return 2
     options = dict(scenario=args.scenario, seed=args.seed, telemetry_hz=args.telemetry_hz,
                    initial_pose=tuple(args.initial_pose) if args.initial_pose else None,
                    control_period_s=args.control_period_s, bus_voltage_v=args.bus_voltage,

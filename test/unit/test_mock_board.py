@@ -562,6 +562,36 @@ def test_the_process_refuses_bad_arguments():
     assert result.returncode == 2 and 'telemetry_hz must be an integer in [1, 1000]' in result.stdout
 
 
+@pytest.mark.parametrize('arguments, reason', [
+    (['--link', '{file}'], '--link {file} exists and is not a symbolic link'),
+    (['--link', '{tmp}/board', '--imu-link', '{file}'], '--imu-link {file} exists and is not a symbolic link'),
+    (['--link', '{tmp}/board', '--imu-link', '{tmp}/board'], '--imu-link must differ from --link'),
+], ids=['board link on a file', 'imu link on a file', 'one path for both'])
+def test_the_process_refuses_a_link_path_that_would_destroy_a_file_or_the_other_link(tmp_path, arguments, reason):
+    """The link was made by replacing whatever held the path and removed at exit: a regular file given by
+    mistake was deleted (2026-12-18); one path for both links pointed the board's at the IMU."""
+    file = tmp_path / 'robot.yaml'
+    file.write_text('keep me\n')
+    fill = {'file': file, 'tmp': tmp_path}
+    result = subprocess.run([sys.executable, '-m', 'wmr_sim_stub.mock_board', *(a.format(**fill) for a in arguments)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and f'error: {reason.format(**fill)}' in result.stdout, result.stdout
+    assert file.read_text() == 'keep me\n'
+
+
+def test_a_stale_link_is_replaced_but_a_file_is_refused(tmp_path):
+    stale = tmp_path / 'stale'
+    stale.symlink_to('/dev/pts/nonexistent')
+    board = MockBoard(stale)
+    try:
+        assert os.readlink(stale) == board.pty_name
+    finally:
+        board.disappear()
+    (tmp_path / 'file').write_text('')
+    with pytest.raises(ValueError, match='exists and is not a symbolic link'):
+        MockBoard(tmp_path / 'file')
+
+
 @pytest.mark.realtime
 def test_the_emulated_imu_senses_the_board_s_robot_with_the_robot_sensor_model(tmp_path):
     """--imu-link: an HWT901B on a second pty, from the same plant: at rest it reads gravity through
