@@ -489,6 +489,7 @@ class StateEstimatorNode(Node):
                   'tilt_rad': 'none' if f.tilt is None else f'{f.tilt[0]:.5f} {f.tilt[1]:.5f}',
                   'fixes_accepted': c.fixes_accepted, 'fixes_gated': c.fixes_gated,
                   'fix_recoveries': c.fix_recoveries, 'fixes_frozen': c.fixes_frozen, 'accel_gated': c.accel_gated, 'fixes_late': c.fixes_late,
+                  'fixes_deferred': c.fixes_deferred, 'replayed_steps': c.replayed_steps,   # the replay budget: §3.4
                   'imu_disagreed': c.imu_disagreed, 'imu_outside_band': c.imu_outside_band, 'imu_stale': c.imu_stale, 'accel_lagging': c.accel_lagging, 'accel_failed': c.accel_failed, 'imu_disagreement_peak': f'{c.imu_disagreement_peak:.3f}',
                   'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
                   'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,

@@ -7,7 +7,7 @@ import pytest
 from wmr_bringup.metrics import compute_metrics
 from wmr_bringup.offline import TRACE_FIELDS, ImuDelivery, simulate_closed_loop
 from wmr_control.estimation.config import EstimatorConfig
-from wmr_control.estimation.filter import ACCEL_GATE_CHI2, StateEstimator
+from wmr_control.estimation.filter import ACCEL_GATE_CHI2, REPLAY_BURST_S, StateEstimator
 from wmr_control.estimation.inputs import ImuInput, OdometryInput, PoseFix
 from wmr_control.estimation.lateral_model import LateralModel
 from wmr_control.estimation.state import BAY, BG, DTH, DX, DY, K, LAM, N_STATES, RHO, V, W, XI
@@ -395,6 +395,108 @@ def test_a_fix_stamped_within_a_nanosecond_after_the_newest_step_is_applied_at_t
     assert est.add_fix(9 * PERIOD + 5e-10, fix) == ''
     assert est.counters.fixes_accepted == 1
     assert est.step(10 * PERIOD, odom).x_m > 0.0
+
+
+def test_a_fix_before_the_oldest_step_kept_is_late_when_the_history_starts_with_a_fix():
+    """The trim can leave a fix record first in the history; a fix stamped between it and the first step
+    kept has no step before it to interpolate from: it is counted late (it raised StopIteration)."""
+    est = StateEstimator(ROBOT)
+    odom = OdometryInput(0.0, 0.0, 0.0, 0.0, 0.0, 1e-4, 1e-4)
+    fix = PoseFix(0.0, 0.0, 0.0, (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4))
+    for k in range(201):
+        est.step(k * PERIOD, odom)
+        if k == 1:
+            est.add_fix(0.5 * PERIOD, fix)
+    est.step(1.0 + 0.8 * PERIOD, odom)        # the horizon between that fix and the step after it
+    assert (est._history[0].kind, est._history[0].t) == (1, 0.5 * PERIOD)
+    est.add_fix(0.6 * PERIOD, fix)
+    assert est.counters.fixes_late == 1 and est.counters.fixes_accepted == 1
+
+
+def _fast_late_fixes(budget, rate_hz=200.0, late_steps=60, fixes_until_s=2.5, steps=800):
+    """The turning plant with its fixes at rate_hz stamped until fixes_until_s, each delivered late_steps
+    after its stamp, the estimator's replay budget max_replay_steps_per_s = budget. Returns the
+    estimator and its replayed-event count after every step."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=4, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=rate_hz, fix_latency_s=0.0), 4, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT, EstimatorConfig(max_replay_steps_per_s=budget))
+    queued, replayed = [], []
+    for k in range(steps):
+        odom, imu, fixes = model.read(sim)
+        queued += [(k + late_steps, f) for f in fixes if f.stamp_s < fixes_until_s]
+        for _, fix in [q for q in queued if q[0] <= k]:
+            est.add_fix(fix.stamp_s, fix.estimator_input())
+        queued = [q for q in queued if q[0] > k]
+        est.step(sim.t, odom, imu.estimator_input())
+        replayed.append(est.counters.replayed_steps)
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3 + 0.05 * math.sin(sim.t), 0.45)))
+    return est, replayed
+
+
+def test_the_replay_budget_defers_fast_late_fixes_and_still_applies_them_at_their_stamps():
+    """docs/estimation.md §3.4: 200 Hz fixes 0.3 s late cost ~12,000 replayed events per second of stamp
+    time; with a budget of 2000 the due fixes wait and are released together, each at its own stamp, so
+    once all are released the estimate equals the unlimited budget's (to round-off), none is lost, and
+    the replayed events of any second stay within the budget (plus the credit saved, REPLAY_BURST_S, and
+    the one replay that may overdraw it, at most the history's 201 steps and the fixes waiting)."""
+    budget = 2000.0
+    limited, replayed = _fast_late_fixes(budget)
+    unlimited, _ = _fast_late_fixes(1e9)
+    c, u = limited.counters, unlimited.counters
+    assert u.replayed_steps > 4 * budget * 2.5 and u.fixes_deferred == 0
+    assert c.fixes_deferred > 300 and c.fixes_late == u.fixes_late == 0
+    assert (c.fixes_accepted, c.fixes_gated) == (u.fixes_accepted, u.fixes_gated) and c.fixes_accepted > 400
+    assert np.allclose(limited.state, unlimited.state, rtol=0.0, atol=1e-12)
+    assert np.allclose(limited.covariance, unlimited.covariance, rtol=1e-9, atol=1e-15)
+    per_second = round(1.0 / PERIOD)
+    worst = max(b - a for a, b in zip(replayed, replayed[per_second:]))
+    largest_replay = max(b - a for a, b in zip(replayed, replayed[1:]))
+    assert largest_replay < 201 + 60
+    assert worst <= budget * (1.0 + REPLAY_BURST_S) + largest_replay, worst
+
+
+def test_below_the_replay_budget_late_fixes_are_bit_equal_to_an_unlimited_budget():
+    """10 Hz fixes 0.9 s late (1,800 replayed events per second) stay under the default budget: nothing is
+    deferred, and states and covariances are bit-identical to an unlimited budget's."""
+    default, _ = _fast_late_fixes(EstimatorConfig().max_replay_steps_per_s, rate_hz=10.0, late_steps=180)
+    unlimited, _ = _fast_late_fixes(1e9, rate_hz=10.0, late_steps=180)
+    assert default.counters.fixes_deferred == 0 and default.counters.fixes_accepted >= 20
+    assert default.counters.replayed_steps == unlimited.counters.replayed_steps
+    assert np.array_equal(default.state, unlimited.state) and np.array_equal(default.covariance, unlimited.covariance)
+
+
+@pytest.mark.parametrize('min_s', [0.4, 0.0])
+def test_a_burst_of_wrong_fixes_does_not_trip_the_lost_filter_net(min_s):
+    """docs/estimation.md §3.7: 50 consistent but wrong fixes (1 m off, σ 2 cm) at 10 kHz, within 5 ms,
+    amid 10 Hz fixes of the truth: the gated run spans 5 ms, short of fix_recovery_min_s, so the pose
+    covariance is not inflated and the estimate stays on the truth. With the net counted in fixes only
+    (min_s 0, as before) the fifth of them inflated it and the next pulled the estimate 1 m over."""
+    sim = Simulator(ROBOT, scenario_by_name('nominal'), seed=0, control_period_s=PERIOD)
+    model = RobotSensors(ROBOT, RobotSensorConfig(fix_rate_hz=0.0), 0, (0.0, 0.0, 0.0))
+    est = StateEstimator(ROBOT, EstimatorConfig(fix_recovery_min_s=min_s))
+    rng = np.random.default_rng(7)
+    cov = (4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-4)
+    after_burst = []
+    for k in range(1000):
+        odom, imu, _ = model.read(sim)
+        truth = sim.ground_truth()
+        if k == 600:             # 3 s: the burst, stamped over the 5 ms before this step, arriving now
+            for i in range(50):
+                est.add_fix(sim.t - PERIOD + 1e-4 * i, PoseFix(truth.x + 1.0 + rng.normal(0.0, 1e-3), truth.y,
+                                                               truth.yaw, cov))
+        estimate = est.step(sim.t, odom, imu.estimator_input())
+        if k >= 600:
+            after_burst.append(math.hypot(estimate.x_m - truth.x, estimate.y_m - truth.y))
+        if sim.t >= 2.0 and k % 20 == 0:
+            noise = rng.normal(0.0, 0.02, 2)
+            est.add_fix(sim.t, PoseFix(truth.x + noise[0], truth.y + noise[1], truth.yaw, cov))
+        sim.step(*((0.0, 0.0) if sim.t < 1.0 else (0.3, 0.45)))
+    c = est.counters
+    if min_s:
+        assert c.fix_recoveries == 0 and c.fixes_gated >= 50, vars(c)
+        assert max(after_burst) < 0.02, max(after_burst)
+    else:
+        assert c.fix_recoveries >= 1 and max(after_burst) > 0.9
 
 
 def test_simulated_one_percent_outliers_never_trigger_the_recovery():

@@ -54,6 +54,8 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('fix_gate_chi2', FLOAT, CHI2_3_999, 'a fix whose χ²(3) distance is larger is refused (99.9 % quantile)', gt=0, le=1e6),
     Param('fix_recovery_count', INT, 5, 'this many fixes gated in a row inflate the pose covariance (§3.7)',
           ge=1, le=1000),
+    Param('fix_recovery_min_s', FLOAT, 0.4, 'and only once their stamps span this long (so a burst of wrong fixes '
+          'cannot trip the net; 10 Hz fixes: 5 span 0.4 s; §3.7)', 's', ge=0, le=60.0),
     Param('force_scale_adapt_fixes', INT, 20, 'fixes in the window of the mean innovation that adapts k\'s process noise (§3.9)',
           ge=1, le=10000),
     Param('force_scale_adapt_target', FLOAT, 6.0, 'the window\'s χ²(3) statistic above which k\'s process noise grows (§3.9)',
@@ -68,6 +70,9 @@ ESTIMATOR_PARAMETERS = tuple(p.prefixed('estimator.') for p in (
     Param('fix_noise_adapt_max', FLOAT, 100.0, 'upper bound of the fix covariance scale (§3.13)', ge=1, le=1e6),
     Param('fix_hold_s', FLOAT, 0.0, 'a fix is applied at the first step >= its stamp + this (deterministic in lockstep)', 's', ge=0, le=10.0),
     Param('history_s', FLOAT, 1.0, 'steps kept to apply a late fix at its stamp (>= fix_hold_s)', 's', gt=0, le=60.0),
+    Param('max_replay_steps_per_s', FLOAT, 2500.0, 'replay budget: events (steps, fixes) recomputed for late fixes per second '
+          'of stamp time; due fixes beyond it wait and are applied at their stamps in one later replay (§3.4)',
+          '1/s', ge=1, le=1e9),
     Param('imu_check_window_s', FLOAT, 0.25, 'the largest IMU lag behind the wheel odometry the gyro check tolerates (§3.12)',
           's', gt=0, le=10.0),
     Param('imu_check_rad_s', FLOAT, 0.05, 'a gyro sample farther than this + imu_check_fraction·|ω| from the wheels\' ω '
@@ -124,6 +129,7 @@ class EstimatorConfig:
     rest_time_s: float = _DEFAULTS['rest_time_s']
     fix_gate_chi2: float = _DEFAULTS['fix_gate_chi2']
     fix_recovery_count: int = _DEFAULTS['fix_recovery_count']
+    fix_recovery_min_s: float = _DEFAULTS['fix_recovery_min_s']
     force_scale_adapt_fixes: int = _DEFAULTS['force_scale_adapt_fixes']
     force_scale_adapt_target: float = _DEFAULTS['force_scale_adapt_target']
     force_scale_adapt_gain: float = _DEFAULTS['force_scale_adapt_gain']
@@ -133,6 +139,7 @@ class EstimatorConfig:
     fix_noise_adapt_max: float = _DEFAULTS['fix_noise_adapt_max']
     fix_hold_s: float = _DEFAULTS['fix_hold_s']
     history_s: float = _DEFAULTS['history_s']
+    max_replay_steps_per_s: float = _DEFAULTS['max_replay_steps_per_s']
     imu_check_window_s: float = _DEFAULTS['imu_check_window_s']
     imu_check_rad_s: float = _DEFAULTS['imu_check_rad_s']
     imu_check_fraction: float = _DEFAULTS['imu_check_fraction']

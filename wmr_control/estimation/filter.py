@@ -19,7 +19,8 @@ from wmr_control.model import RobotParams
 
 
 ACCEL_GATE_CHI2 = 10.828   # 99.9 % quantile of χ²(1): the lateral accelerometer's gate
-MAX_PENDING_FIXES = 1000   # fixes queued for their step at most (a fix source without odometry)
+MAX_PENDING_FIXES = 1000   # fixes queued for their step (or the replay budget) at most
+REPLAY_BURST_S = 0.1       # the replay budget saves credit for this much stamp time at most (§3.4)
 POSE_CONSIDERED = (DX, DY, DTH)   # the accelerometer's consider states besides k with accel_updates_pose false (§3.17)
 IMU_STALE_SCALE = 0.03     # a stale gyro is also farther than a 3 % scale error (gyro scale, wheel track) of ω (§3.14)
 IMU_LAGGING_SHARE = 0.1    # a share of stale samples above this: the IMU lags, its accelerometer is not used (§3.14)
@@ -48,6 +49,7 @@ class _Record:
     fix_result: str = ''
     counted: bool = False
     gated_run: int = 0              # fixes gated in a row up to this event (§3.7)
+    gated_since: float = 0.0        # the stamp of the first of them (§3.7)
     repeated_fix: tuple | None = None   # (x, y, yaw) of the last fix and the encoder pose where it first came (§3.18)
     fix_mean: tuple = (0.0, 0.0, 0.0)   # exponentially weighted mean of the accepted fixes' innovations (§3.9)
     log_k_noise_scale: float = 0.0  # ln of the factor on k's process noise after this event (§3.9)
@@ -92,6 +94,8 @@ class Counters:
         self.scale_statistic_peak = 0.0   # the largest score statistic seen before a release (§3.15)
         self.resets = 0
         self.replays = 0
+        self.replayed_steps = 0  # events (steps and fixes) recomputed by the replays of fixes (§3.4)
+        self.fixes_deferred = 0  # fixes that waited for the replay budget (counted when released, §3.4)
         self.last_refusal = ''
 
 
@@ -192,6 +196,9 @@ class StateEstimator:
         self._history: list[_Record] = []
         self._pending_fixes: list[tuple[float, PoseFix]] = []
         self._next_fix_due = math.inf                    # the earliest t_f + fix_hold_s of the pending fixes
+        self._replay_credit = 0.0                        # the replay budget's credit (events) as of _credit_t,
+        self._credit_t = -math.inf                       # full at a start (§3.4)
+        self._deferred_at: float | None = None           # the last release the budget deferred
         self._last_step: _Record | None = None
         self._rest_since: float | None = None
         self._last_counts_pose: tuple | None = None
@@ -355,7 +362,8 @@ class StateEstimator:
             # another clock than the odometry's (it would wait for good): refused, so nothing piles up
             self.counters.fixes_refused += 1
             self.counters.last_refusal = (f'fix stamped {ahead:.3f} s after the last odometry (another clock?)'
-                                          if ahead > self.config.history_s else 'too many fixes waiting for odometry')
+                                          if ahead > self.config.history_s else
+                                          f'too many fixes waiting ({MAX_PENDING_FIXES}) for odometry or the replay budget')
             return self.counters.last_refusal
         self._pending_fixes.append((t_f, fix))
         self._next_fix_due = min(self._next_fix_due, t_f + self.config.fix_hold_s)
@@ -464,11 +472,11 @@ class StateEstimator:
             accel_y = rec.accel_base[1] if rec.accel_base is not None else None
             x = self.update_measurements(x, P, odom.v_m_s, odom.var_v, odom.omega_rad_s, odom.var_omega, rec.gyro_z,
                                          rec.var_gyro, rec.at_rest, accel_y, rec.var_accel, rec.omega_dot)
-            rec.gated_run, rec.repeated_fix = prev.gated_run, prev.repeated_fix
+            rec.gated_run, rec.gated_since, rec.repeated_fix = prev.gated_run, prev.gated_since, prev.repeated_fix
             rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
             rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
         elif self._fix_is_frozen(rec, prev):    # §3.18: not used, neither accepted nor gated
-            rec.gated_run = prev.gated_run
+            rec.gated_run, rec.gated_since = prev.gated_run, prev.gated_since
             rec.fix_mean, rec.log_k_noise_scale = prev.fix_mean, prev.log_k_noise_scale
             rec.fix_distance_mean, rec.log_fix_noise_scale = prev.fix_distance_mean, prev.log_fix_noise_scale
             rec.fix_result = 'frozen: the same pose as the last fix while the robot moved (a frozen localiser)'
@@ -476,7 +484,9 @@ class StateEstimator:
             x, P, rec.fix_result = self._update_fix(np.array(x), P, rec, prev)
             P = 0.5 * (P + P.T)        # round-off asymmetry of the updates, removed at each fix
             rec.gated_run = 0 if rec.fix_result.startswith('ok') else prev.gated_run + 1
-            if rec.gated_run >= self.config.fix_recovery_count:
+            rec.gated_since = rec.t if rec.gated_run == 1 else prev.gated_since
+            cfg = self.config     # §3.7: the run counted in fixes and in stamp time (1 ns: the stamps' resolution)
+            if rec.gated_run >= cfg.fix_recovery_count and rec.t - rec.gated_since >= cfg.fix_recovery_min_s - 1e-9:
                 self._inflate_pose(x, P, rec)
             x = x.tolist()
         if not K_RANGE[0] <= x[K] <= K_RANGE[1]:
@@ -489,9 +499,11 @@ class StateEstimator:
         rec.state, rec.cov = x, P
 
     def _next_step(self, i: int) -> _Record | None:
-        for rec in self._history[i + 1:]:
-            if rec.kind == 0:
-                return rec
+        """The first step after record i (no slice: a copy of the history per fix made a replay quadratic)."""
+        history = self._history
+        for j in range(i + 1, len(history)):
+            if history[j].kind == 0:
+                return history[j]
         return None
 
     def predict(self, x: list, P: np.ndarray, dt: float, pose0: tuple, pose1: tuple,
@@ -716,8 +728,9 @@ class StateEstimator:
 
     def _inflate_pose(self, x, P, rec: _Record) -> None:
         """The safety net of an overconfident filter (docs/estimation.md §3.7), in place on P: after
-        fix_recovery_count fixes gated in a row, each pose variance grows by the square of the last gated
-        fix's innovation on that axis, so that a fix agreeing with it passes with Mahalanobis² <= 3."""
+        fix_recovery_count fixes gated in a row whose stamps span fix_recovery_min_s, each pose variance
+        grows by the square of the last gated fix's innovation on that axis, so that a fix agreeing with it
+        passes with Mahalanobis² <= 3."""
         innovation = self._fix_innovation(x, rec)
         for i in range(3):
             P[i, i] += innovation[i] * innovation[i]
@@ -871,13 +884,30 @@ class StateEstimator:
     # --- fixes: history and replay ------------------------------------------------------------
 
     def _release_fixes(self, t_now: float) -> None:
-        """Insert the fixes due by t_now (t_f + fix_hold_s <= t_now) and replay the history from the earliest."""
+        """Insert the fixes due by t_now (t_f + fix_hold_s <= t_now) and replay the history from the earliest,
+        within the replay budget (docs/estimation.md §3.4): a credit of max_replay_steps_per_s events per
+        second of stamp time, saved for REPLAY_BURST_S at most, pays for every event a replay recomputes.
+        While it is spent (<= 0) due fixes wait, to be released together, each at its own stamp, once it has
+        grown back; the replay that spends it may overdraw it, so a due fix always gets its turn."""
         if self._next_fix_due > t_now + 1e-9:      # the common case: nothing due, one comparison
             return
-        hold = self.config.fix_hold_s
-        ready = [(t_f, fix) for t_f, fix in self._pending_fixes if t_f + hold <= t_now + 1e-9]
-        self._pending_fixes = [p for p in self._pending_fixes if p not in ready]
-        self._next_fix_due = min((t_f + hold for t_f, _ in self._pending_fixes), default=math.inf)
+        cfg = self.config
+        rate = cfg.max_replay_steps_per_s
+        credit = min(rate * REPLAY_BURST_S, self._replay_credit + rate * (t_now - self._credit_t))
+        self._replay_credit, self._credit_t = credit, t_now
+        if credit <= 0.0:
+            self._deferred_at = t_now
+            return
+        hold = cfg.fix_hold_s
+        ready, waiting = [], []
+        for pending in self._pending_fixes:
+            (ready if pending[0] + hold <= t_now + 1e-9 else waiting).append(pending)
+        self._pending_fixes = waiting
+        self._next_fix_due = min((t_f + hold for t_f, _ in waiting), default=math.inf)
+        if self._deferred_at is not None:
+            deferred_by = self._deferred_at + 1e-9
+            self.counters.fixes_deferred += sum(t_f + hold <= deferred_by for t_f, _ in ready)
+            self._deferred_at = None
         earliest = None
         for t_f, fix in sorted(ready, key=lambda p: p[0]):
             index = self._insert_fix(t_f, fix)
@@ -885,6 +915,9 @@ class StateEstimator:
                 earliest = index if earliest is None else min(earliest, index)
         if earliest is not None:
             self.counters.replays += 1
+            replayed = len(self._history) - earliest
+            self.counters.replayed_steps += replayed
+            self._replay_credit -= replayed
             self._live = False          # replayed steps were already counted in the statistics
             for i in range(earliest, len(self._history)):
                 self._process(i)
@@ -905,8 +938,13 @@ class StateEstimator:
         if before.t == t_f:
             pose = before.odom_pose
         else:
-            prev_step = next(r for r in reversed(history[:index]) if r.kind == 0)
-            after = next((r for r in history[index:] if r.kind == 0), None)
+            before_index = index - 1            # (indices, not slices: a copy of the history per fix was quadratic)
+            while before_index >= 0 and history[before_index].kind != 0:
+                before_index -= 1
+            if before_index < 0:    # the history starts with a fix and t_f is before its first step: too old
+                self.counters.fixes_late += 1   # (raised StopIteration until 2026-12-18)
+                return None
+            prev_step, after = history[before_index], self._next_step(index - 1)
             if after is None:      # stamped within the release's 1 ns after the newest step: at that step
                 pose = prev_step.odom_pose
             else:
@@ -934,8 +972,10 @@ class StateEstimator:
                 self.counters.fixes_gated += 1
                 if rec.fix_result.endswith('inflated'):
                     self.counters.fix_recoveries += 1
-                    self.counters.last_refusal = (f'{self.config.fix_recovery_count} fixes gated in a row: '
-                                                  f'pose covariance inflated (recovery {self.counters.fix_recoveries})')
+                    cfg = self.config
+                    self.counters.last_refusal = (f'{cfg.fix_recovery_count} fixes gated in a row over '
+                                                  f'{cfg.fix_recovery_min_s:g} s: pose covariance inflated '
+                                                  f'(recovery {self.counters.fix_recoveries})')
 
     def _trim(self, t: float) -> None:
         history = self._history
