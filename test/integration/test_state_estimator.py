@@ -102,6 +102,7 @@ def test_free_running_graph_applies_the_late_fixes_at_their_stamps_and_tracks():
     assert fixes >= 0.8 * 10 * (DURATION_S + 1.0)    # 10 Hz over the run and its second at rest
     assert int(status['fixes_late']) == 0 and int(status['fixes_refused']) == 0
     assert int(status['fixes_accepted']) >= 0.9 * fixes
+    assert status['fixes_deferred'] == '0' and int(status['replayed_steps']) >= fixes   # under the replay budget (§3.4)
     metrics = compute_metrics(run, WINDOW)
     assert max(metrics.max_e_x_m, metrics.max_e_y_m) < 0.05
     assert errors.max_position_m < 0.05 and errors.rms_lateral_speed_m_s < 0.01
