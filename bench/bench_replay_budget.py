@@ -6,7 +6,8 @@ node gets it: `add_fix` when it arrives, the step after it releases it), for eac
 alternated over --rounds in one run so that the machine's load falls on all alike. Prints per case the
 thread CPU time per second of stamp time (ms/s: ‰ of one core), its ratio to the same inputs without
 fixes and to the unlimited budget, the events replayed per second, fixes deferred / late, and how far the
-final estimate is from the unlimited budget's (the deferred fixes are applied at their stamps).
+final estimate is from the unlimited budget's (the fixes still waiting when the run ends; the deferred
+ones released before are applied at their stamps, exactly: test_estimation.py).
 It also prints the cost of one replayed event (from the 200 Hz case without a budget), the figure the
 default budget is chosen from, and the wait a deferral costs.
 
