@@ -9,7 +9,11 @@ estimate's values are. From these the controller's `command_latency_s` is chosen
 * estimate → truth: the estimate's forward speed against the truth's shifted by d (RMS of the difference
   over d): the d of the smallest is how much older than its stamp the estimate's speed is;
 * the age by stamp: each command's stamp less the newest estimate stamp before it (a lower bound of the
-  age the controller saw: it may not have received that one yet).
+  age the controller saw: it may not have received that one yet);
+* IMU → truth (when the bag has `imu/data`): the gyro's z rate, less its mean difference from the truth
+  (the bias), against the truth's yaw rate shifted by d, over the whole run: the d of the smallest RMS is
+  how much older than their stamps the IMU's values are (docs/estimation.md §6.1; the yaw rate must vary:
+  the start from rest, the capture from the circle's centre).
 
     .venv/bin/python bench/bench_command_latency.py BAG [BAG ...] [--window 10 30]
 """
@@ -20,9 +24,12 @@ import argparse
 import numpy as np
 
 from wmr_bringup.bag_analysis import analyze_bag
+from wmr_bringup.bag_inspection import scan_bag
+from wmr_common.cdr_messages import imu_from_cdr, odometry_from_cdr
 
 NS_PER_S = 1e9
 LAGS_S = np.arange(0.0, 0.040001, 0.00025)
+IMU_LAGS_S = np.arange(-0.010, 0.020001, 0.00025)   # an IMU may also be stamped late
 
 
 def command_latency_s(step_s: np.ndarray, torque_sum_nm: np.ndarray, truth_s: np.ndarray, truth_v: np.ndarray,
@@ -43,11 +50,35 @@ def command_latency_s(step_s: np.ndarray, torque_sum_nm: np.ndarray, truth_s: np
     return float(lags_s[np.argmin(residuals)]), residuals
 
 
-def estimate_lag_s(estimate_s, estimate_v, truth_s, truth_v, lags_s=LAGS_S) -> float:
-    inside = (estimate_s - lags_s.max() >= truth_s[0]) & (estimate_s <= truth_s[-1])
-    rms = [np.sqrt(np.mean((estimate_v[inside] - np.interp(estimate_s[inside] - lag, truth_s, truth_v)) ** 2))
-           for lag in lags_s]
+def estimate_lag_s(estimate_s, estimate_v, truth_s, truth_v, lags_s=LAGS_S, bias: bool = False) -> float:
+    """The shift d of the smallest RMS of estimate_v(t) − truth_v(t − d) (less its mean with `bias`)."""
+    inside = (estimate_s - lags_s.max() >= truth_s[0]) & (estimate_s - lags_s.min() <= truth_s[-1])
+    rms = []
+    for lag in lags_s:
+        difference = estimate_v[inside] - np.interp(estimate_s[inside] - lag, truth_s, truth_v)
+        rms.append(np.std(difference) if bias else np.sqrt(np.mean(difference ** 2)))
     return float(lags_s[int(np.argmin(rms))])
+
+
+def imu_lag_s(bag: str) -> float | None:
+    """How much older than its stamp the gyro's z rate on `imu/data` is against `ground_truth/odom`'s yaw rate
+    (None: the bag lacks either), on IMU_LAGS_S."""
+    imu, truth = [], []
+
+    def on_message(channel, message) -> None:
+        if channel.topic.endswith('imu/data'):
+            sample = imu_from_cdr(message.data)
+            imu.append((sample.stamp_ns, sample.gyro_z))
+        else:
+            state = odometry_from_cdr(message.data)
+            truth.append((state.stamp_ns, state.angular_z))
+
+    scan_bag(bag, None, on_message, wanted=lambda channel: channel.topic.endswith(('imu/data', 'ground_truth/odom')))
+    if not imu or not truth:
+        return None
+    (imu_ns, gyro), (truth_ns, rate) = np.array(sorted(imu), dtype=float).T, np.array(sorted(truth), dtype=float).T
+    return estimate_lag_s((imu_ns - truth_ns[0]) / NS_PER_S, gyro, (truth_ns - truth_ns[0]) / NS_PER_S, rate,
+                          IMU_LAGS_S, bias=True)
 
 
 def measure(bag: str, window: tuple[float, float]) -> str:
@@ -67,10 +98,12 @@ def measure(bag: str, window: tuple[float, float]) -> str:
     newest = np.searchsorted(estimate_s, step_s, side='right') - 1
     ages = (step_s - estimate_s[np.clip(newest, 0, None)])[newest >= 0] * 1e3
     steps = np.diff(run.torque_left[keep])
+    imu_lag = imu_lag_s(bag)
     return (f'{bag}: command → acting {latency * 1e3:.2f} ms (residual {residuals.min():.2e} against '
             f'{residuals[0]:.2e} at 0 ms), estimate speed {lag * 1e3:.2f} ms older than its stamp, age by stamp '
             f'median {np.median(ages):.1f} ms (p10 {np.percentile(ages, 10):.1f}, p90 {np.percentile(ages, 90):.1f}); '
-            f'torque step-to-step RMS {np.sqrt(np.mean(steps * steps)):.3f} N m')
+            f'torque step-to-step RMS {np.sqrt(np.mean(steps * steps)):.3f} N m'
+            + (f'; IMU gyro z {imu_lag * 1e3:.2f} ms older than its stamp' if imu_lag is not None else ''))
 
 
 def main() -> None:

@@ -38,9 +38,10 @@ LOADED_MACHINE = {
                   'watchdog_ms': 600, 'telemetry_hz': 200},
     'controller': {'odom_timeout_s': STALL_TOLERANCE_S, 'debug_rate_hz': 20.0},   # fewer messages per step
     'state_estimator': {'silence_timeout_s': STALL_TOLERANCE_S},
-    # what the scoring reads (the reference is rebuilt from `trajectory`), not every topic at 200 Hz
+    # what the scoring reads (the reference is rebuilt from `trajectory`; imu/data: the IMU's age against the
+    # truth, bench/bench_command_latency.py), not every topic at 200 Hz
     'recorder': {'topics': ['trajectory', 'controller/reference', 'cmd_wheel_effort', 'ground_truth/odom',
-                            'odometry/filtered', 'diagnostics']},
+                            'odometry/filtered', 'imu/data', 'diagnostics']},
 }
 NODES = ['controller', 'hw_bridge', 'imu_driver', 'recorder', 'state_estimator', 'trajectory_publisher']
 

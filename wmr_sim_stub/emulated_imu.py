@@ -9,7 +9,10 @@ instead of frames and ignores what the host sends, as a UART at the wrong rate w
 
 A cycle holds the values of the moment it starts and reaches the host after its transmission time at
 the baud (10 bits a byte), as the device's UART delivers it: imu_driver stamps samples with that moment
-(docs/imu.md "Stamps"). Written at once, the emulated cycle arrived earlier than a real one.
+(docs/imu.md "Stamps"). Written at once, the emulated cycle arrived earlier than a real one. With a
+`sampler` the device asks it for the values at each cycle's start and is told the moment they are of
+(mock_board's BoardImu: the plant's step at or before it, docs/estimation.md §6.1), and transmits from that
+moment; the thread sleeps until the next thing is due, so a cycle leaves when its last byte would.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import threading
 import time
 import tty
 from pathlib import Path
+from typing import Callable
 
 from wmr_hw_bridge.imu_mounting import quaternion_from_euler
 from wmr_hw_bridge.wit_commands import BAUD_CODES, BITS_PER_BYTE, OUTPUT_RATE_CODES, UNLOCK_KEY, UNLOCK_VALID_S, Register
@@ -38,6 +42,12 @@ from wmr_hw_bridge.wit_protocol import (
 HOST_SPEEDS = {getattr(termios, f'B{baud}'): baud for baud in BAUD_CODES}
 FACTORY_CONTENT = (OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
                    | OutputContent.MAGNETIC_FIELD)
+COMMAND_POLL_S = 0.002   # the longest the thread sleeps: how soon a host command is seen
+
+# (acceleration m/s², angular velocity rad/s, angles rad), sensor axes
+PhysicalValues = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+# a cycle's start (time.monotonic) -> (the moment its values are of, at or before it; the values)
+Sampler = Callable[[float], tuple[float, PhysicalValues]]
 
 
 class EmulatedImu:
@@ -47,11 +57,13 @@ class EmulatedImu:
     physical values set on it (sensor axes). It talks at `baud` (see the module doc for a mismatch).
     It obeys ``FF AA reg lo hi``: KEY = 0xB588 unlocks for 10 s; while unlocked, RSW, RRATE and BAUD
     writes take effect at once and SAVE copies the settings to `flash`; a replug (a power cycle)
-    restores the settings from `flash`.
+    restores the settings from `flash`. Without a `sampler` a cycle sends the values last set, as of its
+    start; with one, the values the sampler gives, from the moment it says they are of.
     """
 
     def __init__(self, link: Path, *, baud: int = 115200, rate_hz: float = 50.0,
-                 content: OutputContent = FACTORY_CONTENT, values: tuple | None = None) -> None:
+                 content: OutputContent = FACTORY_CONTENT, values: PhysicalValues | None = None,
+                 sampler: Sampler | None = None) -> None:
         self.link = link
         self.flash = (content, rate_hz, baud)
         self.content, self.rate_hz, self.baud = self.flash
@@ -59,6 +71,7 @@ class EmulatedImu:
         self.acceleration_m_s2, self.angular_velocity_rad_s, self.angles_rad = values or (
             (0.5, -0.25, STANDARD_GRAVITY_M_S2), (0.01, -0.02, 0.75), (0.02, -0.03, 1.0))
         self.temperature_c = 31.5
+        self.sampler = sampler
         self.version = 0x4A2C
         self.commands: list[tuple[int, int]] = []   # understood, in arrival order
         self.ignored_writes = 0                     # register writes while locked
@@ -126,6 +139,7 @@ class EmulatedImu:
         next_cycle_s = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
+            due_s = now + COMMAND_POLL_S   # unplugged: only the replug to wait for
             with self.lock:
                 if self._master is not None:
                     self._read_commands(now)
@@ -133,10 +147,20 @@ class EmulatedImu:
                         self._write(self._sending[1])
                         self._sending = None
                     if now >= next_cycle_s and self._sending is None:
-                        data = self.cycle()   # measured now, on the host once transmitted
-                        self._sending = (now + len(data) * BITS_PER_BYTE / self.baud, data)
+                        measured_s = self._measure(now)
+                        data = self.cycle()   # of measured_s, on the host once transmitted from then
+                        self._sending = (measured_s + len(data) * BITS_PER_BYTE / self.baud, data)
                         next_cycle_s = max(next_cycle_s + 1.0 / self.rate_hz, now)
-            time.sleep(0.002)
+                    due_s = next_cycle_s if self._sending is None else self._sending[0]
+            time.sleep(min(max(due_s - now, 0.0), COMMAND_POLL_S))
+
+    def _measure(self, now: float) -> float:
+        """Take the values of a cycle starting now; the moment they are of."""
+        if self.sampler is None:
+            return now
+        measured_s, values = self.sampler(now)
+        self.acceleration_m_s2, self.angular_velocity_rad_s, self.angles_rad = values
+        return measured_s
 
     def _write(self, data: bytes) -> None:
         if self.host_baud != self.baud:

@@ -56,7 +56,7 @@ from wmr_sim_stub.board_firmware import (
     BoardFirmware,
 )
 from wmr_hw_bridge.wit_protocol import OutputContent
-from wmr_sim_stub.emulated_imu import EmulatedImu
+from wmr_sim_stub.emulated_imu import EmulatedImu, PhysicalValues
 from wmr_sim_stub.plant import SCENARIOS
 from wmr_sim_stub.sensors import IMU_FAULTS, RobotSensorConfig, RobotSensors
 
@@ -311,7 +311,14 @@ class MockBoard:
 class BoardImu:
     """An HWT901B on its own pseudo-terminal, sensing the board's simulated robot with the robot sensor
     model's errors (wmr_sim_stub.sensors: bias, noise, mounting tilt, quantisation, drifting yaw), so
-    that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md)."""
+    that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md).
+
+    Each output cycle is the plant's state at the cycle's start, as the device samples and sends at once:
+    the device's thread runs the firmware up to that moment and the cycle is of the plant's last step at
+    or before it (at most one control period, 1 ms, earlier), transmitted from that step's moment
+    (docs/estimation.md §6.1). Taking the step instead of propagating the state past it keeps the values
+    the plant's own, and one period is a tenth of the output period. The board's clock is the device's.
+    """
 
     CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
 
@@ -322,27 +329,23 @@ class BoardImu:
         pose = sim.ground_truth()
         self.model = RobotSensors(board.firmware.robot, sensors or RobotSensorConfig(fix_rate_hz=0.0), seed,
                                   (pose.x, pose.y, pose.yaw), fault)
-        self._last_t: float | None = None
-        # its first cycle, measured as the device starts, is of the plant, not of the emulator's defaults
-        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, values=self._values())
+        self._last: tuple[float, PhysicalValues] | None = None   # (plant time, its reading)
+        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, sampler=self.sample)
 
-    def _values(self) -> tuple | None:
-        """The device's physical values of the plant's present state (None: the state has not moved on)."""
-        with self.board.lock:
-            sim = self.board.firmware.sim
-            if sim.t == self._last_t:
-                return None
-            reading = self.model.imu(sim, sim.t - self._last_t if self._last_t is not None else sim.control_period_s)
-            self._last_t = sim.t
-        return reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)
-
-    def update(self) -> None:
-        """Give the device the reading of the plant's present state (call after each board service)."""
-        values = self._values()
-        if values is None:
-            return
-        with self.device.lock:
-            self.device.acceleration_m_s2, self.device.angular_velocity_rad_s, self.device.angles_rad = values
+    def sample(self, now_s: float) -> tuple[float, PhysicalValues]:
+        """The reading of the plant's last step at or before now_s (the firmware run up to it) and that
+        step's moment on the board's clock; a step read twice gives its reading again (the sensor model's
+        noise and bias walk are drawn once per step)."""
+        board = self.board
+        with board.lock:
+            board_s = board.board_time(now_s)
+            board.firmware.advance(board_s)
+            sim = board.firmware.sim
+            if self._last is None or self._last[0] != sim.t:
+                dt = sim.t - self._last[0] if self._last is not None else sim.control_period_s
+                reading = self.model.imu(sim, dt)
+                self._last = (sim.t, (reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)))
+            return now_s - (board_s - sim.t), self._last[1]
 
     def stop(self) -> None:
         self.device.stop()
@@ -474,8 +477,6 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
             while requests:
                 requests.popleft()()
             board.service()
-            if imu is not None:
-                imu.update()
             if ground_truth is not None:
                 publish_ground_truth(board, ground_truth)
             board.wait()
