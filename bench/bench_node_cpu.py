@@ -115,6 +115,7 @@ def bare_bridge(device: str, publish_rate_hz: float) -> None:
             super().__init__('hw_bridge')
             self.link = LinkManager(device)
             self.odom = Odometry()
+            self.odom.header.frame_id, self.odom.child_frame_id = 'odom', 'base_link'   # as hw_bridge's
             self.next_publish = 0.0
             self.odom_pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
             self.create_publisher(JointState, 'joint_states', QoSProfile(depth=10))
@@ -156,6 +157,7 @@ class Driver(Node):
 
             self.pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
             self.msg = Odometry()
+            self.msg.header.frame_id = 'odom'   # the controller's world_frame
             self.circle = make_trajectory('circle', duration_s=120.0)
             # the reference starts at this stamp and the odometry follows it exactly, so the controller
             # runs its whole control law on every step (a robot left behind would latch a tracking error)

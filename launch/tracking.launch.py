@@ -22,7 +22,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
-from wmr_bringup.launch_arguments import reject_unknown_arguments
+from wmr_bringup.launch_arguments import reject_unknown_arguments, world_frame_problem
 from wmr_control.gains import PRESETS   # the registries (docs/extending.md)
 from wmr_control.tracking import ALGORITHMS
 
@@ -65,6 +65,14 @@ def generate_launch_description():
         DeclareLaunchArgument('record_output', default_value=f'runs/wmr-{time.strftime("%Y%m%d-%H%M%S")}',
                               description='bag folder to create (must not exist or be empty; default: the launch time)'),
     ]
+
+    def check_world_frame(context):
+        """The reference's frame must be the controller's odometry's (launch_arguments.world_frame_problem)."""
+        problem = world_frame_problem(estimator.perform(context) == 'true',
+                                      LaunchConfiguration('world_frame', default='odom').perform(context))
+        if problem:
+            raise RuntimeError(problem)
+        return []
 
     def estimator_and_controller(context):
         """Behind the estimator the controller reads its estimate and no IMU of its own: two processes, or
@@ -121,6 +129,7 @@ def generate_launch_description():
     ]
     description = LaunchDescription()
     description.add_action(OpaqueFunction(function=reject_unknown_arguments, args=[description]))
+    description.add_action(OpaqueFunction(function=check_world_frame))
     for entity in arguments + nodes:
         description.add_action(entity)
     return description

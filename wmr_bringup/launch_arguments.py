@@ -22,6 +22,21 @@ COMMAND_LATENCY_S = '0.002'
 mock-hardware graph (bench/bench_command_latency.py, docs/controllers.md §16)."""
 
 
+WHEEL_ODOMETRY_FRAME = 'odom'
+"""The frame of the wheel odometry every graph's source publishes (sim_stub; hw_bridge's odom_frame_id,
+config/hw_bridge.yaml; REP-105)."""
+
+
+def world_frame_problem(estimator: bool, world_frame: str) -> str:
+    """'' if the controller's odometry can be in world_frame, else the reason: without state_estimator the
+    controller takes the wheel odometry, in WHEEL_ODOMETRY_FRAME, and refuses odometry in another frame
+    than the reference's (docs/interfaces.md "Controller inputs"), so it would never move."""
+    if estimator or world_frame == WHEEL_ODOMETRY_FRAME:
+        return ''
+    return (f"world_frame:={world_frame} needs estimator:=true: without state_estimator the controller's odometry is "
+            f"the wheel odometry, in '{WHEEL_ODOMETRY_FRAME}', and it refuses odometry in another frame than the reference's")
+
+
 def command_line_names(argv: Sequence[str]) -> list[str]:
     """The names of the `name:=value` items of a launch command line, in order, once each."""
     names: list[str] = []

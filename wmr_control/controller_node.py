@@ -46,6 +46,7 @@ from wmr_control.supervisor import (
     SUPERVISOR_PARAMETERS,
     ControlSupervisor,
     ImuSample,
+    OdometryFrameRefused,
     SupervisorConfig,
     robot_reference_limits,
 )
@@ -85,7 +86,8 @@ def supervisor_config(values: dict) -> SupervisorConfig:
     """SupervisorConfig from parameter values; an unset reference limit is the robot's (robot_reference_limits)."""
     limits = dict(zip(REFERENCE_LIMITS, robot_reference_limits(robot_params(values))))
     limits.update({name: values[name] for name in REFERENCE_LIMITS if values[name] is not None})
-    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits)
+    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits,
+                            world_frame=values['world_frame'])
 
 
 def robot_params(values: dict) -> RobotParams:
@@ -223,13 +225,16 @@ class ControllerNode(Node):
     # --- inputs -------------------------------------------------------------------------------
 
     def _on_odom(self, serialized: bytes, received_ns: int | None = None) -> None:
-        """Odometry that arrived at received_ns (node clock; None: now, in its callback)."""
+        """Odometry that arrived at received_ns (node clock; None: now, in its callback). One in the wrong
+        frame is still answered (trigger odom): with zero torque and the reason."""
         try:
             msg = odometry_from_cdr(serialized)
             stamp_ns = msg.stamp_ns
             self.supervisor.set_odometry(stamp_ns / NS_PER_S, PoseTwist(
                 msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
-                msg.linear_y), received_s=self._arrival_s(received_ns))
+                msg.linear_y), received_s=self._arrival_s(received_ns), frame_id=msg.frame_id)
+        except OdometryFrameRefused as error:
+            self.get_logger().error(str(error), throttle_duration_sec=5.0)
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
@@ -409,6 +414,7 @@ class ControllerNode(Node):
         values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps,
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'refused_odometry_frames': self.supervisor.refused_odometry_frames,
                   'refused_trajectories': self.refused_trajectories,
                   'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs,
                   'incompatible_qos': incompatible or 'none'}

@@ -16,6 +16,11 @@ Stamps: a message stamped more than `future_stamp_tolerance_s` after it arrived 
 refused and counted, and a measurement's age is the larger of (now − stamp) and (now − arrival), so
 neither a stamp from the future nor a stamp from the past hides that the source went silent.
 
+Frames: odometry whose frame_id is not `world_frame` (the reference's frame), or is empty (malformed),
+is refused and counted, and zero torque is commanded with the reason until odometry in that frame
+arrives: an estimate in `odom` tracked against a reference in `map` would drive the robot on a mixed
+frame (docs/interfaces.md "Controller inputs").
+
 The reference is checked at reception (set_trajectory): a speed, acceleration or jump between points
 beyond the robot's limits refuses it with the reason. A tracking error beyond `max_tracking_error_m`
 (beyond the starting error plus that limit while capturing a reference the robot started away from)
@@ -102,12 +107,30 @@ class SupervisorConfig:
     command_latency_s: float = 0.0
     reference_max_speed_m_s: float = math.inf          # the robot's limits (controller_node: config/*.yaml)
     reference_max_acceleration_m_s2: float = math.inf
+    world_frame: str = 'odom'                          # the reference's frame (controller_node's world_frame)
 
     def __post_init__(self) -> None:
         check_fields(self, SUPERVISOR_PARAMETERS)
         for name in ('reference_max_speed_m_s', 'reference_max_acceleration_m_s2'):   # inf: no limit
             if getattr(self, name) != math.inf:
                 object.__setattr__(self, name, require_number(name, getattr(self, name), gt=0))
+        if not isinstance(self.world_frame, str) or not self.world_frame:
+            raise ValueError(f'world_frame must be a non-empty string, got {self.world_frame!r}')
+
+
+class OdometryFrameRefused(ValueError):
+    """Odometry in another frame than the reference's: refused, and the step commands zero torque."""
+
+
+def odometry_frame_problem(frame_id: str, world_frame: str) -> str:
+    """'' if odometry in frame_id may be tracked against a reference in world_frame, else the reason. An
+    empty frame_id is malformed (a header's frame_id names the frame the data is in), not a wildcard."""
+    if not frame_id:
+        return f"odometry without a frame_id (the reference is in '{world_frame}'): refused"
+    if frame_id != world_frame:
+        return (f"odometry in frame '{frame_id}', the reference in '{world_frame}': refused (a remapping to "
+                'the wrong source?)')
+    return ''
 
 
 def robot_reference_limits(robot) -> tuple[float, float]:
@@ -138,6 +161,8 @@ class ControlSupervisor:
         self._imu: ImuSample | None = None
         self._imu_t = self._imu_arrival = -math.inf
         self.refused_future_stamps = 0   # odometry and IMU messages stamped too far ahead
+        self.refused_odometry_frames = 0   # odometry not in world_frame (or with no frame_id)
+        self._odom_refused = ''          # why the latest odometry was refused ('' : it was taken)
         self._error_bound_m = math.inf   # the tracking error allowed now (see _check_tracking_error)
         self._inside_since_s = math.inf  # since when the error has stayed within half the limit
         self._tracking_lost = ''         # latched reason, until a new reference or a reset
@@ -223,11 +248,20 @@ class ControlSupervisor:
         """A reference is in use or waits to be taken at the next step."""
         return self._points is not None or self._incoming is not None
 
-    def set_odometry(self, t_s: float, odometry: PoseTwist, received_s: float | None = None) -> None:
+    def set_odometry(self, t_s: float, odometry: PoseTwist, received_s: float | None = None,
+                     frame_id: str | None = None) -> None:
         """Odometry stamped t_s that arrived at received_s (node clock; None: at its stamp, as in a
-        lockstep loop). Raises ValueError, keeping the previous odometry, if it is stamped too far ahead."""
+        lockstep loop) in frame_id (None: a caller without messages, the offline loop: not checked).
+        Raises ValueError, keeping the previous odometry, if it is stamped too far ahead; raises
+        OdometryFrameRefused if it is not in world_frame, and the steps command zero torque with the
+        reason until odometry in world_frame arrives."""
         received_s = t_s if received_s is None else received_s
         self._check_stamp('odometry', t_s, received_s)
+        problem = '' if frame_id is None else odometry_frame_problem(frame_id, self.config.world_frame)
+        self._odom_refused = problem
+        if problem:
+            self.refused_odometry_frames += 1
+            raise OdometryFrameRefused(problem)
         self._odom, self._odom_t, self._odom_arrival = odometry, t_s, received_s
 
     def set_imu(self, t_s: float, imu: ImuSample, received_s: float | None = None) -> None:
@@ -293,6 +327,8 @@ class ControlSupervisor:
     def _measured_state(self, now_s: float, acts_s: float) -> PoseTwist | str:
         """The controller's state at acts_s (when the step's command acts), or the reason there is none."""
         cfg, odom = self.config, self._odom
+        if self._odom_refused:
+            return self._odom_refused
         if odom is None:
             return 'no odometry received yet'
         odom_age = now_s - min(self._odom_t, self._odom_arrival)

@@ -32,11 +32,15 @@ MAX_ACCEL_M_S2 = 10.0
 MAX_COORDINATE_M = 1e6
 """Waypoint (and plan) positions beyond this are refused (no robot's world is larger; the arithmetic stays exact)."""
 MIN_SIZE_M = 1e-3
-PERIOD_RANGE_S = (0.1, 1e6)
-"""The analytic shapes' sizes lie in [MIN_SIZE_M, MAX_COORDINATE_M], their periods in PERIOD_RANGE_S and a
-line's speed is at least MIN_SIZE_M per second: a radius of 5e-324 m or a period of 1e300 s made the speed
-underflow to 0 (ZeroDivisionError in the yaw rate), a radius of 1e155 m overflowed its square, and
+"""The analytic shapes' sizes lie in [MIN_SIZE_M, MAX_COORDINATE_M]: a radius of 5e-324 m made the speed
+underflow to 0 (ZeroDivisionError in the yaw rate), one of 1e155 m overflowed its square, and
 trajectory_publisher went down on the change (the run-time fuzz of test_parameter_fuzz.py)."""
+PERIOD_RANGE_S = (0.1, 1e6)
+"""The analytic shapes' periods lie in this range: a period of 1e300 s made the speed underflow to 0, as
+a tiny size did (MIN_SIZE_M)."""
+MIN_LINE_SPEED_M_S = 1e-3
+"""A line's speed is at least this: the curves never stop (v_d > 0, _AnalyticTrajectory), and at 0 the yaw
+rate's division by v_d² raised ZeroDivisionError."""
 DURATION = Param('duration_s', FLOAT, 60.0, "the trajectory's length in time", 's', gt=0)
 
 
@@ -154,7 +158,7 @@ class Line(_AnalyticTrajectory):
 
     PARAMETERS = (_shape('start_x_m', 0.0, 'start x', 'm'), _shape('start_y_m', 1.0, 'start y', 'm'),
                   _shape('heading_rad', math.atan2(5.0, 3.0), 'direction of travel', 'rad'),
-                  _shape('speed_m_s', 1.0, 'constant speed', 'm/s', ge=MIN_SIZE_M, le=MAX_SPEED_M_S))
+                  _shape('speed_m_s', 1.0, 'constant speed', 'm/s', ge=MIN_LINE_SPEED_M_S, le=MAX_SPEED_M_S))
 
     def _derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
         vx = self.speed_m_s * math.cos(self.heading_rad)

@@ -126,6 +126,7 @@ class FakeRobot(Node):
     def __init__(self, context):
         super().__init__('fake_robot', context=context)
         self.publishing = True
+        self.frame_id = 'odom'   # the controller's world_frame by default
         self.last_odom_ns = None
         self.commands, self.diagnostics = [], []
         self.odom_pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
@@ -141,7 +142,7 @@ class FakeRobot(Node):
         if not self.publishing:
             return
         msg = Odometry()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp, msg.header.frame_id = self.get_clock().now().to_msg(), self.frame_id
         msg.pose.pose.position.x = 5.0                       # on the circle's start, heading along it
         msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
         msg.twist.twist.linear.x = math.pi / 3
@@ -201,6 +202,28 @@ def test_one_odometry_stamped_an_hour_ahead_then_silence_gives_zero_torque():
         assert late and all(list(c.effort) == [0.0, 0.0] for c in late)
         assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
         assert robot.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+
+def test_odometry_in_another_frame_than_the_reference_gives_zero_torque_with_the_reason():
+    """docs/interfaces.md "Controller inputs": odometry in `map` against the controller's world_frame `odom`
+    (the reference's frame) is refused: zero torque, the reason and a count in diagnostics; odometry in
+    `odom` then tracks."""
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor)
+        robot.frame_id = 'map'
+        assert spin_until(executor, lambda: controller.supervisor.refused_odometry_frames >= 20
+                          and len(robot.commands) >= 20, timeout_s=30)
+        assert all(list(c.effort) == [0.0, 0.0] for c in robot.commands)
+        def refused() -> int:   # as the latest diagnostics count them (once a second, and at once on a change)
+            return int({v.key: v.value for v in robot.diagnostics[-1].values}['refused_odometry_frames'])
+
+        assert spin_until(executor, lambda: robot.diagnostics and refused() >= 20, timeout_s=10)
+        status = robot.diagnostics[-1]
+        assert status.level == DiagnosticStatus.ERROR
+        assert status.message == "odometry in frame 'map', the reference in 'odom': refused (a remapping to the wrong source?)"
+        robot.frame_id = 'odom'
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        assert spin_until(executor, lambda: robot.diagnostics[-1].message == 'tracking', timeout_s=10)
 
 
 def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_is_refused():

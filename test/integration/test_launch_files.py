@@ -202,6 +202,36 @@ def test_a_bad_argument_is_refused_before_anything_starts(launch, arguments, rea
         launch('sim', **arguments)
 
 
+FRAME_CASES = [('sim', {}), ('sim', {'sensors': 'robot'}), ('mock_hardware', {}), ('mock_hardware', {'estimator': 'false'}),
+               ('mock_hardware', {'one_process': 'true'}), ('robot', {}), ('robot', {'world_frame': 'map'}),
+               ('robot', {'world_frame': 'map', 'one_process': 'true'}), ('robot', {'estimator': 'false'}), ('tracking', {})]
+
+
+@pytest.mark.parametrize('name, arguments', FRAME_CASES)
+def test_the_controllers_odometry_is_in_the_references_frame_in_every_graph(launch, name, arguments):
+    """docs/interfaces.md "Controller inputs": the controller refuses odometry in another frame than its
+    world_frame, so every graph gives it odometry in that frame: the estimate in state_estimator's
+    world_frame, or the wheel odometry in `odom` (sim_stub's; hw_bridge's odom_frame_id), and the reference
+    in the same frame (trajectory_publisher's frame_id)."""
+    nodes = nodes_by_executable(launch(name, **arguments))
+    controller = nodes.get('controller') or nodes['estimator_controller']
+    world_frame = effective_parameters(controller).get('world_frame', 'odom')
+    assert effective_parameters(nodes['trajectory_publisher'])['frame_id'] == world_frame
+    if 'estimator_controller' in nodes or ('odom', 'odometry/filtered') in controller.remappings:
+        estimator = nodes.get('state_estimator') or controller
+        assert effective_parameters(estimator).get('world_frame', 'odom') == world_frame
+    elif 'hw_bridge' in nodes:
+        assert effective_parameters(nodes['hw_bridge'])['odom_frame_id'] == world_frame
+    else:
+        assert world_frame == 'odom'   # sim_stub's odom, or whatever publishes it beside tracking.launch.py
+
+
+def test_a_reference_in_map_without_the_estimator_is_refused_before_anything_starts(launch):
+    """The wheel odometry is in `odom`: the controller would refuse it at every step."""
+    with pytest.raises(RuntimeError, match="world_frame:=map needs estimator:=true"):
+        launch('robot', estimator='false', world_frame='map')
+
+
 def test_only_the_outermost_file_checks_the_command_line(launch):
     """tracking.launch.py alone refuses sim's arguments; included by sim.launch.py it lets them through."""
     with pytest.raises(RuntimeError, match="unknown launch argument 'scenario'"):

@@ -8,7 +8,14 @@ import pytest
 from wmr_common.health import Level
 from wmr_control.model import load_robot_params
 from wmr_control.geometry import PoseTwist
-from wmr_control.supervisor import NO_TRAJECTORY, ControlSupervisor, ImuSample, SupervisorConfig
+from wmr_control.supervisor import (
+    NO_TRAJECTORY,
+    ControlSupervisor,
+    ImuSample,
+    OdometryFrameRefused,
+    SupervisorConfig,
+    odometry_frame_problem,
+)
 from wmr_control.tracking import ControllerConfig, TrackingController
 from wmr_control.trajectories import discretise, interpolate, make_trajectory
 
@@ -152,6 +159,36 @@ def test_a_message_stamped_beyond_the_tolerance_ahead_is_refused_and_silence_sti
     with pytest.raises(ValueError, match='IMU stamped'):
         sup.set_imu(10.0, ImuSample(0.2, 0.0, 0.0), received_s=0.2)
     assert sup.refused_future_stamps == 2
+
+
+# --- the odometry's frame (docs/interfaces.md "Controller inputs") -----------------------------
+
+def test_odometry_is_tracked_only_in_the_references_frame_and_an_empty_frame_is_malformed():
+    assert odometry_frame_problem('map', 'map') == ''
+    assert odometry_frame_problem('odom', 'map') == \
+        "odometry in frame 'odom', the reference in 'map': refused (a remapping to the wrong source?)"
+    assert odometry_frame_problem('', 'odom') == "odometry without a frame_id (the reference is in 'odom'): refused"
+    with pytest.raises(ValueError, match='world_frame'):
+        SupervisorConfig(world_frame='')
+
+
+def test_odometry_in_another_frame_commands_zero_torque_with_the_reason_until_the_right_frame_returns():
+    """A fresh estimate in `odom` against a reference in `map` stops the robot at once (the odometry taken
+    before it is not used meanwhile) and counts; odometry in `map` again tracks again."""
+    sup = supervisor_with_reference(world_frame='map')
+    sup.set_odometry(0.0, ON_START, frame_id='map')
+    assert sup.step(0.0).health == Level.OK
+    for k, frame in enumerate(('odom', '')):
+        t = 0.005 * (k + 1)
+        with pytest.raises(OdometryFrameRefused, match='refused'):
+            sup.set_odometry(t, ON_START, frame_id=frame)
+        result = sup.step(t)
+        assert (result.torque_left_nm, result.torque_right_nm, result.health) == (0.0, 0.0, Level.ERROR)
+        assert result.reason == odometry_frame_problem(frame, 'map')
+    assert sup.refused_odometry_frames == 2
+    sup.set_odometry(0.015, ON_START, frame_id='map')
+    result = sup.step(0.015)
+    assert result.health == Level.OK and result.torque_left_nm != 0.0
 
 
 def test_staleness_counts_from_arrival_as_well_as_from_the_stamp():
