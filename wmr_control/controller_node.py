@@ -109,9 +109,9 @@ PARAMETERS = Schema('controller', (
     SUPERVISOR_PARAMETERS[0],
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
-    Param('world_frame', STR, 'odom', 'frame of the reference it takes (trajectory header.frame_id) and of its debug '
-          "outputs: the trajectory_publisher's frame_id and state_estimator's world_frame ('map' beside AMCL, "
-          'docs/robot.md)', non_empty=True),
+    Param('world_frame', STR, 'odom', 'frame of the reference it takes (trajectory header.frame_id), of the odometry '
+          "it accepts (another frame_id is refused: zero torque) and of its debug outputs: the trajectory_publisher's "
+          "frame_id and state_estimator's world_frame ('map' beside AMCL, docs/robot.md)", non_empty=True),
     Param('use_imu', BOOL, True, 'subscribe to imu/data (false behind state_estimator: ω and η̇ come from '
           'odometry/filtered, docs/estimation.md)'),
     Param('poll_inputs', BOOL, True, 'trigger timer: take odom and imu/data at each step instead of in callbacks of '
