@@ -314,10 +314,12 @@ class BoardImu:
     that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md).
 
     Each output cycle is the plant's state at the cycle's start, as the device samples and sends at once:
-    the device's thread runs the firmware up to that moment and the cycle is of the plant's last step at
-    or before it (at most one control period, 1 ms, earlier), transmitted from that step's moment
-    (docs/estimation.md §6.1). Taking the step instead of propagating the state past it keeps the values
-    the plant's own, and one period is a tenth of the output period. The board's clock is the device's.
+    the device's thread services the board up to that moment (MockBoard.service: the firmware run in
+    slices with the line's bytes moved between them, as the board loop would have) and the cycle is of the
+    plant's last step at or before it (at most one control period, 1 ms, earlier), transmitted from that
+    step's moment (docs/estimation.md §6.1). Taking the step instead of propagating the state past it keeps
+    the values the plant's own, and one period is a tenth of the output period. The board's clock is the
+    device's.
     """
 
     CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
@@ -333,13 +335,13 @@ class BoardImu:
         self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, sampler=self.sample)
 
     def sample(self, now_s: float) -> tuple[float, PhysicalValues]:
-        """The reading of the plant's last step at or before now_s (the firmware run up to it) and that
+        """The reading of the plant's last step at or before now_s (the board serviced up to it) and that
         step's moment on the board's clock; a step read twice gives its reading again (the sensor model's
         noise and bias walk are drawn once per step)."""
         board = self.board
         with board.lock:
+            board.service(now_s)
             board_s = board.board_time(now_s)
-            board.firmware.advance(board_s)
             sim = board.firmware.sim
             if self._last is None or self._last[0] != sim.t:
                 dt = sim.t - self._last[0] if self._last is not None else sim.control_period_s

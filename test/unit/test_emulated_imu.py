@@ -119,3 +119,22 @@ def test_the_board_imu_sends_the_plant_at_the_moment_a_cycle_starts(tmp_path, cl
         port.close()
     finally:
         imu.stop()
+
+
+def test_a_cycle_after_a_stall_runs_the_board_as_its_loop_would_without_overflowing_its_transmit_buffer(tmp_path, clock):
+    """The process stalled for 0.6 s (a loaded machine) and the device's thread woke first: its cycle
+    services the board (the firmware in slices, the line's bytes moved between them), as the board loop
+    would have. Run straight to the cycle's moment the firmware had queued 0.6 s of 200 Hz telemetry at
+    once and dropped 29 frames (its 4 kB transmit buffer): the mock-hardware graph saw 243-480 lost."""
+    board = MockBoard(tmp_path / 'board', clock=clock.monotonic, telemetry_hz=200)
+    imu = BoardImu(tmp_path / 'imu', board, rate_hz=100.0)
+    try:
+        clock.passes()
+        clock.now_s = 100.6
+        clock.passes()
+        with board.lock:
+            assert board.firmware.sim.t == pytest.approx(0.6)
+            assert board.firmware.tx_overflows == 0
+    finally:
+        imu.stop()
+        board.stop()
