@@ -9,10 +9,11 @@ instead of frames and ignores what the host sends, as a UART at the wrong rate w
 
 A cycle holds the values of the moment it starts and reaches the host after its transmission time at
 the baud (10 bits a byte), as the device's UART delivers it: imu_driver stamps samples with that moment
-(docs/imu.md "Stamps"). Written at once, the emulated cycle arrived earlier than a real one. With a
-`sampler` the device asks it for the values at each cycle's start and is told the moment they are of
-(mock_board's BoardImu: the plant's step at or before it, docs/estimation.md §6.1), and transmits from that
-moment; the thread sleeps until the next thing is due, so a cycle leaves when its last byte would.
+(docs/imu.md "Stamps"). Written at once, the emulated cycle arrived earlier than a real one. Values set
+with the moment they are of (`measured_s`: mock_board's BoardImu gives the plant's state of each step
+with the step's moment, docs/estimation.md §6.1) are transmitted from that moment, so that what the host
+receives is the state of the moment the device sent it from; the thread sleeps until the next thing is
+due, so a cycle leaves when its last byte would.
 """
 from __future__ import annotations
 
@@ -24,7 +25,6 @@ import threading
 import time
 import tty
 from pathlib import Path
-from typing import Callable
 
 from wmr_hw_bridge.imu_mounting import quaternion_from_euler
 from wmr_hw_bridge.wit_commands import BAUD_CODES, BITS_PER_BYTE, OUTPUT_RATE_CODES, UNLOCK_KEY, UNLOCK_VALID_S, Register
@@ -44,11 +44,6 @@ FACTORY_CONTENT = (OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY |
                    | OutputContent.MAGNETIC_FIELD)
 COMMAND_POLL_S = 0.002   # the longest the thread sleeps: how soon a host command is seen
 
-# (acceleration m/s², angular velocity rad/s, angles rad), sensor axes
-PhysicalValues = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-# a cycle's start (time.monotonic) -> (the moment its values are of, at or before it; the values)
-Sampler = Callable[[float], tuple[float, PhysicalValues]]
-
 
 class EmulatedImu:
     """An HWT901B on a pseudo-terminal behind a by-id style link, run by a thread.
@@ -57,13 +52,14 @@ class EmulatedImu:
     physical values set on it (sensor axes). It talks at `baud` (see the module doc for a mismatch).
     It obeys ``FF AA reg lo hi``: KEY = 0xB588 unlocks for 10 s; while unlocked, RSW, RRATE and BAUD
     writes take effect at once and SAVE copies the settings to `flash`; a replug (a power cycle)
-    restores the settings from `flash`. Without a `sampler` a cycle sends the values last set, as of its
-    start; with one, the values the sampler gives, from the moment it says they are of.
+    restores the settings from `flash`. A cycle sends the values last set; with `measured_s` None as of
+    the cycle's start, else from measured_s (time.monotonic), the moment they are of (set the two together,
+    under `lock`).
     """
 
     def __init__(self, link: Path, *, baud: int = 115200, rate_hz: float = 50.0,
-                 content: OutputContent = FACTORY_CONTENT, values: PhysicalValues | None = None,
-                 sampler: Sampler | None = None) -> None:
+                 content: OutputContent = FACTORY_CONTENT, values: tuple | None = None,
+                 measured_s: float | None = None) -> None:
         self.link = link
         self.flash = (content, rate_hz, baud)
         self.content, self.rate_hz, self.baud = self.flash
@@ -71,7 +67,7 @@ class EmulatedImu:
         self.acceleration_m_s2, self.angular_velocity_rad_s, self.angles_rad = values or (
             (0.5, -0.25, STANDARD_GRAVITY_M_S2), (0.01, -0.02, 0.75), (0.02, -0.03, 1.0))
         self.temperature_c = 31.5
-        self.sampler = sampler
+        self.measured_s = measured_s
         self.version = 0x4A2C
         self.commands: list[tuple[int, int]] = []   # understood, in arrival order
         self.ignored_writes = 0                     # register writes while locked
@@ -147,20 +143,12 @@ class EmulatedImu:
                         self._write(self._sending[1])
                         self._sending = None
                     if now >= next_cycle_s and self._sending is None:
-                        measured_s = self._measure(now)
-                        data = self.cycle()   # of measured_s, on the host once transmitted from then
-                        self._sending = (measured_s + len(data) * BITS_PER_BYTE / self.baud, data)
+                        data = self.cycle()   # of measured_s (or now), on the host once transmitted from then
+                        start_s = now if self.measured_s is None else self.measured_s
+                        self._sending = (start_s + len(data) * BITS_PER_BYTE / self.baud, data)
                         next_cycle_s = max(next_cycle_s + 1.0 / self.rate_hz, now)
                     due_s = next_cycle_s if self._sending is None else self._sending[0]
             time.sleep(min(max(due_s - now, 0.0), COMMAND_POLL_S))
-
-    def _measure(self, now: float) -> float:
-        """Take the values of a cycle starting now; the moment they are of."""
-        if self.sampler is None:
-            return now
-        measured_s, values = self.sampler(now)
-        self.acceleration_m_s2, self.angular_velocity_rad_s, self.angles_rad = values
-        return measured_s
 
     def _write(self, data: bytes) -> None:
         if self.host_baud != self.baud:

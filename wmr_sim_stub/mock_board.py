@@ -56,7 +56,7 @@ from wmr_sim_stub.board_firmware import (
     BoardFirmware,
 )
 from wmr_hw_bridge.wit_protocol import OutputContent
-from wmr_sim_stub.emulated_imu import EmulatedImu, PhysicalValues
+from wmr_sim_stub.emulated_imu import EmulatedImu
 from wmr_sim_stub.plant import SCENARIOS
 from wmr_sim_stub.sensors import IMU_FAULTS, RobotSensorConfig, RobotSensors
 
@@ -107,6 +107,10 @@ class MockBoard:
     def board_time(self, now_s: float | None = None) -> float:
         """Board time (seconds since boot) of a clock() reading, by default now."""
         return (self._clock() if now_s is None else now_s) - self._boot_s
+
+    def clock_time(self, board_s: float) -> float:
+        """The clock() reading of a board time."""
+        return board_s + self._boot_s
 
     # --- the pseudo-terminal ------------------------------------------------------------------
 
@@ -313,13 +317,12 @@ class BoardImu:
     model's errors (wmr_sim_stub.sensors: bias, noise, mounting tilt, quantisation, drifting yaw), so
     that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md).
 
-    Each output cycle is the plant's state at the cycle's start, as the device samples and sends at once:
-    the device's thread services the board up to that moment (MockBoard.service: the firmware run in
-    slices with the line's bytes moved between them, as the board loop would have) and the cycle is of the
-    plant's last step at or before it (at most one control period, 1 ms, earlier), transmitted from that
-    step's moment (docs/estimation.md §6.1). Taking the step instead of propagating the state past it keeps
-    the values the plant's own, and one period is a tenth of the output period. The board's clock is the
-    device's.
+    A cycle is the state of the plant's latest step, transmitted from that step's moment, as the device
+    samples and sends at once (docs/estimation.md §6.1): `update()` (after each board service) gives the
+    device the reading of each new step with the step's moment on the board's clock (the device's). The
+    cycles fall on the plant's steps (1 ms apart, a tenth of the output period); taking the step instead of
+    propagating the state past it keeps the values the plant's own, and the board loop stays the only
+    thread that runs the board (the device's thread taking the board's lock lost cycles to the contention).
     """
 
     CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
@@ -331,23 +334,35 @@ class BoardImu:
         pose = sim.ground_truth()
         self.model = RobotSensors(board.firmware.robot, sensors or RobotSensorConfig(fix_rate_hz=0.0), seed,
                                   (pose.x, pose.y, pose.yaw), fault)
-        self._last: tuple[float, PhysicalValues] | None = None   # (plant time, its reading)
-        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, sampler=self.sample)
+        self._last_t: float | None = None
+        # its first cycle, measured as the device starts, is of the plant, not of the emulator's defaults
+        values, measured_s = self._reading()
+        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, values=values,
+                                  measured_s=measured_s)
 
-    def sample(self, now_s: float) -> tuple[float, PhysicalValues]:
-        """The reading of the plant's last step at or before now_s (the board serviced up to it) and that
-        step's moment on the board's clock; a step read twice gives its reading again (the sensor model's
-        noise and bias walk are drawn once per step)."""
-        board = self.board
-        with board.lock:
-            board.service(now_s)
-            board_s = board.board_time(now_s)
-            sim = board.firmware.sim
-            if self._last is None or self._last[0] != sim.t:
-                dt = sim.t - self._last[0] if self._last is not None else sim.control_period_s
-                reading = self.model.imu(sim, dt)
-                self._last = (sim.t, (reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)))
-            return now_s - (board_s - sim.t), self._last[1]
+    def _reading(self) -> tuple[tuple, float] | None:
+        """The device's physical values of the plant's latest step and the step's moment on the board's clock
+        (None: the plant has not stepped since the last reading)."""
+        with self.board.lock:
+            sim = self.board.firmware.sim
+            if sim.t == self._last_t:
+                return None
+            reading = self.model.imu(sim, sim.t - self._last_t if self._last_t is not None else sim.control_period_s)
+            self._last_t = sim.t
+            measured_s = self.board.clock_time(sim.t)
+        return (reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)), measured_s
+
+    def update(self) -> None:
+        """Give the device the reading of the plant's latest step with its moment (call after each board
+        service)."""
+        reading = self._reading()
+        if reading is None:
+            return
+        (accel, gyro, angles), measured_s = reading
+        with self.device.lock:
+            device = self.device
+            device.acceleration_m_s2, device.angular_velocity_rad_s, device.angles_rad = accel, gyro, angles
+            device.measured_s = measured_s
 
     def stop(self) -> None:
         self.device.stop()
@@ -479,6 +494,8 @@ def serve(board: MockBoard, *, unplug_s: float, log_commands: bool, imu_link: st
             while requests:
                 requests.popleft()()
             board.service()
+            if imu is not None:
+                imu.update()
             if ground_truth is not None:
                 publish_ground_truth(board, ground_truth)
             board.wait()

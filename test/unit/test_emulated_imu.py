@@ -93,13 +93,14 @@ def test_a_cycle_reaches_the_host_one_transmission_time_after_the_moment_of_its_
         device.stop()
 
 
-def test_the_board_imu_sends_the_plant_at_the_moment_a_cycle_starts(tmp_path, clock):
-    """BoardImu on the board's clock, nobody servicing the board: a cycle that starts 0.4 ms into a plant
-    step runs the firmware up to its start, holds the plant's state of that step (the robot turning, slowing
-    down) and reaches the host one transmission time after the step. The device once sent the values the
-    board loop had last given it (here the first cycle's, 10 ms old), one transmission time after the cycle's
-    start (docs/estimation.md §6.1)."""
-    board = MockBoard(clock=clock.monotonic)                  # boots at 100 s
+def test_the_board_imu_sends_the_plant_s_latest_step_from_that_step_s_moment(tmp_path, clock):
+    """BoardImu on the board's clock: the board loop services the board 0.4 ms into a plant step and gives
+    the device the step (update); the cycle that starts then holds the plant's state of that step (the robot
+    turning, slowing down) and reaches the host one transmission time after the step's moment. The device
+    once transmitted from the cycle's start, 0.4 ms later here and 4-5 ms on the mock-hardware graph
+    (docs/estimation.md §6.1)."""
+    board_now_s = [100.0]   # the board loop's clock: the same time, read by the test's "loop" before the device's
+    board = MockBoard(clock=lambda: board_now_s[0])           # boots at 100 s
     sim = board.firmware.sim
     sim.state = sim.state._replace(v=0.5, omega=2.0)
     exact = RobotSensorConfig(fix_rate_hz=0.0, gyro_noise_rad_s=0.0, gyro_bias_std_rad_s=0.0, gyro_scale_error=0.0,
@@ -109,32 +110,16 @@ def test_the_board_imu_sends_the_plant_at_the_moment_a_cycle_starts(tmp_path, cl
         port = serial.Serial(str(tmp_path / 'imu'), 115200, timeout=0)
         clock.passes()                                        # the first cycle: the plant at boot
         assert gyro_of(transmitted_at(clock, port, 100.0))[2] == pytest.approx(2.0, abs=GYRO_LSB_RAD_S)
-        clock.now_s = 100.0104                                # the second cycle starts 0.4 ms into the 11th step
-        clock.passes()
+        board_now_s[0] = 100.0104                             # 0.4 ms into the 11th step: the board loop's pass
+        board.service()
+        imu.update()
+        clock.now_s = 100.0104                                # then the device's clock reaches it
         with board.lock:
-            assert sim.t == pytest.approx(0.010)              # the firmware ran up to it, on its own
+            assert sim.t == pytest.approx(0.010)
             omega = sim.state.omega
         assert abs(omega - 2.0) > 20 * GYRO_LSB_RAD_S         # the plant has moved on since the first cycle
+        clock.passes()                                        # the second cycle starts
         assert gyro_of(transmitted_at(clock, port, 100.010))[2] == pytest.approx(omega, abs=GYRO_LSB_RAD_S)
         port.close()
     finally:
         imu.stop()
-
-
-def test_a_cycle_after_a_stall_runs_the_board_as_its_loop_would_without_overflowing_its_transmit_buffer(tmp_path, clock):
-    """The process stalled for 0.6 s (a loaded machine) and the device's thread woke first: its cycle
-    services the board (the firmware in slices, the line's bytes moved between them), as the board loop
-    would have. Run straight to the cycle's moment the firmware had queued 0.6 s of 200 Hz telemetry at
-    once and dropped 29 frames (its 4 kB transmit buffer): the mock-hardware graph saw 243-480 lost."""
-    board = MockBoard(tmp_path / 'board', clock=clock.monotonic, telemetry_hz=200)
-    imu = BoardImu(tmp_path / 'imu', board, rate_hz=100.0)
-    try:
-        clock.passes()
-        clock.now_s = 100.6
-        clock.passes()
-        with board.lock:
-            assert board.firmware.sim.t == pytest.approx(0.6)
-            assert board.firmware.tx_overflows == 0
-    finally:
-        imu.stop()
-        board.stop()
