@@ -30,6 +30,7 @@ from wmr_common.cdr_messages import imu_from_cdr, odometry_from_cdr
 NS_PER_S = 1e9
 LAGS_S = np.arange(0.0, 0.040001, 0.00025)
 IMU_LAGS_S = np.arange(-0.010, 0.020001, 0.00025)   # an IMU may also be stamped late
+MAX_TRUTH_GAP_S = 0.02   # IMU samples against a longer gap in the truth are left out (4 of its 200 Hz periods)
 
 
 def command_latency_s(step_s: np.ndarray, torque_sum_nm: np.ndarray, truth_s: np.ndarray, truth_v: np.ndarray,
@@ -77,8 +78,12 @@ def imu_lag_s(bag: str) -> float | None:
     if not imu or not truth:
         return None
     (imu_ns, gyro), (truth_ns, rate) = np.array(sorted(imu), dtype=float).T, np.array(sorted(truth), dtype=float).T
-    return estimate_lag_s((imu_ns - truth_ns[0]) / NS_PER_S, gyro, (truth_ns - truth_ns[0]) / NS_PER_S, rate,
-                          IMU_LAGS_S, bias=True)
+    imu_s, truth_s = (imu_ns - truth_ns[0]) / NS_PER_S, (truth_ns - truth_ns[0]) / NS_PER_S
+    # a gap in the truth (mock_board's loop stalled) interpolated across a swing of the yaw rate is no lag
+    keep = np.ones(len(imu_s), dtype=bool)
+    for gap in np.flatnonzero(np.diff(truth_s) > MAX_TRUTH_GAP_S):
+        keep &= ~((imu_s >= truth_s[gap] + IMU_LAGS_S.min()) & (imu_s <= truth_s[gap + 1] + IMU_LAGS_S.max()))
+    return estimate_lag_s(imu_s[keep], gyro[keep], truth_s, rate, IMU_LAGS_S, bias=True)
 
 
 def measure(bag: str, window: tuple[float, float]) -> str:
