@@ -286,6 +286,7 @@ def test_a_controller_in_map_tracks_a_reference_in_map_one_in_odom_refuses_it_wi
     with ros_executor() as executor:
         context = executor.context
         robot = FakeRobot(context)
+        robot.frame_id = 'map'   # the estimate in map (state_estimator's world_frame), as the controller takes it
         trajectory = TrajectoryPublisher(context=context, parameter_overrides=[Parameter('frame_id', value='map')])
         in_map = ControllerNode(context=context, parameter_overrides=[
             Parameter('trigger', value='timer'), Parameter('world_frame', value='map')])
