@@ -46,6 +46,7 @@ from wmr_control.supervisor import (
     SUPERVISOR_PARAMETERS,
     ControlSupervisor,
     ImuSample,
+    OdometryFrameRefused,
     SupervisorConfig,
     robot_reference_limits,
 )
@@ -84,7 +85,8 @@ def supervisor_config(values: dict) -> SupervisorConfig:
     """SupervisorConfig from parameter values; an unset reference limit is the robot's (robot_reference_limits)."""
     limits = dict(zip(REFERENCE_LIMITS, robot_reference_limits(robot_params(values))))
     limits.update({name: values[name] for name in REFERENCE_LIMITS if values[name] is not None})
-    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits)
+    return SupervisorConfig(**{p.name: values[p.name] for p in SUPERVISOR_PARAMETERS}, **limits,
+                            world_frame=values['world_frame'])
 
 
 def robot_params(values: dict) -> RobotParams:
@@ -106,9 +108,9 @@ PARAMETERS = Schema('controller', (
     SUPERVISOR_PARAMETERS[0],
     Param('slip_compensation', BOOL, True, 'compensate the slip angle in the kinematic layer (off with slip_source '
           'none)', dynamic=True),
-    Param('world_frame', STR, 'odom', 'frame of the reference it takes (trajectory header.frame_id) and of its debug '
-          "outputs: the trajectory_publisher's frame_id and state_estimator's world_frame ('map' beside AMCL, "
-          'docs/robot.md)', non_empty=True),
+    Param('world_frame', STR, 'odom', 'frame of the reference it takes (trajectory header.frame_id), of the odometry '
+          "it accepts (another frame_id is refused: zero torque) and of its debug outputs: the trajectory_publisher's "
+          "frame_id and state_estimator's world_frame ('map' beside AMCL, docs/robot.md)", non_empty=True),
     Param('use_imu', BOOL, True, 'subscribe to imu/data (false behind state_estimator: ω and η̇ come from '
           'odometry/filtered, docs/estimation.md)'),
     Param('poll_inputs', BOOL, True, 'trigger timer: take odom and imu/data at each step instead of in callbacks of '
@@ -222,13 +224,16 @@ class ControllerNode(Node):
     # --- inputs -------------------------------------------------------------------------------
 
     def _on_odom(self, serialized: bytes, received_ns: int | None = None) -> None:
-        """Odometry that arrived at received_ns (node clock; None: now, in its callback)."""
+        """Odometry that arrived at received_ns (node clock; None: now, in its callback). One in the wrong
+        frame is still answered (trigger odom): with zero torque and the reason."""
         try:
             msg = odometry_from_cdr(serialized)
             stamp_ns = msg.stamp_ns
             self.supervisor.set_odometry(stamp_ns / NS_PER_S, PoseTwist(
                 msg.x, msg.y, quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), msg.linear_x, msg.angular_z,
-                msg.linear_y), received_s=self._arrival_s(received_ns))
+                msg.linear_y), received_s=self._arrival_s(received_ns), frame_id=msg.frame_id)
+        except OdometryFrameRefused as error:
+            self.get_logger().error(str(error), throttle_duration_sec=5.0)
         except ValueError as error:
             self.get_logger().warning(str(error), throttle_duration_sec=5.0)
             return
@@ -408,6 +413,7 @@ class ControllerNode(Node):
         values = {'algorithm': self.parameters['algorithm'], 'gain_set': self.parameters['gain_set'],
                   'trigger': self.trigger, 'steps': self.steps,
                   'refused_future_stamps': self.supervisor.refused_future_stamps,
+                  'refused_odometry_frames': self.supervisor.refused_odometry_frames,
                   'refused_trajectories': self.refused_trajectories,
                   'continuations': self.supervisor.continuations, 'new_runs': self.supervisor.new_runs,
                   'incompatible_qos': incompatible or 'none'}

@@ -109,6 +109,10 @@ class MockBoard:
         """Board time (seconds since boot) of a clock() reading, by default now."""
         return (self._clock() if now_s is None else now_s) - self._boot_s
 
+    def clock_time(self, board_s: float) -> float:
+        """The clock() reading of a board time."""
+        return board_s + self._boot_s
+
     # --- the pseudo-terminal ------------------------------------------------------------------
 
     def _open_pty(self) -> None:
@@ -312,7 +316,15 @@ class MockBoard:
 class BoardImu:
     """An HWT901B on its own pseudo-terminal, sensing the board's simulated robot with the robot sensor
     model's errors (wmr_sim_stub.sensors: bias, noise, mounting tilt, quantisation, drifting yaw), so
-    that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md)."""
+    that hw_bridge + imu_driver + state_estimator run against one plant (docs/estimation.md).
+
+    A cycle is the state of the plant's latest step, transmitted from that step's moment, as the device
+    samples and sends at once (docs/estimation.md §6.1): `update()` (after each board service) gives the
+    device the reading of each new step with the step's moment on the board's clock (the device's). The
+    cycles fall on the plant's steps (1 ms apart, a tenth of the output period); taking the step instead of
+    propagating the state past it keeps the values the plant's own, and the board loop stays the only
+    thread that runs the board (the device's thread taking the board's lock lost cycles to the contention).
+    """
 
     CONTENT = OutputContent.ACCELERATION | OutputContent.ANGULAR_VELOCITY | OutputContent.ANGLE
 
@@ -325,25 +337,33 @@ class BoardImu:
                                   (pose.x, pose.y, pose.yaw), fault)
         self._last_t: float | None = None
         # its first cycle, measured as the device starts, is of the plant, not of the emulator's defaults
-        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, values=self._values())
+        values, measured_s = self._reading()
+        self.device = EmulatedImu(Path(link), rate_hz=rate_hz, content=self.CONTENT, values=values,
+                                  measured_s=measured_s)
 
-    def _values(self) -> tuple | None:
-        """The device's physical values of the plant's present state (None: the state has not moved on)."""
+    def _reading(self) -> tuple[tuple, float] | None:
+        """The device's physical values of the plant's latest step and the step's moment on the board's clock
+        (None: the plant has not stepped since the last reading)."""
         with self.board.lock:
             sim = self.board.firmware.sim
             if sim.t == self._last_t:
                 return None
             reading = self.model.imu(sim, sim.t - self._last_t if self._last_t is not None else sim.control_period_s)
             self._last_t = sim.t
-        return reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)
+            measured_s = self.board.clock_time(sim.t)
+        return (reading.accel, reading.gyro, (reading.roll_rad, reading.pitch_rad, reading.yaw_rad)), measured_s
 
     def update(self) -> None:
-        """Give the device the reading of the plant's present state (call after each board service)."""
-        values = self._values()
-        if values is None:
+        """Give the device the reading of the plant's latest step with its moment (call after each board
+        service)."""
+        reading = self._reading()
+        if reading is None:
             return
+        (accel, gyro, angles), measured_s = reading
         with self.device.lock:
-            self.device.acceleration_m_s2, self.device.angular_velocity_rad_s, self.device.angles_rad = values
+            device = self.device
+            device.acceleration_m_s2, device.angular_velocity_rad_s, device.angles_rad = accel, gyro, angles
+            device.measured_s = measured_s
 
     def stop(self) -> None:
         self.device.stop()

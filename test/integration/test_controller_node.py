@@ -127,6 +127,7 @@ class FakeRobot(Node):
         super().__init__('fake_robot', context=context)
         self.publishing = True
         self.orientation = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))   # heading along the circle
+        self.frame_id = 'odom'   # the controller's world_frame by default
         self.last_odom_ns = None
         self.commands, self.diagnostics = [], []
         self.odom_pub = self.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
@@ -142,7 +143,7 @@ class FakeRobot(Node):
         if not self.publishing:
             return
         msg = Odometry()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp, msg.header.frame_id = self.get_clock().now().to_msg(), self.frame_id
         msg.pose.pose.position.x = 5.0                       # on the circle's start
         q = msg.pose.pose.orientation
         q.x, q.y, q.z, q.w = self.orientation
@@ -221,6 +222,28 @@ def test_odometry_whose_orientation_is_no_rotation_gives_zero_torque_after_the_t
         assert spin_until(executor, lambda: 'odometry is' in robot.diagnostics[-1].message, timeout_s=10)
 
 
+def test_odometry_in_another_frame_than_the_reference_gives_zero_torque_with_the_reason():
+    """docs/interfaces.md "Controller inputs": odometry in `map` against the controller's world_frame `odom`
+    (the reference's frame) is refused: zero torque, the reason and a count in diagnostics; odometry in
+    `odom` then tracks."""
+    with ros_executor() as executor:
+        robot, controller = timer_graph(executor)
+        robot.frame_id = 'map'
+        assert spin_until(executor, lambda: controller.supervisor.refused_odometry_frames >= 20
+                          and len(robot.commands) >= 20, timeout_s=30)
+        assert all(list(c.effort) == [0.0, 0.0] for c in robot.commands)
+        def refused() -> int:   # as the latest diagnostics count them (once a second, and at once on a change)
+            return int({v.key: v.value for v in robot.diagnostics[-1].values}['refused_odometry_frames'])
+
+        assert spin_until(executor, lambda: robot.diagnostics and refused() >= 20, timeout_s=10)
+        status = robot.diagnostics[-1]
+        assert status.level == DiagnosticStatus.ERROR
+        assert status.message == "odometry in frame 'map', the reference in 'odom': refused (a remapping to the wrong source?)"
+        robot.frame_id = 'odom'
+        assert spin_until(executor, lambda: sum(any(c.effort) for c in robot.commands) >= 20, timeout_s=30)
+        assert spin_until(executor, lambda: robot.diagnostics[-1].message == 'tracking', timeout_s=10)
+
+
 def test_a_large_reference_is_taken_in_while_the_controller_answers_and_a_jump_is_refused():
     """Issue 10 items 9 and 10: 300,001 points used to stop the controller for 19 s; a 1 km step in the
     reference used to give saturated torque with "tracking"."""
@@ -281,6 +304,7 @@ def test_a_controller_in_map_tracks_a_reference_in_map_one_in_odom_refuses_it_wi
     with ros_executor() as executor:
         context = executor.context
         robot = FakeRobot(context)
+        robot.frame_id = 'map'   # the estimate in map (state_estimator's world_frame), as the controller takes it
         trajectory = TrajectoryPublisher(context=context, parameter_overrides=[Parameter('frame_id', value='map')])
         in_map = ControllerNode(context=context, parameter_overrides=[
             Parameter('trigger', value='timer'), Parameter('world_frame', value='map')])
