@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import add
 from typing import NamedTuple
 
 import numpy as np
@@ -110,10 +111,15 @@ class StateEstimator:
         self._identity = np.eye(N_STATES)
         self._F = np.eye(N_STATES)            # the prediction's Jacobian, its sparse entries rewritten per step
         self._F_T = self._F.T                 # a view: follows F
+        self._F_view = memoryview(self._F)    # F's entries written and read as floats: half an ndarray subscript's cost
         self._wheel_rows, self._gyro_rows, self._rest_rows = self._measurement_rows(robot.cg_offset_m)
         self._H_accel = np.zeros((N_STATES, 1))   # the accelerometer's gradient (a column), rewritten per step
-        self._H_accel_flat, self._H_accel_T = self._H_accel[:, 0], self._H_accel.T   # views of it
+        self._H_accel_view = memoryview(self._H_accel).cast('B').cast('d')   # its entries as floats (a 1-D view)
         self._H_accel[BAY, 0] = 1.0
+        self._accel_scale = np.zeros(())      # 1/√S of the accelerometer: an array-array product costs half an
+        self._accel_scale_view = memoryview(self._accel_scale)    # array-float one (numpy's scalar conversion)
+        self._whitened = {n: (Wt, white, memoryview(Wt), memoryview(white))      # per batch size: Wᵀ (its lower
+                          for n, Wt, white in ((n, np.zeros((n, n)), np.zeros(n)) for n in (2, 3))}   # triangle 0), W ν
         self._gyro_names = ('wheel_v', 'wheel_omega', 'gyro')
         self._live = True
         # encoder quantisation (whole ticks, uniform): in the encoder pose, never accumulated (§3.4)
@@ -154,7 +160,7 @@ class StateEstimator:
 
     @staticmethod
     def _measurement_rows(a: float) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-        """(Hᵀ, H) (Hᵀ: n × rows; H a view of it) of the linear batches of docs/estimation.md §3.2: wheels
+        """(Hᵀ, H) (Hᵀ: n × rows) of the linear batches of docs/estimation.md §3.2: wheels
         (v, ω); wheels and gyro (v, ω, ω + b_g); at rest (v, ω, ξ − a ω)."""
         wheels, gyro, rest = ({V: 1.0}, {W: 1.0}), ({W: 1.0, BG: 1.0},), ({V: 1.0}, {W: 1.0}, {XI: 1.0, W: -a})
         batches = []
@@ -163,7 +169,7 @@ class StateEstimator:
             for r, entries in enumerate(batch):
                 for i, value in entries.items():
                     Ht[i, r] = value
-            batches.append((Ht, Ht.T))
+            batches.append((Ht, Ht.T.copy()))     # H contiguous: a transposed view costs a third more in dot
         return tuple(batches)
 
     @staticmethod
@@ -501,7 +507,7 @@ class StateEstimator:
         sample's variance. Returns a new list and a new P; F is the preallocated Jacobian, whose sparse
         entries `_transition` rewrites."""
         F = self._F
-        x_new = self._transition(x, dt, pose0, pose1, accel_x, F)
+        x_new = self._transition(x, dt, pose0, pose1, accel_x, self._F_view)
         P_new = F.dot(P).dot(self._F_T)   # ndarray.dot: a third of matmul's per-call cost on 12×12
         key = (accel_x is not None, dt)
         Q_dt = self._Q_dt.get(key)
@@ -533,36 +539,31 @@ class StateEstimator:
         out = np.array(self._transition(x.tolist(), dt, pose0, pose1, accel_x, F))
         return (out, F) if jacobian else out
 
-    def _transition(self, x: list, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
-                    F: np.ndarray | None) -> list:
-        """`transition` on plain floats; writes every entry of F that can differ from the identity."""
+    def _transition(self, x: list, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None, F) -> list:
+        """`transition` on plain floats; writes every entry of F (an array or a memoryview of one) that
+        can differ from the identity."""
         lat = self.lateral
-        dth_o = wrap_angle(pose1[2] - pose0[2])
-        th_o_mid = pose0[2] + 0.5 * dth_o
-        dpx, dpy = pose1[0] - pose0[0], pose1[1] - pose0[1]
+        dx, dy, dth, v, w, xi, bg, bax, bay, k, rho, lam = x     # state.py's layout: one unpacking, no subscripts
+        x0, y0, th0 = pose0
+        x1, y1, th1 = pose1
+        dth_o = wrap_angle(th1 - th0)
+        th_o_mid = th0 + 0.5 * dth_o
+        dpx, dpy = x1 - x0, y1 - y0
         cos_o, sin_o = math.cos(th_o_mid), math.sin(th_o_mid)
         ds_o = dpx * cos_o + dpy * sin_o          # the encoder's forward travel
-        rho = x[RHO]
         ds = rho * ds_o                           # the true one (distance scale, §3.1)
-        th_m = th_o_mid + x[DTH]
+        th_m = th_o_mid + dth
         c, s = math.cos(th_m), math.sin(th_m)
-        v, w, xi, k = x[V], x[W], x[XI], x[K]
-        a = lat.a
+        a, inv_m = lat.a, lat.inv_m
         eta_dot = xi - a * w
-        out = list(x)
         lateral = eta_dot * dt
         self._slip_axis = (c, s, eta_dot)       # the body's lateral axis (−s, c) and η̇, for the slip drift noise
-        out[DX] = x[DX] + ds * c - lateral * s - dpx
-        out[DY] = x[DY] + ds * s + lateral * c - dpy
-        out[DTH] = x[DTH] + (x[LAM] - 1.0) * dth_o   # the true turn is λ times the encoder's (§3.1)
         dx_m = self.imu_offset[0]
-        if accel_x is not None:
-            out[V] = v + dt * (accel_x - x[BAX] + w * eta_dot + dx_m * w * w)
+        v_new = v if accel_x is None else v + dt * (accel_x - bax + w * eta_dot + dx_m * w * w)
         q, dq_v, dq_w, dq_e = lat.force(v, w, eta_dot)
-        j = k * dq_e * lat.inv_m
+        j = k * dq_e * inv_m
         z = j * dt             # φ = (e^{j dt} − 1)/j, the exponential-Euler factor (dt at j = 0)
         phi = dt * (1.0 + 0.5 * z) if abs(z) < 1e-6 else math.expm1(z) / j
-        out[XI] = xi + phi * (k * q * lat.inv_m - w * v)
         if F is not None:
             F[DX, DTH] = -ds * s - lateral * c
             F[DY, DTH] = ds * c - lateral * s
@@ -576,11 +577,13 @@ class StateEstimator:
                 F[V, BAX] = -dt
             else:
                 F[V, W] = F[V, XI] = F[V, BAX] = 0.0
-            F[XI, V] = phi * (k * dq_v * lat.inv_m - w)
-            F[XI, W] = phi * (k * (dq_w - a * dq_e) * lat.inv_m - v)
+            F[XI, V] = phi * (k * dq_v * inv_m - w)
+            F[XI, W] = phi * (k * (dq_w - a * dq_e) * inv_m - v)
             F[XI, XI] = 1.0 + phi * j
-            F[XI, K] = phi * q * lat.inv_m
-        return out
+            F[XI, K] = phi * q * inv_m
+        return [dx + ds * c - lateral * s - dpx, dy + ds * s + lateral * c - dpy,
+                dth + (lam - 1.0) * dth_o,      # the true turn is λ times the encoder's (§3.1)
+                v_new, w, xi + phi * (k * q * inv_m - w * v), bg, bax, bay, k, rho, lam]
 
     def accel_y_model(self, x: np.ndarray, omega_dot: float) -> tuple[float, np.ndarray]:
         """h(x) of the lateral accelerometer and its gradient (docs/estimation.md §3.2)."""
@@ -638,21 +641,21 @@ class StateEstimator:
         and L⁻¹ν are the innovations and variances of that sequence, for the statistics."""
         Ht, H = rows
         PHt = P.dot(Ht)
-        solved = _whitening(H.dot(PHt).tolist(), variances, innovations)
-        if solved is None:
+        Wt, white, Wt_view, white_view = self._whitened[len(innovations)]
+        sequential = _whitening(H.dot(PHt).tolist(), variances, innovations, Wt_view, white_view)
+        if sequential is None:
             return x
-        Wt, white, sequential = solved
-        PHw = PHt.dot(np.array(Wt))
+        PHw = PHt.dot(Wt)
         P -= PHw.dot(PHw.T)
         if self._live:
             self._add_statistics(names, sequential)
-        return [a + b for a, b in zip(PHw.dot(white).tolist(), x)]
+        return list(map(add, PHw.dot(white).tolist(), x))
 
     def _accel_update(self, x: list, P: np.ndarray, accel_y: float, var_accel: float, omega_dot: float) -> list:
         """The lateral accelerometer's scalar update linearised at x (docs/estimation.md §3.2): returns the
         new state, P is updated in place; gated on its χ²(1), k a consider parameter."""
         H = self._H_accel
-        value, (h_v, h_w, h_xi, h_k) = self._accel_y_model(x, omega_dot, self._H_accel_flat)
+        value, (h_v, h_w, h_xi, h_k) = self._accel_y_model(x, omega_dot, self._H_accel_view)
         innovation = accel_y - value
         PH = P.dot(H)                                    # a column (n × 1): the rank-1 update is a dot
         Ph = PH.T.tolist()[0]
@@ -665,7 +668,8 @@ class StateEstimator:
             # once per sample (a replay decides again, silently)
             self.counters.accel_gated += self._live
             return x
-        PH *= 1.0 / math.sqrt(S_a)                       # P h / √S: the whitened column
+        self._accel_scale_view[()] = 1.0 / math.sqrt(S_a)
+        PH *= self._accel_scale                          # P h / √S: the whitened column
         P -= PH.dot(PH.T)
         # k is a consider parameter here: the accelerometer sees the product k·Q(η̇), whose EKF update
         # drives k towards 0 under noise (docs/estimation.md §3.2); fixes estimate k. The Joseph form for
@@ -754,13 +758,13 @@ class StateEstimator:
     def _propagate_scale_sensitivity(self, psi: tuple) -> tuple:
         """The score test's Ψ = ∂(pose)/∂(ρ, λ) over the prediction just made (docs/estimation.md §3.15):
         Ψ ← F_pp Ψ + F_p,scales, from the pose rows of the prediction's Jacobian (self._F, just written)."""
-        F = self._F
-        f_x, f_y = F.item(DX, DTH), F.item(DY, DTH)
+        F = self._F_view
+        f_x, f_y = F[DX, DTH], F[DY, DTH]
         mask_rho, mask_lam = self._scale_mask
         x_rho, x_lam, y_rho, y_lam, th_rho, th_lam = psi
-        return (x_rho + f_x * th_rho + mask_rho * F.item(DX, RHO), x_lam + f_x * th_lam,
-                y_rho + f_y * th_rho + mask_rho * F.item(DY, RHO), y_lam + f_y * th_lam,
-                th_rho, th_lam + mask_lam * F.item(DTH, LAM))
+        return (x_rho + f_x * th_rho + mask_rho * F[DX, RHO], x_lam + f_x * th_lam,
+                y_rho + f_y * th_rho + mask_rho * F[DY, RHO], y_lam + f_y * th_lam,
+                th_rho, th_lam + mask_lam * F[DTH, LAM])
 
     def _score_scales(self, rec: _Record, innovation: np.ndarray, S_inv: np.ndarray, P_pose: np.ndarray) -> None:
         """One accepted fix in the score test of ρ = λ = 1 (docs/estimation.md §3.15), on rec: the score
@@ -970,11 +974,12 @@ class StateEstimator:
         return float(np.mean(self.recent_fix_nis)) if self.recent_fix_nis else math.nan
 
 
-def _whitening(S: list, variances, innovations: list):
+def _whitening(S: list, variances, innovations: list, Wt, white):
     """For S + diag(variances), symmetric 2×2 or 3×3 (lists of floats; only its lower triangle is read),
-    = L D Lᵀ: Wᵀ with W = D^(-1/2) L⁻¹ (so S⁻¹ = Wᵀ W), the whitened innovations W ν, and the
-    (innovation, variance) pairs (L⁻¹ν, D) that scalar updates over the same measurements in sequence
-    would see. None unless S is positive definite (no update then). Written out: it runs every step."""
+    = L D Lᵀ: writes Wᵀ with W = D^(-1/2) L⁻¹ (so S⁻¹ = Wᵀ W) into Wt (a 2-D memoryview whose lower
+    triangle stays 0) and the whitened innovations W ν into white (1-D), and returns the (innovation,
+    variance) pairs (L⁻¹ν, D) that scalar updates over the same measurements in sequence would see.
+    None unless S is positive definite (no update then). Written out: it runs every step."""
     row0, row1 = S[0], S[1]
     d0 = row0[0] + variances[0]
     s10 = row1[0]
@@ -987,7 +992,9 @@ def _whitening(S: list, variances, innovations: list):
     i0, i1 = 1.0 / math.sqrt(d0), 1.0 / math.sqrt(d1)
     m10 = -l10                          # L⁻¹ below the diagonal
     if len(S) == 2:
-        return [[i0, m10 * i1], [0.0, i1]], [e0 * i0, e1 * i1], ((e0, d0), (e1, d1))
+        Wt[0, 0], Wt[0, 1], Wt[1, 1] = i0, m10 * i1, i1
+        white[0], white[1] = e0 * i0, e1 * i1
+        return (e0, d0), (e1, d1)
     s20, s21, s22 = S[2]
     l20 = s20 / d0
     l21 = (s21 - l20 * s10) / d1
@@ -997,8 +1004,9 @@ def _whitening(S: list, variances, innovations: list):
     e2 = innovations[2] - l20 * e0 - l21 * e1
     i2 = 1.0 / math.sqrt(d2)
     m20 = l21 * l10 - l20
-    return ([[i0, m10 * i1, m20 * i2], [0.0, i1, -l21 * i2], [0.0, 0.0, i2]], [e0 * i0, e1 * i1, e2 * i2],
-            ((e0, d0), (e1, d1), (e2, d2)))
+    Wt[0, 0], Wt[0, 1], Wt[0, 2], Wt[1, 1], Wt[1, 2], Wt[2, 2] = i0, m10 * i1, m20 * i2, i1, -l21 * i2, i2
+    white[0], white[1], white[2] = e0 * i0, e1 * i1, e2 * i2
+    return (e0, d0), (e1, d1), (e2, d2)
 
 
 class _RunningStats:
