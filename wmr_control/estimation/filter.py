@@ -516,8 +516,9 @@ class StateEstimator:
                 self._Q_dt.clear()
             Q_dt = self._Q_dt[key] = self._Q_per_s[key[0]] * dt
         P_new += Q_dt
+        entries = memoryview(P_new)     # its entries as floats: a third of an ndarray subscript's cost
         if accel_x is not None:
-            P_new[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
+            entries[V, V] += var_accel_x * (dt * dt)    # the sample's own noise, integrated into v (§3.1)
         if self._slip_drift:      # the slip model's error as a lateral random walk of D (§3.10): q n̂ n̂ᵀ, n̂ = (−s, c)
             c, s, eta_dot = self._slip_axis
             a, item = self.lateral.a, P.item
@@ -525,10 +526,10 @@ class StateEstimator:
             model = self.lateral.stiffness_sensitivity_sq(x[V], eta_dot) * eta_dot * eta_dot
             q = self._slip_drift * min(model, var_eta * self._k_prior_var / item(K, K)) * dt
             cross = -q * s * c
-            P_new[DX, DX] += q * s * s
-            P_new[DY, DY] += q * c * c
-            P_new[DX, DY] += cross
-            P_new[DY, DX] += cross
+            entries[DX, DX] += q * s * s
+            entries[DY, DY] += q * c * c
+            entries[DX, DY] += cross
+            entries[DY, DX] += cross
         return x_new, P_new
 
     def transition(self, x: np.ndarray, dt: float, pose0: tuple, pose1: tuple, accel_x: float | None,
