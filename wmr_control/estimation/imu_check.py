@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from collections import deque
 
 from wmr_control.estimation.config import EstimatorConfig
 
@@ -36,6 +37,11 @@ class ImuAgreement:
         self._time_s = config.imu_check_time_s
         self._times: list[float] = []
         self._omegas: list[float] = []
+        # the window's min and max ω without a pass over it: (sample number, ω) in deques whose ω rises / falls
+        # from the oldest (the extremum) to the newest (a monotonic queue; the same floats as min() and max())
+        self._lows: deque[tuple[int, float]] = deque()
+        self._highs: deque[tuple[int, float]] = deque()
+        self._samples = 0                    # the wheels' samples added so far (numbers the deques' entries)
         self._last_t: float | None = None
         self._rest_sum, self._rest_n = 0.0, 0
         self._shares = [0.0] * (IMU_CHECK_LAGS - 1)
@@ -46,13 +52,27 @@ class ImuAgreement:
 
     def update(self, t: float, wheel_omega: float, gyro_z: float | None, at_rest: bool, rest_started: bool) -> bool:
         """Add the step of time t; True when its IMU sample (gyro_z, None: no sample) may be used."""
-        times, omegas = self._times, self._omegas      # the wheels' (t, ω) over the window and the sample before
-        times.append(t)
-        omegas.append(float(wheel_omega))              # plain floats: numpy scalars cost 4× in min/max
+        times, omegas, lows, highs = self._times, self._omegas, self._lows, self._highs
+        omega = float(wheel_omega)                     # plain floats: numpy scalars cost 4× in comparisons
+        times.append(t)                                # the wheels' (t, ω) over the window and the sample before
+        omegas.append(omega)
+        number = self._samples
+        self._samples = number + 1
+        while lows and lows[-1][1] >= omega:           # entries the new sample outlasts can no longer be the min
+            lows.pop()
+        lows.append((number, omega))
+        while highs and highs[-1][1] <= omega:
+            highs.pop()
+        highs.append((number, omega))
         horizon = t - self._window_s
         if len(times) > 1 and times[1] <= horizon:     # keep the sample held at the horizon
             drop = bisect_right(times, horizon) - 1
             del times[:drop], omegas[:drop]
+            oldest = number + 1 - len(times)
+            while lows[0][0] < oldest:
+                lows.popleft()
+            while highs[0][0] < oldest:
+                highs.popleft()
         if gyro_z is None:
             return True
         gyro_z = float(gyro_z)
@@ -66,7 +86,7 @@ class ImuAgreement:
         last_t, self._last_t = self._last_t, t
         weight = 1.0 if last_t is None else min(1.0, (t - last_t) / self._time_s)
         limit, fraction, shares = self._limit, self._fraction, self._shares
-        low, high = min(omegas), max(omegas)          # over the window: every cell's samples among them
+        low, high = lows[0][1], highs[0][1]           # over the window: every cell's samples among them
         tolerance = limit + fraction * max(low, -high, 0.0)   # <= every cell's (its max |ω| >= this)
         if high - tolerance <= gyro <= low + tolerance:
             # then the gyro is inside every cell's band [min − tol, max + tol] (rounding is monotonic, so
