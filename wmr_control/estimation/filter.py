@@ -341,7 +341,7 @@ class StateEstimator:
         turn that changes fast a lagging IMU is seen at once; its accelerometer is from the same moment."""
         _, wheel_yaw_rate_model, gyro_model = self._model_var
         error = gyro_z - prior.state[BG] - odom.omega_rad_s
-        variance = var_gyro + gyro_model + odom.var_omega + wheel_yaw_rate_model + prior.cov[BG, BG]
+        variance = var_gyro + gyro_model + odom.var_omega + wheel_yaw_rate_model + prior.cov.item(BG, BG)   # a float
         scale = IMU_STALE_SCALE * odom.omega_rad_s
         return error * error > self._imu_stale_chi2 * variance + scale * scale
 
