@@ -84,7 +84,8 @@ GYROS = ('follows', 'frozen', 'sign-flipped', 'scaled 1.5', 'random')
 
 @st.composite
 def runs(draw):
-    """(config, steps): steps of (t, wheel ω, gyro z or None, at rest, rest started)."""
+    """(config, steps): steps of (t, wheel ω, gyro z or None, at rest, rest started); now and then a gap in
+    the stamps longer than the window (a stalled driver: the window empties but for the sample held)."""
     config = dataclasses.replace(
         EstimatorConfig(), imu_check_window_s=draw(st.sampled_from([0.25, 0.1, 0.37])),
         imu_check_rad_s=draw(st.sampled_from([0.05, 0.01, 0.2])), imu_check_fraction=draw(st.sampled_from([0.1, 0.0, 0.5])),
@@ -94,6 +95,7 @@ def runs(draw):
     bias, noise = draw(st.floats(-0.05, 0.05)), draw(st.sampled_from([0.0, 0.005, 0.03]))
     period_s = draw(st.sampled_from([0.005, 0.004, 0.01]))
     imu_every = draw(st.integers(1, 3))
+    gap_every = draw(st.sampled_from([0, 23, 61]))
     rng = random.Random(draw(st.integers(0, 2**32 - 1)))
     # the wheels' yaw rate: holds, ramps, sign changes through zero, and standstills
     segments = draw(st.lists(st.tuples(st.sampled_from(['rest', 'hold', 'ramp']), st.floats(-6.0, 6.0),
@@ -104,6 +106,8 @@ def runs(draw):
         start = omega
         for k in range(length):
             t += period_s * (1.0 + rng.uniform(-0.2, 0.2))
+            if gap_every and len(steps) % gap_every == gap_every - 1:
+                t += config.imu_check_window_s * rng.uniform(1.0, 3.0)
             omega = 0.0 if kind == 'rest' else target if kind == 'hold' else start + (target - start) * (k + 1) / length
             wheel = omega + rng.gauss(0.0, 0.01) if kind != 'rest' else 0.0
             history.append((t, omega))
@@ -131,6 +135,8 @@ def test_the_shortcut_gives_the_verdicts_and_shares_of_the_cell_walk(run):
         assert agreement.rest_offset == walk.offset
         assert agreement._shares == walk.shares, t     # every cell's share, bit for bit
         assert agreement.share == walk.share and agreement.disagrees == walk.disagrees, t
+        # the monotonic queues' window extremes (docs/estimation.md §3.6) are min() and max() over the window
+        assert (agreement._lows[0][1], agreement._highs[0][1]) == (min(agreement._omegas), max(agreement._omegas)), t
 
 
 def test_both_branches_are_exercised_on_consistent_and_inconsistent_gyros():
