@@ -1,4 +1,5 @@
 """sim_stub through real rclpy: the lockstep contract, equivalence with the core, safety, namespaces."""
+import contextlib
 import math
 import os
 import subprocess
@@ -134,7 +135,10 @@ def test_bad_parameters_are_refused_with_the_reason():
         assert sim.real_time_factor == 4.0
 
 
-def test_free_running_zeroes_a_stale_command():
+@contextlib.contextmanager
+def free_running_sim_driven_at_1_5_and_1_nm():
+    """(executor, command publisher, joint_states received, sim): a free-running sim_stub (5x real time,
+    command_timeout_s 0.05) that has taken one command of (1.5, 1.0) N·m from a teleop node."""
     with ros_executor() as executor:
         node = Node('teleop', context=executor.context)
         pub = node.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
@@ -146,6 +150,11 @@ def test_free_running_zeroes_a_stale_command():
         assert spin_until(executor, lambda: len(joints) >= 5, timeout_s=30)
         pub.publish(JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[1.5, 1.0]))
         assert spin_until(executor, lambda: joints[-1].effort[0] == 1.5, timeout_s=30)
+        yield executor, pub, joints, sim
+
+
+def test_free_running_zeroes_a_stale_command():
+    with free_running_sim_driven_at_1_5_and_1_nm() as (executor, _, joints, _):
         assert joints[-1].effort[1] == 1.0
         # no further command: 0.05 s of sim time later the torque is zero again
         assert spin_until(executor, lambda: list(joints[-1].effort) == [0.0, 0.0], timeout_s=30)
@@ -180,17 +189,7 @@ def test_invalid_parameter_in_a_process_exits_with_the_reason():
 def test_free_running_zeroes_a_command_stamped_ahead_of_the_simulation():
     """A command stamped 1 h of sim time ahead counted as fresh until the simulation reached its stamp: one
     message, then silence, drove the wheels for an hour. Now it is refused and counted."""
-    with ros_executor() as executor:
-        node = Node('teleop', context=executor.context)
-        pub = node.create_publisher(JointState, 'cmd_wheel_effort', QoSProfile(depth=1))
-        joints = []
-        node.create_subscription(JointState, 'joint_states', joints.append, QoSProfile(depth=100))
-        sim = make_sim(executor.context, lockstep=False, real_time_factor=5.0, command_timeout_s=0.05)
-        executor.add_node(node)
-        executor.add_node(sim)
-        assert spin_until(executor, lambda: len(joints) >= 5, timeout_s=30)
-        pub.publish(JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[1.5, 1.0]))
-        assert spin_until(executor, lambda: joints[-1].effort[0] == 1.5, timeout_s=30)
+    with free_running_sim_driven_at_1_5_and_1_nm() as (executor, pub, joints, sim):
         ahead = JointState(name=['left_wheel_joint', 'right_wheel_joint'], effort=[2.0, 2.0])
         ahead.header.stamp = stamp_from_ns(sim.stamp_ns + 3600 * 10**9)
         pub.publish(ahead)
