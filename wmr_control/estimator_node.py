@@ -78,26 +78,31 @@ def odometry_input(msg: OdometryFields, unknown: UnknownCovariance) -> tuple[Odo
                          var_v, var_omega), defaulted
 
 
-def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | str, bool]:
-    """The filter's sample (or why it cannot be one) and whether a variance was 0 (unknown: default used).
+def imu_input(msg: ImuFields, unknown: UnknownCovariance) -> tuple[ImuInput | str, bool, str]:
+    """The filter's sample (or why it cannot be one), whether a variance was 0 (unknown: default used) and
+    why its attitude was ignored ('' if it was not).
 
     sensor_msgs/Imu: covariance[0] = -1 means "no estimate" of that quantity: without an attitude the
-    filter levels with the standstill tilt (§3.3); without a gyro or an accelerometer, or with an attitude
-    that is not a unit quaternion, the sample is refused."""
+    filter levels with the standstill tilt (§3.3); without a gyro or an accelerometer the sample is refused.
+    An attitude that is not a unit quaternion (a driver that zeroes the orientation it does not estimate
+    without setting covariance[0] = -1) is no estimate either: ignored, the gyro and accelerometer kept."""
     if msg.angular_velocity_covariance[0] == -1 or msg.linear_acceleration_covariance[0] == -1:
-        return 'IMU reports no angular velocity or no linear acceleration (covariance[0] = -1): set use_imu false', False
+        return ('IMU reports no angular velocity or no linear acceleration (covariance[0] = -1): set use_imu false',
+                False, '')
     has_attitude = msg.orientation_covariance[0] >= 0   # -1: no orientation estimate (sensor_msgs/Imu)
     lac = msg.linear_acceleration_covariance
     var_gyro, var_accel = msg.angular_velocity_covariance[8], max(lac[0], lac[4])
     defaulted = var_gyro == 0 or var_accel == 0
     if defaulted:
         var_gyro, var_accel = var_gyro or unknown.var_gyro, var_accel or unknown.var_accel
-    try:
-        attitude = roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw) if has_attitude else None
-    except ValueError as error:
-        return str(error), False
+    attitude, attitude_problem = None, ''
+    if has_attitude:
+        try:
+            attitude = roll_pitch_of(msg.qx, msg.qy, msg.qz, msg.qw)
+        except ValueError as error:
+            attitude_problem = str(error)
     return ImuInput((msg.gyro_x, msg.gyro_y, msg.gyro_z), (msg.accel_x, msg.accel_y, msg.accel_z), attitude,
-                    var_gyro, var_accel), defaulted
+                    var_gyro, var_accel), defaulted, attitude_problem
 
 
 _FIX_BLOCK = (0, 1, 5, 6, 7, 11, 30, 31, 35)    # (x, y, yaw) rows and columns of the 6×6 pose covariance
@@ -186,6 +191,7 @@ class StateEstimatorNode(Node):
         self.reasons = {'odom': '', 'imu': '', 'fix': ''}
         self.defaulted = {'odom': 0, 'imu': 0, 'fix': 0}     # messages whose covariance was unknown (0)
         self.imu_waits_expired = 0
+        self.attitudes_ignored = 0     # IMU samples whose orientation was not a unit quaternion (attitude ignored)
         self.published = 0
         self.publish_after_rest_s = values['publish_after_rest_s']
         self.held = 0                 # estimates not published: the robot not yet at rest for publish_after_rest_s
@@ -302,7 +308,7 @@ class StateEstimatorNode(Node):
         else:
             reason = self._stamp_problem(stamp_ns, now_ns)
         if not reason:
-            sample, defaulted = imu_input(msg, self.unknown)
+            sample, defaulted, attitude_problem = imu_input(msg, self.unknown)
             reason = sample if isinstance(sample, str) else check_imu(sample)
         if reason:
             self._refuse('imu', reason)
@@ -311,6 +317,10 @@ class StateEstimatorNode(Node):
             self._refused_run['imu'], self._accepted_any['imu'] = 0, True
             if defaulted:
                 self._default_used('imu')
+            if attitude_problem:
+                self.attitudes_ignored += 1
+                self.get_logger().warning(f'imu/data: {attitude_problem}: its attitude ignored, levelled with the '
+                                          'standstill tilt (docs/estimation.md §3.5)', throttle_duration_sec=5.0)
         if self.sim_time:
             self._note_imu_stamp(stamp_ns)
         if sample is not None or self.sim_time:
@@ -491,6 +501,9 @@ class StateEstimatorNode(Node):
                                                      f'{self.publish_after_rest_s:g} s (standstill calibration)')
         elif f.calibration == 'waiting for rest':
             level, message = DiagnosticStatus.WARN, 'not calibrated yet (needs a standstill)'
+        elif self.attitudes_ignored:
+            level, message = DiagnosticStatus.WARN, ('IMU orientation not a unit quaternion: attitude ignored, '
+                                                     'levelled with the standstill tilt')
         elif any(self.defaulted.values()):
             level, message = DiagnosticStatus.WARN, ('covariance unknown (0) on ' + ', '.join(
                 name for name, count in self.defaulted.items() if count) + ': defaults used')
@@ -507,7 +520,7 @@ class StateEstimatorNode(Node):
                   'fixes_refused': c.fixes_refused + self.refused['fix'], 'refused_odom': c.refused_odometry + self.refused['odom'],
                   'refused_imu': c.refused_imu + self.refused['imu'], 'resets': c.resets,
                   **{f'unknown_covariance_{name}': count for name, count in self.defaulted.items()},
-                  'imu_waits_expired': self.imu_waits_expired,
+                  'imu_waits_expired': self.imu_waits_expired, 'imu_attitudes_ignored': self.attitudes_ignored,
                   'imu_stamped_like_odom': self._imu_like_odom if self.sim_time and self.use_imu else 'n/a',
                   'mean_nis_recent_fixes': f'{f.mean_recent_fix_nis():.3f}',
                   **{f'innovation_{name}': stats.summary() for name, stats in f.innovations.items()},

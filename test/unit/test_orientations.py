@@ -53,18 +53,26 @@ def test_the_estimators_inputs_refuse_an_orientation_that_is_no_rotation(q):
         odometry_input(_odometry(q), UNKNOWN)
     with pytest.raises(ValueError, match='is not a unit quaternion'):
         pose_fix(_fix(q), UNKNOWN)
-    reason, _ = imu_input(_imu(q), UNKNOWN)
-    assert isinstance(reason, str) and 'is not a unit quaternion' in reason
     unit = yaw_to_quaternion(0.3)
     assert odometry_input(_odometry(unit), UNKNOWN)[0].yaw_rad == pytest.approx(0.3)
     assert pose_fix(_fix(unit), UNKNOWN)[0].yaw_rad == pytest.approx(0.3)
     assert imu_input(_imu(unit), UNKNOWN)[0].roll_pitch == pytest.approx((0.0, 0.0))
 
 
+@pytest.mark.parametrize('q', NOT_ROTATIONS.values(), ids=list(NOT_ROTATIONS))
+def test_an_imu_attitude_that_is_no_rotation_is_ignored_and_its_gyro_and_accelerometer_kept(q):
+    """A driver that zeroes the orientation it does not estimate, without covariance[0] = -1: the sample is
+    not lost (it was refused whole, gyro and accelerometer too), its attitude is no estimate, like -1."""
+    sample, _, problem = imu_input(_imu(q), UNKNOWN)
+    assert not isinstance(sample, str) and sample.roll_pitch is None
+    assert sample.gyro == (0.0, 0.0, 0.0) and sample.accel == (0.0, 0.0, 9.81)
+    assert 'is not a unit quaternion' in problem
+
+
 def test_an_imu_without_an_attitude_estimate_is_not_judged_on_its_orientation():
     msg = _imu(NOT_ROTATIONS['zero'])._replace(orientation_covariance=(-1.0,) + (0.0,) * 8)
-    sample, _ = imu_input(msg, UNKNOWN)
-    assert not isinstance(sample, str) and sample.roll_pitch is None
+    sample, _, problem = imu_input(msg, UNKNOWN)
+    assert not isinstance(sample, str) and sample.roll_pitch is None and problem == ''
 
 
 @pytest.mark.parametrize('q', NOT_ROTATIONS.values(), ids=list(NOT_ROTATIONS))
