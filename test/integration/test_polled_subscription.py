@@ -21,6 +21,7 @@ pytestmark = pytest.mark.integration
 def odometry(stamp_ns: int) -> Odometry:
     msg = Odometry()
     msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.header.frame_id = 'odom'      # the controller's world_frame: odometry in another frame is refused
     return msg
 
 

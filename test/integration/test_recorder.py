@@ -10,6 +10,7 @@ import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -219,11 +220,13 @@ def test_a_topic_without_installed_msg_files_gets_its_schema_from_the_type_descr
     bag = tmp_path / 'described'
     with ros_executor() as executor:
         source = Node('described_source', context=executor.context)
-        odom = source.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
+        matched = []      # the writer's own match (the graph can show the reader before it is matched)
+        odom = source.create_publisher(Odometry, 'odom', QoSProfile(depth=10), event_callbacks=PublisherEventCallbacks(
+            matched=lambda info: matched.append(info.current_count)))
         recorder = make_recorder(executor.context, bag, discovery_period_s=0.1, topics=['odom'])
         for node in (source, recorder):
             executor.add_node(node)
-        assert spin_until(executor, lambda: odom.get_subscription_count() > 0)
+        assert spin_until(executor, lambda: odom.get_subscription_count() > 0 and matched and matched[-1] > 0)
         for i in range(10):
             msg = Odometry()
             msg.pose.pose.position.x = float(i)
